@@ -37,6 +37,7 @@ import numpy as np
 from ..errors import OutputError
 from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
 from ..planning.trajectory import Chunk, Reposition
+from ._g1format import g1_pieces, join_pieces
 from .model import ModalState, Passthrough, StateChange
 
 MM_PER_INCH = 25.4
@@ -382,11 +383,11 @@ class TimedGcodeWriter:
             for idx, ev, p in after[k:r]:
                 upto = idx - run_start
                 if upto > done:
-                    fh.write("".join(lines[done:upto]).encode())
+                    fh.write(join_pieces(lines[done:upto]).encode())
                     done = upto
                 self._marker(ev, p)
             if done < len(lines):
-                fh.write("".join(lines[done:]).encode())
+                fh.write(join_pieces(lines[done:]).encode())
             if r >= na:
                 break
             k = r
@@ -399,14 +400,14 @@ class TimedGcodeWriter:
             if run_start > last:
                 break
 
-    def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> list[str]:
+    def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> np.ndarray:
         """The G1s from ``rows[0]`` (already reached) through ``rows[-1]`` at the times ``t_s``.
 
-        One string per interval ('' where nothing moves); updates the written position.
-        Vectorised: the modal state must not change within.
+        One row of :func:`g1_pieces` per interval (all '' where nothing moves); updates the
+        written position.  Vectorised: the modal state must not change within.
         """
         if rows.shape[0] < 2:
-            return []
+            return np.empty((0, 16), dtype=object)
         st = self.state
         off = np.asarray(st.offset_mm, dtype=float)
         scale = 1.0 / MM_PER_INCH if st.inches else 1.0
@@ -439,8 +440,7 @@ class TimedGcodeWriter:
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
         live = mask != 0
-        tm = self._templates(dxyz)
-        out = [tm[mk].format(*r) if mk else "" for mk, r in zip(mask.tolist(), vals.tolist())]
+        out = g1_pieces(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS))
         self._written = firm[-1].tolist()
         if self.record is not None:
             self.record.extend(zip(t_s[:-1][live].tolist(), t_s[1:][live].tolist()))
@@ -475,24 +475,6 @@ class TimedGcodeWriter:
                 self.peak_accel_t_s = float(t_j[j])
         self._v_prev = vel[-1].copy()
         self._dur_prev = float(dur[-1])
-
-    _template_cache: dict = {}
-
-    @classmethod
-    def _templates(cls, dxyz: int) -> list[str]:
-        if dxyz not in cls._template_cache:
-            tl = []
-            for mk in range(16):
-                parts = ["G1"]
-                for c, ax in enumerate("XYZ"):
-                    if mk & (1 << c):
-                        parts.append(f"{ax}{{{c}:.{dxyz}f}}")
-                if mk & 8:
-                    parts.append(f"E{{3:.{E_DECIMALS}f}}")
-                parts.append(f"F{{4:.{F_DECIMALS}f}}")
-                tl.append(" ".join(parts) + "\n")
-            cls._template_cache[dxyz] = tl
-        return cls._template_cache[dxyz]
 
     def _marker(self, ev: Any, p: list) -> None:
         if isinstance(ev, Passthrough):

@@ -123,10 +123,12 @@ def decimate(
         kids[0::2] = 2 * bad
         kids[1::2] = 2 * bad + 1
         cand = kids[kids * (B // 2) < m]
+    mark = np.zeros(total + 1, dtype=bool)  # sorted union of the kept indices
+    for k in kept:
+        mark[k] = True
     if forced is not None:
-        kept.append(np.nonzero(forced[:n])[0])
-    out = np.unique(np.concatenate(kept))
-    out = out[out <= m]
+        mark[:n] |= forced[:n]
+    out = np.flatnonzero(mark[: m + 1])
     return _merge(out, c[: m + 1], f[: m + 1], tolerance, passes)
 
 
