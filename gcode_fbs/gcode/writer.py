@@ -478,12 +478,19 @@ class TimedGcodeWriter:
 
     def _marker(self, ev: Any, p: list) -> None:
         if isinstance(ev, Passthrough):
-            self.fh.write(ev.raw)
-            self.passthrough_lines += 1
-            if self._fw and is_limit_line(ev.raw):
-                if not ev.raw.endswith(b"\n"):
-                    self.fh.write(b"\n")  # a last line without a terminator
-                self._insert_firmware()
+            raw = ev.raw
+            nl = raw.count(b"\n")
+            self.passthrough_lines += nl + (not raw.endswith(b"\n"))
+            if not self._fw:
+                self.fh.write(raw)
+                return
+            # several lines when the planner joined a run of them (they share one instant)
+            for one in bytes(raw).splitlines(keepends=True) if nl > 1 else (raw,):
+                self.fh.write(one)
+                if is_limit_line(one):
+                    if not one.endswith(b"\n"):
+                        self.fh.write(b"\n")  # a last line without a terminator
+                    self._insert_firmware()
         elif isinstance(ev, StateChange):
             # The firmware does not move: re-express where it is in the new terms (G92
             # sets the named axes to their values there; they differ by the rounding only).

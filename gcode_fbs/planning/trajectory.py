@@ -259,9 +259,21 @@ class Planner:
 
     def _marker(self, event: Any) -> None:
         if not self._b_start:
-            self._timed_markers.append((self._t_end, self._rest_pos, event))
+            lst, key = self._timed_markers, (self._t_end, self._rest_pos)
         else:
-            self._pending_markers.append((self._n_appended, event))
+            lst, key = self._pending_markers, (self._n_appended,)
+        if isinstance(event, Passthrough) and not event.barrier and lst:
+            # Consecutive plain lines at one instant travel as one event, their bytes
+            # joined: a run of a million no-op lines at one vertex costs its bytes only.
+            last = lst[-1]
+            prev = last[-1]
+            if last[:-1] == key and isinstance(prev, Passthrough) and not prev.barrier and prev.raw.endswith(b"\n"):
+                if not isinstance(prev.raw, bytearray):
+                    prev = Passthrough(prev.line, bytearray(prev.raw))
+                    lst[-1] = (*key, prev)
+                prev.raw.extend(event.raw)
+                return
+        lst.append((*key, event))
 
     def _flush_markers_now(self) -> None:
         for _, ev in self._pending_markers:
