@@ -3,102 +3,121 @@
 Formatting floats one by one (``"%.4f" % x``) costs about 0.3 µs a number, and a
 compensated print writes a few hundred G1 lines per second of printing, four or five
 numbers each: it was the largest cost of ``process``.  Here each number is rounded to
-its fixed number of decimals as an integer count, split into integer and fractional
-parts, and both parts are looked up in tables of ready-made strings; a line is the
-concatenation of its pieces.  The text is the same as ``"%.{d}f"`` would write
-(except that a value that rounds to zero is written without a minus sign).
+its fixed number of decimals as an integer count and split into an integer and a
+fractional part; both parts are looked up in tables of ready-made byte strings
+(``b" X-12"``, ``b".3400"``), copied into one fixed-width record per line, and the
+records' padding (NUL bytes, which G-code text never contains) is squeezed out.
+Every step is a numpy loop: about 0.2 µs a line.
 
-Values whose integer part lies beyond the tables (rare: over 2**17 mm, or an absolute
-E past 131 m) and non-finite values fall back to ``%``-formatting, so the result is
-always correct.
+The text is what ``"%.{d}f"`` writes, except that a value that rounds to zero is
+written without a minus sign.  A block holding a value the tables cannot cover
+(non-finite, or an integer part of 2**17 or more, e.g. an absolute E past 131 m) is
+%-formatted line by line instead, so the result is always correct.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-#: integer parts covered by the look-up table (larger ones use %-formatting)
+#: integer parts covered by the look-up tables (larger ones use %-formatting)
 _INT_TABLE_MAX = 1 << 17
 
-_int_table: np.ndarray | None = None
-_frac_tables: dict[tuple[int, str], np.ndarray] = {}
+#: label -> table: label + str(i) for i < size, then label + '-' + str(i - size), then b''
+_head_tables: dict[str, np.ndarray] = {}
+_frac_tables: dict[tuple[int, bytes], np.ndarray] = {}  # b'.000' .. b'.999' + suffix, then b''
+
+_AXES = ("X", "Y", "Z", "E")
 
 
-def _ints(n: int) -> np.ndarray:
-    """Object array of str(0) .. str(n - 1), grown on demand up to ``_INT_TABLE_MAX``."""
-    global _int_table
-    if _int_table is None or _int_table.shape[0] < n:
-        size = 1 << max(10, int(n - 1).bit_length())
-        _int_table = np.array([str(i) for i in range(min(size, _INT_TABLE_MAX))], dtype=object)
-    return _int_table
+def _heads(label: str, n: int) -> np.ndarray:
+    """Label-sign-integer strings for integer parts below ``n`` (2 * size + 1 entries)."""
+    tbl = _head_tables.get(label)
+    if tbl is None or (tbl.shape[0] - 1) // 2 < n:
+        size = min(1 << max(8, int(n - 1).bit_length()), _INT_TABLE_MAX)
+        digits = [str(i) for i in range(size)]
+        tbl = np.array([(label + d).encode() for d in digits] + [(label + "-" + d).encode() for d in digits] + [b""])
+        _head_tables[label] = tbl
+    return tbl
 
 
-def _fracs(decimals: int, suffix: str) -> np.ndarray:
-    """Object array of '.000' .. '.999' (``decimals`` digits) each followed by ``suffix``."""
+def _fracs(decimals: int, suffix: bytes) -> np.ndarray:
+    """b'.000' .. b'.999' (``decimals`` digits) each followed by ``suffix``, then b''."""
     key = (decimals, suffix)
     tbl = _frac_tables.get(key)
     if tbl is None:
-        tbl = np.array(["." + str(i).zfill(decimals) + suffix for i in range(10**decimals)], dtype=object)
+        tbl = np.array([b"." + str(i).zfill(decimals).encode() + suffix for i in range(10**decimals)] + [b""])
         _frac_tables[key] = tbl
     return tbl
 
 
-def _number_pieces(values: np.ndarray, decimals: int, label: str, suffix: str = "") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(label-and-sign, integer part, fraction-and-suffix) pieces of each value.
-
-    Returns object arrays; rows the tables cannot cover come back as one %-formatted
-    piece in the first array (the other two '' there).
-    """
-    n = values.shape[0]
-    scale = 10.0**decimals
-    ok = np.isfinite(values) & (np.abs(values) < _INT_TABLE_MAX - 1)
-    safe = np.where(ok, values, 0.0)
-    k = np.rint(safe * scale).astype(np.int64)
-    neg = k < 0
+def _indices(values: np.ndarray, decimals: int, skip: np.ndarray | None, label: str, suffix: bytes):
+    """Table rows (head, fraction) of each value; b'' rows where ``skip``."""
+    k = np.rint(values * 10.0**decimals).astype(np.int64)
     ip, fp = np.divmod(np.abs(k), 10**decimals)
-    lab = np.full(n, label, dtype=object)
-    lab[neg] = label + "-"
-    ints = _ints(int(ip.max(initial=0)) + 1)[ip]
-    fr = _fracs(decimals, suffix)[fp]
-    if not ok.all():
-        bad = np.flatnonzero(~ok)
-        tpl = f"{label}%.{decimals}f{suffix}"
-        lab[bad] = [tpl % v for v in values[bad].tolist()]
-        ints[bad] = ""
-        fr[bad] = ""
-    return lab, ints, fr
+    heads = _heads(label, int(ip.max(initial=0)) + 1)
+    fracs = _fracs(decimals, suffix)
+    ip[k < 0] += (heads.shape[0] - 1) // 2
+    if skip is not None:
+        ip[skip] = heads.shape[0] - 1
+        fp[skip] = fracs.shape[0] - 1
+    return heads, ip, fracs, fp
 
 
-def g1_pieces(vals: np.ndarray, changed: np.ndarray, decimals: tuple[int, int, int, int, int]) -> np.ndarray:
-    """The G1 lines for rows of ``vals`` as an (n, 16) object array of string pieces.
+class G1Block:
+    """The G1 lines for the rows of ``vals``; ``text(a, b)`` is the bytes of lines a .. b-1.
 
-    ``vals`` columns are X, Y, Z, E, F (file units); ``changed[:, c]`` says whether
-    axis c (X, Y, Z, E) is written on that row; a row with no axis written is all ''.
-    ``"".join(pieces[a:b].ravel().tolist())`` is the text of lines a .. b-1, each
-    ``G1 [X..] [Y..] [Z..] [E..] F..\\n``.
+    ``vals`` columns are X, Y, Z, E, F (file units, ``decimals`` digits each);
+    ``changed[:, c]`` says whether axis c (X, Y, Z, E) is written on that row; a row with
+    no axis written has no line (its text is b'').  Each line is
+    ``G1 [X..] [Y..] [Z..] [E..] F..`` and a newline.
     """
-    n = vals.shape[0]
-    out = np.empty((n, 16), dtype=object)
-    live = changed.any(axis=1)
-    out[:, 0] = "G1"
-    for c, ax in enumerate("XYZE"):
-        lab, ints, fr = _number_pieces(vals[:, c], decimals[c], " " + ax)
-        skip = ~changed[:, c]
-        lab[skip] = ""
-        ints[skip] = ""
-        fr[skip] = ""
-        out[:, 1 + 3 * c] = lab
-        out[:, 2 + 3 * c] = ints
-        out[:, 3 + 3 * c] = fr
-    lab, ints, fr = _number_pieces(vals[:, 4], decimals[4], " F", "\n")
-    out[:, 13] = lab
-    out[:, 14] = ints
-    out[:, 15] = fr
-    if not live.all():
-        out[~live] = ""
-    return out
+
+    __slots__ = ("_rec", "_lines")
+
+    def __init__(self, vals: np.ndarray, changed: np.ndarray, decimals: tuple[int, int, int, int, int]) -> None:
+        n = vals.shape[0]
+        self._rec = None
+        self._lines = None
+        if n == 0:
+            self._lines = []
+            return
+        live = changed.any(axis=1)
+        if not (np.isfinite(vals).all() and np.abs(vals).max() < _INT_TABLE_MAX - 1):
+            self._lines = [_slow_line(r, ch, decimals) if any(ch) else b"" for r, ch in zip(vals.tolist(), changed.tolist())]
+            return
+        parts = []
+        for c, ax in enumerate(_AXES):
+            parts.append(_indices(vals[:, c], decimals[c], ~changed[:, c], " " + ax, b""))
+        parts.append(_indices(vals[:, 4], decimals[4], None, " F", b"\n"))
+        fields = [("g", "S2")]
+        for c, (heads, _, fracs, _) in enumerate(parts):
+            fields += [(f"h{c}", heads.dtype), (f"f{c}", fracs.dtype)]
+        rec = np.empty(n, dtype=fields)
+        rec["g"] = b"G1"
+        for c, (heads, ip, fracs, fp) in enumerate(parts):
+            rec[f"h{c}"] = heads[ip]
+            rec[f"f{c}"] = fracs[fp]
+        if not live.all():
+            rec[~live] = np.zeros(1, dtype=fields)
+        self._rec = rec
+
+    def __len__(self) -> int:
+        return self._rec.shape[0] if self._rec is not None else len(self._lines)
+
+    def text(self, a: int = 0, b: int | None = None) -> bytes:
+        if self._rec is None:
+            return b"".join(self._lines[a:b])
+        raw = self._rec[a:b].view(np.uint8)
+        return raw[raw != 0].tobytes()
 
 
-def join_pieces(pieces: np.ndarray) -> str:
-    """The text of a block of :func:`g1_pieces` rows."""
-    return "".join(pieces.ravel().tolist())
+def _slow_line(row: list, changed: list, decimals: tuple) -> bytes:
+    parts = ["G1"]
+    for c, ax in enumerate(_AXES):
+        if changed[c]:
+            text = f"%.{decimals[c]}f" % row[c]
+            if text.startswith("-") and float(text) == 0.0:
+                text = text[1:]
+            parts.append(ax + text)
+    parts.append("F" + f"%.{decimals[4]}f" % row[4])
+    return (" ".join(parts) + "\n").encode()

@@ -37,7 +37,7 @@ import numpy as np
 from ..errors import OutputError
 from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
 from ..planning.trajectory import Chunk, Reposition
-from ._g1format import g1_pieces, join_pieces
+from ._g1format import G1Block
 from .model import ModalState, Passthrough, StateChange
 
 MM_PER_INCH = 25.4
@@ -383,11 +383,11 @@ class TimedGcodeWriter:
             for idx, ev, p in after[k:r]:
                 upto = idx - run_start
                 if upto > done:
-                    fh.write(join_pieces(lines[done:upto]).encode())
+                    fh.write(lines.text(done, upto))
                     done = upto
                 self._marker(ev, p)
             if done < len(lines):
-                fh.write(join_pieces(lines[done:]).encode())
+                fh.write(lines.text(done))
             if r >= na:
                 break
             k = r
@@ -400,14 +400,14 @@ class TimedGcodeWriter:
             if run_start > last:
                 break
 
-    def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> G1Block:
         """The G1s from ``rows[0]`` (already reached) through ``rows[-1]`` at the times ``t_s``.
 
-        One row of :func:`g1_pieces` per interval (all '' where nothing moves); updates the
+        One line of the block per interval (none where nothing moves); updates the
         written position.  Vectorised: the modal state must not change within.
         """
         if rows.shape[0] < 2:
-            return np.empty((0, 16), dtype=object)
+            return G1Block(np.empty((0, 5)), np.empty((0, 4), dtype=bool), (0, 0, 0, 0, 0))
         st = self.state
         off = np.asarray(st.offset_mm, dtype=float)
         scale = 1.0 / MM_PER_INCH if st.inches else 1.0
@@ -440,7 +440,7 @@ class TimedGcodeWriter:
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
         live = mask != 0
-        out = g1_pieces(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS))
+        out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS))
         self._written = firm[-1].tolist()
         if self.record is not None:
             self.record.extend(zip(t_s[:-1][live].tolist(), t_s[1:][live].tolist()))

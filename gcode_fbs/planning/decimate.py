@@ -137,26 +137,31 @@ def _merge(keep: np.ndarray, c: np.ndarray, f: np.ndarray, tolerance: float, pas
     cannot tile every length: 3 * 2^l blocks leave a staircase at the end of a straight)."""
     c = c.copy()
     c[0] = 0.0
+    if keep.size < 3:
+        return keep
+    a, b = keep[:-1], keep[1:]
+    # Max |d2| strictly inside each segment (0 for one-interval segments), kept up to date
+    # as segments merge: the union's is the max of both and of the shared sample's.
+    inner = np.zeros(a.size)
+    long = b - a > 1
+    if np.any(long):
+        inner[long] = _inner_max(c, a[long], b[long])
     for _ in range(passes):
         changed = False
         for parity in (0, 1):
             if keep.size < 3:
                 return keep
-            a, b = keep[:-1], keep[1:]
-            # Max |d2| strictly inside each segment (0 for one-interval segments).
-            inner = np.zeros(a.size)
-            long = b - a > 1
-            if np.any(long):
-                inner[long] = _inner_max(c, a[long], b[long])
-            i = np.arange(parity, a.size - 1, 2)
-            mid = b[i]
-            span = (b[i + 1] - a[i]).astype(float)
+            i = np.arange(parity, keep.size - 2, 2)  # segment i and i + 1 share keep[i + 1]
+            mid = keep[i + 1]
+            span = (keep[i + 2] - keep[i]).astype(float)
             mm = np.maximum(np.maximum(inner[i], inner[i + 1]), c[mid])
             ok = (~f[mid]) & (mm * span * span / 8.0 <= tolerance)
             if np.any(ok):
+                inner[i[ok]] = mm[ok]
                 stay = np.ones(keep.size, dtype=bool)
-                stay[i[ok] + 1] = False  # mid = keep[i + 1]
+                stay[i[ok] + 1] = False
                 keep = keep[stay]
+                inner = inner[stay[:-1]]  # segment i + 1 went into segment i
                 changed = True
         if not changed:
             break
@@ -221,15 +226,17 @@ def max_deviation(pos: np.ndarray, keep: np.ndarray, tolerance: float, curvature
         bound[long] = _inner_max(c, a[long], b[long]) * span * span / 8.0
     worst = float(bound[bound <= tolerance].max(initial=0.0))
     over = np.nonzero(bound > tolerance)[0]
-    if over.size > 256:  # many: one vectorised pass over everything
-        err = interpolation_error(pos, keep)
-        return float(np.sqrt(np.einsum("ij,ij->i", err, err)).max())
     if over.size:
-        for i in over:
-            seg = pos[a[i] : b[i] + 1]
-            w = (np.arange(seg.shape[0]) / (seg.shape[0] - 1))[:, None]
-            e = seg - (seg[0] + (seg[-1] - seg[0]) * w)
-            worst = max(worst, float(np.sqrt(np.einsum("ij,ij->i", e, e)).max()))
+        # Exactly, at the samples inside the segments whose bound exceeds the tolerance.
+        sa, sb = a[over], b[over]
+        inner = sb - sa - 1
+        seg = np.repeat(np.arange(over.size), inner)
+        first = np.cumsum(inner) - inner
+        idx = np.arange(seg.size) - first[seg] + sa[seg] + 1
+        p0, p1 = pos[sa, :3], pos[sb, :3]
+        w = ((idx - sa[seg]) / (sb - sa)[seg])[:, None]
+        e = pos[idx, :3] - (p0[seg] + (p1 - p0)[seg] * w)
+        worst = max(worst, float(np.sqrt(np.einsum("ij,ij->i", e, e)).max(initial=0.0)))
     return worst
 
 
@@ -273,7 +280,10 @@ def decimate_rate_capped(
     np.add.at(mark, lo, 1)
     np.add.at(mark, hi + 1, -1)
     inside = np.cumsum(mark)[:n] > 0
-    out = np.union1d(fine[~inside[fine]], coarse[inside[coarse]])
+    mark = np.zeros(n, dtype=bool)  # sorted union of the two
+    mark[fine[~inside[fine]]] = True
+    mark[coarse[inside[coarse]]] = True
+    out = np.flatnonzero(mark)
     if out.size > window and np.any(out[window:] - out[:-window] < need - 1e-9):
         return coarse  # the joints of the two are still too dense: the coarse split everywhere
     return out
