@@ -4,7 +4,9 @@
   stopping at every corner, x 80..200, y 140..160) at the baseline (60 mm/s,
   1e3 mm/s^2) and high-speed (150 mm/s, 1e4 mm/s^2) limits, jerk 5e7 mm/s^3, for no
   compensation, FBS without racking compensation and FBS with racking compensation
-  (decoupled, and coupled), beside the thesis's numbers.  Three FBS settings:
+  (decoupled, and coupled), beside the thesis's numbers.  The decoupled row
+  "(x B.3)" solves x by Eq. (B.3) alone, as the thesis does; ``fbs-racking``
+  solves it by Eq. (C.3) at a fixed design lever (``gcode_fbs.fbs.racking_xsolve``).  Three FBS settings:
   the thesis's literally (m=5, L=20, L_C=220, n_C=22, n_up=11), the thesis's with a
   window long enough to see the coefficients it commits (L_C=440), and the
   profile's defaults.  Every error is measured on the independent plant simulator.
@@ -37,7 +39,7 @@ import numpy as np  # noqa: E402
 from gcode_fbs import compensation  # noqa: E402
 from gcode_fbs.dynamics.simulate import simulate_plant  # noqa: E402
 from gcode_fbs.errors import CompensationError  # noqa: E402
-from gcode_fbs.fbs.racking import racking_full  # noqa: E402
+from gcode_fbs.fbs.racking import DecoupledRackingStream, racking_full  # noqa: E402
 from gcode_fbs.fbs.rectangle import thesis_rectangle  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
@@ -48,6 +50,7 @@ THESIS = {  # Table 2.4, RMS / max µm
     ("fbs", "baseline"): (94.02, 257.84), ("fbs", "high"): (117.53, 516.04),
     ("fbs-racking", "baseline"): (0.16, 1.92), ("fbs-racking", "high"): (3.24, 28.21),
 }
+B3 = "fbs-racking (x B.3)"  # the decoupled controller with the thesis's x solve
 CASES = {"baseline": (60.0, 1e3), "high": (150.0, 1e4)}
 SETTINGS = {
     "thesis (L=20, L_C=220, n_C=22, n_up=11)": {"knot_spacing": 20, "window_points": 220, "coefficients": 22, "update": 11},
@@ -62,10 +65,14 @@ def contour(profile, cmd, verts):
 
 
 def run(profile, mode, traj, opts):
-    comp = compensation.build(mode, profile, opts if mode != "none" else {})
-    t0 = time.perf_counter()
+    comp = compensation.build(mode if mode != B3 else "fbs-racking", profile, opts if mode != "none" else {})
+    if mode == B3:  # the thesis's decoupled x solve, Eq. (B.3), in place of Eq. (C.3) at the design lever
+        s = comp.core._s
+        comp.core._s = DecoupledRackingStream(s.x_solver, s.y_solver, s.theta_ba, s.pivot_x_mm, lever=s.lever,
+                                              design_lever_mm=0.0)
+    t0 = time.process_time()  # CPU time: the machine is shared
     out = [comp.push(c) for c in np.array_split(traj, 4)] + [comp.finish()]
-    return np.concatenate(out), time.perf_counter() - t0
+    return np.concatenate(out), time.process_time() - t0
 
 
 def table24(profile) -> None:
@@ -78,9 +85,9 @@ def table24(profile) -> None:
         except CompensationError as exc:
             desc = "refused: " + str(exc).split(":")[0]
         print(f"\n[{label}] {desc}")
-        print(f"  {'mode':22s} {'baseline':>22s} {'thesis':>16s}   {'high speed':>22s} {'thesis':>16s}  {'time s (hs)':>11s}")
+        print(f"  {'mode':22s} {'baseline':>22s} {'thesis':>16s}   {'high speed':>22s} {'thesis':>16s}  {'CPU s (hs)':>11s}")
         ref = {}
-        for mode in ("none", "fbs", "fbs-racking", "fbs-racking-coupled"):
+        for mode in ("none", "fbs", B3, "fbs-racking", "fbs-racking-coupled"):
             cells = []
             t_hs = float("nan")
             for case in ("baseline", "high"):
@@ -88,13 +95,13 @@ def table24(profile) -> None:
                 try:
                     cmd, dt = run(profile, mode, traj, opts)
                     s = contour(profile, cmd, verts)
-                    cell = f"{s.rms_um:9.2f} / {s.max_um:9.2f}"
+                    cell = f"{s.rms_um:9.3f} / {s.max_um:9.3f}"
                     ref[(mode, case)] = s
                     if case == "high":
                         t_hs = dt
                 except CompensationError as exc:
                     cell = "unstable" if "unstable" in str(exc) else "error"
-                th = THESIS.get((mode if mode != "fbs-racking-coupled" else "-", case))
+                th = THESIS.get((mode if mode not in ("fbs-racking-coupled", B3) else "-", case))
                 cells.append((cell, "-" if th is None else f"{th[0]:.2f} / {th[1]:.2f}"))
             print(f"  {mode:22s} {cells[0][0]:>22s} {cells[0][1]:>16s}   {cells[1][0]:>22s} {cells[1][1]:>16s}  {t_hs:11.4f}")
         if ("fbs", "high") in ref and ("fbs-racking", "high") in ref:
@@ -104,6 +111,9 @@ def table24(profile) -> None:
                 c = ref[("fbs-racking-coupled", "high")]
                 d = ref[("fbs-racking", "high")]
                 line += f"; coupled/decoupled RMS {c.rms_um / d.rms_um:.2f}, max {c.max_um / d.max_um:.2f}"
+                if (B3, "high") in ref:
+                    b = ref[(B3, "high")]
+                    line += f" (with x by Eq. B.3: RMS {c.rms_um / b.rms_um:.2f}, max {c.max_um / b.max_um:.2f})"
             print(line)
 
 

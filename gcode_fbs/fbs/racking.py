@@ -5,7 +5,7 @@ Model (Eq. 2.17-2.20): ``x = Gxx x_dm``, ``θ = Gxθ x_dm``,
 simplification about the pivot, REFERENCE §1.1).
 
 * Decoupled (Eq. 2.16 then 2.23; windowed Eq. B.3 then C.4): the x command is
-  solved alone; the racking it will cause, ``D_xd Gxθ x_dm``, is then a known
+  solved first; the racking it will cause, ``D_xd Gxθ x_dm``, is then a known
   input and is subtracted from the y target before the y axis's own LTI solve.
   ``D_xd`` only scales rows, so ``D_xd N~_xθ p_x`` is the elementwise product of
   ``x_d - pivot`` and the predicted angle ``Gxθ x_dm``: no LPV matrix is formed
@@ -14,6 +14,12 @@ simplification about the pivot, REFERENCE §1.1).
   preview); Eq. C.4 uses the current window's provisional x coefficients for
   the part not yet committed -- using the committed ones costs one more window
   of preview and predicts the racking the command will actually cause.
+  The x coefficients are by default not Eq. B.3's (x fitted alone) but those
+  of Eq. C.3 with ``D_xd`` frozen at a design lever arm (still LTI and
+  pre-inverted, :mod:`.racking_xsolve`): an x command fitted to ``x_d`` alone
+  excites racking the y basis cannot cancel, and on ``hframe_ender5`` with its
+  default L = 2 that doubled the contour error against the coupled solve.
+  ``design_lever_mm=0`` restores Eq. B.3.
 * Coupled (Eq. 2.22; windowed Eq. C.3): x and y coefficients solved jointly per
   window from the stacked, position-scheduled matrix; it must be factorised
   anew for every window because ``D_xd`` changes.
@@ -30,14 +36,21 @@ import numpy as np
 import scipy.linalg
 from scipy.signal import lfilter
 
+from ..errors import CompensationError
 from .bspline import evaluate_uniform, normalized_basis_matrix, phase_matrix
 from .bspline import uniform_kernel
-from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
+from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
+from .racking_xsolve import STABLE_RADIUS, FixedLeverXSolver, FixedLeverXStream
 from .windowed import LtiFbsStream, LtiWindowSolver, WindowSettings, past_count, window_matrices
 
 
+def default_design_lever_mm(pivot_x_mm: float) -> float:
+    """RMS of ``x - pivot`` over an x travel ``0 .. 2 pivot`` (pivot at mid-travel): ``pivot / sqrt(3)``."""
+    return abs(float(pivot_x_mm)) / np.sqrt(3.0)
+
+
 class DecoupledRackingStream:
-    """Streaming decoupled racking FBS (Eq. B.3 for x, then Eq. C.4 / 2.23 for y).
+    """Streaming decoupled racking FBS (x first, then Eq. C.4 / 2.23 for y).
 
     Parameters
     ----------
@@ -46,6 +59,16 @@ class DecoupledRackingStream:
     theta_ba : tuple (b, a)
         ``Gxθ`` (x command mm -> rad), used to predict the racking angle.
     pivot_x_mm : float
+    lever : {"command", "desired"}
+        ``D_xd`` of the y solve from the x command (the plant's lever arm) or from ``x_d``.
+    design_lever_mm : float, optional
+        Lever arm ``d0`` at which x is solved by Eq. (C.3) with ``D_xd = d0 I``
+        (:class:`~gcode_fbs.fbs.racking_xsolve.FixedLeverXSolver`); default
+        :func:`default_design_lever_mm`.  0 solves x by Eq. (B.3) alone, as the
+        thesis's decoupled controller does; so does an unstable or
+        ill-conditioned fixed-lever window (``x_solve`` says which ran).
+    rcond : float
+        Relative singular-value cut-off of the fixed-lever solve.
 
     Notes
     -----
@@ -55,14 +78,16 @@ class DecoupledRackingStream:
     """
 
     def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, theta_ba, pivot_x_mm: float,
-                 lever: str = "command"):
+                 lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10):
         if lever not in ("command", "desired"):
             raise ValueError(f"lever must be 'command' or 'desired', got {lever!r}")
         self.lever = lever
-        self._xs = LtiFbsStream(x_solver)
-        self._ys = LtiFbsStream(y_solver)
+        self.x_solver, self.y_solver, self.theta_ba = x_solver, y_solver, theta_ba
         self._b = np.atleast_1d(np.asarray(theta_ba[0], float))
         self._a = np.atleast_1d(np.asarray(theta_ba[1], float))
+        self.design_lever_mm = default_design_lever_mm(pivot_x_mm) if design_lever_mm is None else float(design_lever_mm)
+        self._xs = self._x_stream(x_solver, y_solver, rcond)
+        self._ys = LtiFbsStream(y_solver)
         self._zi = np.zeros(max(self._a.size, self._b.size) - 1)
         self.pivot_x_mm = float(pivot_x_mm)
         self._y_pending = np.zeros(0)  # desired y_dev awaiting the x command of the same samples
@@ -70,6 +95,22 @@ class DecoupledRackingStream:
         self._x_out = np.zeros(0)  # x commands not yet returned (y lags behind)
         self._x_last = 0.0
         self._x_start_minus_pivot: float | None = None
+
+    def _x_stream(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, rcond: float):
+        """x by Eq. (C.3) at the design lever if its recursion is stable, else by Eq. (B.3) alone."""
+        self.x_solve = "B.3"
+        if self.design_lever_mm == 0.0:
+            return LtiFbsStream(x_solver)
+        theta_imp = truncate_impulse((self._b, self._a), x_solver.settings.impulse_tolerance)
+        try:
+            sol = FixedLeverXSolver(x_solver.impulse, theta_imp, y_solver.impulse, x_solver.settings,
+                                    self.design_lever_mm, rcond)
+        except CompensationError:  # the window gain check refused it: keep the checked Eq. B.3 solver
+            return LtiFbsStream(x_solver)
+        if sol.recursion_radius() >= STABLE_RADIUS:
+            return LtiFbsStream(x_solver)
+        self.x_solve = "C.3 at the design lever"
+        return FixedLeverXStream(sol)
 
     @property
     def latency(self) -> int:
@@ -101,7 +142,8 @@ class DecoupledRackingStream:
             self._x_start_minus_pivot = float(np.asarray(x_abs, float)[0] - x_dev[0]) - self.pivot_x_mm
         self._y_pending = np.concatenate([self._y_pending, np.asarray(y_dev, float)])
         self._lever_pending = np.concatenate([self._lever_pending, np.asarray(x_abs, float) - self.pivot_x_mm])
-        return self._pop(self._feed_y(self._xs.push(x_dev)))
+        cx = self._xs.push(x_dev) if isinstance(self._xs, LtiFbsStream) else self._xs.push(x_dev, y_dev)
+        return self._pop(self._feed_y(cx))
 
     def finish(self) -> tuple[np.ndarray, np.ndarray]:
         y_final = self._y_pending[-1] if self._y_pending.size else 0.0
