@@ -56,6 +56,7 @@ __all__ = ["DeltaLpvStream", "MODES", "direct_impulse_batch", "impulse_taps"]
 
 MODES = ("baseline", "exact", "param", "single", "switch", "qr")
 _BATCH = 48  #: windows whose models are evaluated together
+_CHUNKS = 4  #: row chunks of the block lower triangular N_C (see DeltaLpvStream._factor)
 
 
 def impulse_taps(model, tol: float, xyz_mm: np.ndarray, *, skip_fixed: bool) -> int:
@@ -130,6 +131,10 @@ class DeltaLpvStream:
         self._tail_mat = _spline_matrix(self._m, self._L, self._m, self._m * self._L)
         self._commit_mat = _spline_matrix(self._m, self._L, self._m + self._nup, self._nup * self._L)
         self._T = g.n_lags
+        # row chunks of the window (rho in [a, b)) and the current coefficients reaching each (_factor)
+        bounds = np.linspace(0, self._LC, _CHUNKS + 1).round().astype(int)
+        self._chunks = [(int(a), int(b), int(min(self._n, (b - 1 + g.row0) // self._L + 1)))
+                        for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
         # Position-independent electrical modes: one pole shared by the three carriages (Fig. 4.2:
         # the basis is filtered by it once, here).
         ref = self.pm.modal(np.asarray(baseline_xyz_mm, float).reshape(1, 3))
@@ -138,6 +143,9 @@ class DeltaLpvStream:
         if self._nf and not np.allclose(ref.lam[0, :self._nf], self._lam_e):
             raise ValueError("the electrical modes of the delta model do not share one pole")
         self._g_e = mode_kernels(np.array([self._lam_e]), self._kernel, self._T)[0] if self._nf else None
+        adv = g.advance  # samples committed per window
+        self._pw_e = self._lam_e ** np.arange(adv - 1, -1, -1) if self._nf else None
+        self._lam_e_adv = self._lam_e ** adv if self._nf else 0.0
         grid = _grid(model.kinematics)
         self._n_taps = impulse_taps(model, self.tail_tol, grid, skip_fixed=True)
         self._blk = 64
@@ -165,7 +173,7 @@ class DeltaLpvStream:
         self._x0 = 0
         self._n_in = 0
         hist = max(self._n_taps, self._n_h) + 2
-        self._cmd = np.zeros((hist + 1, 3))  # committed command, absolute index _c0 ..
+        self._cmd = np.zeros((hist + 1 + 8192, 3))  # committed command, absolute index _c0 .. (rows < _K - _c0 valid)
         self._c0 = -hist  # samples before 0 are at rest (0)
         self._K = 1  # committed samples: 0 .. K - 1
         self._zeta = np.zeros(3, dtype=complex)  # sum_(j>=1) lam_e^(j-1) v[K - j]
@@ -198,12 +206,18 @@ class DeltaLpvStream:
             pwb[..., 1:] = pws[..., B:B + 1]
             np.cumprod(pwb, axis=-1, out=pwb)
         geo = 1.0 / (1.0 - lam_m)  # sum over all j >= 1 (the displacement form's constant part)
+        adv = self.geom.advance  # lam^(adv-1-k), k = 0 .. adv - 1, then lam^adv (the carry in _commit)
+        j = np.concatenate([np.arange(adv - 1, -1, -1), [adv]])
+        padv = pws[..., j % B] * pwb[..., np.minimum(j // B, nb - 1)] if adv // B < nb else lam_m[..., None] ** j
         prow = np.empty(mf.lam.shape + (self._LC,), dtype=complex)  # lam^rho over the window's rows
         prow[..., 0] = 1.0
         prow[..., 1:] = mf.lam[..., None]
         np.cumprod(prow, axis=-1, out=prow)
-        return {"lam": mf.lam, "c": mf.c, "b": mf.b, "w": mf.weight, "F": F, "pws": pws, "pwb": pwb, "geo": geo,
-                "prow": prow}
+        ntail = min(self._m * self._L, self._LC)
+        return {"lam": mf.lam, "c": mf.c, "b": mf.b, "w": mf.weight, "cw": mf.c * mf.weight[:, None, :], "F": F,
+                "pws": pws, "pwb_r": np.ascontiguousarray(pwb.real), "pwb_i": np.ascontiguousarray(pwb.imag),
+                "geo": geo, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
+                "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
 
     @staticmethod
     def _take(models: dict, k: int) -> dict:
@@ -249,23 +263,31 @@ class DeltaLpvStream:
             bm = b[nf:]
             # t[r, b, i] = sum_a (lam_r^B)^a hd[a B + b, i];  z_r = sum_(b, i) lam_r^b t[r, b, i] b[r, i]
             Bk = self._blk
-            t = (mdl["pwb"] @ hd.reshape(self._nblk, Bk * 3)).reshape(-1, Bk, 3)
+            H = hd.reshape(self._nblk, Bk * 3)
+            t = (mdl["pwb_r"] @ H + 1j * (mdl["pwb_i"] @ H)).reshape(-1, Bk, 3)
             z_mech = ((t * mdl["pws"][:, :Bk, None]).sum(axis=1) * bm).sum(axis=1) + (bm @ vbar) * mdl["geo"]
             mdl["z_mech"] = z_mech
         z[nf:] = z_mech
         # z[rho] = lam^rho z + sum_(s < rho) lam^(rho-1-s) b tail[s]
         #        = lam^rho z + lam^(rho-1) sum_(s < rho) lam^(-s) b tail[s]   (tail: s < m L only)
-        powers = mdl["prow"][:, :rows]  # lam^rho
-        zr = powers * z[:, None]
+        # and beyond the tail (rho > ns) a free response: lam^rho (z + lam^-1 sum_(s < ns) lam^(-s) b tail[s])
+        pr, pi = mdl["prow_r"], mdl["prow_i"]  # Re, Im of lam^rho
+        cw = mdl["cw"]
+        out = np.empty((3, rows))
         ns = min(tail.shape[0], rows - 1)
         if ns > 0:
-            ut = (tail[:ns] @ b.T).T / powers[:, :ns]  # b tail[s] lam^-s
+            ut = (b @ tail[:ns].T) * mdl["prow_inv"][:, :ns]  # b tail[s] lam^-s
             cum = np.cumsum(ut, axis=1)  # sum_(s <= rho - 1)
-            zr[:, 1:ns + 1] += powers[:, :ns] * cum
-            if rows > ns + 1:
-                zr[:, ns + 1:] += powers[:, ns:rows - 1] * cum[:, -1:]
-        cw = c * w[None, :]
-        return cw.real @ zr.real - cw.imag @ zr.imag
+            zh = mdl["prow"][:, :ns + 1] * z[:, None]
+            zh[:, 1:] += mdl["prow"][:, :ns] * cum
+            out[:, :ns + 1] = cw.real @ zh.real - cw.imag @ zh.imag
+            z = z + cum[:, -1] / lam
+        else:
+            ns = -1
+        if rows > ns + 1:
+            cz = cw * z[None, :]
+            out[:, ns + 1:] = cz.real @ pr[:, ns + 1:rows] - cz.imag @ pi[:, ns + 1:rows]
+        return out
 
     def _commit(self, p_new: np.ndarray) -> None:
         """Store the committed coefficients and append the final command samples."""
@@ -275,28 +297,29 @@ class DeltaLpvStream:
         # samples J L + 1 .. (J + nup) L are now final
         new = self._commit_mat @ self._coef(J - m, J + nup)
         # electrical recursion over the new samples: zeta[k+1] = lam zeta[k] + v[k]
-        n = new.shape[0]
+        n = new.shape[0]  # always n_up L
         if self._nf:
-            pw = self._lam_e ** np.arange(n - 1, -1, -1)
-            self._zeta = self._lam_e ** n * self._zeta + pw @ new
+            pw = self._pw_e  # lam_e^(n-1-k), k = 0 .. n - 1
+            self._zeta = self._lam_e_adv * self._zeta + (pw.real @ new + 1j * (pw.imag @ new))
         prev = self._prev
         if prev is not None and "z_mech" in prev and n < self._n_taps:
             # carry the previous window's mechanical modal states over the new samples (switching, Eq. 4.10)
-            # z <- lam^n z + sum_(j=1..n) lam^(j-1) b v[K + n - j]   (n <= B: lam^j from the short table,
-            # otherwise lam^j = lam^(j mod B) (lam^B)^(j div B))
-            j = np.arange(n + 1)
-            pw = prev["pws"][:, j % self._blk] * prev["pwb"][:, j // self._blk]  # lam^j, (R_m, n + 1)
-            u = new[::-1] @ prev["b"][self._nf:].T  # (n, R_m): b v[K + n - j], j = 1..n
-            add = (pw[:, :n] * u.T).sum(axis=1)
-            prev["z_mech"] = pw[:, n] * prev["z_mech"] + add
-        self._cmd = np.concatenate([self._cmd, new])
+            # z <- lam^n z + sum_(k=0..n-1) lam^(n-1-k) b v[K + k]
+            pw = prev["padv"]  # lam^(n-1-k), k = 0 .. n - 1, then lam^n
+            u = pw.real[:, :n] @ new + 1j * (pw.imag[:, :n] @ new)  # (R_m, 3)
+            prev["z_mech"] = pw[:, n] * prev["z_mech"] + (u * prev["b"][self._nf:]).sum(axis=1)
+        hi = self._K - self._c0
+        if hi + n > self._cmd.shape[0]:
+            self._cmd = np.concatenate([self._cmd, np.zeros((max(n, self._cmd.shape[0]), 3))])
+        self._cmd[hi:hi + n] = new
         self._K += n
         self._J += nup
         # trim history
         keep = max(self._n_taps, self._n_h) + 2 + 8 * L
         drop = min((self._K - self._c0) - keep, self._n_out - self._c0)
         if drop > 4096:
-            self._cmd = self._cmd[drop:]
+            rest = self._K - self._c0 - drop
+            self._cmd[:rest] = self._cmd[drop:drop + rest].copy()
             self._c0 += drop
         cut = self._J - self._pad - 4 - self._poff
         if cut > 4096:
@@ -304,53 +327,26 @@ class DeltaLpvStream:
             self._poff += cut
 
     # ---- one window --------------------------------------------------------------------
-    def _prepare(self, F: np.ndarray) -> list[dict]:
-        """What depends on the windows' models only, for a batch ``F`` (W, 3, 3, T): ``N_C`` (stored
-        transposed), its factorisation, and the switching operator of Eq. 4.19."""
+    def _prepare(self, F: np.ndarray) -> dict:
+        """What depends on a batch of windows' models ``F`` (W, 3, 3, T) only: the kernels laid out
+        for :meth:`_factor` and the switching operator of Eq. 4.19 (``M``, per window)."""
         g, LC, n, L = self.geom, self._LC, self._n, self._L
         W = F.shape[0]
         front = (n - 1) * L
-        Fp = np.zeros((W, 3, 3, front + F.shape[3]))
-        Fp[..., front:] = F
-        sw_, so, si, st = Fp.strides
-        # NT[w, (i, c), (o, rho)] = F[w, o, i, row0 + rho - c L]  (Eq. 4.2/4.9)
-        NT = np.ascontiguousarray(np.lib.stride_tricks.as_strided(
-            Fp[..., front + g.row0:], shape=(W, 3, n, 3, LC), strides=(sw_, si, -L * st, so, st),
-            writeable=False)).reshape(W, 3 * n, 3 * LC)
-        if self.mode == "qr" and self.qr_method == "cholesky":
-            out = []
-            for w in range(W):
-                G = _dsyrk(1.0, NT[w].T, trans=1)  # Eq. 4.21, upper triangle (BLAS syrk)
-                sc = _inv_sqrt(np.diag(G))
-                G *= sc[:, None]
-                G *= sc[None, :]
-                R, info = _dpotrf(G, lower=0, clean=1, overwrite_a=1)  # R of N_C S = Q R (Eq. 4.25, CholeskyQR)
-                if info != 0:
-                    raise CompensationError(f"delta FBS window least squares is rank deficient (Cholesky info {info})")
-                out.append({"NT": NT[w], "s": sc, "R": R})
-        else:
-            G = np.empty((W, 3 * n, 3 * n))
-            for w in range(W):
-                G[w] = NT[w] @ NT[w].T  # Eq. 4.21 (BLAS syrk)
-            sc = _inv_sqrt(np.einsum("wii->wi", G))
-            G *= sc[:, :, None]
-            G *= sc[:, None, :]
-            out = [{"NT": NT[w], "s": sc[w]} for w in range(W)]
-            try:
-                if self.mode == "qr":  # Householder QR of the scaled N_C (Eq. 4.25; slower, for comparison)
-                    for w in range(W):
-                        Q, R = scipy.linalg.qr(NT[w].T * sc[w], mode="economic", check_finite=False)
-                        out[w]["Q"], out[w]["R"] = Q, R
-                else:
-                    Gi = np.linalg.inv(G)  # Eq. 4.22
-                    for w in range(W):
-                        out[w]["Ginv"] = Gi[w]
-            except np.linalg.LinAlgError as exc:
-                raise CompensationError(f"delta FBS window least squares is singular: {exc}") from None
+        # Fq[w, i, front + t, o] = F[w, o, i, t]: a row (c, i) of N_C^T over the rows (rho, o) of the
+        # window is then one contiguous run of Fq (see _factor)
+        Fq = np.zeros((W, 3, front + F.shape[3], 3))
+        Fq[:, :, front:, :] = F.transpose(0, 2, 3, 1)
+        out = {"Fq": Fq}
         if self.mode in ("switch", "qr"):
             nsw = g.switch_coefficients
-            lag = g.past_lags(nsw)  # (LC, nsw)
-            A = F[:, :, :, lag].transpose(0, 1, 3, 2, 4).reshape(W, 3 * LC, 3 * nsw)  # N_2,PC (Eq. 4.14)
+            if g.row0 + LC + nsw * L > F.shape[3]:
+                raise ValueError("filtered kernels too short for the switching columns")
+            # N_2,PC (Eq. 4.14): A[w, (o, rho), (i, q)] = F[w, o, i, row0 + rho + (q + 1) L] (g.past_lags)
+            sw_, so, si, st = F.strides
+            A = np.ascontiguousarray(np.lib.stride_tricks.as_strided(
+                F[..., g.row0 + L:], shape=(W, 3, LC, 3, nsw), strides=(sw_, so, st, si, L * st),
+                writeable=False)).reshape(W, 3 * LC, 3 * nsw)
             rows0 = np.arange(3) * LC
             C = np.concatenate([A[:, rows0], A[:, rows0 + 1] - A[:, rows0]], axis=1)  # Eq. 4.15
             nrm = np.sqrt(np.einsum("wij,wij->wj", A, A) + np.einsum("wij,wij->wj", C, C))
@@ -367,10 +363,63 @@ class DeltaLpvStream:
                 sol = np.linalg.solve(K, rhs)  # the KKT system of Eq. 4.19 by LU
             except np.linalg.LinAlgError as exc:
                 raise CompensationError(f"switching compensation: singular KKT system: {exc}") from None
-            M = np.matmul(As, sol[:, :m])  # A (p_hat - p_bar) = M r
-            for w in range(W):
-                out[w]["M"] = M[w]
+            out["M"] = np.matmul(As, sol[:, :m])  # A (p_hat - p_bar) = M r
         return out
+
+    def _factor(self, batch: dict, w: int) -> dict:
+        """``N_C`` of window ``w`` of a batch (Eq. 4.2/4.9) and the factorisation its solve needs.
+
+        ``N_C`` is stored transposed as row blocks: rows ``(c, i)`` (current coefficient ``J + c``
+        of carriage ``i``), columns ``(rho, o)`` (window row, output carriage).  Column ``(c, i)``
+        of ``N_C`` is zero on the rows before its basis function starts (``rho < c L - row0``),
+        so ``N_C`` is block lower triangular: the rows are cut into chunks and each chunk keeps
+        only the coefficients that reach it.  ``N_C^T N_C`` (Eq. 4.21) is the sum of the chunks'
+        Grams (BLAS syrk), about half the flops of the full product.
+        """
+        g, LC, n, L = self.geom, self._LC, self._n, self._L
+        Fw = batch["Fq"][w]
+        base = (n - 1) * L + g.row0
+        si, st, so = Fw.strides
+        G = np.zeros((3 * n, 3 * n))
+        parts = []
+        for a, b, nk in self._chunks:
+            # A[(c, i), (r, o)] = F[o, i, row0 + a + r - c L]
+            A = np.ascontiguousarray(np.lib.stride_tricks.as_strided(
+                Fw[:, base + a:, :], shape=(nk, 3, b - a, 3), strides=(-L * st, si, st, so),
+                writeable=False)).reshape(3 * nk, 3 * (b - a))
+            G[:3 * nk, :3 * nk] += _dsyrk(1.0, A.T, trans=1)  # upper triangle
+            parts.append(A)
+        sc = _inv_sqrt(np.diag(G).copy())
+        G *= sc[:, None]
+        G *= sc[None, :]
+        prep = {"parts": parts, "s": sc}
+        if "M" in batch:
+            prep["M"] = batch["M"][w]
+        if self.mode == "qr" and self.qr_method == "cholesky":
+            R, info = _dpotrf(G, lower=0, clean=1, overwrite_a=1)  # R of N_C S = Q R (Eq. 4.25, CholeskyQR)
+            if info != 0:
+                raise CompensationError(f"delta FBS window least squares is rank deficient (Cholesky info {info})")
+            prep["R"] = R
+            return prep
+        try:
+            if self.mode == "qr":  # Householder QR of the scaled N_C (Eq. 4.25; slower, for comparison)
+                NT = np.zeros((3 * n, 3 * LC))
+                for (a, b, nk), A in zip(self._chunks, parts):
+                    NT[:3 * nk, 3 * a:3 * b] = A
+                prep["Q"], prep["R"] = scipy.linalg.qr(NT.T * sc, mode="economic", check_finite=False)
+            else:
+                G = np.triu(G) + np.triu(G, 1).T
+                prep["Ginv"] = np.linalg.inv(G)  # Eq. 4.22
+        except np.linalg.LinAlgError as exc:
+            raise CompensationError(f"delta FBS window least squares is singular: {exc}") from None
+        return prep
+
+    def _nt_apply(self, prep: dict, q: np.ndarray) -> np.ndarray:
+        """``N_C^T q`` for ``q`` ordered ``(rho, o)``, (3 n,) ordered ``(c, i)``."""
+        w = np.zeros(3 * self._n)
+        for (a, b, nk), A in zip(self._chunks, prep["parts"]):
+            w[:3 * nk] += A @ q[3 * a:3 * b]
+        return w
 
     def _solve_window(self, mdl: dict | None, prep: dict | None = None) -> None:
         g, LC, L, J = self.geom, self._LC, self._L, self._J
@@ -383,25 +432,22 @@ class DeltaLpvStream:
         yP = self._modal_past(mdl, tail, LC)  # N_PC p_P through the window's model
         if self.mode in ("switch", "qr") and self._prev is not None:
             yP = yP + self._switch(prep, yP, tail)
-        rhs = (xd - yP).ravel()
         if self.mode == "baseline":
-            p = (self._gain @ rhs).reshape(3, self._nup).T
+            p = (self._gain @ (xd - yP).ravel()).reshape(3, self._nup).T
         else:
-            NT, s = prep["NT"], prep["s"]
+            rhs = (xd - yP).T.ravel()  # rows (rho, o), as in _factor
+            s = prep["s"]
             if "Q" in prep:  # w = Q^T q (Eq. 4.28), R p = w (Eq. 4.29)
                 x = scipy.linalg.solve_triangular(prep["R"], prep["Q"].T @ rhs, check_finite=False)
-                p = (s * x).reshape(3, self._n)[:, :self._nup].T
-                self._prev = mdl
-                self._commit(p)
-                return
-            w = s * (NT @ rhs)
-            if self.mode == "qr":  # R^T w' = S N^T q (Eq. 4.28), R p = w' (Eq. 4.29)
-                x, info = _potrs(prep["R"], w, lower=0)
-                if info != 0:
-                    raise CompensationError(f"delta FBS window: triangular solve failed (info {info})")
-            else:  # pseudo-inverse, Eq. 4.5-4.6
-                x = prep["Ginv"] @ w
-            p = (s * x).reshape(3, self._n)[:, :self._nup].T
+            else:
+                w = s * self._nt_apply(prep, rhs)
+                if self.mode == "qr":  # R^T w' = S N^T q (Eq. 4.28), R p = w' (Eq. 4.29)
+                    x, info = _potrs(prep["R"], w, lower=0)
+                    if info != 0:
+                        raise CompensationError(f"delta FBS window: triangular solve failed (info {info})")
+                else:  # pseudo-inverse, Eq. 4.5-4.6
+                    x = prep["Ginv"] @ w
+            p = (s * x).reshape(self._n, 3)[:self._nup]  # coefficients (c, i)
         self._prev = mdl
         self._commit(p)
 
@@ -463,9 +509,9 @@ class DeltaLpvStream:
                 mdls = [self._take(self._baseline, 0)] * nb
             elif models is not None:
                 mdls = [self._take(models, k) for k in range(nb)]
-            preps = self._prepare(models["F"]) if models is not None else [None] * nb
+            batch = self._prepare(models["F"]) if models is not None else None
             for k in range(nb):
-                self._solve_window(mdls[k], preps[k])
+                self._solve_window(mdls[k], None if batch is None else self._factor(batch, k))
             w += nb
         self.windows += n_win
         self.window_time_s += time.perf_counter() - t0
