@@ -80,6 +80,8 @@ def _line_of(sample_lines: Any, i: int) -> int | None:
 
 def _first_outside(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int] | None:
     """(sample, axis) of the first point outside [lo, hi] (NaN counts as outside), or None."""
+    if p.shape[0] and all(p[:, k].min() >= lo[k] and p[:, k].max() <= hi[k] for k in range(p.shape[1])):
+        return None  # the common case, column by column (a NaN fails both comparisons)
     with np.errstate(invalid="ignore"):
         bad = ~((p >= lo) & (p <= hi))
     if not bad.any():
@@ -151,7 +153,7 @@ def clamp_to_travel(
     Returns
     -------
     clamped : ndarray (n, 3)
-        A copy (the input is not modified).
+        A copy when samples were clamped (the input is never modified), else the input.
     n_clamped : int
         Number of samples changed.
     """
@@ -160,6 +162,8 @@ def clamp_to_travel(
     hi = np.asarray(travel_max_mm, dtype=float)
     if not (epsilon_mm >= 0.0 and math.isfinite(epsilon_mm)):
         raise ValueError(f"epsilon_mm must be finite and >= 0, got {epsilon_mm!r}")
+    if _first_outside(c, lo, hi) is None:
+        return c, 0
     with np.errstate(invalid="ignore"):
         below = (c < lo) & (c >= lo - epsilon_mm)
         above = (c > hi) & (c <= hi + epsilon_mm)
@@ -210,16 +214,18 @@ def check_command(
         raise ValueError(f"planned {p.shape} and command {c.shape} differ in shape")
     if not (max_correction_mm > 0.0):
         raise ValueError(f"max_correction_mm must be > 0, got {max_correction_mm!r}")
-    finite = np.isfinite(c).all(axis=1)
-    if not finite.all():
+    finite = np.isfinite(c).all(axis=1) if not np.isfinite(c.sum()) else None  # a sum is finite only if all are
+    if finite is not None and not finite.all():
         i = int(np.argmin(finite))
         raise CompensationError(
             f"the compensated command is not a finite number at t = sample {i} ({c[i].tolist()})",
             line=_line_of(sample_lines, i),
         )
-    dev = np.sqrt(np.einsum("ij,ij->i", c - p, c - p))
-    over = dev > max_correction_mm
-    if over.any():
+    d = c - p
+    dev2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]  # column views: faster than a row reduction
+    if dev2.shape[0] and not dev2.max() <= max_correction_mm * max_correction_mm:
+        dev = np.sqrt(dev2)
+        over = dev > max_correction_mm
         i = int(np.argmax(over))
         raise CompensationError(
             f"the compensation moves the nozzle {dev[i]:.4f} mm from the planned path "
