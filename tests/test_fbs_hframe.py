@@ -67,11 +67,10 @@ def test_racking_fbs_meets_the_thesis_accuracy_on_the_high_speed_rectangle(high_
 def test_coupled_and_decoupled_agree(high_speed_results):
     dec = high_speed_results["fbs-racking"][1]
     cou = high_speed_results["fbs-racking-coupled"][1]
-    # measured: decoupled 0.039 / 0.597 um, coupled 0.057 / 0.586 um.  The coupled's RMS is the
-    # larger because it predicts the racking with Gxθ truncated at 1e-6 (0.042 um at 1e-7, see
-    # tests/test_racking_xsolve.py); the decoupled's y solve predicts it by the IIR model.
+    # measured: decoupled 0.039 / 0.597 um, coupled 0.042 / 0.586 um (the coupled's Gxθ cut at
+    # 1e-7; at 1e-6 its RMS was 0.057).  The band: within 20 % of each other.
     assert 1 / 1.2 <= dec.max_um / cou.max_um <= 1.2
-    assert dec.rms_um <= 1.2 * cou.rms_um
+    assert 1 / 1.2 <= dec.rms_um / cou.rms_um <= 1.2
 
 
 def test_command_is_continuous_across_stops(high_speed, high_speed_results):

@@ -257,7 +257,11 @@ def build_fbs_racking_coupled(profile: Any, options: dict) -> FbsCompensator:
     """Coupled LPV racking FBS, Eq. (2.22) / (C.3) (``--compensation fbs-racking-coupled``)."""
     d, settings, solvers, rcond, lever, z_stream = _racking_parts(profile, options)
     try:
-        it = truncate_impulse(d.gxtheta, settings.impulse_tolerance)
+        # The racking response reaches the nozzle times the lever arm (tens of mm) and rings
+        # long at the racking mode: cut it 10x later than the axes' responses (its 1e-6 tail
+        # cost the coupled solve 0.015 um RMS on the high-speed rectangle, more than the
+        # decoupled mode's whole gap to it; the decoupled one filters the racking exactly).
+        it = truncate_impulse(d.gxtheta, settings.impulse_tolerance * 0.1)
     except ValueError as exc:
         raise CompensationError(f"racking: {exc}") from None
     stream = CoupledRackingStream(solvers["x"].impulse, it, solvers["y"].impulse, settings, d.pivot_x_mm,
