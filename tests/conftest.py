@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
+
+# One BLAS thread per process, before anything imports numpy: the suite's per-window solves
+# are small, and on a shared 2-core machine threaded BLAS ran them ~15x slower.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import pytest
 
