@@ -205,7 +205,10 @@ class DeltaLpvStream:
         if nb > 1:
             pwb[..., 1:] = pws[..., B:B + 1]
             np.cumprod(pwb, axis=-1, out=pwb)
-        geo = 1.0 / (1.0 - lam_m)  # sum over all j >= 1 (the displacement form's constant part)
+        # forward tables for the history sum of _modal_past: lam^((nb-1-a) B), and lam^(B-1-b) b[r, i]
+        pwf = pwb[..., ::-1]
+        wgt = (pws[..., B - 1::-1][..., :, None] * mf.b[:, nf:, None, :]).reshape(lam_m.shape + (B * 3,))
+        geo_n = pwb[..., nb - 1] * pws[..., B] / (1.0 - lam_m)  # lam^(n_taps) / (1 - lam)
         adv = self.geom.advance  # lam^(adv-1-k), k = 0 .. adv - 1, then lam^adv (the carry in _commit)
         j = np.concatenate([np.arange(adv - 1, -1, -1), [adv]])
         padv = pws[..., j % B] * pwb[..., np.minimum(j // B, nb - 1)] if adv // B < nb else lam_m[..., None] ** j
@@ -215,8 +218,8 @@ class DeltaLpvStream:
         np.cumprod(prow, axis=-1, out=prow)
         ntail = min(self._m * self._L, self._LC)
         return {"lam": mf.lam, "c": mf.c, "b": mf.b, "w": mf.weight, "cw": mf.c * mf.weight[:, None, :], "F": F,
-                "pws": pws, "pwb_r": np.ascontiguousarray(pwb.real), "pwb_i": np.ascontiguousarray(pwb.imag),
-                "geo": geo, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
+                "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
+                "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
                 "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
 
     @staticmethod
@@ -255,24 +258,26 @@ class DeltaLpvStream:
         if nf:
             z[:nf] = b[:nf] @ self._zeta  # exact, whole past (position-independent pole)
         if z_mech is None:
-            # mechanical modes over n_taps past samples, displacement form about the latest sample:
-            # sum_j lam^(j-1) b v[k0-j] = sum_j lam^(j-1) b (v[k0-j] - v[k0-1]) + b v[k0-1] / (1 - lam)
-            hist = self._history(self._n_taps)  # (n_taps, 3), most recent first
-            vbar = hist[0].copy()
-            hd = hist - vbar
-            bm = b[nf:]
-            # t[r, b, i] = sum_a (lam_r^B)^a hd[a B + b, i];  z_r = sum_(b, i) lam_r^b t[r, b, i] b[r, i]
-            Bk = self._blk
-            H = hd.reshape(self._nblk, Bk * 3)
-            t = (mdl["pwb_r"] @ H + 1j * (mdl["pwb_i"] @ H)).reshape(-1, Bk, 3)
-            z_mech = ((t * mdl["pws"][:, :Bk, None]).sum(axis=1) * bm).sum(axis=1) + (bm @ vbar) * mdl["geo"]
+            # mechanical modes over n_taps = n past samples, displacement form about the latest sample:
+            # sum_(j<=n) lam^(j-1) b (v[k0-j] - v[k0-1]) + b v[k0-1] / (1 - lam)
+            #   = sum_(k<n) lam^(n-1-k) b v[k0-n+k] + b v[k0-1] lam^n / (1 - lam)
+            # with n - 1 - k = (n_blk - 1 - a) B + (B - 1 - b) for k = a B + b (the tables of _window_models)
+            hi = self._K - self._c0
+            H = self._cmd[hi - self._n_taps:hi].reshape(self._nblk, self._blk * 3)  # oldest first
+            t = mdl["pwf_r"] @ H + 1j * (mdl["pwf_i"] @ H)  # (R_m, (b, i))
+            z_mech = (mdl["wgt"] * t).sum(axis=1) + (b[nf:] @ self._cmd[hi - 1]) * mdl["geo_n"]
             mdl["z_mech"] = z_mech
         z[nf:] = z_mech
         # z[rho] = lam^rho z + sum_(s < rho) lam^(rho-1-s) b tail[s]
         #        = lam^rho z + lam^(rho-1) sum_(s < rho) lam^(-s) b tail[s]   (tail: s < m L only)
         # and beyond the tail (rho > ns) a free response: lam^rho (z + lam^-1 sum_(s < ns) lam^(-s) b tail[s])
-        pr, pi = mdl["prow_r"], mdl["prow_i"]  # Re, Im of lam^rho
         cw = mdl["cw"]
+        if rows == 2 and tail.shape[0] >= 1:  # the switch's boundary rows: z, lam z + b tail[0]
+            out = np.empty((3, 2))
+            out[:, 0] = (cw @ z).real
+            out[:, 1] = (cw @ (lam * z + b @ tail[0])).real
+            return out
+        pr, pi = mdl["prow_r"], mdl["prow_i"]  # Re, Im of lam^rho
         out = np.empty((3, rows))
         ns = min(tail.shape[0], rows - 1)
         if ns > 0:
@@ -351,10 +356,10 @@ class DeltaLpvStream:
             C = np.concatenate([A[:, rows0], A[:, rows0 + 1] - A[:, rows0]], axis=1)  # Eq. 4.15
             nrm = np.sqrt(np.einsum("wij,wij->wj", A, A) + np.einsum("wij,wij->wj", C, C))
             ss = np.where(nrm > 0, 1.0 / np.where(nrm > 0, nrm, 1.0), 0.0)
-            As, Cs = A * ss[:, None, :], C * ss[:, None, :]
+            Cs = C * ss[:, None, :]
             m, k = 3 * nsw, C.shape[1]
             K = np.zeros((W, m + k, m + k))
-            K[:, :m, :m] = np.matmul(As.transpose(0, 2, 1), As)
+            K[:, :m, :m] = np.matmul(A.transpose(0, 2, 1), A) * (ss[:, :, None] * ss[:, None, :])
             K[:, :m, m:] = Cs.transpose(0, 2, 1)
             K[:, m:, :m] = Cs
             rhs = np.zeros((W, m + k, k))
@@ -363,7 +368,7 @@ class DeltaLpvStream:
                 sol = np.linalg.solve(K, rhs)  # the KKT system of Eq. 4.19 by LU
             except np.linalg.LinAlgError as exc:
                 raise CompensationError(f"switching compensation: singular KKT system: {exc}") from None
-            out["M"] = np.matmul(As, sol[:, :m])  # A (p_hat - p_bar) = M r
+            out["M"] = np.matmul(A, ss[:, :, None] * sol[:, :m])  # A (p_hat - p_bar) = M r
         return out
 
     def _factor(self, batch: dict, w: int) -> dict:
@@ -383,13 +388,13 @@ class DeltaLpvStream:
         G = np.zeros((3 * n, 3 * n))
         parts = []
         for a, b, nk in self._chunks:
-            # A[(c, i), (r, o)] = F[o, i, row0 + a + r - c L]
-            A = np.ascontiguousarray(np.lib.stride_tricks.as_strided(
-                Fw[:, base + a:, :], shape=(nk, 3, b - a, 3), strides=(-L * st, si, st, so),
-                writeable=False)).reshape(3 * nk, 3 * (b - a))
+            # A[(c, i), (r, o)] = F[o, i, row0 + a + r - c L]  (a strided view of Fw, copied)
+            A = np.ascontiguousarray(np.ndarray((nk, 3, b - a, 3), dtype=float, buffer=Fw, offset=(base + a) * st,
+                                                strides=(-L * st, si, st, so))).reshape(3 * nk, 3 * (b - a))
             G[:3 * nk, :3 * nk] += _dsyrk(1.0, A.T, trans=1)  # upper triangle
             parts.append(A)
-        sc = _inv_sqrt(np.diag(G).copy())
+        d = np.diag(G)
+        sc = 1.0 / np.sqrt(d) if bool(np.all(d > 0)) else _inv_sqrt(d.copy())
         G *= sc[:, None]
         G *= sc[None, :]
         prep = {"parts": parts, "s": sc}
