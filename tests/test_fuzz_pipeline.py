@@ -161,15 +161,10 @@ def _run(data: bytes, profile, compensation: str, check_timing: bool) -> None:
         net_in = a["e_positive_mm"] + a["e_negative_mm"]
         net_out = b["e_positive_mm"] + b["e_negative_mm"]
         assert net_out == pytest.approx(net_in, abs=1e-4 * (1 + len(moves)))
-        # Gross E: where feeding turns into retracting between two samples the turning point is
-        # not a written point, so up to one sample of E motion per reversal is not written.
-        de = [m.end[3] - m.start[3] for m in moves if m.end[3] != m.start[3]]
-        reversals = sum(1 for u, v in zip(de, de[1:]) if (u > 0) != (v > 0))
-        gross_tol = 1e-4 * (1 + len(moves)) + reversals * profile.limits.velocity_e_mm_s * profile.sample_period_s
-        assert b["e_positive_mm"] == pytest.approx(a["e_positive_mm"], abs=gross_tol)
-        assert b["e_negative_mm"] == pytest.approx(a["e_negative_mm"], abs=gross_tol)
-        if reversals == 0:
-            assert b["e_positive_mm"] == pytest.approx(a["e_positive_mm"], abs=1e-4 * (1 + len(moves)))
+        # Gross E too: the planner marks every E turning point passed at speed (ETurn) and the
+        # writer ends a segment there, so neither the fed nor the retracted filament shrinks.
+        assert b["e_positive_mm"] == pytest.approx(a["e_positive_mm"], abs=1e-4 * (1 + len(moves)))
+        assert b["e_negative_mm"] == pytest.approx(a["e_negative_mm"], abs=1e-4 * (1 + len(moves)))
         if not check_timing:
             return
         # 4. the timed output is the planned trajectory (positions at equal moving time)

@@ -279,3 +279,37 @@ def test_max_deviation_matches_the_exact_error_where_it_matters():
             assert got == pytest.approx(exact, rel=1e-12)
         else:
             assert got <= tol
+
+
+def _wipe_print(path, n=120, seed=SEED):
+    """Printing moves each followed by a wipe that retracts while it keeps going (PrusaSlicer's
+    wipe on retract): the junction is passed at speed while E turns from feeding to retracting."""
+    rng = np.random.default_rng(seed)
+    lines = ["G28", "G90", "M83", "G1 Z0.2 F3000", "G1 X10 Y10 F6000"]
+    for i in range(n):
+        x = 60.0 if i % 2 == 0 else 10.0
+        y = 10 + i * 0.4
+        lines.append(f"G1 X{x:.3f} Y{y:.3f} E{rng.uniform(0.5, 2):.5f} F3000")
+        lines.append(f"G1 X{x + (5 if i % 2 == 0 else -5):.3f} Y{y + 0.2:.3f} E-{rng.uniform(0.2, 0.8):.5f} F6000")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_e_turning_points_passed_at_speed_are_written(tmp_path):
+    from gcode_fbs.gcode.inspect import summarize
+    from gcode_fbs.pipeline import process_file
+    from gcode_fbs.planning import ETurn, plan_trajectory
+    from gcode_fbs.profiles import load_profile
+
+    src, dst = tmp_path / "wipe.gcode", tmp_path / "out.gcode"
+    _wipe_print(src)
+    prof = load_profile("cartesian_generic")  # junction deviation: the wipes are entered at speed
+    tr = plan_trajectory(read_events(str(src), home_mm=prof.home_mm), prof.limits, junction=prof.junction)
+    turns = [m for m in tr.markers if isinstance(m.event, ETurn)]
+    assert len(turns) == 2 * 120 - 1  # into each wipe and out of it into the next line; a stop needs none
+    process_file(src, dst, profile=prof, compensation="none")
+    a = summarize(read_events(str(src)))
+    b = summarize(read_events(str(dst)))
+    # Every turning point is a written point: the filament fed and retracted are both kept
+    # (measured: 1e-12 mm of 263 mm; without the turning points 0.25 mm of each went missing).
+    assert b["e_positive_mm"] == pytest.approx(a["e_positive_mm"], abs=1e-6)
+    assert b["e_negative_mm"] == pytest.approx(a["e_negative_mm"], abs=1e-6)

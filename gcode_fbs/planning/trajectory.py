@@ -43,6 +43,16 @@ class Reposition:
     position_mm: tuple[float, float, float, float]
 
 
+class ETurn(NamedTuple):
+    """A junction passed at speed where the extruder reverses (feeding into a retracting wipe).
+
+    No line of the input: the writer keeps its exact instant as a segment end, so that
+    the turning point of E is written and the filament fed and retracted are kept.
+    """
+
+    line: int
+
+
 class Marker(NamedTuple):
     """Where a non-motion event happens: at sample ``index`` (the first at or after it).
 
@@ -193,6 +203,7 @@ class Planner:
         self._pieces: list[Pieces] = []
         self._pending_markers: list[tuple[int, Any]] = []  # (segment count, event)
         self._timed_markers: list[tuple[float, tuple, Any]] = []  # (time, position, event)
+        self._e_sign = 0.0  # direction of E in the last committed segment that moved it
         self._k_next = 0  # next sample index to emit
         self._started = False
         self._last_line = 0
@@ -402,7 +413,10 @@ class Planner:
             if cand.size:
                 c = int(cand[-1]) + 1
         sl = slice(0, c)
+        t_before = self._t_end
         self._emit_segments(start[sl], d[sl], length[sl], v[: c + 1], vcap[sl], accel[sl], jerk[sl], line[sl], kind[sl])
+        turns = self._e_turns(d[:c, 3], v[:c], start[:c], line[:c], t_before)
+        n_timed = len(self._timed_markers)
         g_old = self._n_committed
         self._n_committed += c
         # Markers attached to committed junctions get their times.
@@ -415,12 +429,36 @@ class Planner:
                 else:
                     keep.append((cnt, ev))
             self._pending_markers = keep
+        if turns:
+            tail = self._timed_markers[n_timed:] + turns
+            tail.sort(key=lambda m: m[0])  # stable: the lines at one junction keep their order
+            self._timed_markers[n_timed:] = tail
         for lst in (self._b_start, self._b_end, self._b_feed, self._b_kind, self._b_line, self._b_lim):
             del lst[:c]
         self._v_entry = float(v[c])
         if c == n:
             self._v_entry = 0.0
         return []
+
+    def _e_turns(self, e_dir, v_entry, p0, line, t_first: float) -> list:
+        """Timed :class:`ETurn` markers at the start of each segment entered at speed whose E
+        direction is opposite to the last E motion before it (at rest the planner starts a
+        segment on a sample instant, so the turning point is a sample already)."""
+        sign = np.sign(e_dir)
+        c = sign.shape[0]
+        nz = sign != 0.0
+        last = np.where(nz, np.arange(c), -1)
+        np.maximum.accumulate(last, out=last)  # last segment <= i that moved E
+        before = np.empty(c)
+        before[0] = self._e_sign
+        if c > 1:
+            prev = last[:-1]
+            before[1:] = np.where(prev >= 0, sign[np.maximum(prev, 0)], self._e_sign)
+        if last[-1] >= 0:
+            self._e_sign = float(sign[last[-1]])
+        turns = np.flatnonzero(nz & (before * sign < 0.0) & (v_entry > 0.0))
+        return [(t_first if i == 0 else float(self._seg_end[i - 1]), tuple(p0[i].tolist()), ETurn(int(line[i])))
+                for i in turns.tolist()]
 
     def _emit_segments(self, p0, d, length, v, vcap, accel, jerk, line, kind) -> None:
         n = length.shape[0]
