@@ -29,7 +29,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as the speed tar
 
 import argparse  # noqa: E402
 import importlib.util  # noqa: E402
+import json  # noqa: E402
 import pathlib  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
@@ -155,17 +157,38 @@ def speed(profile) -> None:
     spec = importlib.util.spec_from_file_location("bench_planner", REPO / "benchmarks" / "bench_planner.py")
     bp = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bp)
-    from gcode_fbs.pipeline import process_file  # noqa: PLC0415
 
     with tempfile.TemporaryDirectory() as tmp:
         src = pathlib.Path(tmp) / "tiled.gcode"
         copies = bp.build_tiled_print(src)
+        print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process, so its peak RSS is its own):")
         for mode in ("none", "fbs", "fbs-racking"):
-            t0 = time.perf_counter()
-            s = process_file(src, pathlib.Path(tmp) / f"out_{mode}.gcode", profile=profile, compensation=mode)
-            wall = time.perf_counter() - t0
-            print(f"  process --compensation {mode:12s}: {s['duration_s'] / wall:7.0f} x real time "
-                  f"({s['duration_s'] / 3600:.2f} h print, {copies} copies, {wall:.1f} s)")
+            res = subprocess.run([sys.executable, "-c", _CHILD, str(src), str(pathlib.Path(tmp) / "out.gcode"), mode],
+                                 capture_output=True, text=True)
+            if res.returncode:
+                raise SystemExit(res.stderr)
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+            print(f"  process --compensation {mode:12s}: {r['duration_s'] / r['wall_s']:7.0f} x real time "
+                  f"({r['duration_s'] / r['cpu_s']:6.0f} x per CPU-second; {r['duration_s'] / 3600:.2f} h print in "
+                  f"{r['wall_s']:.1f} s; {r['segments']} G1 = {r['segments'] / r['duration_s']:.0f}/s; "
+                  f"peak RSS {r['peak_rss_mb']:.0f} MB; load {os.getloadavg()[0]:.1f})", flush=True)
+
+
+_CHILD = r"""
+import json, os, resource, sys, time
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+from gcode_fbs.pipeline import process_file
+from gcode_fbs.profiles import load_profile
+src, dst, mode = sys.argv[1:4]
+prof = load_profile("hframe_ender5")
+t0, c0 = time.perf_counter(), time.process_time()
+s = process_file(src, dst, profile=prof, compensation=mode)
+out = {k: s[k] for k in ("duration_s", "segments")}
+out["wall_s"] = time.perf_counter() - t0
+out["cpu_s"] = time.process_time() - c0
+out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+print(json.dumps(out))
+"""
 
 
 def main() -> None:
