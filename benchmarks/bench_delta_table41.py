@@ -13,6 +13,10 @@ limit keeps the 1200-chord butterfly within the 20 m/s^2 of Sec. 4.3.1; Marlin's
 deviation, the profile's policy, reaches ~100 m/s^2 at the chord vertices); ``--junction``
 changes it.  The motion starts and ends at rest (``--pad`` s).
 
+Unless ``--no-switch-corners``, the squares are then run again with a window boundary exactly
+on each corner in turn (the rest before the motion lengthened), controllers (c) and (d) side
+by side.
+
 ``--real-print`` (or ``--real-print-only``) also runs ``process`` on the real delta print
 (``../shared/gcode/prusaslicer_cylinder30_delta_offcentre.gcode``) with ``--compensation lpv``
 (with the profile's ``safety.max_correction_mm`` raised to 1 mm: its 0.3 mm is below the
@@ -88,6 +92,50 @@ def run_mode(profile, mode: str, xyz: np.ndarray, chunk: int = 4096):
     return np.concatenate(parts), cpu, wall, comp.stream.windows
 
 
+def corners_of(xyz: np.ndarray, dt_s: float) -> np.ndarray:
+    """Sample indices of the path's corners: the local speed minima below 2/3 of the peak speed."""
+    sp = np.linalg.norm(np.diff(xyz[:, :2], axis=0), axis=1) / dt_s
+    k = np.flatnonzero((sp[1:-1] < sp[:-2]) & (sp[1:-1] <= sp[2:]) & (sp[1:-1] < sp.max() * 2 / 3)) + 1
+    keep = []
+    for i in k:  # one per corner (the planner's plateaus give runs of equal minima)
+        if not keep or i - keep[-1] > 50:
+            keep.append(int(i))
+    return np.array(keep, int)
+
+
+def switch_at_corners(profile, names: list[str], junction: str, pad_s: float) -> list[tuple[str, float, float]]:
+    """Controllers (c) and (d) with a window boundary exactly on each corner in turn.
+
+    The stream's window ``J`` starts at sample ``J L + 1`` and advances ``n_up L``; the rest
+    before the motion is lengthened by the ``s`` samples that put the corner on a window's
+    first row.  Returns (case, single RMS, switch RMS) per corner and prints the RMS over
+    the whole path and over the window that starts at the corner, and the max there.
+    """
+    adv = profile.fbs.update * profile.fbs.knot_spacing
+    out = []
+    print(f"\nswitching compensation with a window boundary on a corner (window advance {adv} samples):")
+    print(f"  {'trajectory':<18}{'corner':>7}{'shift':>6}   RMS um single/switch (whole)   "
+          f"RMS um single/switch (window at corner)   max um single/switch (window)")
+    for name in names:
+        xyz0, (a, b) = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, junction, pad_s)
+        for c in corners_of(xyz0, profile.sample_period_s):
+            shift = int((1 - c) % adv)
+            xyz = np.concatenate([np.repeat(xyz0[:1], shift, axis=0), xyz0])
+            k0 = c + shift
+            res = {}
+            for mode in ("lpv-single", "lpv-switch"):
+                cmd = run_mode(profile, mode, xyz)[0]
+                ce = contour_error_mm(simulate_delta(profile.dynamics, profile.kinematics, cmd).xyz_mm, a, b) * 1e3
+                w = ce[k0:k0 + adv]
+                res[mode] = (float(np.sqrt(np.mean(ce ** 2))), float(np.sqrt(np.mean(w ** 2))), float(w.max()))
+            s1, s2 = res["lpv-single"], res["lpv-switch"]
+            print(f"  {name:<18}{c:7d}{shift:6d}   {s1[0]:8.4f} / {s2[0]:8.4f} ({s2[0] / s1[0]:.3f})       "
+                  f"{s1[1]:8.4f} / {s2[1]:8.4f} ({s2[1] / s1[1]:.3f})               {s1[2]:6.2f} / {s2[2]:6.2f}",
+                  flush=True)
+            out.append((f"{name}@{c}", s1[0], s2[0]))
+    return out
+
+
 def real_print(profile_name: str) -> None:
     from gcode_fbs.pipeline import process_file  # noqa: PLC0415
 
@@ -118,6 +166,8 @@ def main() -> None:
     ap.add_argument("--only", default=None, help="comma-separated trajectory names (default all 8)")
     ap.add_argument("--real-print", action="store_true")
     ap.add_argument("--real-print-only", action="store_true")
+    ap.add_argument("--no-switch-corners", action="store_true",
+                    help="leave out the runs with a window boundary on each corner of the squares")
     args = ap.parse_args()
     profile = load_profile(args.profile)
     if args.real_print_only:
@@ -163,9 +213,19 @@ def main() -> None:
             checks.append(f"lpv/lpv-exact = {r:.2f} ({'ok' if r <= 1.5 else 'FAIL'} <= 1.5)")
         if name.endswith(("_A", "_B", "_C")):
             r = res["fbs-baseline"] / res["lpv"]
-            checks.append(f"baseline/lpv = {r:.1f} ({'ok' if r >= 5 else 'FAIL'} >= 5)")
+            bound = (f"; baseline/lpv-exact = {res['fbs-baseline'] / res['lpv-exact']:.1f}, what the exact model "
+                     "reaches with these basis settings" if "lpv-exact" in res else "")
+            checks.append(f"baseline/lpv = {r:.1f} ({'ok' if r >= 5 else 'FAIL'} >= 5{bound})")
         checks.append(f"switch/single = {res['lpv-switch'] / res['lpv-single']:.3f}")
         print(f"  {name:<20}" + "; ".join(checks))
+    squares = [n for n in names if n.startswith("delta_square")]
+    if squares and not args.no_switch_corners:
+        rows = switch_at_corners(profile, squares, args.junction, args.pad)
+        better = sum(1 for _, s1, s2 in rows if s2 < s1)
+        worst = max(s2 / s1 for _, s1, s2 in rows)
+        best = min(s2 / s1 for _, s1, s2 in rows)
+        print(f"  lpv-switch better than lpv-single with a boundary on a corner: {better} of {len(rows)} cases "
+              f"(switch/single RMS {best:.3f} .. {worst:.3f}; {'ok' if better == len(rows) else 'FAIL'})")
     if args.real_print:
         print()
         real_print(args.profile)

@@ -14,7 +14,9 @@ Options (all optional): the FBS settings ``degree``, ``knot_spacing``,
 ``window_points``, ``coefficients``, ``update``, ``impulse_tolerance`` (each may be
 ``"auto"``: derived by :func:`derive_delta_settings`), ``switch_coefficients``
 (past coefficients per carriage the switching compensation moves, default
-``m + 1``), ``tail_tol`` (bound on the neglected model tail, default 1e-9),
+``m + 1``; at least 2; measured on the square at (-80, 0): 2 to 4 amplify the boundary
+mismatch (2: the command leaves the workspace, 3: ~0.8 mm contour error, 4: +10 %),
+12 or more leave the correction negligible), ``tail_tol`` (bound on the neglected model tail, default 1e-9),
 ``qr_method`` (``cholesky`` or ``householder``), ``baseline_at``, ``max_correction_mm``
 (overrides the profile's safety bound).
 
@@ -165,8 +167,11 @@ class DeltaCompensator:
         self.settings = derive_delta_settings(profile, options)
         s = self.settings
         nsw = int(options.get("switch_coefficients", s["degree"] + 1))
-        if nsw < 1:
-            raise CompensationError(f"switch_coefficients must be >= 1, got {nsw}")
+        if nsw < 2:
+            # Eq. 4.17: C (position and velocity of the 3 carriages, 6 rows) needs independent rows,
+            # so at least 6 unknowns (measured: 1 gives a singular KKT system and a runaway command)
+            raise CompensationError(f"switch_coefficients must be >= 2 (the 6 boundary conditions of Eq. 4.10 "
+                                    f"need at least 6 past coefficients), got {nsw}")
         self.geom = WindowGeometry(s["degree"], s["knot_spacing"], s["window_points"], s["coefficients"], s["update"],
                                    nsw)
         base = _parse_xyz(options.get("baseline_at", (0.0, 0.0, float(np.clip(30.0, *self.kin.z_range_mm)))))

@@ -135,7 +135,11 @@ class DeltaKinematics:
         return q[0] if single else q
 
     def from_joints(self, q: np.ndarray) -> np.ndarray:
-        """Forward kinematics by trilateration (App. E).
+        """Forward kinematics by trilateration (App. E), in closed form.
+
+        The differences of the three sphere equations are linear in ``(x, y)`` given ``z``;
+        substituted into carriage A's sphere they leave a quadratic in ``z`` whose lower
+        root (numerically stable form) is the nozzle.
 
         Parameters
         ----------
@@ -150,30 +154,31 @@ class DeltaKinematics:
         """
         qq, single = as_points(q, "q")
         t = self.towers_xy_mm
-        n = qq.shape[0]
-        # Sphere centres: (i_x, i_y, q_i - H), shape (N, 3 columns, 3 coords).
-        c = np.empty((n, 3, 3))
-        c[:, :, 0] = t[None, :, 0]
-        c[:, :, 1] = t[None, :, 1]
-        c[:, :, 2] = qq - self.effector_height_mm
-        p1, p2, p3 = c[:, 0], c[:, 1], c[:, 2]
-        p12 = p2 - p1
-        d = np.linalg.norm(p12, axis=1)
-        ex = p12 / d[:, None]
-        p13 = p3 - p1
-        i = np.einsum("nk,nk->n", ex, p13)
-        ey = p13 - i[:, None] * ex
-        j = np.linalg.norm(ey, axis=1)
-        ey = ey / j[:, None]
-        ez = np.cross(ex, ey)
-        # Equal radii: x = d/2, y = ((i^2 + j^2)/2 - i x)/j (App. E).
-        xn = d / 2.0
-        yn = ((i * i + j * j) / 2.0 - i * xn) / j
-        with np.errstate(invalid="ignore"):
-            zn = np.sqrt(self.arm_length_mm ** 2 - xn * xn - yn * yn)
-        # The nozzle hangs below the carriages: step along -ez if ez points up.
-        down = -np.sign(ez[:, 2])
-        out = p1 + xn[:, None] * ex + yn[:, None] * ey + (down * zn)[:, None] * ez
+        w = qq - self.effector_height_mm  # sphere centres (i_x, i_y, w_i)
+        # Differences of the sphere equations are linear: (t_i - t_A) . (x, y) = (k_i - k_A)/2 - (w_i - w_A) z
+        # with k_i = |t_i|^2 + w_i^2 (i = B, C); solve for (x, y) = e + f z, then sphere A is a quadratic in z.
+        dt = t[1:] - t[0]
+        minv = np.linalg.inv(dt)  # constant 2x2 (the columns are not collinear)
+        t2 = np.einsum("ij,ij->i", t, t)
+        ww = w * w
+        g = 0.5 * ((t2[1:] - t2[0])[None, :] + (ww[:, 1:] - ww[:, :1]))  # (N, 2)
+        dw = w[:, 1:] - w[:, :1]
+        e = g @ minv.T
+        f = -(dw @ minv.T)
+        ux, uy = e[:, 0] - t[0, 0], e[:, 1] - t[0, 1]
+        fx, fy = f[:, 0], f[:, 1]
+        w0 = w[:, 0]
+        a = fx * fx + fy * fy + 1.0
+        b = 2.0 * (ux * fx + uy * fy - w0)
+        c = ux * ux + uy * uy + w0 * w0 - self.arm_length_mm ** 2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            sq = np.sqrt(b * b - 4.0 * a * c)  # NaN where the spheres do not meet
+            h = -0.5 * (b + np.copysign(sq, b))  # the stable pair of roots: h / a and c / h
+            z = np.minimum(h / a, c / h)  # the nozzle hangs below the carriages: the lower intersection
+        out = np.empty((qq.shape[0], 3))
+        out[:, 0] = e[:, 0] + fx * z
+        out[:, 1] = e[:, 1] + fy * z
+        out[:, 2] = z
         return out[0] if single else out
 
     def jacobian(self, xyz_mm: np.ndarray) -> np.ndarray:
