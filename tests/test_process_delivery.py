@@ -331,3 +331,26 @@ def test_mid_file_g28_settles_and_restarts_the_compensation(tmp_path):
     bound = load_profile("hframe_ender5").safety.max_correction_mm
     assert np.linalg.norm(np.subtract(after[0].end[:3], (0, 120, 1))) <= bound
     np.testing.assert_allclose(after[-1].end[:3], (20, 140, 1), atol=1e-4)
+
+
+def test_limit_lines_inside_a_run_of_lines_at_one_vertex(tmp_path):
+    """Lines at one instant travel through the planner joined; the limit lines among them are
+    still found one by one and each is followed by the firmware block (the last one unterminated)."""
+    src = tmp_path / "job.gcode"
+    run_of_lines = "".join(f"; note {i}\n" for i in range(500))
+    src.write_bytes((
+        "G28\nG1 Z1 F600\nG1 X30 Y20 F6000\n" + run_of_lines + "M204 S500\n" + run_of_lines + "M201 X800\n"
+        + run_of_lines + "G1 X40 Y20\n" + run_of_lines + "M203 X200"
+    ).encode())
+    out = tmp_path / "out.gcode"
+    code, _, err = run(["process", str(src), "-o", str(out), "--profile", "cartesian_generic", "--compensation", "none", "-q"])
+    assert code == 0, err
+    lines = out.read_text().splitlines()
+    block = firmware_lines("marlin")
+    for src_line in ("M204 S500", "M201 X800", "M203 X200"):
+        i = lines.index(src_line)
+        assert lines[i + 1 : i + 1 + len(block)] == block
+    assert sum(INSERTED_TAG in ln for ln in lines) == 4 * len(block)  # after the header and after each
+    body = [ln for ln in lines if not ln.startswith("G1 ") and INSERTED_TAG not in ln]
+    src_body = [ln for ln in src.read_text().splitlines() if not ln.startswith("G1 ")]
+    assert body[-len(src_body):] == src_body  # every line, in order

@@ -133,6 +133,9 @@ def firmware_lines(firmware: str) -> list[str]:
     return [ln + INSERTED_TAG for ln in lines]
 
 
+_LIMIT_LINE_ANYWHERE = re.compile(_LIMIT_LINE.pattern, re.IGNORECASE | re.MULTILINE)  # at any line start
+
+
 def is_limit_line(raw: bytes) -> bool:
     """True when a source line sets a firmware limit the inserted lines also set."""
     return _LIMIT_LINE.match(raw) is not None
@@ -484,13 +487,26 @@ class TimedGcodeWriter:
             if not self._fw:
                 self.fh.write(raw)
                 return
-            # several lines when the planner joined a run of them (they share one instant)
-            for one in bytes(raw).splitlines(keepends=True) if nl > 1 else (raw,):
-                self.fh.write(one)
-                if is_limit_line(one):
-                    if not one.endswith(b"\n"):
+            if nl <= 1:
+                self.fh.write(raw)
+                if is_limit_line(raw):
+                    if not raw.endswith(b"\n"):
                         self.fh.write(b"\n")  # a last line without a terminator
                     self._insert_firmware()
+                return
+            # Several lines the planner joined (they share one instant): find the limit lines
+            # in place, without splitting millions of lines into objects.
+            view = memoryview(raw)
+            done = 0
+            for m in _LIMIT_LINE_ANYWHERE.finditer(raw):
+                end = raw.find(b"\n", m.start())
+                end = len(raw) if end < 0 else end + 1
+                self.fh.write(view[done:end])
+                if not raw[end - 1 : end] == b"\n":
+                    self.fh.write(b"\n")
+                self._insert_firmware()
+                done = end
+            self.fh.write(view[done:])
         elif isinstance(ev, StateChange):
             # The firmware does not move: re-express where it is in the new terms (G92
             # sets the named axes to their values there; they differ by the rounding only).
