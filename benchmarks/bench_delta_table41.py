@@ -9,7 +9,7 @@ RMS / max against the desired (the Tables 4.4-4.7 measure), and the thesis's fig
 
 Settings: the profile's (the thesis's m = 5, L_C = 196, n = 44, n_up = 22; L = 5).
 The trajectories are planned with the ``square-corner`` junction policy (its centripetal
-limit keeps the 1200-chord butterfly within the 20 m/s^2 of Sec. 4.3.1; Marlin's junction
+limit keeps the 4800-chord butterfly within the 20 m/s^2 of Sec. 4.3.1; Marlin's junction
 deviation, the profile's policy, reaches ~100 m/s^2 at the chord vertices); ``--junction``
 changes it.  The motion starts and ends at rest (``--pad`` s).
 

@@ -43,7 +43,7 @@ LAYER_MM = 0.2
 FILAMENT_MM = 1.75
 E_PER_MM = LINE_WIDTH_MM * LAYER_MM / (math.pi * (FILAMENT_MM / 2) ** 2)
 
-BUTTERFLY_SEGMENTS = 1200
+BUTTERFLY_SEGMENTS = 4800  # the thesis curve is smooth: at 1200 chords every vertex is a corner (see bench_delta_table41)
 BUTTERFLY_X_MM = (-82.0, 82.0)
 BUTTERFLY_Y_MM = (-77.0, 23.0)
 DELTA_CENTRES_MM = {"A": (-80.0, 0.0), "B": (40.0, -69.0), "C": (40.0, 69.0)}
