@@ -30,9 +30,13 @@ def second_difference(pos: np.ndarray) -> np.ndarray:
         return out
     d2 = pos[2:] - 2.0 * pos[1:-1] + pos[:-2]
     kx = min(pos.shape[1], 3)
-    out[1:-1] = np.sqrt(np.einsum("ij,ij->i", d2[:, :kx], d2[:, :kx]))
-    if pos.shape[1] > kx:
-        out[1:-1] = np.maximum(out[1:-1], np.abs(d2[:, kx:]).max(axis=1))
+    r = d2[:, 0] * d2[:, 0]  # column by column: row reductions of an (n, 4) array are slower
+    for k in range(1, kx):
+        r += d2[:, k] * d2[:, k]
+    np.sqrt(r, out=r)
+    for k in range(kx, pos.shape[1]):
+        np.maximum(r, np.abs(d2[:, k]), out=r)
+    out[1:-1] = r
     return out
 
 
