@@ -163,7 +163,12 @@ class LtiWindowSolver:
             if n_p:
                 hist = np.concatenate([hist, blk])[-n_p:]
             if k > 0 and np.abs(blk).max() < eps and (n_p == 0 or np.abs(hist).max() < eps):
-                return np.array(blocks[:-1] if len(blocks) > 1 else blocks)
+                # the trailing blocks below eps too (the response is not monotone; their sum
+                # times a coefficient of ~100 mm is below 1e-10 mm): a shorter FIR to apply
+                n = len(blocks) - 1
+                while n > 1 and np.abs(blocks[n - 1]).max() < eps:
+                    n -= 1
+                return np.array(blocks[:n])
             if n_p == 0:
                 return np.array(blocks)
         return None

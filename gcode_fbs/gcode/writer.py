@@ -298,7 +298,7 @@ class TimedGcodeWriter:
         self._last_kind = kind[-1]
 
     def _emit(self, pos: np.ndarray, resid: np.ndarray | None, keep: np.ndarray, markers: list, g0: int, first: bool) -> None:
-        rows = pos[keep]
+        rows = np.take(pos, keep, axis=0)  # a row gather by fancy index is ~7x slower
         tk = (keep + g0) * self.ts
         if self._written is None:
             self._written = self._logical(rows[0].tolist())

@@ -77,15 +77,17 @@ class Pieces:
         first = np.searchsorted(t_s, self.t0_s, side="left")
         counts = np.diff(np.append(first, t_s.shape[0]))
         counts[0] += first[0]  # samples before the first piece belong to it
-        idx = np.repeat(np.arange(self.n), counts)
-        tau = t_s - self.t0_s[idx]
-        np.clip(tau, 0.0, self.dur_s[idx], out=tau)
-        v0 = self.v0_mm_s[idx]
-        a0 = self.a0_mm_s2[idx]
-        jk = self.jerk_mm_s3[idx]
-        s = self.s0_mm[idx] + tau * (v0 + tau * (a0 / 2 + tau * (jk / 6)))
-        d = self.d[idx]
-        out = {"pos_mm": self.p0_mm[idx] + d * s[:, None], "line": self.line[idx], "kind": self.kind[idx]}
+        # np.repeat per piece rather than gathering by a sample->piece index: much cheaper,
+        # above all for the (n, 4) arrays (a row gather costs ~20x a repeat there).
+        tau = t_s - np.repeat(self.t0_s, counts)
+        np.clip(tau, 0.0, np.repeat(self.dur_s, counts), out=tau)
+        v0 = np.repeat(self.v0_mm_s, counts)
+        a0 = np.repeat(self.a0_mm_s2, counts)
+        jk = np.repeat(self.jerk_mm_s3, counts)
+        s = np.repeat(self.s0_mm, counts) + tau * (v0 + tau * (a0 / 2 + tau * (jk / 6)))
+        d = np.repeat(self.d, counts, axis=0)
+        out = {"pos_mm": np.repeat(self.p0_mm, counts, axis=0) + d * s[:, None],
+               "line": np.repeat(self.line, counts), "kind": np.repeat(self.kind, counts)}
         if derivatives:
             sp = v0 + tau * (a0 + tau * jk / 2)
             ac = a0 + tau * jk
