@@ -437,7 +437,7 @@ class TimedGcodeWriter:
             changed[int(np.argmax(changed.any(axis=1))), :3] = True
             self._first_line = False
         mask = changed[:, 0] * 1 + changed[:, 1] * 2 + changed[:, 2] * 4 + changed[:, 3] * 8
-        dist = np.sqrt(np.einsum("ij,ij->i", d[:, :3], d[:, :3]))
+        dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
         dur = np.diff(t_s)
         self._track_rates(d[:, :3] * (MM_PER_INCH if st.inches else 1.0), dur, t_s)
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -459,7 +459,7 @@ class TimedGcodeWriter:
         between the two segments' midpoints (intervals not written count as at rest).
         """
         vel = d_mm / dur[:, None]
-        speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
+        speed = np.sqrt(vel[:, 0] * vel[:, 0] + vel[:, 1] * vel[:, 1] + vel[:, 2] * vel[:, 2])
         i = int(np.argmax(speed))
         if speed[i] > self.peak_speed_mm_s:
             self.peak_speed_mm_s = float(speed[i])
@@ -471,7 +471,9 @@ class TimedGcodeWriter:
         else:
             t_j = t_s[1:]
         if vel.shape[0] >= 2:
-            acc = np.abs(np.diff(vel, axis=0)).max(axis=1) / (0.5 * (dur[1:] + dur[:-1]))
+            dv = np.diff(vel, axis=0)
+            acc = np.maximum(np.maximum(np.abs(dv[:, 0]), np.abs(dv[:, 1])), np.abs(dv[:, 2]))  # per column: faster
+            acc /= 0.5 * (dur[1:] + dur[:-1])
             j = int(np.argmax(acc))
             if acc[j] > self.peak_accel_mm_s2:
                 self.peak_accel_mm_s2 = float(acc[j])
