@@ -142,7 +142,7 @@ class DecoupledRackingStream:
             self._x_start_minus_pivot = float(np.asarray(x_abs, float)[0] - x_dev[0]) - self.pivot_x_mm
         self._y_pending = np.concatenate([self._y_pending, np.asarray(y_dev, float)])
         self._lever_pending = np.concatenate([self._lever_pending, np.asarray(x_abs, float) - self.pivot_x_mm])
-        cx = self._xs.push(x_dev) if isinstance(self._xs, LtiFbsStream) else self._xs.push(x_dev, y_dev)
+        cx = self._xs.push(x_dev, y_dev) if isinstance(self._xs, FixedLeverXStream) else self._xs.push(x_dev)
         return self._pop(self._feed_y(cx))
 
     def finish(self) -> tuple[np.ndarray, np.ndarray]:

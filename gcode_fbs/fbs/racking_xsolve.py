@@ -24,9 +24,9 @@ import numpy as np
 import scipy.linalg
 
 from ..safety import check_window_gain
-from .bspline import evaluate_uniform, phase_matrix, uniform_kernel
+from .bspline import uniform_kernel
 from .filtered import TruncatedImpulse, filtered_kernel
-from .windowed import WindowSettings, past_count, window_matrices
+from .windowed import LtiFbsStream, WindowSettings, past_count, recursion_fir, window_matrices
 
 #: largest accepted spectral radius of the window recursion (as for the LTI solvers)
 STABLE_RADIUS = 0.9
@@ -77,23 +77,9 @@ class FixedLeverXSolver:
     def _step(self, u: np.ndarray, hx: np.ndarray, hy: np.ndarray) -> np.ndarray:
         return u - self.past_gain_x @ hx - self.past_gain_y @ hy
 
-    def _recursion_fir(self, max_windows: int = 64, eps: float = 1e-13) -> np.ndarray | None:
-        """Blocks ``R_k`` (2 n_up x 2 n_up) of ``p_w = sum_k R_k u_(w-k)``; None if not decayed in ``max_windows``."""
-        nup, n_p = self.settings.update, self.n_past
-        two = 2 * nup
-        hx = np.zeros((n_p, two))  # responses of the last n_P x coefficients to unit u_0, oldest first
-        hy = np.zeros((n_p, two))
-        blocks = []
-        for k in range(max_windows):
-            blk = self._step(np.eye(two) if k == 0 else np.zeros((two, two)), hx, hy)
-            blocks.append(blk)
-            if n_p == 0:
-                return np.array(blocks)
-            hx = np.concatenate([hx, blk[:nup]])[-n_p:]
-            hy = np.concatenate([hy, blk[nup:]])[-n_p:]
-            if k > 0 and np.abs(blk).max() < eps and max(np.abs(hx).max(), np.abs(hy).max()) < eps:
-                return np.array(blocks[:-1])
-        return None
+    def _recursion_fir(self) -> np.ndarray | None:
+        """Blocks ``R_k`` (2 n_up x 2 n_up) of ``p_w = sum_k R_k u_(w-k)`` (:func:`~.windowed.recursion_fir`)."""
+        return recursion_fir(self._step, self.settings.update, self.n_past, 2)
 
     def recursion_radius(self) -> float:
         """Spectral radius of the window-to-window recursion of both axes' coefficients."""
@@ -113,105 +99,47 @@ class FixedLeverXSolver:
         return float(np.abs(np.linalg.eigvals(t)).max())
 
 
-class FixedLeverXStream:
+class FixedLeverXStream(LtiFbsStream):
     """Streaming x command of :class:`FixedLeverXSolver` (deviations from the starting rest).
 
     ``push(x_dev, y_dev)`` returns the x command samples that are final;
     ``finish()`` holds the last desired values past the end and returns the rest
-    (total output length = total input length), like ``LtiFbsStream``.
+    (total output length = total input length), like ``LtiFbsStream``, whose
+    windowing and bookkeeping it shares: the desired rows are (x, y) and the shadow
+    y coefficients ride along with the x ones (``_p``).
     """
 
+    _columns = 2
+    _u_width_factor = 2  # u holds the committed x and shadow y rows
+
     def __init__(self, solver: FixedLeverXSolver):
-        self.solver = solver
-        s = solver.settings
-        self._m, self._L, self._LC, self._nup = s.degree, s.knot_spacing, s.window_points, s.update
-        self._phase = phase_matrix(self._m, self._L)
-        self._pad = max(solver.n_past, self._m)
-        self._px = np.zeros(self._pad + 1024)  # _px[j + pad - _poff] is x coefficient j
-        self._py = np.zeros(self._pad + 1024)  # shadow y coefficients (loop recursion only)
-        self._poff = 0
-        self._J = 0
-        self._xy = np.zeros((0, 2))  # desired x, y from absolute index _x0
-        self._x0 = 0
-        self._n_in = 0
-        self._n_out = 0
-        self._finished = False
-        fir = solver.recursion_fir
-        self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, 2 * self._nup))
+        super().__init__(solver)
+        self._py = np.zeros_like(self._p)  # shadow y coefficients (loop recursion only)
 
-    @property
-    def latency(self) -> int:
-        return self.solver.row0 + self._LC + self._nup * self._L
+    def _window_inputs(self, starts: np.ndarray) -> np.ndarray:
+        LC, k = self._LC, self.solver.gain
+        vx = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], LC)[starts]
+        vy = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], LC)[starts]
+        return vx @ k[:, :LC].T + vy @ k[:, LC:].T  # K [x_C; y_C] of every window, (n_win, 2 n_up)
 
-    def _grow(self, n: int) -> None:
-        need = self._J + self._pad - self._poff + n + self._m + 1
-        if need > self._px.size:
-            extra = np.zeros(max(need - self._px.size, self._px.size))
-            self._px = np.concatenate([self._px, extra])
-            self._py = np.concatenate([self._py, extra])
+    def _loop_step(self, u: np.ndarray, j: int) -> None:
+        # the recursion of Eq. (C.3) through both axes' past coefficients
+        n_p, nup = self.solver.n_past, self._nup
+        p = self.solver._step(u, self._p[j - n_p:j], self._py[j - n_p:j])
+        self._p[j:j + nup], self._py[j:j + nup] = p[:nup], p[nup:]
 
-    def _solve_available(self) -> None:
-        L, LC, nup, r0 = self._L, self._LC, self._nup, self.solver.row0
-        j_max = (self._n_in - r0 - LC) // L
-        if j_max < self._J:
-            return
-        n_win = (j_max - self._J) // nup + 1
-        self._grow(n_win * nup)
-        starts = (self._J + np.arange(n_win) * nup) * L + r0 - self._x0
-        k = self.solver.gain
-        vx = np.lib.stride_tricks.sliding_window_view(self._xy[:, 0], LC)[starts]
-        vy = np.lib.stride_tricks.sliding_window_view(self._xy[:, 1], LC)[starts]
-        bu = vx @ k[:, :LC].T + vy @ k[:, LC:].T  # K [x_C; y_C] of every window, (n_win, 2 n_up)
-        j = self._J + self._pad - self._poff
-        if self.solver.recursion_fir is not None:
-            k_len = self.solver.recursion_fir.shape[0]
-            u = np.concatenate([self._u_hist, bu])
-            stacked = np.lib.stride_tricks.sliding_window_view(u, (k_len, 2 * nup))[:, 0].reshape(n_win, -1)
-            self._px[j:j + n_win * nup] = (stacked @ self.solver.recursion_stack).ravel()
-            self._u_hist = u[u.shape[0] - (k_len - 1):] if k_len > 1 else u[:0]
-        else:
-            n_p = self.solver.n_past
-            for w in range(n_win):  # the recursion of Eq. (C.3) through both axes' past coefficients
-                p = self.solver._step(bu[w], self._px[j - n_p:j], self._py[j - n_p:j])
-                self._px[j:j + nup], self._py[j:j + nup] = p[:nup], p[nup:]
-                j += nup
-        self._J += n_win * nup
+    def _grow_p(self, n: int) -> None:
+        super()._grow_p(n)
+        if self._py.size < self._p.size:
+            self._py = np.concatenate([self._py, np.zeros(self._p.size - self._py.size)])
 
-    def _emit(self, limit: int) -> np.ndarray:
-        L, m = self._L, self._m
-        q0 = self._n_out // L
-        base = q0 - m + self._pad - self._poff
-        out = evaluate_uniform(self._px[base:], m, L, 0, self._J - q0, self._phase)[self._n_out - q0 * L:]
-        out = out[: max(0, limit - self._n_out)]
-        self._n_out += out.size
-        keep_from = self._J * L + self.solver.row0 - self._x0
-        if keep_from > 4096:
-            self._xy = self._xy[keep_from:]
-            self._x0 += keep_from
-        cut = min(self._J - self.solver.n_past, self._n_out // L - m) - 1 + self._pad - self._poff
-        if cut > 8192:
-            self._px, self._py = self._px[cut:], self._py[cut:]
-            self._poff += cut
-        return out
+    def _drop_coefficients(self, cut: int) -> None:
+        super()._drop_coefficients(cut)
+        self._py = self._py[cut:]
 
     def push(self, x_dev: np.ndarray, y_dev: np.ndarray) -> np.ndarray:
-        if self._finished:
-            raise RuntimeError("push after finish")
         rows = np.column_stack([np.asarray(x_dev, float).ravel(), np.asarray(y_dev, float).ravel()])
-        self._xy = np.concatenate([self._xy, rows])
-        self._n_in += rows.shape[0]
-        self._solve_available()
-        return self._emit(self._n_in)
+        return super().push(rows)
 
     def finish(self) -> np.ndarray:
-        if self._finished:
-            return np.empty(0)
-        self._finished = True
-        n, L = self._n_in, self._L
-        need_rows = (-(-n // L) + 1) * L + self.solver.row0 + self._LC + self._nup * L
-        extra = max(0, need_rows - n)
-        last = self._xy[-1] if self._xy.shape[0] else np.zeros(2)
-        self._xy = np.concatenate([self._xy, np.tile(last, (extra, 1))])
-        self._n_in += extra
-        self._solve_available()
-        return self._emit(n)
+        return super().finish()

@@ -17,6 +17,7 @@ so a window costs two small matrix-vector products.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import scipy.linalg
@@ -143,35 +144,11 @@ class LtiWindowSolver:
         self.recursion_stack = (None if self.recursion_fir is None else
                                 np.concatenate([r.T for r in self.recursion_fir[::-1]], axis=0).copy())
 
-    def _recursion_fir(self, max_windows: int = 64, eps: float = 1e-13) -> np.ndarray | None:
-        """Impulse response of the window recursion, ``p_w = sum_k R_k u_(w-k)`` with ``u_w = K x_C,w``.
-
-        ``p_w = u_w - M p_past`` is a stable linear recursion over windows; its
-        response decays geometrically, so it is applied as a short FIR over the
-        windows (vectorised, no Python loop) once its terms fall below ``eps``.
-        Returns None if it has not decayed within ``max_windows`` windows (the
-        stream then runs the recursion window by window).
-        """
-        nup, n_p = self.settings.update, self.n_past
+    def _recursion_fir(self) -> np.ndarray | None:
+        """Impulse response of the window recursion ``p_w = u_w - M p_past`` (Eq. B.3); see
+        :func:`recursion_fir`."""
         M = self.past_gain
-        hist = np.zeros((n_p, nup))  # responses of the last n_P coefficients to a unit u_0, oldest first
-        blocks = []
-        for k in range(max_windows):
-            blk = (np.eye(nup) if k == 0 else 0.0) - (M @ hist if n_p else 0.0)
-            blk = np.asarray(blk, dtype=float).reshape(nup, nup)
-            blocks.append(blk)
-            if n_p:
-                hist = np.concatenate([hist, blk])[-n_p:]
-            if k > 0 and np.abs(blk).max() < eps and (n_p == 0 or np.abs(hist).max() < eps):
-                # the trailing blocks below eps too (the response is not monotone; their sum
-                # times a coefficient of ~100 mm is below 1e-10 mm): a shorter FIR to apply
-                n = len(blocks) - 1
-                while n > 1 and np.abs(blocks[n - 1]).max() < eps:
-                    n -= 1
-                return np.array(blocks[:n])
-            if n_p == 0:
-                return np.array(blocks)
-        return None
+        return recursion_fir(lambda u, h: u - M @ h, self.settings.update, self.n_past, 1)
 
     def recursion_radius(self) -> float:
         """Spectral radius of the window-to-window recursion of the coefficients.
@@ -189,6 +166,37 @@ class LtiWindowSolver:
         return float(np.abs(np.linalg.eigvals(T)).max())
 
 
+def recursion_fir(step: Callable[..., np.ndarray], update: int, n_past: int, parts: int,
+                  max_windows: int = 64, eps: float = 1e-13) -> np.ndarray | None:
+    """Blocks ``R_k`` of ``p_w = sum_k R_k u_(w-k)``: a window recursion unrolled into an FIR.
+
+    ``step(u, *hist)`` is one window update, ``u`` minus the past coefficients' effect;
+    the committed block has ``parts`` groups of ``update`` rows (one per coefficient
+    sequence: x, or x and y), each with its own history ``(n_past, width)``, oldest first.
+    The recursion is stable, so its response decays geometrically; it is applied as a
+    short FIR over the windows (vectorised, no Python loop) once its terms fall below
+    ``eps``.  Returns None if it has not decayed within ``max_windows`` windows (the
+    stream then runs the recursion window by window).
+    """
+    width = parts * update
+    hist = [np.zeros((n_past, width)) for _ in range(parts)]  # responses to a unit u_0
+    blocks = []
+    for k in range(max_windows):
+        blk = np.asarray(step(np.eye(width) if k == 0 else np.zeros((width, width)), *hist), dtype=float)
+        blocks.append(blk)
+        if n_past == 0:
+            return np.array(blocks)
+        hist = [np.concatenate([h, blk[i * update:(i + 1) * update]])[-n_past:] for i, h in enumerate(hist)]
+        if k > 0 and np.abs(blk).max() < eps and max(np.abs(h).max() for h in hist) < eps:
+            # the trailing blocks below eps too (the response is not monotone; their sum
+            # times a coefficient of ~100 mm is below 1e-10 mm): a shorter FIR to apply
+            n = len(blocks) - 1
+            while n > 1 and np.abs(blocks[n - 1]).max() < eps:
+                n -= 1
+            return np.array(blocks[:n])
+    return None
+
+
 class LtiFbsStream:
     """Streaming windowed FBS of one scalar signal through one LTI plant.
 
@@ -199,7 +207,16 @@ class LtiFbsStream:
     solves the remaining windows with ``tail`` (default: the last value held) as
     the desired samples past the end and returns the rest, so that the total
     output length equals the total input length.
+
+    Subclasses with several desired signals per sample (rows of ``_x``) or further
+    coefficient sequences override :meth:`_window_inputs`, :meth:`_loop_step`,
+    :meth:`_grow_p` and :meth:`_drop_coefficients`.
     """
+
+    #: desired samples per row of ``_x`` (None: a 1-D signal)
+    _columns: int | None = None
+    #: width of one window's ``u`` (the committed rows of all coefficient sequences)
+    _u_width_factor = 1
 
     def __init__(self, solver: LtiWindowSolver):
         self.solver = solver
@@ -210,20 +227,35 @@ class LtiFbsStream:
         self._p = np.zeros(self._pad + 1024)  # _p[j + pad - _poff] is coefficient j
         self._poff = 0  # coefficients dropped from the front of _p
         self._J = 0  # next free coefficient
-        self._x = np.zeros(0)  # desired samples from absolute index _x0
+        self._x = np.zeros(0 if self._columns is None else (0, self._columns))  # desired, from absolute index _x0
         self._x0 = 0
         self._n_in = 0
         self._n_out = 0  # samples emitted (always a multiple of L until finish)
         self._finished = False
         fir = solver.recursion_fir
-        self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, self._nup))
+        self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, self._u_width_factor * self._nup))
 
-    # -- internals -------------------------------------------------------------------------
+    # -- hooks -----------------------------------------------------------------------------
+    def _window_inputs(self, starts: np.ndarray) -> np.ndarray:
+        """``u = K x_C`` of every window starting at the rows ``starts`` of ``_x``, (n_win, n_up)."""
+        view = np.lib.stride_tricks.sliding_window_view(self._x, self._LC)
+        return view[starts] @ self.solver.gain.T
+
+    def _loop_step(self, u: np.ndarray, j: int) -> None:
+        """One window of Eq. B.3 (when the recursion is not unrolled): ``p = u - M p_past``."""
+        n_p = self.solver.n_past
+        self._p[j:j + self._nup] = u - self.solver.past_gain @ self._p[j - n_p:j]
+
     def _grow_p(self, n: int) -> None:
         need = self._J + self._pad - self._poff + n + self._m + 1
         if need > self._p.size:
             self._p = np.concatenate([self._p, np.zeros(max(need - self._p.size, self._p.size))])
 
+    def _drop_coefficients(self, cut: int) -> None:
+        self._p = self._p[cut:]
+        self._poff += cut
+
+    # -- internals -------------------------------------------------------------------------
     def _solve_available(self) -> None:
         L, LC, nup, r0 = self._L, self._LC, self._nup, self.solver.row0
         # window J needs rows up to J L + r0 + L_C - 1 < n_in
@@ -233,9 +265,7 @@ class LtiFbsStream:
         n_win = (j_max - self._J) // nup + 1
         self._grow_p(n_win * nup)
         starts = (self._J + np.arange(n_win) * nup) * L + r0 - self._x0
-        view = np.lib.stride_tricks.sliding_window_view(self._x, LC)
-        bx = view[starts] @ self.solver.gain.T  # K x_C for every window at once
-        p = self._p
+        bx = self._window_inputs(starts)  # K x_C for every window at once
         j = self._J + self._pad - self._poff
         fir = self.solver.recursion_fir
         if fir is not None:
@@ -243,15 +273,13 @@ class LtiFbsStream:
             k_len = fir.shape[0]
             u = np.concatenate([self._u_hist, bx])
             # rows u_(w-K+1) .. u_w side by side, times [R_(K-1); ...; R_0] stacked: one matrix product
-            stacked = np.lib.stride_tricks.sliding_window_view(u, (k_len, nup))[:, 0].reshape(n_win, k_len * nup)
+            stacked = np.lib.stride_tricks.sliding_window_view(u, (k_len, u.shape[1]))[:, 0].reshape(n_win, -1)
             pw = stacked @ self.solver.recursion_stack
             self._u_hist = u[u.shape[0] - (k_len - 1):] if k_len > 1 else u[:0]
-            p[j:j + n_win * nup] = pw.ravel()
+            self._p[j:j + n_win * nup] = pw.ravel()
         else:
-            M = self.solver.past_gain
-            n_p = self.solver.n_past
             for w in range(n_win):  # the recursion through the past coefficients (Eq. B.3)
-                p[j:j + nup] = bx[w] - M @ p[j - n_p:j]
+                self._loop_step(bx[w], j)
                 j += nup
         self._J += n_win * nup
 
@@ -274,8 +302,7 @@ class LtiFbsStream:
         keep_j = min(self._J - self.solver.n_past, self._n_out // L - m) - 1
         cut = keep_j + self._pad - self._poff
         if cut > 8192:
-            self._p = self._p[cut:]
-            self._poff += cut
+            self._drop_coefficients(cut)
         return out
 
     # -- public ----------------------------------------------------------------------------
@@ -288,9 +315,10 @@ class LtiFbsStream:
         """Append desired samples (deviation from rest); return the command samples now final."""
         if self._finished:
             raise RuntimeError("push after finish")
-        target = np.asarray(target, dtype=float).ravel()
+        target = np.asarray(target, dtype=float)
+        target = target.ravel() if self._columns is None else target.reshape(-1, self._columns)
         self._x = np.concatenate([self._x, target])
-        self._n_in += target.size
+        self._n_in += target.shape[0]
         self._solve_available()
         return self._emit(limit=self._n_in)
 
@@ -304,13 +332,13 @@ class LtiFbsStream:
         need_j = -(-n // L) + 1
         need_rows = need_j * L + self.solver.row0 + self._LC + self._nup * L
         extra = max(0, need_rows - n)
-        last = self._x[-1] if self._x.size else 0.0
-        pad = np.full(extra, last)
+        last = self._x[-1] if self._x.shape[0] else np.zeros(self._x.shape[1:])
+        pad = np.repeat(np.asarray(last, dtype=float)[None], extra, axis=0)
         if tail is not None:
-            tail = np.asarray(tail, dtype=float).ravel()[:extra]
-            pad[: tail.size] = tail
-            if tail.size:
-                pad[tail.size:] = tail[-1]
+            tail = np.asarray(tail, dtype=float).reshape((-1,) + pad.shape[1:])[:extra]
+            pad[: tail.shape[0]] = tail
+            if tail.shape[0]:
+                pad[tail.shape[0]:] = tail[-1]
         self._x = np.concatenate([self._x, pad])
         self._n_in += extra
         self._solve_available()
