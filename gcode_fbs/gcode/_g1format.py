@@ -81,7 +81,7 @@ class G1Block:
         if n == 0:
             self._lines = []
             return
-        live = changed.any(axis=1)
+        live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]  # columns: a row reduction is slower
         if not (np.isfinite(vals).all() and np.abs(vals).max() < _INT_TABLE_MAX - 1):
             self._lines = [_slow_line(r, ch, decimals) if any(ch) else b"" for r, ch in zip(vals.tolist(), changed.tolist())]
             return
