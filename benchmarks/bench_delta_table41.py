@@ -15,7 +15,8 @@ changes it.  The motion starts and ends at rest (``--pad`` s).
 
 Unless ``--no-switch-corners``, the squares are then run again with a window boundary exactly
 on each corner in turn (the rest before the motion lengthened), controllers (c) and (d) side
-by side.
+by side, with the boundary mismatch of Eq. 4.10 the switching compensation removes and the
+error of (c)'s frozen window model there (``--switch-corners-only``: just this part).
 
 ``--real-print`` (or ``--real-print-only``) also runs ``process`` on the real delta print
 (``../shared/gcode/prusaslicer_cylinder30_delta_offcentre.gcode``) with ``--compensation lpv``
@@ -89,7 +90,7 @@ def run_mode(profile, mode: str, xyz: np.ndarray, chunk: int = 4096):
     t_cpu, t_wall = time.process_time(), time.perf_counter()
     parts = [comp.push(xyz[i:i + chunk]) for i in range(0, xyz.shape[0], chunk)] + [comp.finish()]
     cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
-    return np.concatenate(parts), cpu, wall, comp.stream.windows
+    return np.concatenate(parts), cpu, wall, comp.stream.windows, comp.stream
 
 
 def corners_of(xyz: np.ndarray, dt_s: float) -> np.ndarray:
@@ -109,31 +110,64 @@ def switch_at_corners(profile, names: list[str], junction: str, pad_s: float) ->
     The stream's window ``J`` starts at sample ``J L + 1`` and advances ``n_up L``; the rest
     before the motion is lengthened by the ``s`` samples that put the corner on a window's
     first row.  Returns (case, single RMS, switch RMS) per corner and prints the RMS over
-    the whole path and over the window that starts at the corner, and the max there.
+    the whole path and over the window that starts at the corner, the max there, and what
+    the switching compensation has to correct: the boundary mismatch ``|r|`` of Eq. 4.10
+    (model 1's predicted carriage position minus model 2's, at the corner window and the
+    median over all windows), how far it moves the motion (max over the corner window of
+    the simulated nozzle's distance between (d) and (c)), and how wrong (c)'s model is there:
+    the carriage motion the window's model (frozen at the window's median) predicts for
+    (c)'s command against the point-by-point plant, max over the window's first 5 rows
+    (where the switch's position/velocity match acts) and over rows 10-59.
     """
     adv = profile.fbs.update * profile.fbs.knot_spacing
     out = []
     print(f"\nswitching compensation with a window boundary on a corner (window advance {adv} samples):")
     print(f"  {'trajectory':<18}{'corner':>7}{'shift':>6}   RMS um single/switch (whole)   "
-          f"RMS um single/switch (window at corner)   max um single/switch (window)")
+          f"RMS um single/switch (window at corner)   max um single/switch (window)   "
+          f"|r| um corner/median   |d - c| um   (c) model err um rows 0-4/10-59")
     for name in names:
         xyz0, (a, b) = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, junction, pad_s)
         for c in corners_of(xyz0, profile.sample_period_s):
             shift = int((1 - c) % adv)
             xyz = np.concatenate([np.repeat(xyz0[:1], shift, axis=0), xyz0])
             k0 = c + shift
-            res = {}
+            res, sims = {}, {}
             for mode in ("lpv-single", "lpv-switch"):
-                cmd = run_mode(profile, mode, xyz)[0]
-                ce = contour_error_mm(simulate_delta(profile.dynamics, profile.kinematics, cmd).xyz_mm, a, b) * 1e3
+                cmd, _, _, _, stream = run_mode(profile, mode, xyz)
+                sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
+                sims[mode] = sim.xyz_mm
+                if mode == "lpv-single":  # what (c) predicts there: the window's model (at its median) frozen
+                    mid = np.repeat(xyz[k0 + profile.fbs.window_points // 2][None], xyz.shape[0], axis=0)
+                    frozen = simulate_delta(profile.dynamics, profile.kinematics, cmd, configuration_xyz_mm=mid)
+                    dev = np.linalg.norm(frozen.joints_mm - sim.joints_mm, axis=1) * 1e3
+                    model_err = (dev[k0:k0 + 5].max(), dev[k0 + 10:k0 + 60].max())
+                ce = contour_error_mm(sims[mode], a, b) * 1e3
                 w = ce[k0:k0 + adv]
                 res[mode] = (float(np.sqrt(np.mean(ce ** 2))), float(np.sqrt(np.mean(w ** 2))), float(w.max()))
+            starts = np.frombuffer(stream.switch_window_start, dtype=np.int64)
+            jump = np.frombuffer(stream.switch_mismatch_mm, dtype=float) * 1e3
+            at = np.flatnonzero(starts == k0)
+            r_corner = f"{jump[at[0]]:.4f}" if at.size else "-"
+            moved = np.linalg.norm(sims["lpv-switch"][k0:k0 + adv] - sims["lpv-single"][k0:k0 + adv], axis=1).max()
             s1, s2 = res["lpv-single"], res["lpv-switch"]
             print(f"  {name:<18}{c:7d}{shift:6d}   {s1[0]:8.4f} / {s2[0]:8.4f} ({s2[0] / s1[0]:.3f})       "
-                  f"{s1[1]:8.4f} / {s2[1]:8.4f} ({s2[1] / s1[1]:.3f})               {s1[2]:6.2f} / {s2[2]:6.2f}",
+                  f"{s1[1]:8.4f} / {s2[1]:8.4f} ({s2[1] / s1[1]:.3f})               {s1[2]:6.2f} / {s2[2]:6.2f}"
+                  f"                 {r_corner:>7} / {np.median(jump):.4f}       {moved * 1e3:.4f}"
+                  f"       {model_err[0]:.3f} / {model_err[1]:.3f}",
                   flush=True)
             out.append((f"{name}@{c}", s1[0], s2[0]))
     return out
+
+
+def report_switch_corners(profile, squares: list[str], junction: str, pad_s: float) -> None:
+    rows = switch_at_corners(profile, squares, junction, pad_s)
+    if not rows:
+        return
+    better = sum(1 for _, s1, s2 in rows if s2 < s1)
+    worst = max(s2 / s1 for _, s1, s2 in rows)
+    best = min(s2 / s1 for _, s1, s2 in rows)
+    print(f"  lpv-switch better than lpv-single with a boundary on a corner: {better} of {len(rows)} cases "
+          f"(switch/single RMS {best:.3f} .. {worst:.3f}; {'ok' if better == len(rows) else 'FAIL'})")
 
 
 def real_print(profile_name: str) -> None:
@@ -166,6 +200,8 @@ def main() -> None:
     ap.add_argument("--only", default=None, help="comma-separated trajectory names (default all 8)")
     ap.add_argument("--real-print", action="store_true")
     ap.add_argument("--real-print-only", action="store_true")
+    ap.add_argument("--switch-corners-only", action="store_true",
+                    help="only the runs with a window boundary on each corner of the squares")
     ap.add_argument("--no-switch-corners", action="store_true",
                     help="leave out the runs with a window boundary on each corner of the squares")
     args = ap.parse_args()
@@ -173,11 +209,14 @@ def main() -> None:
     if args.real_print_only:
         real_print(args.profile)
         return
+    names = args.only.split(",") if args.only else TRAJ
+    if args.switch_corners_only:
+        report_switch_corners(profile, [n for n in names if n.startswith("delta_square")], args.junction, args.pad)
+        return
     f = profile.fbs
     print(f"profile {profile.name}: m = {f.degree}, L = {f.knot_spacing}, L_C = {f.window_points}, n = {f.coefficients}, "
           f"n_up = {f.update}; junction {args.junction}; contour error: independent frozen-model simulator, FK")
     modes = [m for m in MODES if not (args.skip_exact and m == "lpv-exact")]
-    names = args.only.split(",") if args.only else TRAJ
     summary = []
     for name in names:
         xyz, (a, b) = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, args.junction, args.pad)
@@ -188,7 +227,7 @@ def main() -> None:
               f"{'acc RMS A/B/C m/s^2 (desired)':<34}{'acc max A/B/C':<22} thesis: RMS um, s, s/window")
         res = {}
         for mode in modes:
-            cmd, cpu, wall, nwin = run_mode(profile, mode, xyz)
+            cmd, cpu, wall, nwin, _ = run_mode(profile, mode, xyz)
             sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
             ce = contour_error_mm(sim.xyz_mm, a, b)
             rms, mx = float(np.sqrt(np.mean(ce ** 2)) * 1e3), float(ce.max() * 1e3)
@@ -220,12 +259,7 @@ def main() -> None:
         print(f"  {name:<20}" + "; ".join(checks))
     squares = [n for n in names if n.startswith("delta_square")]
     if squares and not args.no_switch_corners:
-        rows = switch_at_corners(profile, squares, args.junction, args.pad)
-        better = sum(1 for _, s1, s2 in rows if s2 < s1)
-        worst = max(s2 / s1 for _, s1, s2 in rows)
-        best = min(s2 / s1 for _, s1, s2 in rows)
-        print(f"  lpv-switch better than lpv-single with a boundary on a corner: {better} of {len(rows)} cases "
-              f"(switch/single RMS {best:.3f} .. {worst:.3f}; {'ok' if better == len(rows) else 'FAIL'})")
+        report_switch_corners(profile, squares, args.junction, args.pad)
     if args.real_print:
         print()
         real_print(args.profile)

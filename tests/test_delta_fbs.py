@@ -184,7 +184,8 @@ def test_switching_compensation_makes_the_prediction_continuous():
         y1 = self._modal_past(self._prev, tail, 2)
         y2 = yP2[:, :2] + corr[:, :2]
         seen.append((np.abs(y1 - yP2[:, :2]).max(), np.abs(y2[:, 0] - y1[:, 0]).max(),
-                     np.abs((y2[:, 1] - y2[:, 0]) - (y1[:, 1] - y1[:, 0])).max()))
+                     np.abs((y2[:, 1] - y2[:, 0]) - (y1[:, 1] - y1[:, 0])).max(), np.abs(y1[:, 0] - yP2[:, 0]).max(),
+                     self._J * self._L + self.geom.row0))
         return corr
 
     xyz, _ = corner_piece((-80.0, 0.0), side_mm=50.0)
@@ -195,6 +196,11 @@ def test_switching_compensation_makes_the_prediction_continuous():
     jumps = np.array(seen)
     assert jumps[:, 0].max() > 1e-5  # models did switch (a jump of more than 10 nm somewhere)
     assert jumps[:, 1].max() <= 1e-9 and jumps[:, 2].max() <= 1e-9
+    # the stream's record of the boundary mismatch (what the benchmark prints): one per switched window
+    st = comp.stream
+    assert len(st.switch_mismatch_mm) == len(seen) == st.windows - 1  # the first window has no past model
+    np.testing.assert_allclose(np.frombuffer(st.switch_mismatch_mm), jumps[:, 3], rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(np.frombuffer(st.switch_window_start, dtype=np.int64), jumps[:, 4])
 
 
 # ---- streaming, safety, table -------------------------------------------------------------------

@@ -50,10 +50,13 @@ def _corner_on_boundary(centre=(-80.0, 0.0), side_mm=40.0):
 def test_switching_with_a_corner_on_a_window_boundary_is_applied_and_bounded():
     # The thesis (Sec. 4.3.1) finds (d) clearly better than (c) when a switch coincides with a
     # corner.  Not reproduced here (measured: benchmarks/bench_delta_table41.py, "window boundary on
-    # a corner", switch/single 0.98 .. 1.02 on the squares; this path 1.002): with the exact
-    # (state-carried) past prediction the boundary mismatch r of Eq. 4.10 is at most a few um
-    # and the single model's error spans the whole window, not only its first rows.  What must
-    # hold: the correction is applied and does not amplify (2-4 switch coefficients do: see
+    # a corner": switch/single 0.98 .. 1.02 on the squares, better in half the cases; this path
+    # 1.002).  The boundary mismatch r of Eq. 4.10 is real at a corner (up to ~9 um; median over
+    # all windows 0.03 um) and the correction removes it at the boundary, but model 2's error
+    # against the frozen plant there is a modal ringing that lasts tens of rows, which a
+    # position/velocity match (or one with acceleration and jerk added) does not follow; the
+    # motion moves by at most ~0.5 um and the error not consistently down.  What must hold: the
+    # correction is applied and does not amplify (2-4 switch coefficients do: see
     # delta_compensators).
     xyz, verts, k0 = _corner_on_boundary()
     assert (k0 - 1) % (PROFILE.fbs.update * PROFILE.fbs.knot_spacing) == 0

@@ -38,6 +38,7 @@ checks) is :mod:`.delta_compensators`.
 
 from __future__ import annotations
 
+import array
 import time
 
 import numpy as np
@@ -182,6 +183,10 @@ class DeltaLpvStream:
         self._finished = False
         self.windows = 0
         self.window_time_s = 0.0
+        #: per switched window (modes ``switch``, ``qr``): the largest carriage position mismatch
+        #: ``|r|`` of Eq. 4.10 at the boundary (mm) and the window's first sample index
+        self.switch_mismatch_mm = array.array("d")
+        self.switch_window_start = array.array("q")
 
     # ---- models --------------------------------------------------------------------------
     def _window_models(self, xyz: np.ndarray) -> dict:
@@ -463,6 +468,8 @@ class DeltaLpvStream:
         """
         y1 = self._modal_past(self._prev, tail, 2, self._prev.get("z_mech"))
         r = np.concatenate([y1[:, 0] - yP2[:, 0], (y1[:, 1] - y1[:, 0]) - (yP2[:, 1] - yP2[:, 0])])
+        self.switch_mismatch_mm.append(float(np.abs(r[:3]).max()))
+        self.switch_window_start.append(self._J * self._L + self.geom.row0)
         return (prep["M"] @ r).reshape(3, self._LC)
 
     def _solve_rowwise(self, xd: np.ndarray, tail: np.ndarray, k0: int) -> None:
