@@ -90,7 +90,7 @@ def run_mode(profile, mode: str, xyz: np.ndarray, chunk: int = 4096):
     t_cpu, t_wall = time.process_time(), time.perf_counter()
     parts = [comp.push(xyz[i:i + chunk]) for i in range(0, xyz.shape[0], chunk)] + [comp.finish()]
     cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
-    return np.concatenate(parts), cpu, wall, comp.stream.windows, comp.stream
+    return np.concatenate(parts), cpu, wall, comp.stream
 
 
 def corners_of(xyz: np.ndarray, dt_s: float) -> np.ndarray:
@@ -133,7 +133,7 @@ def switch_at_corners(profile, names: list[str], junction: str, pad_s: float) ->
             k0 = c + shift
             res, sims = {}, {}
             for mode in ("lpv-single", "lpv-switch"):
-                cmd, _, _, _, stream = run_mode(profile, mode, xyz)
+                cmd, _, _, stream = run_mode(profile, mode, xyz)
                 sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
                 sims[mode] = sim.xyz_mm
                 if mode == "lpv-single":  # what (c) predicts there: the window's model (at its median) frozen
@@ -141,13 +141,13 @@ def switch_at_corners(profile, names: list[str], junction: str, pad_s: float) ->
                     frozen = simulate_delta(profile.dynamics, profile.kinematics, cmd, configuration_xyz_mm=mid)
                     dev = np.linalg.norm(frozen.joints_mm - sim.joints_mm, axis=1) * 1e3
                     model_err = (dev[k0:k0 + 5].max(), dev[k0 + 10:k0 + 60].max())
+                else:  # the boundary mismatches the switching compensation saw (entry i: window i + 1)
+                    jump = np.frombuffer(stream.switch_mismatch_mm, dtype=float) * 1e3
                 ce = contour_error_mm(sims[mode], a, b) * 1e3
                 w = ce[k0:k0 + adv]
                 res[mode] = (float(np.sqrt(np.mean(ce ** 2))), float(np.sqrt(np.mean(w ** 2))), float(w.max()))
-            starts = np.frombuffer(stream.switch_window_start, dtype=np.int64)
-            jump = np.frombuffer(stream.switch_mismatch_mm, dtype=float) * 1e3
-            at = np.flatnonzero(starts == k0)
-            r_corner = f"{jump[at[0]]:.4f}" if at.size else "-"
+            i = (k0 - stream.geom.row0) // adv - 1  # k0 is a window's first row
+            r_corner = f"{jump[i]:.4f}" if 0 <= i < jump.size else "-"
             moved = np.linalg.norm(sims["lpv-switch"][k0:k0 + adv] - sims["lpv-single"][k0:k0 + adv], axis=1).max()
             s1, s2 = res["lpv-single"], res["lpv-switch"]
             print(f"  {name:<18}{c:7d}{shift:6d}   {s1[0]:8.4f} / {s2[0]:8.4f} ({s2[0] / s1[0]:.3f})       "
@@ -227,7 +227,8 @@ def main() -> None:
               f"{'acc RMS A/B/C m/s^2 (desired)':<34}{'acc max A/B/C':<22} thesis: RMS um, s, s/window")
         res = {}
         for mode in modes:
-            cmd, cpu, wall, nwin, _ = run_mode(profile, mode, xyz)
+            cmd, cpu, wall, stream = run_mode(profile, mode, xyz)
+            nwin = stream.windows
             sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
             ce = contour_error_mm(sim.xyz_mm, a, b)
             rms, mx = float(np.sqrt(np.mean(ce ** 2)) * 1e3), float(ce.max() * 1e3)

@@ -32,6 +32,7 @@ from . import __version__
 from . import compensation as comp_table
 from .compensation import Identity
 from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError, PlanningError
+from .gcode.header import already_processed, first_header_line
 from .gcode.model import ModalState, Move, Passthrough, StateChange, Stop
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
 
@@ -165,23 +166,6 @@ def _check_written_rates(writer: Any, chunk: Chunk, limits: tuple[float, float],
                 "firmware lines allow: lower the speed or acceleration, or check the model",
                 line=line,
             )
-
-
-#: First bytes of a file gcode-fbs wrote (its header's first line).
-HEADER_MARK = b"; gcode-fbs "
-#: ... and what that line then says.
-HEADER_WHAT = b"timed G-code"
-
-
-def already_processed(path: str | os.PathLike) -> bool:
-    """True when ``path`` starts with the header gcode-fbs writes on timed G-code."""
-    try:
-        with open(path, "rb") as fh:
-            head = fh.read(512)
-    except OSError:
-        return False
-    first = head.split(b"\n", 1)[0]
-    return first.startswith(HEADER_MARK) and HEADER_WHAT in first
 
 
 def _xyz_offset_changes(prev: Any, ev: Any) -> bool:
@@ -358,7 +342,7 @@ def process_file(
     if fmt == "gcode":
         fw = profile.writer.firmware
         header = [
-            f"gcode-fbs {__version__}: timed G-code, planned at {1.0 / profile.sample_period_s:.0f} Hz",
+            first_header_line(__version__, 1.0 / profile.sample_period_s),
             f"profile: {profile.name} ({profile.kind}); compensation: {mode}; limits: {limits_mode}; junction: {policy}",
             f"sample period: {profile.sample_period_s * 1e3:g} ms; decimation tolerance: {tol_mm:g} mm; "
             f"at most {seg_rate:g} segments/s over any 16 consecutive; each G1's F sets its planned duration",

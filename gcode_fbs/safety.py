@@ -90,6 +90,14 @@ def _first_outside(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, 
     return i, int(np.argmax(bad[i]))
 
 
+def _first_unreachable(p: np.ndarray, kinematics) -> int | None:
+    """The first point the kinematics cannot reach, or None (also without kinematics)."""
+    if kinematics is None or not p.shape[0]:
+        return None
+    ok = np.asarray(kinematics.reachable(p), dtype=bool).reshape(-1)
+    return None if ok.all() else int(np.argmin(ok))
+
+
 def check_planned(
     planned_xyz: Any,
     *,
@@ -130,14 +138,12 @@ def check_planned(
             f"{_AXES[a]} {lo[a] + epsilon_mm:g}..{hi[a] - epsilon_mm:g} mm (profile [travel])",
             line=_line_of(sample_lines, i),
         )
-    if kinematics is not None and p.shape[0]:
-        ok = np.asarray(kinematics.reachable(p), dtype=bool).reshape(-1)
-        if not ok.all():
-            i = int(np.argmin(ok))
-            raise PlanningError(
-                f"the move goes to X{p[i, 0]:.4f} Y{p[i, 1]:.4f} Z{p[i, 2]:.4f}, which the machine cannot reach",
-                line=_line_of(sample_lines, i),
-            )
+    i = _first_unreachable(p, kinematics)
+    if i is not None:
+        raise PlanningError(
+            f"the move goes to X{p[i, 0]:.4f} Y{p[i, 1]:.4f} Z{p[i, 2]:.4f}, which the machine cannot reach",
+            line=_line_of(sample_lines, i),
+        )
 
 
 def clamp_to_travel(
@@ -244,14 +250,12 @@ def check_command(
             f"(planned {_AXES[a]}{p[i, a]:.4f})",
             line=_line_of(sample_lines, i),
         )
-    if kinematics is not None and c.shape[0]:
-        ok = np.asarray(kinematics.reachable(c), dtype=bool).reshape(-1)
-        if not ok.all():
-            i = int(np.argmin(ok))
-            raise CompensationError(
-                f"the compensated command X{c[i, 0]:.4f} Y{c[i, 1]:.4f} Z{c[i, 2]:.4f} is outside the machine's reach",
-                line=_line_of(sample_lines, i),
-            )
+    i = _first_unreachable(c, kinematics)
+    if i is not None:
+        raise CompensationError(
+            f"the compensated command X{c[i, 0]:.4f} Y{c[i, 1]:.4f} Z{c[i, 2]:.4f} is outside the machine's reach",
+            line=_line_of(sample_lines, i),
+        )
 
 
 def segment_rates(points_mm: Any, t_s: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -27,3 +27,19 @@ def shared_gcode() -> list[pathlib.Path]:
     if not files:
         pytest.fail(f"no G-code in {SHARED_GCODE}: ../shared/ must sit beside the checkout")
     return files
+
+
+@pytest.fixture(scope="module")
+def hframe():
+    """The H-frame reference profile (``hframe_ender5``, Ch. II)."""
+    from gcode_fbs.profiles import load_profile  # noqa: PLC0415
+
+    return load_profile("hframe_ender5")
+
+
+@pytest.fixture(scope="module")
+def high_speed():
+    """The thesis's high-speed rectangle (150 mm/s, 1e4 mm/s^2, 5e7 mm/s^3; Table 2.4)."""
+    from gcode_fbs.fbs.rectangle import thesis_rectangle  # noqa: PLC0415
+
+    return thesis_rectangle(150.0, 1e4, 5e7)

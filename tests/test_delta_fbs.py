@@ -200,7 +200,8 @@ def test_switching_compensation_makes_the_prediction_continuous():
     st = comp.stream
     assert len(st.switch_mismatch_mm) == len(seen) == st.windows - 1  # the first window has no past model
     np.testing.assert_allclose(np.frombuffer(st.switch_mismatch_mm), jumps[:, 3], rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(np.frombuffer(st.switch_window_start, dtype=np.int64), jumps[:, 4])
+    adv = comp.geom.update * comp.geom.knot_spacing  # entry i is window i + 1
+    np.testing.assert_array_equal(np.arange(1, len(seen) + 1) * adv + comp.geom.row0, jumps[:, 4])
 
 
 # ---- streaming, safety, table -------------------------------------------------------------------

@@ -15,16 +15,6 @@ from gcode_fbs.profiles import load_profile
 AUTO = {"knot_spacing": "auto", "window_points": "auto", "coefficients": "auto", "update": "auto"}
 
 
-@pytest.fixture(scope="module")
-def hframe():
-    return load_profile("hframe_ender5")
-
-
-@pytest.fixture(scope="module")
-def high_speed():
-    return thesis_rectangle(150.0, 1e4, 5e7)
-
-
 def run(comp, traj, chunks=5):
     out = [comp.push(c) for c in np.array_split(traj, chunks)]
     out.append(comp.finish())

@@ -16,19 +16,8 @@ from gcode_fbs.fbs.filtered import filtered_kernel, truncate_impulse
 from gcode_fbs.fbs.racking import CoupledRackingStream, DecoupledRackingStream, default_design_lever_mm
 from gcode_fbs.fbs.racking_xsolve import FixedLeverXSolver, FixedLeverXStream
 from gcode_fbs.fbs.rectangle import thesis_rectangle
-from gcode_fbs.fbs.windowed import LtiFbsStream, WindowSettings, window_matrices
+from gcode_fbs.fbs.windowed import LtiFbsStream, window_matrices
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
-from gcode_fbs.profiles import load_profile
-
-
-@pytest.fixture(scope="module")
-def hframe():
-    return load_profile("hframe_ender5")
-
-
-@pytest.fixture(scope="module")
-def high_speed():
-    return thesis_rectangle(150.0, 1e4, 5e7)
 
 
 def _run_stream(stream, traj, chunks=3):

@@ -35,13 +35,6 @@ def _cartesian(fx=46.0, zx=0.1, fy=61.0, zy=0.07, dt=0.001):
     return SimpleNamespace(kind="cartesian", dynamics=SimpleNamespace(axes=axes), sample_period_s=dt)
 
 
-@pytest.fixture(scope="module")
-def hframe():
-    from gcode_fbs.profiles import load_profile
-
-    return load_profile("hframe_ender5")
-
-
 def test_dominant_mode_from_poles_recovers_the_modes_exactly():
     rng = np.random.default_rng(2)
     for _ in range(10):

@@ -26,7 +26,7 @@ from ..errors import CompensationError
 from .defaults import SETTING_NAMES, derive_settings
 from .filtered import truncate_impulse
 from .racking import CoupledRackingStream, DecoupledRackingStream
-from .windowed import LtiFbsStream, LtiWindowSolver, WindowSettings, fade_into_final_rest
+from .windowed import LtiFbsStream, LtiWindowSolver, WindowSettings, fade_into_final_rest, planned_samples
 
 STABLE_RADIUS = 0.9  #: largest accepted spectral radius of the window recursion
 _EXTRA_OPTIONS = ("rcond", "lever")
@@ -128,13 +128,9 @@ class FbsCompensator:
 
     def push(self, xyz_mm: np.ndarray) -> np.ndarray:
         """Take the next planned samples (n, 3); return the command samples that are ready (k, 3)."""
-        if self._done:
-            raise CompensationError("push() after finish()")
-        xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
+        xyz = planned_samples(xyz_mm, self._done)
         if xyz.shape[0] == 0:
             return np.zeros((0, 3))
-        if not np.all(np.isfinite(xyz)):
-            raise CompensationError("non-finite sample in the planned trajectory")
         if self._origin is None:
             self._origin = xyz[0].copy()
         self._pending = np.concatenate([self._pending, xyz])

@@ -37,7 +37,7 @@ import numpy as np
 from ..errors import CompensationError
 from .delta_lpv import DeltaLpvStream
 from .delta_window import WindowGeometry
-from .windowed import fade_into_final_rest
+from .windowed import fade_into_final_rest, planned_samples
 
 __all__ = ["DeltaCompensator", "derive_delta_settings", "window_length_procedure", "build_fbs_baseline",
            "build_lpv_exact", "build_lpv_param", "build_lpv_single", "build_lpv_switch", "build_lpv"]
@@ -258,13 +258,9 @@ class DeltaCompensator:
     # ---- protocol ------------------------------------------------------------------------
     def push(self, xyz_mm: np.ndarray) -> np.ndarray:
         """Take the next planned samples (n, 3); return the command samples that are ready (k, 3)."""
-        if self._done:
-            raise CompensationError("push() after finish()")
-        xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
+        xyz = planned_samples(xyz_mm, self._done)
         if xyz.shape[0] == 0:
             return np.zeros((0, 3))
-        if not np.all(np.isfinite(xyz)):
-            raise CompensationError("non-finite sample in the planned trajectory")
         q = np.atleast_2d(self.kin.to_joints(xyz))
         if not np.all(np.isfinite(q)):
             i = int(np.flatnonzero(~np.all(np.isfinite(q), axis=1))[0])

@@ -49,8 +49,8 @@ import scipy.linalg.lapack
 from ..errors import CompensationError
 
 from .bspline import evaluate_uniform
-from .delta_switch import _potrs, pinv_solve
-from .delta_window import (WindowGeometry, current_matrix, modal_filtered_kernels, mode_kernels, past_matrix,
+from .delta_switch import _potrs, pinv_solve, switching_operator
+from .delta_window import (WindowGeometry, current_matrix, modal_filtered_kernels, mode_kernels,
                            rowwise_filtered_kernels)
 
 __all__ = ["DeltaLpvStream", "MODES", "direct_impulse_batch", "impulse_taps"]
@@ -183,10 +183,10 @@ class DeltaLpvStream:
         self._finished = False
         self.windows = 0
         self.window_time_s = 0.0
-        #: per switched window (modes ``switch``, ``qr``): the largest carriage position mismatch
-        #: ``|r|`` of Eq. 4.10 at the boundary (mm) and the window's first sample index
+        #: modes ``switch``, ``qr``: the largest carriage position mismatch ``|r|`` of Eq. 4.10 at
+        #: each window boundary (mm); entry ``i`` is window ``i + 1`` (the first has no past model),
+        #: whose first row is sample ``(i + 1) n_up L + row0``
         self.switch_mismatch_mm = array.array("d")
-        self.switch_window_start = array.array("q")
 
     # ---- models --------------------------------------------------------------------------
     def _window_models(self, xyz: np.ndarray) -> dict:
@@ -258,7 +258,7 @@ class DeltaLpvStream:
         and stored in ``mdl["z_mech"]``.
         """
         nf = self._nf
-        b, c, w, lam = mdl["b"], mdl["c"], mdl["w"], mdl["lam"]
+        b, lam = mdl["b"], mdl["lam"]
         z = np.empty(lam.shape[0], dtype=complex)
         if nf:
             z[:nf] = b[:nf] @ self._zeta  # exact, whole past (position-independent pole)
@@ -359,21 +359,7 @@ class DeltaLpvStream:
                 writeable=False)).reshape(W, 3 * LC, 3 * nsw)
             rows0 = np.arange(3) * LC
             C = np.concatenate([A[:, rows0], A[:, rows0 + 1] - A[:, rows0]], axis=1)  # Eq. 4.15
-            nrm = np.sqrt(np.einsum("wij,wij->wj", A, A) + np.einsum("wij,wij->wj", C, C))
-            ss = np.where(nrm > 0, 1.0 / np.where(nrm > 0, nrm, 1.0), 0.0)
-            Cs = C * ss[:, None, :]
-            m, k = 3 * nsw, C.shape[1]
-            K = np.zeros((W, m + k, m + k))
-            K[:, :m, :m] = np.matmul(A.transpose(0, 2, 1), A) * (ss[:, :, None] * ss[:, None, :])
-            K[:, :m, m:] = Cs.transpose(0, 2, 1)
-            K[:, m:, :m] = Cs
-            rhs = np.zeros((W, m + k, k))
-            rhs[:, m:] = np.eye(k)
-            try:
-                sol = np.linalg.solve(K, rhs)  # the KKT system of Eq. 4.19 by LU
-            except np.linalg.LinAlgError as exc:
-                raise CompensationError(f"switching compensation: singular KKT system: {exc}") from None
-            out["M"] = np.matmul(A, ss[:, :, None] * sol[:, :m])  # A (p_hat - p_bar) = M r
+            out["M"] = switching_operator(A, C)  # A (p_hat - p_bar) = M r, the KKT system of Eq. 4.19 by LU
         return out
 
     def _factor(self, batch: dict, w: int) -> dict:
@@ -469,7 +455,6 @@ class DeltaLpvStream:
         y1 = self._modal_past(self._prev, tail, 2, self._prev.get("z_mech"))
         r = np.concatenate([y1[:, 0] - yP2[:, 0], (y1[:, 1] - y1[:, 0]) - (yP2[:, 1] - yP2[:, 0])])
         self.switch_mismatch_mm.append(float(np.abs(r[:3]).max()))
-        self.switch_window_start.append(self._J * self._L + self.geom.row0)
         return (prep["M"] @ r).reshape(3, self._LC)
 
     def _solve_rowwise(self, xd: np.ndarray, tail: np.ndarray, k0: int) -> None:

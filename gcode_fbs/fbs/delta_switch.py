@@ -13,7 +13,7 @@ import scipy.linalg
 
 from ..errors import CompensationError
 
-__all__ = ["column_scale", "pinv_solve", "qr_factor", "qr_solve", "switching_kkt"]
+__all__ = ["column_scale", "pinv_solve", "qr_factor", "qr_solve", "switching_kkt", "switching_operator"]
 
 
 def column_scale(N: np.ndarray) -> np.ndarray:
@@ -39,11 +39,7 @@ def _scale_gram(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _scaled_gram(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(S N^T N S, s)`` with ``S = diag(s)`` scaling every column of ``N`` to unit norm (Eq. 4.21)."""
-    G = N.T @ N
-    s = _inv(np.sqrt(np.diag(G).copy()))
-    G *= s[:, None]
-    G *= s[None, :]
-    return G, s
+    return _scale_gram(N.T @ N)
 
 
 def pinv_solve(N: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -105,6 +101,30 @@ def qr_solve(N: np.ndarray, y: np.ndarray, factor=None, method: str = "cholesky"
     return sv * scipy.linalg.solve_triangular(R, w, lower=False, check_finite=False)
 
 
+def _kkt_matrix(A: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The KKT matrix of Eq. 4.19 for columns scaled to unit norm over ``[A; C]``, and the scaling.
+
+    ``[[S A^T A S, S C^T], [C S, 0]]``; batched over any leading axes of ``A`` (..., rows, n)
+    and ``C`` (..., k, n).  The Gram is formed from the unscaled ``A`` and scaled after
+    (``A`` is the long one).
+    """
+    s = _inv(np.sqrt(np.einsum("...ij,...ij->...j", A, A) + np.einsum("...ij,...ij->...j", C, C)))
+    n, k = A.shape[-1], C.shape[-2]
+    Cs = C * s[..., None, :]
+    K = np.zeros(A.shape[:-2] + (n + k, n + k))
+    K[..., :n, :n] = np.matmul(np.swapaxes(A, -1, -2), A) * (s[..., :, None] * s[..., None, :])
+    K[..., :n, n:] = np.swapaxes(Cs, -1, -2)
+    K[..., n:, :n] = Cs
+    return K, s
+
+
+def _kkt_solve(K: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(K, rhs)  # LAPACK gesv: LU with partial pivoting (Eq. 4.19)
+    except np.linalg.LinAlgError as exc:
+        raise CompensationError(f"switching compensation: singular KKT system: {exc}") from None
+
+
 def switching_kkt(A: np.ndarray, C: np.ndarray, b: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Equality-constrained least squares of Eq. 4.16, ``min ||A x - b||^2 s.t. C x = d``.
 
@@ -125,19 +145,9 @@ def switching_kkt(A: np.ndarray, C: np.ndarray, b: np.ndarray, d: np.ndarray) ->
     ndarray (n,)
         ``p_hat_P`` of Eq. 4.10.
     """
-    s = column_scale(np.vstack([A, C]))
-    As, Cs = A * s, C * s
-    n, k = As.shape[1], Cs.shape[0]
-    K = np.zeros((n + k, n + k))
-    K[:n, :n] = As.T @ As
-    K[:n, n:] = Cs.T
-    K[n:, :n] = Cs
-    rhs = np.concatenate([As.T @ b, d])
-    try:
-        sol = np.linalg.solve(K, rhs)  # LAPACK gesv: LU with partial pivoting (Eq. 4.19)
-    except np.linalg.LinAlgError as exc:
-        raise CompensationError(f"switching compensation: singular KKT system: {exc}") from None
-    return sol[:n] * s
+    K, s = _kkt_matrix(A, C)
+    sol = _kkt_solve(K, np.concatenate([s * (A.T @ b), d]))
+    return sol[:A.shape[1]] * s
 
 
 def switching_operator(A: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -146,23 +156,16 @@ def switching_operator(A: np.ndarray, C: np.ndarray) -> np.ndarray:
     With ``b = A p_bar`` and ``d = C p_bar + r`` (Eq. 4.14-4.15), the KKT system of
     Eq. 4.19 gives ``p_hat = p_bar + S (K^-1)[:n, n:] r`` (``S`` the column scaling):
     the model alone fixes ``M = A S (K^-1)[:n, n:]``, so it is factorised (LU) once per
-    window model and applied to the mismatch ``r`` when the past is known.
+    window model and applied to the mismatch ``r`` when the past is known.  Batched over
+    any leading axes of ``A`` (..., rows, n) and ``C`` (..., k, n).
 
     Returns
     -------
-    ndarray (rows, k)
+    ndarray (..., rows, k)
     """
-    s = column_scale(np.vstack([A, C]))
-    As, Cs = A * s, C * s
-    n, k = As.shape[1], Cs.shape[0]
-    K = np.zeros((n + k, n + k))
-    K[:n, :n] = As.T @ As
-    K[:n, n:] = Cs.T
-    K[n:, :n] = Cs
-    rhs = np.zeros((n + k, k))
-    rhs[n:] = np.eye(k)
-    try:
-        sol = np.linalg.solve(K, rhs)  # LU (Eq. 4.19)
-    except np.linalg.LinAlgError as exc:
-        raise CompensationError(f"switching compensation: singular KKT system: {exc}") from None
-    return As @ sol[:n]
+    K, s = _kkt_matrix(A, C)
+    n, k = A.shape[-1], C.shape[-2]
+    rhs = np.zeros(K.shape[:-1] + (k,))
+    rhs[..., n:, :] = np.eye(k)
+    sol = _kkt_solve(K, rhs)
+    return np.matmul(A, s[..., :, None] * sol[..., :n, :])

@@ -22,6 +22,7 @@ from typing import Callable
 import numpy as np
 import scipy.linalg
 
+from ..errors import CompensationError
 from .bspline import evaluate_uniform, phase_matrix, uniform_basis_matrix, uniform_kernel
 from ..safety import check_window_gain
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
@@ -372,6 +373,20 @@ def fbs_full(impulse: TruncatedImpulse | np.ndarray, target: np.ndarray, degree:
     Nf = shifted_columns(f, np.arange(n), np.arange(N.shape[1]) * knot_spacing)  # G N, Eq. (2.12)
     p = scipy.linalg.lstsq(Nf, target, cond=rcond)[0]  # Eq. (2.16)
     return N @ p, p
+
+
+def planned_samples(xyz_mm: np.ndarray, done: bool) -> np.ndarray:
+    """The samples a compensator's ``push`` takes, as a float (n, 3) array, checked.
+
+    Raises :class:`~gcode_fbs.errors.CompensationError` after ``finish`` or on a
+    non-finite sample.
+    """
+    if done:
+        raise CompensationError("push() after finish()")
+    xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
+    if not np.all(np.isfinite(xyz)):
+        raise CompensationError("non-finite sample in the planned trajectory")
+    return xyz
 
 
 def fade_into_final_rest(values: np.ndarray, planned: np.ndarray, target: np.ndarray, max_samples: int) -> np.ndarray:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .fit import Mode, fit_accuracy, fit_modes, modal_response
+from .fit import fit_accuracy, fit_modes, modal_response
 from .frf import Frf, FrfError
 
 

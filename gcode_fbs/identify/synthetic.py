@@ -14,7 +14,6 @@ import numpy as np
 from scipy import signal
 
 from .excitation import KlipperSweep, command_segments, sample_command
-from .fit import Mode
 
 GRAVITY_MM_S2 = 9806.65
 

@@ -32,10 +32,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
+from ..gcode.header import already_processed
+
 TAG_SUFFIX = "_fbs"
 METADATA_KEY = "gcode_fbs"
 GCODE_EXTENSIONS = (".gcode", ".gco", ".g")
-_HEADER_MARK = b"; gcode-fbs "
 
 
 def result_name(name: str) -> str:
@@ -55,12 +56,7 @@ def is_gcode_name(name: str) -> bool:
 
 def has_fbs_header(path_on_disk: str | os.PathLike) -> bool:
     """True when the file starts with a gcode-fbs header (it is already converted)."""
-    try:
-        with open(path_on_disk, "rb") as fh:
-            head = fh.read(256)
-    except OSError:
-        return False
-    return head.startswith(_HEADER_MARK) and b"timed G-code" in head.split(b"\n", 1)[0]
+    return already_processed(path_on_disk)
 
 
 @dataclass
