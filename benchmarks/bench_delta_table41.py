@@ -46,7 +46,7 @@ from gcode_fbs import compensation as comp_table  # noqa: E402
 from gcode_fbs.dynamics.delta_simulate import simulate_delta  # noqa: E402
 from gcode_fbs.fbs.delta_report import carriage_acceleration_stats  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402
-from gcode_fbs.metrics import contour_error_mm, polyline_segments  # noqa: E402
+from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
 from gcode_fbs.planning import plan_trajectory  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
@@ -83,6 +83,17 @@ def thesis_trajectory(path: pathlib.Path, profile, junction: str, pad_s: float):
     v = np.array(verts, float)
     seg = polyline_segments(np.column_stack([v, np.full(v.shape[0], xyz[0, 2])]))
     return xyz, seg
+
+
+_PLANNED: dict = {}
+
+
+def planned(name: str, profile, junction: str, pad_s: float):
+    """:func:`thesis_trajectory` of ``sample_gcode/<name>.gcode``, planned once per settings."""
+    key = (profile.name, name, junction, pad_s)
+    if key not in _PLANNED:
+        _PLANNED[key] = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, junction, pad_s)
+    return _PLANNED[key]
 
 
 def run_mode(profile, mode: str, xyz: np.ndarray, chunk: int = 4096):
@@ -126,7 +137,7 @@ def switch_at_corners(profile, names: list[str], junction: str, pad_s: float) ->
           f"RMS um single/switch (window at corner)   max um single/switch (window)   "
           f"|r| um corner/median   |d - c| um   (c) model err um rows 0-4/10-59")
     for name in names:
-        xyz0, (a, b) = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, junction, pad_s)
+        xyz0, (a, b) = planned(name, profile, junction, pad_s)
         for c in corners_of(xyz0, profile.sample_period_s):
             shift = int((1 - c) % adv)
             xyz = np.concatenate([np.repeat(xyz0[:1], shift, axis=0), xyz0])
@@ -143,9 +154,9 @@ def switch_at_corners(profile, names: list[str], junction: str, pad_s: float) ->
                     model_err = (dev[k0:k0 + 5].max(), dev[k0 + 10:k0 + 60].max())
                 else:  # the boundary mismatches the switching compensation saw (entry i: window i + 1)
                     jump = np.frombuffer(stream.switch_mismatch_mm, dtype=float) * 1e3
-                ce = contour_error_mm(sims[mode], a, b) * 1e3
-                w = ce[k0:k0 + adv]
-                res[mode] = (float(np.sqrt(np.mean(ce ** 2))), float(np.sqrt(np.mean(w ** 2))), float(w.max()))
+                ce = contour_error_mm(sims[mode], a, b)
+                whole, win = summarize_um(ce), summarize_um(ce[k0:k0 + adv])
+                res[mode] = (whole.rms_um, win.rms_um, win.max_um)
             i = (k0 - stream.geom.row0) // adv - 1  # k0 is a window's first row
             r_corner = f"{jump[i]:.4f}" if 0 <= i < jump.size else "-"
             moved = np.linalg.norm(sims["lpv-switch"][k0:k0 + adv] - sims["lpv-single"][k0:k0 + adv], axis=1).max()
@@ -219,7 +230,7 @@ def main() -> None:
     modes = [m for m in MODES if not (args.skip_exact and m == "lpv-exact")]
     summary = []
     for name in names:
-        xyz, (a, b) = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, args.junction, args.pad)
+        xyz, (a, b) = planned(name, profile, args.junction, args.pad)
         qd = profile.kinematics.to_joints(xyz)
         dur = xyz.shape[0] * profile.sample_period_s
         print(f"\n{name}: {xyz.shape[0]} samples ({dur:.2f} s)")
@@ -231,7 +242,8 @@ def main() -> None:
             nwin = stream.windows
             sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
             ce = contour_error_mm(sim.xyz_mm, a, b)
-            rms, mx = float(np.sqrt(np.mean(ce ** 2)) * 1e3), float(ce.max() * 1e3)
+            s = summarize_um(ce)
+            rms, mx = s.rms_um, s.max_um
             acc = carriage_acceleration_stats(sim.joints_mm, qd, profile.sample_period_s)
             res[mode] = rms
             th = ""

@@ -175,8 +175,7 @@ def speed(profile) -> None:
 
 
 _CHILD = r"""
-import json, os, resource, sys, time
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import json, resource, sys, time
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 src, dst, mode = sys.argv[1:4]

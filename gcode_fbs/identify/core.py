@@ -133,8 +133,7 @@ def _shift(pair: AlignedPair, sweep: KlipperSweep, delay_s: float) -> AlignedPai
     """Re-integrate the command so that it lags a further ``delay_s`` behind."""
     start = pair.command_start_s - delay_s
     u = _regenerate(sweep, pair.fs_hz, pair.measured_mm_s2.size, start)
-    return AlignedPair(u, pair.measured_mm_s2, pair.fs_hz, pair.offset_s + delay_s,
-                       pair.correlation, pair.path, start, pair.input_samples)
+    return dataclasses.replace(pair, command_mm_s2=u, offset_s=pair.offset_s + delay_s, command_start_s=start)
 
 
 def frf_of(pairs, nperseg: int | None = None) -> Frf:
@@ -181,8 +180,7 @@ def identify_axis(axis: str, pairs: list[AlignedPair], band_hz: tuple[float, flo
     b = frf.band(*band_hz)
     fit = fit_modes(b.freq_hz, b.h, n_modes=n_modes, coherence=b.coherence, fit_delay=fit_delay,
                     delay_bounds_s=(0.0, 0.05))
-    _check_polarity(fit, axis, pairs[0].path if len(pairs) == 1 else None)
-    static = float(sum(m.gain for m in fit.modes))
+    static = _check_polarity(fit, axis, pairs[0].path if len(pairs) == 1 else None)
     if unit_static_gain:
         if not 0.5 <= static <= 2.0:
             raise RecordingError(
@@ -194,17 +192,20 @@ def identify_axis(axis: str, pairs: list[AlignedPair], band_hz: tuple[float, flo
     return AxisResult(axis, frf, fit, band_hz, tuple(pairs), static)
 
 
-def _check_polarity(fit: ModalFit, axis: str, path) -> None:
-    """A position-to-position axis model has a positive static gain; a negative one
+def _check_polarity(fit: ModalFit, axis: str, path) -> float:
+    """The fit's static gain, checked positive.
+
+    A position-to-position axis model has a positive static gain; a negative one
     means the measurement is the command's opposite (the cross-correlation peak's
     sign is not reliable for this: the peak can fall on a negative lobe of the
     resonance's oscillation)."""
-    static = sum(m.gain for m in fit.modes)
+    static = float(sum(m.gain for m in fit.modes))
     if static < 0:
         raise RecordingError(
             f"the measured acceleration is the opposite of the command (static gain {static:.2f}): "
             f"the sensor axis is reversed; use --sensor-axis -{axis} (or fix Klipper's axes_map)",
             path=path)
+    return static
 
 
 def _check(frf: Frf, band_hz, path) -> None:

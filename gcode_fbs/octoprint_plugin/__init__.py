@@ -37,13 +37,19 @@ except ImportError:  # pragma: no cover - exercised where OctoPrint is absent
 
 
 def _convert_with_settings(settings_getter):
-    """The worker's convert function: process_file with the current settings."""
+    """The worker's convert function: process_file with the current settings.
+
+    The settings it used go back in the summary (``requested_profile``,
+    ``requested_compensation``) so the result's metadata names them even if the user
+    changes the settings while the file converts.
+    """
 
     def convert(src: str, dst: str, progress) -> dict:
         from gcode_fbs.pipeline import process_file  # noqa: PLC0415 - heavy import on first use
 
         profile, compensation = settings_getter()
-        return process_file(src, dst, profile=profile, compensation=compensation, progress=progress)
+        summary = process_file(src, dst, profile=profile, compensation=compensation, progress=progress)
+        return {**summary, "requested_profile": profile, "requested_compensation": compensation}
 
     return convert
 
@@ -82,12 +88,9 @@ if _op_plugin is not None:
             self._plugin_manager.send_plugin_message(self._identifier, message)
 
         def _in_use(self, location: str, path: str) -> bool:
+            if not self._printer_busy():
+                return False
             printer = self._printer
-            if printer is None:
-                return False
-            active = printer.is_printing() or printer.is_paused()
-            if not active:
-                return False
             sd = location != "local"
             if printer.is_current_file(path, sd):
                 return True
@@ -108,10 +111,10 @@ if _op_plugin is not None:
             name = fm.sanitize_name(job.location, out_name)
             dest = fm.join_path(job.location, folder, name) if folder else name
             stored = fm.add_file(job.location, dest, DiskFileWrapper(name, tmp_file, move=True), allow_overwrite=True)
-            profile, compensation = self._current()
             fm.set_additional_metadata(
                 job.location, stored, METADATA_KEY,
-                metadata_for(job, summary, profile=profile, compensation=compensation, version=__version__),
+                metadata_for(job, summary, profile=summary["requested_profile"],
+                             compensation=summary["requested_compensation"], version=__version__),
                 overwrite=True,
             )
             return stored

@@ -54,9 +54,8 @@ def is_gcode_name(name: str) -> bool:
     return pathlib.PurePosixPath(name).suffix.lower() in GCODE_EXTENSIONS
 
 
-def has_fbs_header(path_on_disk: str | os.PathLike) -> bool:
-    """True when the file starts with a gcode-fbs header (it is already converted)."""
-    return already_processed(path_on_disk)
+#: True when the file starts with a gcode-fbs header (it is already converted).
+has_fbs_header = already_processed
 
 
 @dataclass
