@@ -51,13 +51,13 @@ import json
 import math
 import os
 import pathlib
-import tempfile
 from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from . import __version__
+from .atomic import write_atomically
 from .errors import OutputError
 
 FORMAT_NAME = "gcode-fbs-step-table"
@@ -336,29 +336,6 @@ class StepTable:
         )
 
 
-def _atomic_write(path: pathlib.Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename into place."""
-    folder = path.parent if str(path.parent) else pathlib.Path(".")
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    except OSError as exc:
-        raise OutputError(f"cannot write in {folder}: {exc.strerror or exc}", path=str(path)) from exc
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException as exc:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        if isinstance(exc, OSError) and not isinstance(exc, OutputError):
-            raise OutputError(f"cannot write: {exc.strerror or exc}", path=str(path)) from exc
-        raise
-
-
 def header_path(path: str | os.PathLike) -> pathlib.Path:
     """Where the human-readable JSON copy of a step table's header goes (``<stem>.json``)."""
     p = pathlib.Path(path)
@@ -450,8 +427,8 @@ def write_step_table(
             header[k] = v
     text = json.dumps(header, indent=2, sort_keys=False, allow_nan=False)
     arrays["header_json"] = np.asarray(text)
-    _atomic_write(p, lambda fh: np.savez_compressed(fh, **arrays))
-    _atomic_write(header_path(p), lambda fh: fh.write((text + "\n").encode("utf-8")))
+    write_atomically(p, lambda fh: np.savez_compressed(fh, **arrays))
+    write_atomically(header_path(p), lambda fh: fh.write((text + "\n").encode("utf-8")))
     return p
 
 

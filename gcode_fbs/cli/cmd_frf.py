@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import pathlib
-import tempfile
 
 import click
 import numpy as np
 
 from ..dynamics.frf import FrequencyResponse, model_frf
-from ..errors import OutputError
+from ..atomic import write_atomically
 from ..profiles import load_profile
 
 MAX_POINTS = 200_000
@@ -101,22 +99,10 @@ def plot(resp: FrequencyResponse, title: str, png: str) -> None:
     ax_ph.grid(True, alpha=0.3)
     ax_mag.set_title(title)
     fig.tight_layout()
-    folder = dest.parent if str(dest.parent) else pathlib.Path(".")
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".png", dir=folder)
-    except OSError as exc:
-        plt.close(fig)
-        raise OutputError(f"cannot write {png}: {exc.strerror or exc}") from exc
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fig.savefig(fh, format="png", dpi=120)
-        os.replace(tmp, dest)
-    except OSError as exc:
-        raise OutputError(f"cannot write {png}: {exc.strerror or exc}") from exc
+        write_atomically(dest, lambda fh: fig.savefig(fh, format="png", dpi=120))
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 @click.command("frf")

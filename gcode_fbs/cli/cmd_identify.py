@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 
 import click
 
-from ..errors import GcodeFbsError, OutputError
+from ..atomic import write_atomically
+from ..errors import GcodeFbsError
 
 
 def _load(paths, kind, sensor_axis, sweep, band, command_samples="hold"):
@@ -46,18 +46,8 @@ def _kind_of(paths, kind):
 
 
 def _write_atomic(path: str, data: str | bytes) -> None:
-    """Write to a temporary file beside ``path``, then rename it into place."""
-    folder = os.path.dirname(os.path.abspath(path))
-    tmp = None
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=".identify-", suffix=".tmp", dir=folder)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.encode("utf-8") if isinstance(data, str) else data)
-        os.replace(tmp, path)
-    except OSError as exc:
-        if tmp is not None and os.path.exists(tmp):
-            os.unlink(tmp)
-        raise OutputError(f"cannot write: {exc.strerror or exc}", path=path) from None
+    """Write ``data`` (text as UTF-8) to ``path`` through a temporary file renamed into place."""
+    write_atomically(path, lambda fh: fh.write(data.encode("utf-8") if isinstance(data, str) else data))
 
 
 def _fit_dict(fit):
