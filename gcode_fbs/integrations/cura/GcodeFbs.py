@@ -41,6 +41,8 @@ COMPENSATIONS = {
     "fbs": "FBS",
     "fbs-racking": "FBS with racking (H-frame)",
     "fbs-racking-coupled": "FBS with coupled racking (H-frame)",
+    "lpv": "LPV FBS (delta)",
+    "fbs-baseline": "LTI FBS at the bed centre (delta)",
     "zv": "ZV input shaper",
     "mzv": "MZV input shaper",
     "zvd": "ZVD input shaper",
