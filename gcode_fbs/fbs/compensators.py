@@ -26,9 +26,9 @@ from ..errors import CompensationError
 from .defaults import SETTING_NAMES, derive_settings
 from .filtered import truncate_impulse
 from .racking import CoupledRackingStream, DecoupledRackingStream
-from .windowed import LtiFbsStream, LtiWindowSolver, WindowSettings, fade_into_final_rest, planned_samples
+from .windowed import (STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, WindowSettings, fade_into_final_rest,
+                       planned_samples)
 
-STABLE_RADIUS = 0.9  #: largest accepted spectral radius of the window recursion
 _EXTRA_OPTIONS = ("rcond", "lever")
 
 

@@ -151,7 +151,7 @@ class DeltaCompensator:
     settings : dict
         The FBS settings used.
     stream : DeltaLpvStream
-        The joint-space core (``windows``, ``window_time_s`` for benchmarks).
+        The joint-space core (``windows``, ``switch_mismatch_mm`` for benchmarks).
     """
 
     def __init__(self, profile: Any, mode: str, options: dict | None = None):

@@ -39,17 +39,15 @@ checks) is :mod:`.delta_compensators`.
 from __future__ import annotations
 
 import array
-import time
 
 import numpy as np
 import scipy.linalg
 import scipy.linalg.blas
-import scipy.linalg.lapack
 
 from ..errors import CompensationError
 
 from .bspline import evaluate_uniform
-from .delta_switch import _potrs, pinv_solve, switching_operator
+from .delta_switch import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
 from .delta_window import (WindowGeometry, current_matrix, modal_filtered_kernels, mode_kernels,
                            rowwise_filtered_kernels)
 
@@ -126,7 +124,6 @@ class DeltaLpvStream:
         g = geom
         self._m, self._L, self._LC, self._nup, self._n = g.degree, g.knot_spacing, g.window_points, g.update, g.n_cur
         self._kernel = g.kernel
-        self._phase = g.phase
         self._lags = g.current_lags()
         # spline samples from coefficients: rows t = J L + 1 + r, columns coefficients J - m + j
         self._tail_mat = _spline_matrix(self._m, self._L, self._m, self._m * self._L)
@@ -157,8 +154,8 @@ class DeltaLpvStream:
         if mode == "baseline":
             self._baseline = self._window_models(np.asarray(baseline_xyz_mm, float).reshape(1, 3))
             F = self._baseline["F"][0]
-            N = current_matrix(F, g, self._lags)
-            s = _scale(N)
+            N = current_matrix(F, g)
+            s = _inv(np.linalg.norm(N, axis=0))  # unit-norm columns
             Ns = N * s
             self._gain = (np.linalg.pinv(Ns) * s[:, None]).reshape(3, self._n, -1)[:, :self._nup].reshape(
                 3 * self._nup, -1)  # App. B: pre-inverted once
@@ -179,10 +176,9 @@ class DeltaLpvStream:
         self._K = 1  # committed samples: 0 .. K - 1
         self._zeta = np.zeros(3, dtype=complex)  # sum_(j>=1) lam_e^(j-1) v[K - j]
         self._n_out = 0
-        self._prev = None  # previous window's model (switching compensation)
+        self._prev = None  # previous window's model (modes switch, qr: the switching compensation)
         self._finished = False
         self.windows = 0
-        self.window_time_s = 0.0
         #: modes ``switch``, ``qr``: the largest carriage position mismatch ``|r|`` of Eq. 4.10 at
         #: each window boundary (mm); entry ``i`` is window ``i + 1`` (the first has no past model),
         #: whose first row is sample ``(i + 1) n_up L + row0``
@@ -222,7 +218,7 @@ class DeltaLpvStream:
         prow[..., 1:] = mf.lam[..., None]
         np.cumprod(prow, axis=-1, out=prow)
         ntail = min(self._m * self._L, self._LC)
-        return {"lam": mf.lam, "c": mf.c, "b": mf.b, "w": mf.weight, "cw": mf.c * mf.weight[:, None, :], "F": F,
+        return {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F,
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
                 "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
                 "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
@@ -311,7 +307,7 @@ class DeltaLpvStream:
         if self._nf:
             pw = self._pw_e  # lam_e^(n-1-k), k = 0 .. n - 1
             self._zeta = self._lam_e_adv * self._zeta + (pw.real @ new + 1j * (pw.imag @ new))
-        prev = self._prev
+        prev = self._prev  # set in modes switch and qr only
         if prev is not None and "z_mech" in prev and n < self._n_taps:
             # carry the previous window's mechanical modal states over the new samples (switching, Eq. 4.10)
             # z <- lam^n z + sum_(k=0..n-1) lam^(n-1-k) b v[K + k]
@@ -384,15 +380,12 @@ class DeltaLpvStream:
                                                 strides=(-L * st, si, st, so))).reshape(3 * nk, 3 * (b - a))
             G[:3 * nk, :3 * nk] += _dsyrk(1.0, A.T, trans=1)  # upper triangle
             parts.append(A)
-        d = np.diag(G)
-        sc = 1.0 / np.sqrt(d) if bool(np.all(d > 0)) else _inv_sqrt(d.copy())
-        G *= sc[:, None]
-        G *= sc[None, :]
+        G, sc = _scale_gram(G)  # S N^T N S (Eq. 4.21), in place
         prep = {"parts": parts, "s": sc}
         if "M" in batch:
             prep["M"] = batch["M"][w]
         if self.mode == "qr" and self.qr_method == "cholesky":
-            R, info = _dpotrf(G, lower=0, clean=1, overwrite_a=1)  # R of N_C S = Q R (Eq. 4.25, CholeskyQR)
+            R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)  # R of N_C S = Q R (Eq. 4.25, CholeskyQR)
             if info != 0:
                 raise CompensationError(f"delta FBS window least squares is rank deficient (Cholesky info {info})")
             prep["R"] = R
@@ -444,7 +437,8 @@ class DeltaLpvStream:
                 else:  # pseudo-inverse, Eq. 4.5-4.6
                     x = prep["Ginv"] @ w
             p = (s * x).reshape(self._n, 3)[:self._nup]  # coefficients (c, i)
-        self._prev = mdl
+        if self.mode in ("switch", "qr"):
+            self._prev = mdl  # the past model of the next window's switching compensation
         self._commit(p)
 
     def _switch(self, prep: dict, yP2: np.ndarray, tail: np.ndarray) -> np.ndarray:
@@ -493,7 +487,6 @@ class DeltaLpvStream:
             return
         n_win = (j_max - self._J) // self._nup + 1
         self._grow(n_win * self._nup)
-        t0 = time.perf_counter()
         w = 0
         while w < n_win:
             nb = min(_BATCH, n_win - w)
@@ -511,7 +504,6 @@ class DeltaLpvStream:
                 self._solve_window(mdls[k], None if batch is None else self._factor(batch, k))
             w += nb
         self.windows += n_win
-        self.window_time_s += time.perf_counter() - t0
         keep_from = self._J * L + g.row0 - self._x0
         if keep_from > 8192:
             self._x = self._x[keep_from:]
@@ -526,11 +518,6 @@ class DeltaLpvStream:
         out = self._cmd[lo - self._c0:hi - self._c0].copy()
         self._n_out = hi
         return out
-
-    @property
-    def latency(self) -> int:
-        """Samples of preview needed beyond an emitted sample (at most)."""
-        return self.geom.row0 + self._LC + self.geom.advance
 
     def push(self, dev_mm: np.ndarray, xyz_mm: np.ndarray) -> np.ndarray:
         """Append desired carriage deviations (n, 3) and nozzle positions (n, 3); return final commands."""
@@ -561,13 +548,6 @@ class DeltaLpvStream:
 
 
 _dsyrk = scipy.linalg.blas.dsyrk
-_dpotrf = scipy.linalg.lapack.dpotrf
-
-
-def _inv_sqrt(d: np.ndarray) -> np.ndarray:
-    """``1 / sqrt(d)`` (0 where ``d <= 0``): the unit-norm column scaling from a Gram diagonal."""
-    r = np.sqrt(np.maximum(d, 0.0))
-    return np.where(r > 0, 1.0 / np.where(r > 0, r, 1.0), 0.0)
 
 
 def _spline_matrix(m: int, L: int, n_coef: int, n_rows: int) -> np.ndarray:
@@ -580,11 +560,6 @@ def _spline_matrix(m: int, L: int, n_coef: int, n_rows: int) -> np.ndarray:
         v = evaluate_uniform(np.concatenate([e, np.zeros(q)]), m, L, 0, q)
         S[:, j] = v[1:n_rows + 1]
     return S
-
-
-def _scale(N: np.ndarray) -> np.ndarray:
-    nrm = np.linalg.norm(N, axis=0)
-    return np.where(nrm > 0, 1.0 / np.where(nrm > 0, nrm, 1.0), 0.0)
 
 
 def _grid(kinematics, n_ring: int = 12) -> np.ndarray:

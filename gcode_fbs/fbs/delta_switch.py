@@ -31,8 +31,9 @@ _potrs = scipy.linalg.lapack.dpotrs
 
 
 def _scale_gram(G: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    s = _inv(np.sqrt(np.diag(G).copy()))
-    G = G * s[:, None]
+    """``(S G S, s)`` with ``s = 1 / sqrt(diag(G))`` (0 for a zero diagonal); ``G`` is scaled **in place**."""
+    s = _inv(np.sqrt(np.diag(G)))
+    G *= s[:, None]
     G *= s[None, :]
     return G, s
 
@@ -63,7 +64,7 @@ def pinv_solve(N: np.ndarray, y: np.ndarray) -> np.ndarray:
     return sv * (Ginv @ (sv * (N.T @ y)))  # Eq. 4.23-4.24
 
 
-def qr_factor(N: np.ndarray, method: str = "cholesky", gram: np.ndarray | None = None) -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
+def qr_factor(N: np.ndarray, method: str = "cholesky") -> tuple[np.ndarray | None, np.ndarray, np.ndarray]:
     """The QR factorisation ``N S = Q R`` of Eq. 4.25 (``S`` scales the columns to unit norm).
 
     ``method='cholesky'`` computes ``R`` as the Cholesky factor of ``S N^T N S``
@@ -80,7 +81,7 @@ def qr_factor(N: np.ndarray, method: str = "cholesky", gram: np.ndarray | None =
         return Q, R, s
     if method != "cholesky":
         raise ValueError(f"unknown QR method {method!r}")
-    G, s = _scaled_gram(N) if gram is None else _scale_gram(gram)
+    G, s = _scaled_gram(N)
     R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)
     if info != 0:
         raise CompensationError(f"window least squares is rank deficient (QR, Cholesky info {info})")

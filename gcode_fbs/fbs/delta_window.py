@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bspline import phase_matrix, uniform_kernel
+from .bspline import uniform_kernel
 
 __all__ = ["WindowGeometry", "mode_kernels", "modal_filtered_kernels", "current_matrix", "past_matrix",
            "rowwise_filtered_kernels"]
@@ -85,10 +85,6 @@ class WindowGeometry:
     @property
     def kernel(self) -> np.ndarray:
         return uniform_kernel(self.degree, self.knot_spacing)
-
-    @property
-    def phase(self) -> np.ndarray:
-        return phase_matrix(self.degree, self.knot_spacing)
 
     @property
     def n_lags(self) -> int:
@@ -165,7 +161,7 @@ def modal_filtered_kernels(c: np.ndarray, b: np.ndarray, weight: np.ndarray, g: 
     return out.reshape(W, 3, 3, g.shape[-1])
 
 
-def current_matrix(F: np.ndarray, geom: WindowGeometry, lags=None) -> np.ndarray:
+def current_matrix(F: np.ndarray, geom: WindowGeometry) -> np.ndarray:
     """``N_C`` of Eq. 4.2/4.9 from 3x3 filtered kernels ``F`` (3, 3, T) of one window.
 
     Rows ``(o, rho)`` (output carriage, window row), columns ``(i, c)`` (input

@@ -40,8 +40,8 @@ from ..errors import CompensationError
 from .bspline import evaluate_uniform, normalized_basis_matrix, phase_matrix
 from .bspline import uniform_kernel
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
-from .racking_xsolve import STABLE_RADIUS, FixedLeverXSolver, FixedLeverXStream
-from .windowed import LtiFbsStream, LtiWindowSolver, WindowSettings, past_count, window_matrices
+from .racking_xsolve import FixedLeverXSolver, FixedLeverXStream
+from .windowed import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, WindowSettings, past_count, window_matrices
 
 
 def default_design_lever_mm(pivot_x_mm: float) -> float:

@@ -28,9 +28,6 @@ from .bspline import uniform_kernel
 from .filtered import TruncatedImpulse, filtered_kernel
 from .windowed import LtiFbsStream, WindowSettings, past_count, recursion_fir, window_matrices
 
-#: largest accepted spectral radius of the window recursion (as for the LTI solvers)
-STABLE_RADIUS = 0.9
-
 
 class FixedLeverXSolver:
     """Window update of Eq. (C.3) with ``D_xd = d0 I``: ``[p_x; p_y]_up = K [x_C; y_C] - M [p_x; p_y]_past``.
@@ -140,6 +137,3 @@ class FixedLeverXStream(LtiFbsStream):
     def push(self, x_dev: np.ndarray, y_dev: np.ndarray) -> np.ndarray:
         rows = np.column_stack([np.asarray(x_dev, float).ravel(), np.asarray(y_dev, float).ravel()])
         return super().push(rows)
-
-    def finish(self) -> np.ndarray:
-        return super().finish()

@@ -27,6 +27,9 @@ from .bspline import evaluate_uniform, phase_matrix, uniform_basis_matrix, unifo
 from ..safety import check_window_gain
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
 
+#: largest accepted spectral radius of a window recursion (the LTI solvers' and the racking x solve's)
+STABLE_RADIUS = 0.9
+
 
 @dataclass(frozen=True, slots=True)
 class WindowSettings:
