@@ -50,6 +50,22 @@ def test_default_decoupled_solves_x_by_the_fixed_lever_window(hframe, parts):
     assert DecoupledRackingStream(x_solver, y_solver, theta_ba, d.pivot_x_mm, design_lever_mm=0.0).x_solve == "B.3"
 
 
+def test_rcond_option_reaches_the_fixed_lever_x_solve(hframe):
+    # --option rcond=... was dropped on the way to the fixed-lever x solve (it always used 1e-10)
+    def x_gain(opts):
+        s = compensation.build("fbs-racking", hframe, opts).core._s
+        assert s.x_solve.startswith("C.3")
+        return s, s._xs.solver.gain
+
+    s, coarse = x_gain({"rcond": 1e-3})
+    theta = truncate_impulse(s.theta_ba, s.x_solver.settings.impulse_tolerance)
+    direct = FixedLeverXSolver(s.x_solver.impulse, theta, s.y_solver.impulse, s.x_solver.settings,
+                               s.design_lever_mm, rcond=1e-3)
+    np.testing.assert_array_equal(coarse, direct.gain)
+    default = x_gain({})[1]
+    assert np.abs(coarse - default).max() > 1e-6 * np.abs(default).max()  # the cut-off drops singular values
+
+
 def test_zero_lever_is_eq_b3_exactly(parts, high_speed):
     """d0 = 0 decouples the stacked solve: its x command is the LTI stream's (Eq. B.3)."""
     x_solver, y_solver, theta_ba, _ = parts

@@ -245,7 +245,8 @@ def _racking_parts(profile: Any, options: dict):
 def build_fbs_racking(profile: Any, options: dict) -> FbsCompensator:
     """Decoupled LPV racking FBS, Eq. (2.23) / (C.4) (``--compensation fbs-racking``)."""
     d, settings, solvers, rcond, lever, z_stream = _racking_parts(profile, options)
-    stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever)
+    stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
+                                    rcond=rcond)
     return FbsCompensator(_RackingCore(stream, z_stream), settings, "fbs-racking", profile.sample_period_s)
 
 
