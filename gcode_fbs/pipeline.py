@@ -35,6 +35,7 @@ from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError, P
 from .gcode.header import already_processed, first_header_line
 from .gcode.model import ModalState, Move, Passthrough, StateChange, Stop
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
+from .safety import FIRMWARE_LIMIT_REL_TOL
 
 FORMATS = ("gcode", "samples", "steps")
 #: Rest added before the first and after the last move, s, unless the compensator
@@ -139,11 +140,6 @@ class _Realigner:
         if self.n_out != self.n_in:
             raise CompensationError(f"the compensator returned {self.n_out} samples for {self.n_in}; they must match")
         return ready
-
-
-#: Relative slack on the firmware limits for the rounding of written coordinates and F
-#: (as :func:`gcode_fbs.safety.check_firmware_limits`).
-FIRMWARE_LIMIT_REL_TOL = 0.02
 
 
 def _check_written_rates(writer: Any, chunk: Chunk, limits: tuple[float, float], ts: float, mode: str) -> None:
@@ -276,7 +272,7 @@ def process_file(
         Every user-facing failure (the output is then not written; the input is never touched).
     """
     from .gcode.reader import read_events  # noqa: PLC0415  (keeps `import gcode_fbs.pipeline` light)
-    from .gcode.writer import SamplesWriter, TimedGcodeWriter, firmware_lines, firmware_notes  # noqa: PLC0415
+    from .gcode.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_lines, firmware_notes  # noqa: PLC0415
     from .safety import guard_chunk  # noqa: PLC0415
 
     t_wall = time.perf_counter()
@@ -345,7 +341,7 @@ def process_file(
             first_header_line(__version__, 1.0 / profile.sample_period_s),
             f"profile: {profile.name} ({profile.kind}); compensation: {mode}; limits: {limits_mode}; junction: {policy}",
             f"sample period: {profile.sample_period_s * 1e3:g} ms; decimation tolerance: {tol_mm:g} mm; "
-            f"at most {seg_rate:g} segments/s over any 16 consecutive; each G1's F sets its planned duration",
+            f"at most {seg_rate:g} segments/s over any {RATE_WINDOW} consecutive; each G1's F sets its planned duration",
             f"planned limits (profile): {lim.velocity_mm_s:g} mm/s, {lim.accel_mm_s2:g} mm/s^2, jerk {lim.jerk_mm_s3:g} mm/s^3",
         ] + list(notes or []) + [
             "must hold: " + s for s in firmware_notes(fw, _peak_accel(lim), lim.velocity_mm_s, inserted=insert_fw)

@@ -40,6 +40,7 @@ __all__ = [
     "TRAVEL_EPSILON_MM",
     "COMMAND_EPSILON_MM",
     "MAX_CONDITION",
+    "FIRMWARE_LIMIT_REL_TOL",
     "check_planned",
     "clamp_to_travel",
     "check_command",
@@ -60,6 +61,10 @@ COMMAND_EPSILON_MM = 1e-6
 #: The shipped profiles' windows are at 1e5..1.2e6; at 1e8 a micrometre of target
 #: round-off can already become 0.1 m of B-spline coefficients.
 MAX_CONDITION = 1e8
+#: Relative slack on the firmware speed and acceleration limits for the rounding of the
+#: written coordinates and F (:func:`check_firmware_limits`, and the pipeline's check of
+#: the segments it writes).
+FIRMWARE_LIMIT_REL_TOL = 0.02
 
 _AXES = "XYZ"
 
@@ -298,7 +303,7 @@ def check_firmware_limits(
     velocity_mm_s: float,
     accel_mm_s2: float,
     segment_lines: Any = None,
-    rel_tol: float = 0.02,
+    rel_tol: float = FIRMWARE_LIMIT_REL_TOL,
 ) -> None:
     """Raise PlanningError when the timed segments need more than the declared firmware limits.
 

@@ -18,6 +18,7 @@ profile (handy in a slicer's post-processing line).  PrusaSlicer's
 
 from __future__ import annotations
 
+import functools
 import os
 import sys
 import time
@@ -26,10 +27,10 @@ import click
 
 from .. import compensation as comp_table
 from ..errors import GcodeFbsError
+from ..pipeline import FORMATS
 from ..planning import LIMITS_MODES, POLICIES
 from ._options import parse_options
 
-FORMATS = ("gcode", "samples", "steps")
 PROFILE_ENV = "GCODE_FBS_PROFILE"
 
 
@@ -191,7 +192,8 @@ def _in_place(src, profile_name, compensation, fmt, limits_mode, junction, optio
 
 
 def _batch(inputs, out_dir, jobs, profile_name, compensation, fmt, limits_mode, junction, options, force, quiet):
-    from ..batch import exit_code, format_summary, progress_line, run_batch  # noqa: PLC0415
+    from ..batch import DEFAULT_PROCESSOR, exit_code, format_summary, progress_line, run_batch  # noqa: PLC0415
+    from ..pipeline import process_file  # noqa: PLC0415
     from ..profiles import load_profile  # noqa: PLC0415
 
     load_profile(profile_name)  # a bad profile fails once, before any worker starts
@@ -200,17 +202,8 @@ def _batch(inputs, out_dir, jobs, profile_name, compensation, fmt, limits_mode, 
     res = run_batch(
         list(inputs), out_dir, jobs=jobs, profile=profile_name, compensation=compensation, fmt=fmt,
         limits_mode=limits_mode, junction=junction, options=options, on_progress=on_progress,
-        processor=_FORCE_PROCESSOR if force else "gcode_fbs.pipeline:process_file",
+        # a partial of a module-level function pickles by reference for the worker processes
+        processor=functools.partial(process_file, force=True) if force else DEFAULT_PROCESSOR,
     )
     click.echo(format_summary(res, time.perf_counter() - t0))
     sys.exit(exit_code(res))
-
-
-_FORCE_PROCESSOR = "gcode_fbs.cli.cmd_process:process_file_forced"
-
-
-def process_file_forced(src, dst, **kwargs):
-    """``process_file(..., force=True)`` by module path, for batch workers (``--force``)."""
-    from ..pipeline import process_file  # noqa: PLC0415
-
-    return process_file(src, dst, force=True, **kwargs)

@@ -19,11 +19,12 @@ import numpy as np
 
 from .. import compensation as comp_table
 from ..errors import GcodeFbsError
+from ..gcode.model import MoveKind
 from ..metrics import contour_error_mm, summarize_um, tracking_error_mm
+from ..pipeline import DEFAULT_PAD_S
 from ._options import parse_options
 
-EXTRUDE = 1  # gcode_fbs.gcode.model.MoveKind.EXTRUDE
-DEFAULT_PAD_S = 0.25
+EXTRUDE = int(MoveKind.EXTRUDE)  # compared with int(move.kind) and the planner's int8 kind array
 
 
 #: Reference modes that re-solve or re-evaluate the model per window: accurate but far
@@ -66,9 +67,20 @@ def options_for(mode: str, options: dict) -> dict:
     return {k: v for k, v in options.items() if k.startswith("shaper") == is_shaper}
 
 
-def run_mode(profile, mode: str, planned: np.ndarray, options: dict, chunk: int = 65536) -> tuple[np.ndarray, float]:
-    """Compensate ``planned`` (N, 3) with ``mode`` in streaming chunks; return the command and the compute time (s)."""
-    comp = comp_table.build(mode, profile, options_for(mode, options))
+def build_mode(profile, mode: str, options: dict):
+    """``mode``'s compensator for ``profile``, with the options that apply to it."""
+    return comp_table.build(mode, profile, options_for(mode, options))
+
+
+def run_mode(profile, mode: str, planned: np.ndarray, options: dict, chunk: int = 65536,
+             comp=None) -> tuple[np.ndarray, float]:
+    """Compensate ``planned`` (N, 3) with ``mode`` in streaming chunks; return the command and the compute time (s).
+
+    ``comp``: a fresh compensator from :func:`build_mode` (built here when None); building
+    it is not part of the compute time.
+    """
+    if comp is None:
+        comp = build_mode(profile, mode, options)
     t0 = time.perf_counter()
     parts = [comp.push(planned[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
     parts.append(comp.finish())
@@ -254,9 +266,10 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
         if not modes:
             raise click.BadParameter("no mode given", param_hint="--compensation")
     modes = list(dict.fromkeys(comp_table.resolve(m, profile.kind) for m in modes))
+    comps = {m: build_mode(profile, m, options) for m in modes}  # each run once, below
     pad_s = DEFAULT_PAD_S
-    for m in modes:  # the compensators may ask for more rest around the motion
-        pad_s = max(pad_s, float(getattr(comp_table.build(m, profile, options_for(m, options)), "pad_s", 0.0) or 0.0))
+    for comp in comps.values():  # the compensators may ask for more rest around the motion
+        pad_s = max(pad_s, float(getattr(comp, "pad_s", 0.0) or 0.0))
 
     moves = []
 
@@ -279,7 +292,7 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
     duration_s = planned.shape[0] * profile.sample_period_s
     results, curves = [], {}
     for m in modes:
-        cmd, dt = run_mode(profile, m, planned, options)
+        cmd, dt = run_mode(profile, m, planned, options, comp=comps.pop(m))
         rep, ce, out = evaluate(profile, planned, np.asarray(traj.kind), segs, cmd)
         rep = {"mode": m, **rep, "compute_s": dt,
                "realtime_factor": (duration_s / dt) if (m != "none" and dt > 0) else None}

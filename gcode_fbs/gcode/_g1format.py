@@ -69,19 +69,22 @@ class G1Block:
     ``vals`` columns are X, Y, Z, E, F (file units, ``decimals`` digits each);
     ``changed[:, c]`` says whether axis c (X, Y, Z, E) is written on that row; a row with
     no axis written has no line (its text is b'').  Each line is
-    ``G1 [X..] [Y..] [Z..] [E..] F..`` and a newline.
+    ``G1 [X..] [Y..] [Z..] [E..] F..`` and a newline.  ``live``, when the caller has it,
+    is ``changed.any(axis=1)`` (the rows with a line).
     """
 
     __slots__ = ("_rec", "_lines")
 
-    def __init__(self, vals: np.ndarray, changed: np.ndarray, decimals: tuple[int, int, int, int, int]) -> None:
+    def __init__(self, vals: np.ndarray, changed: np.ndarray, decimals: tuple[int, int, int, int, int],
+                 live: np.ndarray | None = None) -> None:
         n = vals.shape[0]
         self._rec = None
         self._lines = None
         if n == 0:
             self._lines = []
             return
-        live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]  # columns: a row reduction is slower
+        if live is None:
+            live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]  # columns: a row reduction is slower
         if not (np.isfinite(vals).all() and np.abs(vals).max() < _INT_TABLE_MAX - 1):
             self._lines = [_slow_line(r, ch, decimals) if any(ch) else b"" for r, ch in zip(vals.tolist(), changed.tolist())]
             return

@@ -436,14 +436,13 @@ class TimedGcodeWriter:
             # (synthetic input, a start script that homes): state every axis once.
             changed[int(np.argmax(changed.any(axis=1))), :3] = True
             self._first_line = False
-        mask = changed[:, 0] * 1 + changed[:, 1] * 2 + changed[:, 2] * 4 + changed[:, 3] * 8
+        live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]  # rows with a line (columns: faster)
         dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
         dur = np.diff(t_s)
         self._track_rates(d[:, :3] * (MM_PER_INCH if st.inches else 1.0), dur, t_s)
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
-        live = mask != 0
-        out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS))
+        out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS), live=live)
         self._written = firm[-1].tolist()
         if self.record is not None:
             self.record.extend(zip(t_s[:-1][live].tolist(), t_s[1:][live].tolist()))
