@@ -57,6 +57,36 @@ def _segments(moves) -> dict:
             "printing": np.array(printing, bool)}
 
 
+def plan_file(profile, input_path, pad_s: float):
+    """Plan ``input_path`` on ``profile`` with ``pad_s`` of rest before and after.
+
+    Returns the trajectory, its positions (N, 3) and the file's path segments
+    (:func:`_segments`: start, end, printing), as ``simulate`` measures against them.
+    """
+    from ..gcode.model import Move  # noqa: PLC0415
+    from ..gcode.reader import read_events  # noqa: PLC0415
+    from ..planning import plan_trajectory  # noqa: PLC0415
+
+    moves = []
+
+    def events():
+        for ev in read_events(input_path, path=str(input_path), home_mm=tuple(profile.home_mm)):
+            if isinstance(ev, Move):
+                moves.append(ev)
+            yield ev
+
+    try:
+        traj = plan_trajectory(events(), profile.limits, junction=profile.junction, sample_period_s=profile.sample_period_s,
+                               pad_start_s=pad_s, pad_end_s=pad_s, initial_position_mm=(*profile.home_mm, 0.0),
+                               keep_pieces=False)
+    except GcodeFbsError as exc:
+        raise exc.located(str(input_path)) from None
+    planned = np.asarray(traj.xyz_mm, float)
+    if planned.shape[0] == 0:
+        raise GcodeFbsError("the file commands no motion", path=str(input_path))
+    return traj, planned, _segments(moves)
+
+
 def options_for(mode: str, options: dict) -> dict:
     """The options that apply to ``mode``: shaper settings go to the shaper modes only, the rest to the others."""
     from ..shapers import SHAPER_NAMES  # noqa: PLC0415
@@ -247,11 +277,7 @@ def _plot(path: str, planned: np.ndarray, t_s: np.ndarray, curves: dict) -> None
 def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_freq, shaper_damping, baseline_at,
             firmware, as_json, plot_path):
     """Simulate INPUT on the profile's machine with each compensation mode and report the errors."""
-    from ..gcode.model import Move  # noqa: PLC0415
-    from ..gcode.reader import read_events  # noqa: PLC0415
-    from ..planning import plan_trajectory  # noqa: PLC0415
     from ..profiles import load_profile  # noqa: PLC0415
-
     from ..shapers import shaper_options_from_cli  # noqa: PLC0415
 
     profile = load_profile(profile_name)
@@ -271,24 +297,7 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
     for comp in comps.values():  # the compensators may ask for more rest around the motion
         pad_s = max(pad_s, float(getattr(comp, "pad_s", 0.0) or 0.0))
 
-    moves = []
-
-    def events():
-        for ev in read_events(input_path, path=str(input_path), home_mm=tuple(profile.home_mm)):
-            if isinstance(ev, Move):
-                moves.append(ev)
-            yield ev
-
-    try:
-        traj = plan_trajectory(events(), profile.limits, junction=profile.junction, sample_period_s=profile.sample_period_s,
-                               pad_start_s=pad_s, pad_end_s=pad_s, initial_position_mm=(*profile.home_mm, 0.0),
-                               keep_pieces=False)
-    except GcodeFbsError as exc:
-        raise exc.located(str(input_path)) from None
-    planned = np.asarray(traj.xyz_mm, float)
-    if planned.shape[0] == 0:
-        raise GcodeFbsError("the file commands no motion", path=str(input_path))
-    segs = _segments(moves)
+    traj, planned, segs = plan_file(profile, input_path, pad_s)
     duration_s = planned.shape[0] * profile.sample_period_s
     results, curves = [], {}
     for m in modes:
