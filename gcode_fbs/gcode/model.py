@@ -73,7 +73,10 @@ class Stop:
 
     line: int
     dwell_s: float = 0.0
-    reason: str = "barrier"  #: 'dwell' | 'barrier' | 'home' | 'tool' | 'sync' | 'end'
+    reason: str = "barrier"  #: 'dwell' | 'barrier' | 'home' | 'tool' | 'sync' | 'end' | 'travel'
+    #: reason 'travel' (the firmware plans this line's travel itself): its length and feed
+    travel_mm: float = 0.0
+    feed_mm_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -116,6 +119,33 @@ class Passthrough:
     line: int
     raw: bytes
     barrier: bool = False  #: the reader could not interpret it; motion before it completes first
+    #: the firmware may move the head by itself here (homing, probing, parking, a pause, a tool
+    #: change, a macro, the travel a cancelled object's skip turns into a jump): the writer restores
+    #: the firmware's normal limits before this line
+    firmware_moves: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class ObjectMark:
+    """An object label: ``kind`` is 'define', 'start', 'end' or 'cancel'.
+
+    Written by slicers as Klipper ``EXCLUDE_OBJECT_DEFINE/START/END``, Marlin/RepRapFirmware
+    ``M486 T/S`` or PrusaSlicer's ``; printing object NAME`` / ``; stop printing object NAME``
+    comments; the firmware (or OctoPrint) skips a cancelled object's moves between its
+    start and its end.  Follows the line's ``Passthrough``.
+    """
+
+    line: int
+    name: str
+    kind: str
+
+
+@dataclass(frozen=True, slots=True)
+class FeedOverride:
+    """``M220 S<percent>``: the firmware scales every feed rate (the timing is then not ours)."""
+
+    line: int
+    percent: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,5 +156,5 @@ class Warning_:
     message: str
 
 
-Event = Move | Stop | LimitChange | StateChange | Passthrough | Warning_
+Event = Move | Stop | LimitChange | StateChange | Passthrough | ObjectMark | FeedOverride | Warning_
 

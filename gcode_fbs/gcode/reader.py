@@ -88,11 +88,14 @@ import gcodeparser
 from ..errors import GcodeError
 from . import _commands as C
 from . import _lexer as L
+from ._objects import ObjectTracker
 from ._motion import _FAST_MOTION, _NONFINITE, DEFAULT_FEED_MM_MIN, MotionMixin
 from ._source import FLAVORS, MAX_LINE_BYTES, _source_name, detect_flavor, iter_raw_lines, slicer_config
 from .model import (
     Event,
+    FeedOverride,
     LimitChange,
+    Move,
     ModalState,
     Passthrough,
     StateChange,
@@ -180,6 +183,7 @@ class _Interpreter(MotionMixin):
         self._limit_cache: dict[tuple, tuple[dict[str, float], list[str]]] = {}
         self.unit = 1.0
         self._n = 0  # line being interpreted on the full path
+        self.objects = ObjectTracker(path)
 
     # ---- helpers
 
@@ -227,7 +231,9 @@ class _Interpreter(MotionMixin):
         if b"\0" in raw:
             if n == 1 and raw.startswith(b"GCDE"):
                 raise GcodeError(
-                    "this is binary G-code (.bgcode); export plain-text G-code instead", path=self.path, line=n
+                    "this is binary G-code (.bgcode), which gcode-fbs cannot read: switch it off in the slicer "
+                    "(PrusaSlicer: Printer Settings > General > Firmware > Binary G-code) and export again",
+                    path=self.path, line=n,
                 )
             raise GcodeError(
                 f"NUL byte at column {raw.index(_NUL) + 1}: this is not a text G-code file (corrupt or binary)",
@@ -264,12 +270,23 @@ class _Interpreter(MotionMixin):
             code = s[:i] if i >= 0 else s
         code = code.strip()
         if not code:
-            out: list[Event] = [Passthrough(n, raw)]
+            out: list[Event] | None = None
+            if "printing object" in s:
+                out = self.objects.comment(n, raw, s.strip())
+            if out is None:
+                out = [Passthrough(n, raw)]
         else:
             fast = None
             if code[0] == "G" and _FAST_MOTION.fullmatch(code) is not None:
                 fast = self._fast_linear(n, raw, code)
-            out = self._code(n, raw, code, warn) if fast is None else fast
+            if fast is None:
+                out = self._code(n, raw, code, warn)
+                if len(out) > 1 and type(out[0]) is Passthrough and not out[0].firmware_moves:
+                    out = _mark_firmware_moves(out)
+            else:
+                out = fast
+            if self.objects.pending_jump and type(out[0]) is Move:
+                out = self.objects.after_end(n, raw, out)
         if warn:
             out.extend(Warning_(n, w) for w in warn)
         return out
@@ -298,6 +315,8 @@ class _Interpreter(MotionMixin):
         sub = m.group(3)
         rest = code[m.end() :]
         num = int(number)
+        if letter == "M" and num == 486 and sub is None:
+            return self.objects.m486(n, raw, code)
         if letter == "M" and num in C.M_TEXT:
             return self._m_command(n, raw, num, sub, [], warn)
         if letter == "G" and sub is None and num <= 5:
@@ -465,8 +484,8 @@ class _Interpreter(MotionMixin):
         elif num == 220 and sub is None:
             p = _params("M", "220", words)
             s = p.get("S")
-            if isinstance(s, (int, float)) and not isinstance(s, bool) and s != 100:
-                warn.append(f"M220 S{s}: the firmware scales feed rates by {s}%; the planner does not")
+            if isinstance(s, (int, float)) and not isinstance(s, bool):
+                out.append(FeedOverride(n, float(s)))
         elif num in C.M_PLAIN:
             pass
         else:
@@ -480,6 +499,8 @@ class _Interpreter(MotionMixin):
         if m is None or len(m.group(1)) < 2 or m.group(1)[1].isdigit():
             return self._barrier(n, raw, "no command word at the start of the line; kept opaque")
         name = m.group(1).upper()
+        if name.startswith("EXCLUDE_OBJECT"):
+            return self.objects.klipper(n, raw, name, code[m.end() :])
         if name in C.K_PLAIN:
             return [Passthrough(n, raw)]
         if name in C.K_SYNC:
@@ -552,3 +573,30 @@ def read_events(
     for raw in iter_raw_lines(source):
         n += 1
         yield from feed(n, raw)
+    yield from interp.objects.finish(n)
+
+
+#: Stop reasons after which the firmware may move the head by itself (or the person at it may).
+_FIRMWARE_MOVES = frozenset({"barrier", "home", "tool", "end"})
+#: Commands that pause the print for the person at the printer (who may jog the head).
+_PAUSES = (b"M0", b"M1", b"M25")
+
+
+def _mark_firmware_moves(out: list[Event]) -> list[Event]:
+    """Flag the line's ``Passthrough`` when the firmware may move by itself at it (see ``Passthrough``)."""
+    for ev in out[1:]:
+        if type(ev) is Stop and (ev.reason in _FIRMWARE_MOVES or ev.reason == "sync" and _is_pause(out[0].raw)):
+            pt = out[0]
+            return [Passthrough(pt.line, pt.raw, pt.barrier, True), *out[1:]]
+    if _is_pause(out[0].raw):
+        pt = out[0]
+        return [Passthrough(pt.line, pt.raw, pt.barrier, True), *out[1:]]
+    return out
+
+
+def _is_pause(raw: bytes) -> bool:
+    code = raw.lstrip().split(b";", 1)[0].split()
+    if not code:
+        return False
+    word = code[0].upper()
+    return word in _PAUSES

@@ -273,12 +273,13 @@ class Planner:
             lst, key = self._timed_markers, (self._t_end, self._rest_pos)
         else:
             lst, key = self._pending_markers, (self._n_appended,)
-        if isinstance(event, Passthrough) and not event.barrier and lst:
+        if isinstance(event, Passthrough) and not (event.barrier or event.firmware_moves) and lst:
             # Consecutive plain lines at one instant travel as one event, their bytes
             # joined: a run of a million no-op lines at one vertex costs its bytes only.
             last = lst[-1]
             prev = last[-1]
-            if last[:-1] == key and isinstance(prev, Passthrough) and not prev.barrier and prev.raw.endswith(b"\n"):
+            if (last[:-1] == key and isinstance(prev, Passthrough) and not (prev.barrier or prev.firmware_moves)
+                    and prev.raw.endswith(b"\n")):
                 if not isinstance(prev.raw, bytearray):
                     prev = Passthrough(prev.line, bytearray(prev.raw))
                     lst[-1] = (*key, prev)

@@ -36,7 +36,18 @@ from .schema import (
     get_table_list,
     get_vector3,
 )
-from .settings import FIRMWARES, JUNCTIONS, KINDS, FbsSettings, Profile, SafetySettings, WriterSettings
+from .settings import (
+    FIRMWARES,
+    JUNCTIONS,
+    KINDS,
+    RESTORES,
+    ExtruderSettings,
+    FbsSettings,
+    FirmwareSettings,
+    Profile,
+    SafetySettings,
+    WriterSettings,
+)
 
 __all__ = ["load_profile", "list_profiles", "profile_dir", "parse_profile"]
 
@@ -49,7 +60,7 @@ _WHEEL_DIR = pathlib.Path(__file__).resolve().parents[1] / "_shipped_profiles"
 _IN_CHECKOUT = (_REPO_DIR.parent / "pyproject.toml").is_file() and _REPO_DIR.is_dir()
 _DEFAULT_DIR = _REPO_DIR if _IN_CHECKOUT else _WHEEL_DIR
 
-SECTIONS = ("machine", "travel", "limits", "kinematics", "dynamics", "fbs", "writer", "safety")
+SECTIONS = ("machine", "travel", "limits", "kinematics", "dynamics", "fbs", "writer", "safety", "firmware", "extruder")
 DYNAMICS_KEYS = {"cartesian": ("x", "y", "z"), "hframe": ("x", "y", "z", "racking"), "delta": ("delta",)}
 
 _cache: dict[tuple[str, int, int], Profile] = {}
@@ -218,6 +229,8 @@ def _build(doc: dict, path: pathlib.Path) -> Profile:
         fbs=_fbs(get_table(doc, "fbs", "", default={})),
         writer=_writer(get_table(doc, "writer", "", default={})),
         safety=_safety(get_table(doc, "safety", "", default={})),
+        firmware=_firmware(get_table(doc, "firmware", "", default={}), limits),
+        extruder=_extruder(get_table(doc, "extruder", "", default={})),
     )
 
 
@@ -409,3 +422,38 @@ def _safety(sec: dict) -> SafetySettings:
     check_keys(sec, ("max_correction_mm",), "safety")
     return SafetySettings(max_correction_mm=get_float(sec, "max_correction_mm", "safety", min=0.0,
                                                       min_inclusive=False, max=50.0, unit="mm", default=0.3))
+
+
+def _firmware(sec: dict, limits: MotionLimits) -> FirmwareSettings:
+    """``[firmware]``: the normal limits (none may be below the planned ones) and the per-move rules."""
+    w = "firmware"
+    keys = ("accel_mm_s2", "travel_accel_mm_s2", "axis_accel_mm_s2", "velocity_mm_s", "square_corner_velocity_mm_s",
+            "minimum_cruise_ratio", "min_segment_time_us", "restore", "min_steps_per_segment",
+            "max_extrude_cross_section_mm2")
+    check_keys(sec, keys, w)
+    vals: dict[str, Any] = {}
+    for key, unit in (("accel_mm_s2", "mm/s^2"), ("travel_accel_mm_s2", "mm/s^2"), ("axis_accel_mm_s2", "mm/s^2"),
+                      ("velocity_mm_s", "mm/s")):
+        if key in sec:
+            vals[key] = get_float(sec, key, w, min=0.0, min_inclusive=False, max=1e7, unit=unit)
+    vals["square_corner_velocity_mm_s"] = get_float(sec, "square_corner_velocity_mm_s", w, min=0.0, max=1e4,
+                                                    unit="mm/s", default=5.0)
+    vals["minimum_cruise_ratio"] = get_float(sec, "minimum_cruise_ratio", w, min=0.0, max=0.99, default=0.5)
+    vals["min_segment_time_us"] = get_float(sec, "min_segment_time_us", w, min=0.0, max=1e6, unit="us",
+                                            default=20000.0)
+    vals["restore"] = get_str(sec, "restore", w, choices=RESTORES, default="values")
+    vals["min_steps_per_segment"] = get_int(sec, "min_steps_per_segment", w, min=1, max=1000, default=6)
+    if "max_extrude_cross_section_mm2" in sec:
+        vals["max_extrude_cross_section_mm2"] = get_float(sec, "max_extrude_cross_section_mm2", w, min=0.0,
+                                                          min_inclusive=False, max=1e4, unit="mm^2")
+    return FirmwareSettings(**vals)
+
+
+def _extruder(sec: dict) -> ExtruderSettings:
+    w = "extruder"
+    check_keys(sec, ("nozzle_diameter_mm", "filament_diameter_mm"), w)
+    nozzle = get_float(sec, "nozzle_diameter_mm", w, min=0.05, max=5.0, unit="mm", default=0.4)
+    filament = get_float(sec, "filament_diameter_mm", w, min=0.5, max=5.0, unit="mm", default=1.75)
+    if filament < nozzle:
+        raise fail(w, "filament_diameter_mm", f"= {filament:g} is below the nozzle diameter {nozzle:g} mm")
+    return ExtruderSettings(nozzle_diameter_mm=nozzle, filament_diameter_mm=filament)

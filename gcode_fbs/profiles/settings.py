@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 import pathlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from ..limits import MotionLimits
 
-__all__ = ["Profile", "FbsSettings", "WriterSettings", "SafetySettings", "KINDS", "JUNCTIONS", "FIRMWARES"]
+__all__ = ["Profile", "FbsSettings", "WriterSettings", "SafetySettings", "FirmwareSettings", "ExtruderSettings", "KINDS",
+           "JUNCTIONS", "FIRMWARES", "RESTORES"]
 
 KINDS = ("cartesian", "hframe", "delta")
 JUNCTIONS = ("deviation", "square-corner", "exact-stop")
+RESTORES = ("values", "m501")
 FIRMWARES = ("marlin", "klipper", "reprapfirmware")
 
 
@@ -63,6 +65,82 @@ class WriterSettings:
 
 
 @dataclass(frozen=True)
+class FirmwareSettings:
+    """What the printer's firmware does with moves it plans itself, and its per-move rules.
+
+    The *normal* limits are what the writer restores before every line where the
+    firmware moves by itself (homing, probing, parking, pauses, filament change,
+    unknown macros, a cancelled object's jump, the end of the file); ``None`` means
+    "the profile's planned value" (``[limits]``).  A limit line of the source file
+    overrides them from that line on.
+
+    Attributes
+    ----------
+    accel_mm_s2, travel_accel_mm_s2 : float or None
+        Marlin ``M204 P`` / ``T``, Klipper ``SET_VELOCITY_LIMIT ACCEL``.
+    axis_accel_mm_s2 : float or None
+        Marlin / RepRapFirmware ``M201 X Y`` (per-axis maximum acceleration).
+    velocity_mm_s : float or None
+        Marlin ``M203 X Y``, Klipper ``VELOCITY``.
+    square_corner_velocity_mm_s : float
+        Klipper ``SQUARE_CORNER_VELOCITY`` (its default 5).
+    minimum_cruise_ratio : float
+        Klipper ``MINIMUM_CRUISE_RATIO`` (its default 0.5).
+    min_segment_time_us : float
+        Marlin ``M205 B`` (its default ``DEFAULT_MINSEGMENTTIME`` 20000 us).
+    restore : str
+        ``"values"``: restore with the limit lines above; ``"m501"`` (Marlin): ``M501``,
+        the EEPROM's settings (also undoes any other setting the file changed).
+    min_steps_per_segment : int
+        Marlin's ``MIN_STEPS_PER_SEGMENT`` (6): a block under it on every XYZ motor is
+        timed by its E distance, and under it on every axis it is dropped.
+    max_extrude_cross_section_mm2 : float or None
+        Klipper's ``max_extrude_cross_section``; None: its default 4 x nozzle^2.
+    """
+
+    accel_mm_s2: float | None = None
+    travel_accel_mm_s2: float | None = None
+    axis_accel_mm_s2: float | None = None
+    velocity_mm_s: float | None = None
+    square_corner_velocity_mm_s: float = 5.0
+    minimum_cruise_ratio: float = 0.5
+    min_segment_time_us: float = 20000.0
+    restore: str = "values"
+    min_steps_per_segment: int = 6
+    max_extrude_cross_section_mm2: float | None = None
+
+    def resolved(self, planned: Any) -> "FirmwareSettings":
+        """A copy with every unset normal limit taken from the planned ``MotionLimits``."""
+        accel = self.accel_mm_s2 if self.accel_mm_s2 is not None else planned.accel_mm_s2
+        travel = planned.travel_accel_mm_s2 if planned.travel_accel_mm_s2 < float("inf") else accel
+        return replace(
+            self,
+            accel_mm_s2=accel,
+            travel_accel_mm_s2=self.travel_accel_mm_s2 if self.travel_accel_mm_s2 is not None else travel,
+            axis_accel_mm_s2=self.axis_accel_mm_s2 if self.axis_accel_mm_s2 is not None else max(accel, travel),
+            velocity_mm_s=self.velocity_mm_s if self.velocity_mm_s is not None else planned.velocity_mm_s,
+        )
+
+
+@dataclass(frozen=True)
+class ExtruderSettings:
+    """The nozzle and filament (a slicer's header overrides them for its file).
+
+    Attributes
+    ----------
+    nozzle_diameter_mm, filament_diameter_mm : float
+    """
+
+    nozzle_diameter_mm: float = 0.4
+    filament_diameter_mm: float = 1.75
+
+    def max_extrude_cross_section_mm2(self, firmware: FirmwareSettings) -> float:
+        """Klipper's limit on E per mm of XY motion times the filament area (default 4 x nozzle^2)."""
+        x = firmware.max_extrude_cross_section_mm2
+        return 4.0 * self.nozzle_diameter_mm ** 2 if x is None else x
+
+
+@dataclass(frozen=True)
 class SafetySettings:
     """Bounds that stop compensation from doing harm.
 
@@ -98,7 +176,7 @@ class Profile:
         ``CartesianKinematics``, ``HFrameKinematics`` or ``DeltaKinematics``.
     dynamics : CartesianDynamics or HFrameDynamics or DeltaModel
         Discretised at ``sample_period_s`` (ZOH) when loaded.
-    fbs, writer, safety
+    fbs, writer, safety, firmware, extruder
         Settings groups.
 
     Profiles compare and hash by identity (their models hold arrays), so one can
@@ -121,6 +199,8 @@ class Profile:
     fbs: FbsSettings
     writer: WriterSettings
     safety: SafetySettings
+    firmware: FirmwareSettings = FirmwareSettings()
+    extruder: ExtruderSettings = ExtruderSettings()
 
     @property
     def sample_rate_hz(self) -> float:
