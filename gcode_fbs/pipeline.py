@@ -11,11 +11,12 @@ planned path inside the travel / a delta's reach, the correction within
 G-code the written segments are checked against the firmware limits the inserted
 lines set; every failure names the source line.
 
-Timed G-code gets the firmware lines of :func:`gcode_fbs.gcode.writer.firmware_lines`
-after its header, whatever the compensation mode: with ``none`` too, each G1's F
-carries the planned jerk-limited timing, which the firmware's own acceleration and
-minimum-segment-time rules would otherwise re-plan.  ``options={"firmware_lines": 0}``
-(``--no-firmware-lines``) leaves them out.
+Timed G-code gets the limit lines of :mod:`gcode_fbs.gcode.firmware_lines`, whatever
+the compensation mode (with ``none`` too, each G1's F carries the planned jerk-limited
+timing, which the firmware's own acceleration and minimum-segment-time rules would
+otherwise re-plan): raised before every stretch of timed G1s, the normal limits
+before every line where the firmware moves by itself and after the last move.
+``options={"firmware_lines": 0}`` (``--no-firmware-lines``) leaves them out.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from . import compensation as comp_table
 from .compensation import Identity
 from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError, PlanningError
 from .gcode.header import already_processed, first_header_line
-from .gcode.model import ModalState, Move, Passthrough, StateChange, Stop
+from .gcode.model import FeedOverride, ModalState, Move, ObjectMark, Passthrough, StateChange, Stop
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
 from .safety import FIRMWARE_LIMIT_REL_TOL
 
@@ -168,47 +169,78 @@ def _xyz_offset_changes(prev: Any, ev: Any) -> bool:
     return isinstance(ev, StateChange) and tuple(ev.state.offset_mm[:3]) != tuple(prev.offset_mm[:3])
 
 
-def _settle_at_g92(events: Any, settle_s: float):
-    """Bring the motion to rest around every G92 that changes X, Y or Z, and before a mid-file G28.
+def firmware_travel_s(distance_mm: float, feed_mm_s: float, normal: Any) -> float:
+    """How long the firmware takes for a travel it plans itself: a trapezoid at its normal limits, from rest to rest."""
+    v = min(feed_mm_s, normal.velocity_mm_s) if feed_mm_s > 0 else normal.velocity_mm_s
+    a = normal.travel_accel_mm_s2
+    if distance_mm <= 0 or v <= 0 or a <= 0:
+        return 0.0
+    if distance_mm >= v * v / a:
+        return distance_mm / v + v / a
+    return 2.0 * (distance_mm / a) ** 0.5
 
-    The reader emits ``Passthrough(G92 line)`` then ``StateChange``.  The firmware sets
-    the new logical position where its *commanded* position is; the offset we write
-    assumes the planned vertex.  With compensation the two differ while the command
-    is correcting, so the G92 must execute with the compensator settled: a ``Stop``
-    with a rest of ``settle_s`` before the line and another after it.
+
+def _at_boundaries(events: Any, settle_s: float, normal: Any):
+    """Settle the command on the path wherever the firmware may move by itself, and time its own travels.
+
+    With compensation the command leads and lags the planned path; where the firmware
+    takes over (a line with ``Passthrough.firmware_moves``: homing, parking, pauses,
+    macros, the travel after an object's end) or may skip what follows (an object's
+    start and end), the command must be at rest on the path, so a ``Stop`` of
+    ``settle_s`` goes before that line when XYZ moved since the last such rest.  A G92
+    that changes X, Y or Z is bracketed by rests (the firmware sets the new position
+    where its *commanded* position is).  A travel the firmware plans (``Stop('travel')``)
+    gets its duration at the normal limits as its dwell (``normal`` is None: leave it).
     """
     state = ModalState()
     held: Any = None
-    moved = False  # a G28 before any motion needs no settling
+    moved = False  # XYZ motion since the last rest on the path
     for ev in events:
-        if isinstance(ev, Move):
-            moved = True
+        t = type(ev)
+        if t is Move:
+            s, e = ev.start, ev.end
+            if not moved and (s[0] != e[0] or s[1] != e[1] or s[2] != e[2]):
+                moved = True
+        elif t is Stop and ev.reason == "travel" and normal is not None:
+            ev = Stop(ev.line, firmware_travel_s(ev.travel_mm, ev.feed_mm_s, normal), "travel", ev.travel_mm,
+                      ev.feed_mm_s)
         if held is not None:
-            if isinstance(ev, Stop) and ev.reason == "home" and ev.line == held.line and moved:
-                # G28: settle before it (the compensator is restarted at the reposition)
-                yield Stop(held.line, settle_s, "sync")
+            if held.firmware_moves or (t is ObjectMark and ev.line == held.line and ev.kind in ("start", "end")):
+                if moved and settle_s > 0:
+                    yield Stop(held.line, settle_s, "sync")
+                moved = False
                 yield held
                 yield ev
                 held = None
                 continue
-            if _xyz_offset_changes(state, ev) and ev.line == held.line:
+            if _xyz_offset_changes(state, ev) and ev.line == held.line and settle_s > 0:
                 yield Stop(held.line, settle_s, "sync")
                 yield held
                 yield ev
                 yield Stop(held.line, settle_s, "sync")
                 state = ev.state
                 held = None
+                moved = False
                 continue
             yield held
             held = None
-        if isinstance(ev, Passthrough):
+        if t is Passthrough:
             held = ev
             continue
-        if isinstance(ev, StateChange):
+        if t is StateChange:
             state = ev.state
         yield ev
     if held is not None:
         yield held
+
+
+def _refuse_feed_override(events: Any, path: str):
+    for ev in events:
+        if type(ev) is FeedOverride and ev.percent != 100:
+            raise GcodeError(f"M220 S{ev.percent:g} scales every feed rate by {ev.percent:g} %, which would change the "
+                             "timing the compensation depends on: remove the line (the output sets M220 S100)",
+                             path=path, line=ev.line)
+        yield ev
 
 
 def process_file(
@@ -248,8 +280,8 @@ def process_file(
         Passed to the compensator's builder; the pipeline itself reads
         ``pad_s`` (rest before and after the motion), ``tolerance_mm`` and
         ``max_segments_per_s`` (override the profile's writer settings),
-        ``arc_tolerance_mm`` and ``firmware_lines`` (0: do not insert the firmware
-        lines after the header, see :func:`gcode_fbs.gcode.writer.firmware_lines`).
+        ``arc_tolerance_mm`` and ``firmware_lines`` (0: insert no limit lines, see
+        :mod:`gcode_fbs.gcode.firmware_lines`).
     in_place : bool
         Replace ``src`` with the result (``dst`` must be None or ``src``; G-code only):
         written beside it and renamed over it only when complete, keeping its mode.
@@ -272,7 +304,8 @@ def process_file(
         Every user-facing failure (the output is then not written; the input is never touched).
     """
     from .gcode.reader import read_events  # noqa: PLC0415  (keeps `import gcode_fbs.pipeline` light)
-    from .gcode.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_lines, firmware_notes  # noqa: PLC0415
+    from .gcode.firmware_lines import LimitSwitcher, normal_lines  # noqa: PLC0415
+    from .gcode.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_notes  # noqa: PLC0415
     from .safety import guard_chunk  # noqa: PLC0415
 
     t_wall = time.perf_counter()
@@ -320,6 +353,7 @@ def process_file(
     compensator = comp_table.build(mode, profile, dict(comp_options))
     pad_s = max(pad_s, float(getattr(compensator, "pad_s", 0.0) or 0.0))
     policy = junction or profile.junction
+    normal = profile.firmware.resolved(profile.limits)
 
     total_lines = _count_lines(src_p) if progress else 0
     planner = Planner(
@@ -346,9 +380,12 @@ def process_file(
         ] + list(notes or []) + [
             "must hold: " + s for s in firmware_notes(fw, _peak_accel(lim), lim.velocity_mm_s, inserted=insert_fw)
         ]
+        header.append("normal limits (restored wherever the firmware moves by itself, and at the end): "
+                      + "; ".join(normal_lines(fw, normal)) + ", then the file's own last limit lines")
         if mode != "none":
-            header.append("a G92 that changes X, Y or Z, and a G28, are executed at rest (the compensation settles "
-                          "around them and restarts after a G28)")
+            header.append("a G92 that changes X, Y or Z, a G28, every line where the firmware moves by itself and "
+                          "every object's start and end are executed at rest on the path (the compensation settles "
+                          "before them and restarts after a G28 or a firmware travel)")
         mode_bits = None
         if in_place:
             try:
@@ -357,7 +394,7 @@ def process_file(
                 mode_bits = None
         writer = TimedGcodeWriter(
             dst_p, sample_period_s=profile.sample_period_s, tolerance_mm=tol_mm, max_segments_per_s=seg_rate, header=header,
-            firmware_lines=firmware_lines(fw) if insert_fw else (), summary_slot=True, mode=mode_bits,
+            limits=LimitSwitcher(fw, normal) if insert_fw else None, summary_slot=True, mode=mode_bits,
         )
     elif fmt == "steps":
         from .steps import StepTableChunkWriter  # noqa: PLC0415
@@ -399,8 +436,7 @@ def process_file(
         duration = float(ready.t_s[-1])
 
     events = read_events(src_p, path=str(src_p), home_mm=tuple(profile.home_mm), arc_tolerance_mm=arc_tol)
-    if mode != "none":
-        events = _settle_at_g92(events, pad_s)
+    events = _at_boundaries(_refuse_feed_override(events, str(src_p)), 0.0 if mode == "none" else pad_s, normal)
     try:
         for ev in events:
             try:

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from gcode_fbs.gcode.writer import INSERTED_TAG
+from gcode_fbs.gcode.firmware_lines import is_inserted
 
 from conftest import SHARED_GCODE
 
@@ -93,7 +93,7 @@ def test_real_conversion_of_cura_layers(cura):
     keep_in = [ln for ln in "".join(layers).splitlines() if ln.startswith(("M", ";TYPE", ";LAYER"))]
     # (the writer's own firmware lines, tagged INSERTED_TAG, come on top of Cura's)
     keep_out = [ln for ln in text.splitlines()
-                if ln.startswith(("M", ";TYPE", ";LAYER")) and not ln.endswith(INSERTED_TAG)]
+                if ln.startswith(("M", ";TYPE", ";LAYER")) and not is_inserted(ln)]
     assert keep_out == keep_in
 
 

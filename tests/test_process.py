@@ -13,7 +13,8 @@ from gcode_fbs.cli import cli
 from gcode_fbs.errors import OutputError
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
-from gcode_fbs.gcode.writer import INSERTED_TAG, firmware_lines, is_limit_line
+from gcode_fbs.gcode.firmware_lines import INSERTED_TAG, NORMAL_TAG, is_inserted, is_limit_line
+from _limits_state import is_tag_line, limit_states
 from gcode_fbs.pipeline import process_file
 
 from conftest import SHARED_GCODE
@@ -82,20 +83,31 @@ def test_non_motion_lines_verbatim_and_in_order(cube_out):
     head_end = next(i for i, r in enumerate(out_pass) if r.startswith(b"; gcode-fbs result:"))
     assert out_pass[0].startswith(b"; gcode-fbs ")
     body = out_pass[head_end + 1 :]
-    tag = INSERTED_TAG.encode() + b"\n"
-    rest = [r for r in body if not r.endswith(tag)]
+    rest = [r for r in body if not is_inserted(r)]
     assert rest == src_pass
     assert summary["passthrough_lines"] == len(src_pass)
-    # The firmware lines follow the header and every limit line of the source, as a block.
-    block = [(ln + "\n").encode() for ln in firmware_lines("marlin")]
-    assert body[: len(block)] == block
-    n_limit = 0
-    for i, r in enumerate(body):
-        if r in src_pass and is_limit_line(r):
-            n_limit += 1
-            assert body[i + 1 : i + 1 + len(block)] == block
-    assert n_limit > 0 and summary["inserted_lines"] == len(block) * (n_limit + 1)
-    assert sum(r.endswith(tag) for r in body) == summary["inserted_lines"]
+    assert sum(is_inserted(r) for r in out_pass) == summary["inserted_lines"]
+    # Which limits are in force: raised at every timed G1, normal at every line where the
+    # firmware moves by itself, after a source limit line met while raised: raised again; normal at the end.
+    lines = out.read_text().splitlines()
+    states = limit_states(lines)
+    body_start = next(i for i, ln in enumerate(lines) if ln.startswith("M220 S100"))
+    firmware_moves = {ev.raw.decode().rstrip() for ev in read_events(str(CUBE)) if isinstance(ev, Passthrough) and ev.firmware_moves}
+    assert firmware_moves  # the cube homes and ends
+    verbatim = {r.decode().rstrip() for r in src_pass}
+    n_g1 = 0
+    for i in range(body_start, len(lines)):
+        ln = lines[i]
+        if ln.startswith("G1 ") and ln not in verbatim:
+            n_g1 += 1
+            assert states[i] == "raised", (i, ln)
+        elif ln in firmware_moves:
+            assert states[i] == "normal", (i, ln)
+    assert n_g1 == summary["segments"]
+    last_g1 = max(i for i, ln in enumerate(lines) if ln.startswith("G1 ") and ln not in verbatim)
+    # after the last timed G1 only lines that do not move, and the normal limits before the file ends
+    assert all(not ln.startswith(("G0", "G1", "G2", "G3")) or ln in verbatim for ln in lines[last_g1 + 1 :])
+    assert any(ln.endswith(NORMAL_TAG) for ln in lines[last_g1 + 1 :]) and limit_states(lines + [""])[-1] == "normal"
 
 
 def test_path_within_tolerance_and_positive_e_preserved(cube_out):

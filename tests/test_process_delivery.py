@@ -15,7 +15,10 @@ from click.testing import CliRunner
 from gcode_fbs.cli import main
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
+from gcode_fbs.gcode.firmware_lines import HEADER_TAG, NORMAL_TAG, is_inserted
 from gcode_fbs.gcode.writer import FIRMWARE_LINES, INSERTED_TAG, firmware_lines
+from gcode_fbs.profiles import load_profile
+from _limits_state import limit_states
 from gcode_fbs.pipeline import already_processed, process_file
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.steps import profile_motors, read_step_table
@@ -221,13 +224,21 @@ def test_klipper_firmware_lines_and_turning_them_off(tmp_path):
     block = firmware_lines("klipper")
     assert len(block) == len(FIRMWARE_LINES["klipper"]) and block[0].startswith("SET_VELOCITY_LIMIT VELOCITY=1000 ")
     first = lines.index(block[0])
-    assert all(ln.startswith(";") for ln in lines[:first])  # right after the header
-    assert lines[first : first + len(block)] == block
-    for src_line in ("SET_VELOCITY_LIMIT ACCEL=3000", "M204 S500"):  # verbatim, then re-asserted
-        i = lines.index(src_line)
-        assert lines[i + 1 : i + 1 + len(block)] == block
-    assert sum(INSERTED_TAG in ln for ln in lines) == 3 * len(block)
-    assert any("virtual SD" in ln for ln in lines[:first])
+    # raised only after the start's G28 and the file's own limit line, right before the first G1
+    assert lines.index("G28") < lines.index("SET_VELOCITY_LIMIT ACCEL=3000") < first
+    assert lines[first : first + len(block)] == block and lines[first + len(block)].startswith("G1 ")
+    i = lines.index("M204 S500")  # verbatim while raised, raised again before the next G1
+    assert lines[i + 1 : i + 1 + len(block)] == block and lines[i + 1 + len(block)].startswith("G1 ")
+    assert sum(INSERTED_TAG in ln for ln in lines) == 2 * len(block)
+    # the end: Klipper's normal limits (the profile's planned ones), then the file's own last lines replayed
+    tail = lines[lines.index(block[0], i) + len(block):]
+    normal = [ln for ln in tail if ln.endswith(NORMAL_TAG)]
+    lim = load_profile(klipper).limits
+    assert normal == [f"SET_VELOCITY_LIMIT VELOCITY={lim.velocity_mm_s:g} ACCEL={lim.accel_mm_s2:g} MINIMUM_CRUISE_RATIO=0.5 "
+                      f"SQUARE_CORNER_VELOCITY=5{NORMAL_TAG}", "SET_VELOCITY_LIMIT ACCEL=3000" + NORMAL_TAG,
+                      "M204 S500" + NORMAL_TAG]
+    assert lines[0].startswith(";") and any("virtual SD" in ln for ln in lines[:first])
+    assert lines.count("M220 S100" + HEADER_TAG) == 1
     out2 = tmp_path / "out2.gcode"
     code, _, err = run(["process", str(src), "-o", str(out2), "--profile", str(klipper), "--compensation", "none", "-q",
                         "--no-firmware-lines"])
@@ -335,7 +346,8 @@ def test_mid_file_g28_settles_and_restarts_the_compensation(tmp_path):
 
 def test_limit_lines_inside_a_run_of_lines_at_one_vertex(tmp_path):
     """Lines at one instant travel through the planner joined; the limit lines among them are
-    still found one by one and each is followed by the firmware block (the last one unterminated)."""
+    still found one by one and each met while raised is followed by the raised block (the last one
+    unterminated); the restore at the end replays the latest of each."""
     src = tmp_path / "job.gcode"
     run_of_lines = "".join(f"; note {i}\n" for i in range(500))
     src.write_bytes((
@@ -347,10 +359,16 @@ def test_limit_lines_inside_a_run_of_lines_at_one_vertex(tmp_path):
     assert code == 0, err
     lines = out.read_text().splitlines()
     block = firmware_lines("marlin")
-    for src_line in ("M204 S500", "M201 X800", "M203 X200"):
-        i = lines.index(src_line)
-        assert lines[i + 1 : i + 1 + len(block)] == block
-    assert sum(INSERTED_TAG in ln for ln in lines) == 4 * len(block)  # after the header and after each
-    body = [ln for ln in lines if not ln.startswith("G1 ") and INSERTED_TAG not in ln]
+    states = limit_states(lines)
+    assert all(states[i] == "raised" for i, ln in enumerate(lines) if ln.startswith("G1 "))
+    j = lines.index("M201 X800")
+    i = next(k for k in range(j, len(lines)) if lines[k].startswith("G1 "))  # raised again once, right before it
+    assert lines[i - len(block) : i] == block
+    assert sum(INSERTED_TAG in ln for ln in lines) == 2 * len(block)
+    normal = [ln for ln in lines if ln.endswith(NORMAL_TAG)]
+    assert normal[-2:] == ["M204 S500" + NORMAL_TAG, "M201 X800" + NORMAL_TAG]  # the trailing M203 came after
+    assert limit_states(lines + [""])[-1] == "normal"
+    body = [ln for ln in lines if not ln.startswith("G1 ") and not is_inserted(ln)]
+
     src_body = [ln for ln in src.read_text().splitlines() if not ln.startswith("G1 ")]
     assert body[-len(src_body):] == src_body  # every line, in order

@@ -130,7 +130,7 @@ def test_empty_file_and_text_stream_rejected():
 
 
 def test_klipper_macros_and_unknown_lines_kept_as_barriers():
-    events = ev("G1 X1 F600\nSTART_PRINT BED=60 EXTRUDER=200\nEXCLUDE_OBJECT_START NAME=a\nG1 X2\n")
+    events = ev("G1 X1 F600\nSTART_PRINT BED=60 EXTRUDER=200\nEXCLUDE_OBJECT_START NAME=a\nG1 X2\nEXCLUDE_OBJECT_END NAME=a\n")
     p = of(events, Passthrough, 2)[0]
     assert p.barrier and p.raw == b"START_PRINT BED=60 EXTRUDER=200\n"
     assert of(events, Stop, 2)[0].reason == "barrier"

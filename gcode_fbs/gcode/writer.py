@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import os
 import pathlib
-import re
 import tempfile
 import zipfile
 from typing import Any, BinaryIO
@@ -38,6 +37,17 @@ from ..errors import OutputError
 from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
 from ..planning.trajectory import Chunk, Reposition
 from ._g1format import G1Block
+from .firmware_lines import (
+    INSERTED_ACCEL_MM_S2,
+    INSERTED_TAG,
+    LIMIT_LINE_ANYWHERE,
+    NORMAL_TAG,
+    RAISE_LINES,
+    LimitSwitcher,
+    is_limit_line,
+    raise_lines,
+)
+from .firmware_lines import INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S
 from .model import ModalState, Passthrough, StateChange
 
 MM_PER_INCH = 25.4
@@ -99,46 +109,9 @@ def _usual_mode() -> int:
     return 0o666 & ~mask
 
 
-#: Lines inserted after the header (and again after any limit line of the source) so that
-#: the firmware executes the timed segments as written: its own acceleration, feed-rate,
-#: junction and minimum-segment-time rules must not re-time them, and its own input
-#: shaping must not filter them again.  Units are each firmware's own (Marlin M203 mm/s,
-#: RepRapFirmware M203 mm/min).
-FIRMWARE_LINES = {
-    "marlin": ("M201 X1000000 Y1000000", "M204 P1000000 T1000000", "M203 X1000 Y1000", "M205 B0"),
-    "klipper": (
-        "SET_VELOCITY_LIMIT VELOCITY=1000 ACCEL=1000000 MINIMUM_CRUISE_RATIO=0 SQUARE_CORNER_VELOCITY=300",
-        "SET_INPUT_SHAPER SHAPER_FREQ_X=0 SHAPER_FREQ_Y=0",
-    ),
-    "reprapfirmware": ("M201 X1000000 Y1000000", "M204 P1000000 T1000000", "M203 X60000 Y60000", 'M593 P"none"'),
-}
-#: The acceleration (mm/s^2) and feed (mm/s) the inserted lines allow.
-INSERTED_ACCEL_MM_S2 = 1.0e6
-INSERTED_VELOCITY_MM_S = 1000.0
-#: Marker appended to every line the writer inserts (a G-code comment).
-INSERTED_TAG = " ; gcode-fbs: timed segments"
-#: A source line that sets a limit the inserted lines set (re-asserted after it).
-_LIMIT_LINE = re.compile(
-    rb"^[ \t]*(?:N[0-9]+[ \t]*)?(?:M20[1345]|SET_VELOCITY_LIMIT|SET_INPUT_SHAPER|M593|M493)(?![0-9A-Za-z_.])",
-    re.IGNORECASE,
-)
-
-
-def firmware_lines(firmware: str) -> list[str]:
-    """The G-code lines (with :data:`INSERTED_TAG`) that make ``firmware`` follow the timed segments."""
-    try:
-        lines = FIRMWARE_LINES[firmware]
-    except KeyError:
-        raise OutputError(f"no firmware lines known for {firmware!r}; known: {', '.join(FIRMWARE_LINES)}") from None
-    return [ln + INSERTED_TAG for ln in lines]
-
-
-_LIMIT_LINE_ANYWHERE = re.compile(_LIMIT_LINE.pattern, re.IGNORECASE | re.MULTILINE)  # at any line start
-
-
-def is_limit_line(raw: bytes) -> bool:
-    """True when a source line sets a firmware limit the inserted lines also set."""
-    return _LIMIT_LINE.match(raw) is not None
+#: Kept under their old names: the raised lines are now inserted by a LimitSwitcher.
+FIRMWARE_LINES = RAISE_LINES
+firmware_lines = raise_lines
 
 
 def firmware_notes(firmware: str, accel_mm_s2: float, velocity_mm_s: float, *, inserted: bool = False) -> list[str]:
@@ -175,8 +148,12 @@ def firmware_notes(firmware: str, accel_mm_s2: float, velocity_mm_s: float, *, i
             notes.append("LIMITED_MAX_ACCEL_EDITING / LIMITED_MAX_FR_EDITING off in the firmware build (they clamp M201/M203)")
     notes.append("print from the SD card / virtual SD (serial streaming at 115200 baud cannot keep up with ~500 lines/s)")
     if inserted:
-        notes.append("the lines ending '" + INSERTED_TAG.strip() + "' set this; they are repeated after each of the "
-                     "source's own limit lines (M201/M203/M204/M205/SET_VELOCITY_LIMIT), which are kept verbatim")
+        notes.append("the lines ending '" + INSERTED_TAG.strip() + "' set this before each stretch of timed G1s (again "
+                     "after each of the source's own limit lines, kept verbatim); the lines ending '"
+                     + NORMAL_TAG.strip() + "' restore the normal limits before every line where the firmware moves "
+                     "by itself (homing, parking, pauses, macros, a cancelled object's jump) and after the last move")
+        notes.append("speed override 100 % (M220 S100 is inserted): changing the speed on the printer detunes the "
+                     "compensation")
     return notes
 
 
@@ -198,9 +175,10 @@ class TimedGcodeWriter:
         changes of move kind force breaks closer than that.
     header : list of str
         Comment lines (without ``;``) written first.
-    firmware_lines : list of str
-        G-code lines written right after the header and again after every source line
-        that sets a firmware limit (:func:`is_limit_line`), which stays verbatim.
+    limits : LimitSwitcher, optional
+        Inserts the raised limits before every stretch of timed G1s and the normal ones
+        before every line where the firmware moves by itself and after the last G1
+        (:mod:`gcode_fbs.gcode.firmware_lines`); None: no lines inserted.
     summary_slot : bool
         Reserve a comment line after the header that :meth:`close` fills with the
         trailer (so nothing follows the source's last line: slicers put their
@@ -214,7 +192,7 @@ class TimedGcodeWriter:
 
     def __init__(
         self, dst, *, sample_period_s: float, tolerance_mm: float, max_segments_per_s: float, header: list[str],
-        record: bool = False, firmware_lines: list[str] = (), summary_slot: bool = False, mode: int | None = None,
+        record: bool = False, limits: LimitSwitcher | None = None, summary_slot: bool = False, mode: int | None = None,
     ):
         self.ts = float(sample_period_s)
         self.tol = float(tolerance_mm)
@@ -230,9 +208,10 @@ class TimedGcodeWriter:
         if summary_slot:
             self._summary_at = self.fh.tell()
             self.fh.write(b";" + b" " * (self.SUMMARY_WIDTH - 1) + b"\n")
-        self._fw = "".join(ln + "\n" for ln in firmware_lines).encode()
-        self.inserted_lines = 0
-        self._insert_firmware()
+        self.limits = limits
+        if limits is not None:
+            self.fh.write(limits.header())
+        self._after_g1 = self.fh.tell()  # file offset right after the last G1 written
         self.state = ModalState()
         self._last: np.ndarray | None = None  # last sample (machine xyz e) of the previous chunk
         self._last_index = -1
@@ -386,11 +365,11 @@ class TimedGcodeWriter:
             for idx, ev, p in after[k:r]:
                 upto = idx - run_start
                 if upto > done:
-                    fh.write(lines.text(done, upto))
+                    self._write_g1(lines.text(done, upto))
                     done = upto
                 self._marker(ev, p)
             if done < len(lines):
-                fh.write(lines.text(done))
+                self._write_g1(lines.text(done))
             if r >= na:
                 break
             k = r
@@ -402,6 +381,19 @@ class TimedGcodeWriter:
             run_start = run_end + 1 if reposition else run_end
             if run_start > last:
                 break
+
+    def _write_g1(self, text: bytes) -> None:
+        if not text:
+            return
+        if self.limits is not None:
+            self.fh.write(self.limits.before_g1())
+        self.fh.write(text)
+        self._after_g1 = self.fh.tell()
+
+    @property
+    def inserted_lines(self) -> int:
+        """Lines the writer inserted (raised and normal limits, the header's M220)."""
+        return 0 if self.limits is None else self.limits.inserted
 
     def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> G1Block:
         """The G1s from ``rows[0]`` (already reached) through ``rows[-1]`` at the times ``t_s``.
@@ -485,27 +477,32 @@ class TimedGcodeWriter:
             raw = ev.raw
             nl = raw.count(b"\n")
             self.passthrough_lines += nl + (not raw.endswith(b"\n"))
-            if not self._fw:
+            sw = self.limits
+            if sw is None:
                 self.fh.write(raw)
                 return
+            if ev.firmware_moves:
+                self.fh.write(sw.restore())
             if nl <= 1:
                 self.fh.write(raw)
                 if is_limit_line(raw):
-                    if not raw.endswith(b"\n"):
+                    after = sw.source_limit(raw)
+                    if after and not raw.endswith(b"\n"):
                         self.fh.write(b"\n")  # a last line without a terminator
-                    self._insert_firmware()
+                    self.fh.write(after)
                 return
             # Several lines the planner joined (they share one instant): find the limit lines
             # in place, without splitting millions of lines into objects.
             view = memoryview(raw)
             done = 0
-            for m in _LIMIT_LINE_ANYWHERE.finditer(raw):
+            for m in LIMIT_LINE_ANYWHERE.finditer(raw):
                 end = raw.find(b"\n", m.start())
                 end = len(raw) if end < 0 else end + 1
                 self.fh.write(view[done:end])
-                if not raw[end - 1 : end] == b"\n":
+                after = sw.source_limit(raw[m.start() : end])
+                if after and not raw[end - 1 : end] == b"\n":
                     self.fh.write(b"\n")
-                self._insert_firmware()
+                self.fh.write(after)
                 done = end
             self.fh.write(view[done:])
         elif isinstance(ev, StateChange):
@@ -520,13 +517,23 @@ class TimedGcodeWriter:
             self._written = self._logical(list(ev.position_mm))
             self._v_prev = None  # the firmware is at rest after homing
 
-    def _insert_firmware(self) -> None:
-        if self._fw:
-            self.fh.write(self._fw)
-            self.inserted_lines += self._fw.count(b"\n")
+    def _restore_after_last_g1(self) -> None:
+        """The normal limits right after the last G1 (before the source's trailing lines)."""
+        if self.limits is None or not self.limits.dirty:
+            return
+        fh = self.fh
+        fh.flush()
+        end = fh.tell()
+        with open(self.out.tmp, "rb") as r:
+            r.seek(self._after_g1)
+            tail = r.read(end - self._after_g1)
+        fh.seek(self._after_g1)
+        fh.write(self.limits.restore(at_last_g1=True))
+        fh.write(tail)
 
     def close(self, trailer: list[str] = ()) -> None:
-        """Write the trailer (into the reserved summary line if there is one) and commit."""
+        """Restore the normal limits, write the trailer (into the reserved summary line if there is one), commit."""
+        self._restore_after_last_g1()
         if self._summary_at is None:
             for t in trailer:
                 self.fh.write(f"; {t}\n".encode())
