@@ -185,9 +185,11 @@ def _at_boundaries(events: Any, settle_s: float, normal: Any):
 
     With compensation the command leads and lags the planned path; where the firmware
     takes over (a line with ``Passthrough.firmware_moves``: homing, parking, pauses,
-    macros, the travel after an object's end) or may skip what follows (an object's
-    start and end), the command must be at rest on the path, so a ``Stop`` of
-    ``settle_s`` goes before that line when XYZ moved since the last such rest.  A G92
+    macros, the travel after an object's end), stops the motion itself (a dwell ``G4``,
+    ``M400``, a heating wait: any line with a ``Stop``; Klipper flushes its look-ahead
+    there) or may skip what follows (an object's start and end), the command must be at
+    rest on the path, so a ``Stop`` of ``settle_s`` goes before that line when XYZ moved
+    since the last such rest.  A G92
     that changes X, Y or Z is bracketed by rests (the firmware sets the new position
     where its *commanded* position is).  A travel the firmware plans (``Stop('travel')``)
     gets its duration at the normal limits as its dwell (``normal`` is None: leave it).
@@ -205,7 +207,8 @@ def _at_boundaries(events: Any, settle_s: float, normal: Any):
             ev = Stop(ev.line, firmware_travel_s(ev.travel_mm, ev.feed_mm_s, normal), "travel", ev.travel_mm,
                       ev.feed_mm_s)
         if held is not None:
-            if held.firmware_moves or (t is ObjectMark and ev.line == held.line and ev.kind in ("start", "end")):
+            if held.firmware_moves or (ev.line == held.line and (t is Stop and ev.reason != "travel"
+                                                                 or t is ObjectMark and ev.kind in ("start", "end"))):
                 if moved and settle_s > 0:
                     yield Stop(held.line, settle_s, "sync")
                 moved = False
@@ -280,8 +283,9 @@ def process_file(
         Passed to the compensator's builder; the pipeline itself reads
         ``pad_s`` (rest before and after the motion), ``tolerance_mm`` and
         ``max_segments_per_s`` (override the profile's writer settings),
-        ``arc_tolerance_mm`` and ``firmware_lines`` (0: insert no limit lines, see
-        :mod:`gcode_fbs.gcode.firmware_lines`).
+        ``arc_tolerance_mm``, ``firmware_lines`` (0: insert no limit lines, see
+        :mod:`gcode_fbs.gcode.firmware_lines`) and ``step_rules`` (0: write segments
+        without the firmware's per-move rules of :mod:`gcode_fbs.gcode.step_rules`).
     in_place : bool
         Replace ``src`` with the result (``dst`` must be None or ``src``; G-code only):
         written beside it and renamed over it only when complete, keeping its mode.
@@ -305,6 +309,7 @@ def process_file(
     """
     from .gcode.reader import read_events  # noqa: PLC0415  (keeps `import gcode_fbs.pipeline` light)
     from .gcode.firmware_lines import LimitSwitcher, normal_lines  # noqa: PLC0415
+    from .gcode.step_rules import StepRules  # noqa: PLC0415
     from .gcode.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_notes  # noqa: PLC0415
     from .safety import guard_chunk  # noqa: PLC0415
 
@@ -348,6 +353,7 @@ def process_file(
     seg_rate = float(options.pop("max_segments_per_s", profile.writer.max_segments_per_s))
     arc_tol = float(options.pop("arc_tolerance_mm", 0.01))
     insert_fw = bool(options.pop("firmware_lines", True))
+    step_rules = bool(options.pop("step_rules", True))
     mode = comp_table.resolve(compensation, profile.kind)
     comp_options = dict(options)
     compensator = comp_table.build(mode, profile, dict(comp_options))
@@ -395,6 +401,7 @@ def process_file(
         writer = TimedGcodeWriter(
             dst_p, sample_period_s=profile.sample_period_s, tolerance_mm=tol_mm, max_segments_per_s=seg_rate, header=header,
             limits=LimitSwitcher(fw, normal) if insert_fw else None, summary_slot=True, mode=mode_bits,
+            rules=StepRules.from_profile(profile) if step_rules else None,
         )
     elif fmt == "steps":
         from .steps import StepTableChunkWriter  # noqa: PLC0415

@@ -14,7 +14,9 @@ from gcode_fbs.errors import OutputError
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.gcode.firmware_lines import INSERTED_TAG, NORMAL_TAG, is_inserted, is_limit_line
-from _limits_state import is_tag_line, limit_states
+from _limits_state import limit_states
+from gcode_fbs.gcode.step_rules import StepRules
+from gcode_fbs.profiles import load_profile
 from gcode_fbs.pipeline import process_file
 
 from conftest import SHARED_GCODE
@@ -117,7 +119,10 @@ def test_path_within_tolerance_and_positive_e_preserved(cube_out):
     a, b = _polyline(src)
     tol = summary["tolerance_mm"]
     assert summary["max_deviation_mm"] <= tol + 1e-12
-    assert _path_deviation(got, a, b) <= tol + ROUND_MM
+    # Marlin's MIN_STEPS_PER_SEGMENT: a corner closer than a segment of min_steps + 1 steps to the kept
+    # point before it is cut (as Marlin itself does when it drops a short block): by less than half such a segment
+    rules = StepRules.from_profile(load_profile("cartesian_generic"))
+    assert _path_deviation(got, a, b) <= 0.5 * rules.xyz_threshold / min(rules.steps_per_unit[:2]) + ROUND_MM
     e_src = sum(max(m.end[3] - m.start[3], 0) for m in src)
     e_out = sum(max(m.end[3] - m.start[3], 0) for m in got)
     assert e_out == pytest.approx(e_src, rel=1e-6)  # 5-decimal E on ~1e5 segments

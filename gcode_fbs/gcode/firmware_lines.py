@@ -53,6 +53,7 @@ LIMIT_LINE = re.compile(
     re.IGNORECASE,
 )
 LIMIT_LINE_ANYWHERE = re.compile(LIMIT_LINE.pattern, re.IGNORECASE | re.MULTILINE)
+_WORD = re.compile(rb"([A-Z_]+)(?==|[-+.0-9])")  # parameter letters (Marlin) or names (Klipper NAME=)
 
 
 def raise_lines(firmware: str) -> list[str]:
@@ -142,7 +143,9 @@ class LimitSwitcher:
         """
         m = LIMIT_LINE.match(line)
         if m is not None:
-            key = m.group(1).decode().upper()
+            # one line kept per command and set of parameters (M205 X/Y and M205 S/T both stay)
+            words = _WORD.findall(line[m.end() :].split(b";", 1)[0].upper())
+            key = m.group(1).decode().upper() + " " + " ".join(sorted({w.decode() for w in words}))
             self._source = {k: v for k, v in self._source.items() if k != key}  # a new dict: _at_g1 keeps the old
             self._source[key] = bytes(line)  # insertion order: the latest last
         self.raised = False

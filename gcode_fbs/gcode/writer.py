@@ -35,8 +35,9 @@ import numpy as np
 
 from ..errors import OutputError
 from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
-from ..planning.trajectory import Chunk, Reposition
+from ..planning.trajectory import Chunk, ETurn, Reposition
 from ._g1format import G1Block
+from .step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
 from .firmware_lines import (
     INSERTED_ACCEL_MM_S2,
     INSERTED_TAG,
@@ -185,6 +186,9 @@ class TimedGcodeWriter:
         configuration block there and read it back from the end).
     mode : int, optional
         File mode of the output (default: 0666 less the umask).
+    rules : StepRules, optional
+        Apply the firmware's per-move rules (:mod:`gcode_fbs.gcode.step_rules`): every
+        segment long enough in motor steps to run as timed, E at planned rest written E-only.
     """
 
     #: Width of the reserved summary line, characters (without the terminator).
@@ -193,7 +197,13 @@ class TimedGcodeWriter:
     def __init__(
         self, dst, *, sample_period_s: float, tolerance_mm: float, max_segments_per_s: float, header: list[str],
         record: bool = False, limits: LimitSwitcher | None = None, summary_slot: bool = False, mode: int | None = None,
+        rules: StepRules | None = None,
     ):
+        self.rules = rules
+        #: points dropped to meet the step rule, segments still under it, E moves written E-only
+        self.merged_points = 0
+        self.short_segments = 0
+        self.e_only_holds = 0
         self.ts = float(sample_period_s)
         self.tol = float(tolerance_mm)
         self.min_mean = 1.0 / (max_segments_per_s * self.ts)  # samples per segment, on average over a window
@@ -260,6 +270,12 @@ class TimedGcodeWriter:
             kind = np.concatenate([[self._last_kind], chunk.kind])
         else:
             kind = chunk.kind
+        if self.rules is not None and resid is not None:
+            plan_xyz = pos[:, :3] + resid
+            held = hold_xyz_during_e_at_rest(pos, plan_xyz, self.rules)
+            if held:
+                self.e_only_holds += held
+                resid = plan_xyz - pos[:, :3]
         m = pos.shape[0]
         forced = np.zeros(m, dtype=bool)
         forced[1:] = kind[1:] != kind[:-1]
@@ -350,6 +366,8 @@ class TimedGcodeWriter:
 
         Events that change the modal state or reset the position end a vectorised run.
         """
+        if self.rules is not None and self.rules.min_steps > 0:
+            R, T, after = self._apply_step_rule(R, T, after)
         fh = self.fh
         na = len(after)
         k = 0
@@ -381,6 +399,29 @@ class TimedGcodeWriter:
             run_start = run_end + 1 if reposition else run_end
             if run_start > last:
                 break
+
+    def _apply_step_rule(self, R: np.ndarray, T: np.ndarray, after: list) -> tuple[np.ndarray, np.ndarray, list]:
+        """Drop the points that would make segments too short in motor steps (Marlin's MIN_STEPS_PER_SEGMENT).
+
+        Points where the modal state changes, the position is reset or E turns stay; a
+        plain line at a dropped point moves to the kept point before it.
+        """
+        n = R.shape[0]
+        hard = np.zeros(n, dtype=bool)
+        hard[0] = hard[-1] = True
+        for idx, ev, _ in after:
+            if isinstance(ev, (StateChange, ETurn)) or (isinstance(ev, Passthrough) and ev.firmware_moves):
+                hard[idx] = True
+            elif isinstance(ev, Reposition):
+                hard[idx] = True
+                hard[min(idx + 1, n - 1)] = True
+        keep, short, R = merge_short_segments(R, hard, self.rules)
+        self.short_segments += short
+        if keep.all():
+            return R, T, after
+        self.merged_points += int(n - np.count_nonzero(keep))
+        new_index = np.cumsum(keep) - 1  # a dropped point's events go to the kept point before it
+        return R[keep], T[keep], [(int(new_index[idx]), ev, p) for idx, ev, p in after]
 
     def _write_g1(self, text: bytes) -> None:
         if not text:

@@ -1,0 +1,227 @@
+"""The firmware's per-move rules applied to the points the timed writer is about to write.
+
+Two rules decide whether a G1 runs as timed (numpy in/out; the writer calls these):
+
+- Marlin ``planner.cpp`` (``_populate_block``): a block under ``MIN_STEPS_PER_SEGMENT`` (6)
+  steps on every X/Y/Z *motor* has its length set to its E distance, so it is timed by
+  E; under it on every axis, E included, it is dropped and its distance joins the next
+  block.  :func:`merge_short_segments` removes points until every written segment moves
+  at least that many steps on some motor, or is an E-only move of as many E steps.
+- An E move while the planned path is at rest (a retraction, an unretraction) is written
+  as an E-only move, as slicers write it (:func:`hold_xyz_during_e_at_rest`): the
+  compensated command's sub-step wobble there carried a large E on a tiny XY move, which
+  Marlin times by E and Klipper's ``check_move`` refuses as over-extrusion
+  ("Move exceeds maximum extrusion").
+
+Step counts are estimated from the motor coordinates (``kinematics.to_joints`` times the
+steps per unit); a firmware rounds each axis's target to whole steps, and for an H-bot
+(Marlin COREXY: A = X + Y, B = X - Y) the sum of two rounded axes differs from the
+rounded sum by less than 2 steps, so a segment is taken as long enough when it moves
+at least ``min_steps + 1`` steps (continuous) on some motor.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StepRules:
+    """What the writer needs to apply the rules: the motor map and the thresholds."""
+
+    kinematics: Any  #: ``to_joints(xyz_mm) -> (n, 3)`` joint coordinates
+    steps_per_unit: np.ndarray  #: (3,) steps per joint unit
+    steps_per_mm_e: float
+    min_steps: int = 6  #: Marlin's MIN_STEPS_PER_SEGMENT (0: no minimum)
+
+    @property
+    def xyz_threshold(self) -> float:
+        """Continuous motor steps a segment needs (the E-at-rest hold uses at least 1: a step)."""
+        return max(self.min_steps, 0) + 1.0
+
+    @property
+    def e_threshold(self) -> float:
+        return float(self.min_steps)
+
+    def motor_steps(self, xyz_mm: np.ndarray) -> np.ndarray:
+        """(n, 3) motor positions in steps (continuous)."""
+        return np.asarray(self.kinematics.to_joints(xyz_mm), dtype=float) * self.steps_per_unit
+
+    @classmethod
+    def from_profile(cls, profile: Any) -> "StepRules":
+        """The profile's motors; the minimum segment only for Marlin (Klipper and RepRapFirmware have none)."""
+        kin = profile.kinematics
+        min_steps = int(profile.firmware.min_steps_per_segment) if profile.writer.firmware == "marlin" else 0
+        return cls(kin, np.asarray(kin.steps_per_unit, dtype=float), float(kin.steps_per_mm_e), min_steps)
+
+
+def _max_abs_cols(d: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(np.abs(d[:, 0]), np.abs(d[:, 1])), np.abs(d[:, 2]))  # per column: faster
+
+
+def hold_xyz_during_e_at_rest(pos: np.ndarray, planned_xyz: np.ndarray, rules: StepRules) -> int:
+    """Hold the command's XYZ still wherever the plan moves only E, if it moves less than a segment there.
+
+    ``pos`` (n, 4) is the command (xyz, e), changed in place; ``planned_xyz`` (n, 3).  A
+    stretch of samples in which the planned XYZ does not move and E does is held at the
+    command's position before it when the command's own motion over the stretch stays under
+    the rule's threshold on every motor (under a segment Marlin would execute as timed); the
+    deferred motion goes into the first segment after it; an unretraction (E fed) is held
+    however far the command moves (Klipper refuses E fed on a short XY move).  Returns the
+    number of stretches held.
+    """
+    n = pos.shape[0]
+    if n < 2:
+        return 0
+    dp = np.diff(planned_xyz, axis=0)
+    still = (dp[:, 0] == 0.0) & (dp[:, 1] == 0.0) & (dp[:, 2] == 0.0) & (np.diff(pos[:, 3]) != 0.0)
+    if not still.any():
+        return 0
+    # runs of intervals k (samples k -> k+1) where only E is planned to move
+    edges = np.diff(np.concatenate(([False], still, [False])).astype(np.int8))
+    starts = np.flatnonzero(edges == 1)
+    ends = np.flatnonzero(edges == -1)  # exclusive, in interval indices
+    held = 0
+    thr = rules.xyz_threshold
+    for a, b in zip(starts.tolist(), ends.tolist()):
+        anchor = pos[a, :3]
+        if pos[b, 3] <= pos[a, 3]:  # a retraction may ride on real motion: Klipper limits it, does not refuse it
+            q = rules.motor_steps(pos[a : b + 1, :3])
+            if _max_abs_cols(q - q[0]).max() >= thr:
+                continue
+        pos[a + 1 : b + 1, :3] = anchor  # an unretraction always: on XY motion Klipper would refuse it
+        held += 1
+    return held
+
+
+#: A point where the path turns by more than this is a corner the merged segments keep.
+CORNER_COS = float(np.cos(np.radians(20.0)))
+
+
+def _corners(xyz: np.ndarray, q: np.ndarray, thr: float) -> np.ndarray:
+    """Points where the path turns by more than 20 degrees.
+
+    The merge keeps such a vertex where the short piece before it can join the segment
+    before (else the vertex is cut, by less than the threshold in steps).
+    """
+    n = xyz.shape[0]
+    out = np.zeros(n, dtype=bool)
+    if n < 3:
+        return out
+    d = np.diff(xyz, axis=0)
+    step = _max_abs_cols(np.diff(q, axis=0)) > 0.01  # a direction at all
+    v1, v2 = d[:-1], d[1:]
+    dot = v1[:, 0] * v2[:, 0] + v1[:, 1] * v2[:, 1] + v1[:, 2] * v2[:, 2]
+    n1 = np.sqrt(v1[:, 0] * v1[:, 0] + v1[:, 1] * v1[:, 1] + v1[:, 2] * v1[:, 2])
+    n2 = np.sqrt(v2[:, 0] * v2[:, 0] + v2[:, 1] * v2[:, 1] + v2[:, 2] * v2[:, 2])
+    turn = (dot < CORNER_COS * n1 * n2) & step[:-1] & step[1:]
+    out[1:-1] = turn
+    return out
+
+
+def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules) -> tuple[np.ndarray, int, np.ndarray]:
+    """Which points to keep so that every segment between kept points runs as timed under Marlin's rule.
+
+    Parameters
+    ----------
+    points : ndarray (n, 4)
+        Machine xyz (mm) and cumulative e (mm) of the points the writer would write through.
+    hard : ndarray (n,) of bool
+        Points that must stay (the first and last, modal-state changes, repositions, E turns).
+    rules : StepRules
+
+    Returns
+    -------
+    keep : ndarray (n,) of bool
+    short : int
+        Segments still under the rule (an E move too small, between two hard points).
+    points : ndarray (n, 4)
+        ``points``, or a copy in which a short move between two hard points is held still
+        (its motion, under the threshold, goes into the next segment).
+
+    Notes
+    -----
+    Greedy from the left: from each kept point the next one kept is the first at which the
+    motion since the kept point reaches the threshold on some motor (or, with XYZ still, on E),
+    or that moves nothing at all, or a hard point.  Only the stretches around a short segment
+    are visited in Python.
+    """
+    n = points.shape[0]
+    keep = np.ones(n, dtype=bool)
+    if n < 2:
+        return keep, 0, points
+    q = rules.motor_steps(points[:, :3])
+    qe = points[:, 3] * rules.steps_per_mm_e
+    thr, thr_e = rules.xyz_threshold, rules.e_threshold
+    dq = _max_abs_cols(np.diff(q, axis=0))
+    de = np.abs(np.diff(qe))
+    ok = (dq >= thr) | ((dq == 0.0) & ((de >= thr_e) | (de == 0.0)))
+    bad = np.flatnonzero(~ok)
+    if bad.size == 0:
+        return keep, 0, points
+    corner = _corners(points[:, :3], q, thr)
+    hard = hard.copy()
+    # An E-only stretch (XYZ exactly still, E moving) keeps its ends: it is written E-only,
+    # never merged into the XYZ motion around it.
+    e_only = (dq == 0.0) & (de != 0.0)
+    if e_only.any():
+        edge = np.flatnonzero(np.diff(e_only.astype(np.int8)) != 0) + 1
+        hard[edge] = True
+    short = 0
+    b = 0
+    nb = bad.size
+    # plain Python floats from here: scalar access to numpy arrays is the slow part of this loop
+    lo = int(bad[0])
+    q0, q1, q2 = (q[lo:, c].tolist() for c in range(3))
+    qe_l = qe[lo:].tolist()
+    hard_l = hard[lo:].tolist()
+    corner_l = corner[lo:].tolist()
+    keep_l = [True] * (n - lo)
+    last = n - 1 - lo
+    bad_l = (bad - lo).tolist()
+    while b < nb:
+        i = bad_l[b]  # kept: the start of a short segment
+        j = i + 1
+        a0, a1, a2, ei = q0[i], q1[i], q2[i], qe_l[i]
+        while j < last and not hard_l[j]:
+            m = max(abs(q0[j] - a0), abs(q1[j] - a1), abs(q2[j] - a2))
+            if m >= thr:
+                break
+            if m == 0.0:
+                e = abs(qe_l[j] - ei)
+                if e >= thr_e or e == 0.0:
+                    break
+            if corner_l[j] and i > 0 and not hard_l[i] and not corner_l[i]:
+                keep_l[i] = False  # keep the vertex: the short piece before it joins the segment before
+                break
+            keep_l[j] = False
+            j += 1
+        else:
+            m = max(abs(q0[j] - a0), abs(q1[j] - a1), abs(q2[j] - a2))
+            e = abs(qe_l[j] - ei)
+            if not (m >= thr or (m == 0.0 and (e >= thr_e or e == 0.0))):
+                # the short remainder before a hard point: join it to the segment before, if that is free,
+                # else hold XYZ there (its sub-threshold motion goes into the next segment)
+                if i > 0 and not hard_l[i]:
+                    keep_l[i] = False
+                elif e != 0.0 and (m > 0.0 or e < thr_e):
+                    short += 1
+        while b < nb and bad_l[b] < j:
+            b += 1
+    keep[lo:] = keep_l
+    # A short XYZ move left between kept points (before a hard point) with no E: hold XYZ still
+    # there instead (a copy: the caller's points are not changed); its sub-threshold motion
+    # goes into the next segment.
+    idx = np.flatnonzero(keep)
+    qk = q[idx]
+    dk = _max_abs_cols(np.diff(qk, axis=0))
+    ek = np.diff(qe[idx])
+    still_short = np.flatnonzero((dk > 0.0) & (dk < thr) & (ek == 0.0))
+    if still_short.size:
+        points = points.copy()
+        for k in still_short.tolist():
+            points[idx[k + 1], :3] = points[idx[k], :3]
+    return keep, short, points

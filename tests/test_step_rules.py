@@ -1,0 +1,234 @@
+"""The firmware's per-move rules on what the writer writes (issue 15, part 0).
+
+Each check reads the written G-code back with its own minimal parser and applies the
+firmware's rule as the firmware source states it, independently of gcode_fbs.gcode.step_rules:
+
+- Marlin ``Marlin/src/module/planner.cpp`` ``Planner::_populate_block``: motor steps are the
+  differences of ``lround(position * steps_per_mm)`` per axis, COREXY motors ``A = dX + dY``,
+  ``B = dX - dY``; a block under ``MIN_STEPS_PER_SEGMENT`` (6) on every X/Y/Z motor has
+  ``millimeters = |E|`` (timed by E), and one under it on every axis, E included, is dropped.
+- Klipper ``klippy/kinematics/extruder.py`` ``PrinterExtruder.check_move``: a move with XY
+  motion and ``E / XYZ distance > max_extrude_cross_section / filament_area`` (default
+  4 * nozzle^2) is refused ("Move exceeds maximum extrusion") unless ``E <= nozzle * ratio``.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+import re
+
+import numpy as np
+import pytest
+
+from gcode_fbs.gcode.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
+from gcode_fbs.machines.cartesian import CartesianKinematics
+from gcode_fbs.pipeline import process_file
+from gcode_fbs.profiles import load_profile
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+SAMPLES = REPO / "sample_gcode"
+_WORD = re.compile(r"([XYZEF])(-?[0-9.]+)")
+
+
+def written_moves(path) -> list[tuple[int, list[float], list[float], float, str]]:
+    """(line, start, end, feed mm/min, text) of every G0/G1 that moves, absolute machine terms (G90, M82/M83, G92)."""
+    pos = [0.0, 0.0, 0.0, 0.0]
+    abs_xyz, abs_e, feed = True, True, 0.0
+    out = []
+    for n, line in enumerate(pathlib.Path(path).read_text().splitlines(), 1):
+        code = line.split(";", 1)[0].strip()
+        if not code:
+            continue
+        word = code.split()[0].upper()
+        if word == "G90":
+            abs_xyz = True
+        elif word == "G91":
+            abs_xyz = False
+        elif word == "M82":
+            abs_e = True
+        elif word == "M83":
+            abs_e = False
+        elif word == "G92":
+            for a, v in _WORD.findall(code):
+                pos["XYZE".index(a)] = float(v)
+        elif word == "G28":
+            pos[:3] = [0.0, 0.0, 0.0]
+        elif word in ("G0", "G1"):
+            new = list(pos)
+            for a, v in _WORD.findall(code):
+                if a == "F":
+                    feed = float(v)
+                    continue
+                i = "XYZE".index(a)
+                absolute = abs_e if i == 3 else abs_xyz
+                new[i] = float(v) if absolute else pos[i] + float(v)
+            if new != pos:
+                out.append((n, pos, new, feed, line))
+            pos = new
+    return out
+
+
+def marlin_check(moves, motor_map, steps_per_mm, steps_e, min_steps=6):
+    """Per move: (planned duration, Marlin's duration) by planner.cpp's rule (0 for a dropped block)."""
+    res = []
+    for n, a, b, feed, text in moves:
+        ax = [math.floor(a[i] * steps_per_mm[i] + 0.5) for i in range(3)]  # lround
+        bx = [math.floor(b[i] * steps_per_mm[i] + 0.5) for i in range(3)]
+        d = [q - p for p, q in zip(ax, bx)]
+        motors = [abs(m) for m in motor_map(d)]
+        e_steps = abs(math.floor(b[3] * steps_e + 0.5) - math.floor(a[3] * steps_e + 0.5))
+        dist = math.dist(a[:3], b[:3])
+        de = abs(b[3] - a[3])
+        planned = (dist if dist > 0 else de) / (feed / 60.0)
+        if max(motors + [e_steps]) < min_steps:
+            fw = 0.0
+        elif max(motors) < min_steps:
+            fw = de / (feed / 60.0)
+        else:
+            fw = planned
+        res.append((n, planned, fw, text))
+    return res
+
+
+def klipper_refusals(moves, nozzle_mm=0.4, filament_mm=1.75):
+    ratio = 4 * nozzle_mm ** 2 / (math.pi * filament_mm ** 2 / 4)
+    bad = []
+    for n, a, b, feed, text in moves:
+        dxy = math.hypot(b[0] - a[0], b[1] - a[1])
+        dist = math.dist(a[:3], b[:3])
+        de = b[3] - a[3]
+        if dxy > 0 and de > 0 and de / dist > ratio and de > nozzle_mm * ratio:
+            bad.append((n, text))
+    return bad
+
+
+def corexy(d):
+    return [d[0] + d[1], d[0] - d[1], d[2]]
+
+
+def cartesian(d):
+    return list(d)
+
+
+# --------------------------------------------------------------------------- the rules on real output
+
+
+@pytest.mark.parametrize("sample,profile,mode,motors", [
+    ("hframe_rectangle_highspeed.gcode", "hframe_ender5", "fbs-racking", corexy),
+    ("hframe_rectangle_print.gcode", "hframe_ender5", "fbs-racking", corexy),
+    ("hframe_rectangle_print.gcode", "hframe_ender5", "none", corexy),
+    ("hframe_rectangle_highspeed.gcode", "cartesian_generic", "fbs", cartesian),
+])
+def test_every_written_g1_runs_as_timed_under_marlin_and_klipper(tmp_path, sample, profile, mode, motors):
+    prof = load_profile(profile)
+    out = tmp_path / "out.gcode"
+    process_file(SAMPLES / sample, out, profile=prof, compensation=mode)
+    moves = written_moves(out)
+    kin = prof.kinematics
+    if profile == "hframe_ender5":  # Marlin COREXY: X and Y at the belt motors' steps per mm of (x +- y)
+        spm = [kin.steps_per_unit[0] / kin.pulley_radius_mm] * 2 + [kin.steps_per_unit[2]]
+    else:
+        spm = list(kin.steps_per_unit)
+    checked = marlin_check(moves, motors, spm, kin.steps_per_mm_e)
+    retimed = [(n, p, f, t) for n, p, f, t in checked if abs(f - p) > 0.005]
+    assert not retimed, retimed[:5]
+    planned = sum(p for _, p, _, _ in checked)
+    assert sum(f for _, _, f, _ in checked) == pytest.approx(planned, rel=0.005)
+    assert not klipper_refusals(moves)
+
+
+def test_without_the_rules_the_same_file_breaks_them(tmp_path):
+    """The check above can fail: the same job written without the rules has G1s Marlin re-times."""
+    prof = load_profile("hframe_ender5")
+    out = tmp_path / "out.gcode"
+    process_file(SAMPLES / "hframe_rectangle_print.gcode", out, profile=prof, compensation="fbs-racking",
+                 options={"step_rules": 0})
+    kin = prof.kinematics
+    spm = [kin.steps_per_unit[0] / kin.pulley_radius_mm] * 2 + [kin.steps_per_unit[2]]
+    checked = marlin_check(written_moves(out), corexy, spm, kin.steps_per_mm_e)
+    assert sum(abs(f - p) > 0.005 for _, p, f, _ in checked) > 10
+
+
+# --------------------------------------------------------------------------- the pure functions
+
+
+def _rules(min_steps=6):
+    kin = CartesianKinematics((-1e3, -1e3, -1e3), (1e3, 1e3, 1e3), steps_per_unit=(80.0, 80.0, 400.0))
+    return StepRules(kin, np.array([80.0, 80.0, 400.0]), 93.0, min_steps)
+
+
+def test_merge_keeps_every_segment_long_enough_on_a_seeded_random_walk():
+    rng = np.random.default_rng(7)
+    rules = _rules()
+    for _ in range(20):
+        n = 400
+        steps = rng.exponential(0.02, size=(n, 1)) * rng.choice([0.1, 1.0, 5.0], size=(n, 1))  # mm, many tiny
+        direction = np.array([[1.0, 0.3, 0.0]])
+        xyz = np.cumsum(steps * direction, axis=0)
+        e = np.cumsum(steps[:, 0] * 0.05)
+        pts = np.column_stack([xyz, e])
+        hard = np.zeros(n, dtype=bool)
+        hard[[0, -1]] = True
+        keep, short, out = merge_short_segments(pts, hard, rules)
+        assert keep[0] and keep[-1]
+        k = out[keep]
+        q = k[:, :3] * 80.0
+        seg = np.abs(np.diff(q, axis=0)).max(axis=1)
+        # every segment but the last (before the hard end) moves at least min_steps + 1 steps
+        assert (seg[:-1] >= 7.0 - 1e-9).all()
+        assert np.allclose(k[-1], pts[-1]) or seg[-1] == 0.0 or short
+        # points are dropped, never moved (except a held short remainder before the hard end)
+        assert np.array_equal(out[keep][:-1], pts[keep][:-1])
+
+
+def test_merge_keeps_the_ends_of_an_e_only_stretch_and_a_corner():
+    rules = _rules()
+    # travel 1 mm along x in 0.01 mm steps, unretract at rest, then 1 mm along y
+    x = np.linspace(0.0, 1.0, 101)
+    travel = np.column_stack([x, np.zeros(101), np.zeros(101), np.zeros(101)])
+    unretract = np.column_stack([np.ones(10), np.zeros(10), np.zeros(10), np.linspace(0.1, 1.0, 10)])
+    y = np.linspace(0.01, 1.0, 100)
+    extrude = np.column_stack([np.ones(100), y, np.zeros(100), 1.0 + 0.05 * y])
+    pts = np.vstack([travel, unretract, extrude])
+    hard = np.zeros(len(pts), dtype=bool)
+    hard[[0, -1]] = True
+    keep, short, out = merge_short_segments(pts, hard, rules)
+    k = out[keep]
+    assert short == 0
+    # the corner (1, 0) is kept with E still 0, and E-only rows start there: XYZ exactly still while E moves
+    i = int(np.flatnonzero((k[:, 0] == 1.0) & (k[:, 1] == 0.0) & (k[:, 3] == 0.0))[0])
+    j = i + 1
+    while k[j, 1] == 0.0:
+        assert k[j, 0] == 1.0 and k[j, 3] > k[j - 1, 3]
+        j += 1
+    assert k[j - 1, 3] == pytest.approx(1.0)  # the whole unretraction before the first y move
+    e_steps = np.abs(np.diff(k[i:j, 3])) * 93.0
+    assert (e_steps >= 6.0).all()
+
+
+def test_hold_during_e_at_rest():
+    rules = _rules()
+    n = 30
+    planned = np.zeros((n, 3))
+    pos = np.zeros((n, 4))
+    pos[:, 3] = np.linspace(0.0, 0.8, n)  # an unretraction at planned rest
+    rng = np.random.default_rng(3)
+    pos[1:, :2] = rng.normal(0.0, 0.0003, size=(n - 1, 2))  # the compensator's sub-step wobble
+    held = hold_xyz_during_e_at_rest(pos, planned, rules)
+    assert held == 1 and (pos[:, :3] == 0.0).all()
+    # a retraction while the command moves more than a segment rides on the motion (Klipper allows it)
+    pos2 = np.zeros((n, 4))
+    pos2[:, 3] = np.linspace(0.0, -0.8, n)
+    pos2[:, 0] = np.linspace(0.0, 0.2, n)  # 16 steps at 80 steps/mm
+    assert hold_xyz_during_e_at_rest(pos2, planned, rules) == 0 and pos2[-1, 0] == 0.2
+    # an unretraction is held however far the command moves
+    pos3 = pos2.copy()
+    pos3[:, 3] = np.linspace(0.0, 0.8, n)
+    assert hold_xyz_during_e_at_rest(pos3, planned, rules) == 1 and (pos3[:, 0] == 0.0).all()
+
+
+def test_rules_off_for_klipper_profiles_but_e_hold_stays():
+    prof = load_profile("hframe_ender5")
+    assert StepRules.from_profile(prof).min_steps == 6
+    assert prof.writer.firmware == "marlin"
