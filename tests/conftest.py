@@ -1,9 +1,13 @@
-"""Shared test fixtures: where the real slicer files are, tolerances in one place."""
+"""Test fixtures: the repo's real slicer files (tests/data/), tolerances in one place."""
 
 from __future__ import annotations
 
+import atexit
+import gzip
 import os
 import pathlib
+import shutil
+import tempfile
 
 # One BLAS thread per process, before anything imports numpy: the suite's per-window solves
 # are small, and on a shared 2-core machine threaded BLAS ran them ~15x slower.
@@ -12,20 +16,50 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
-SHARED_GCODE = REPO.parent / "shared" / "gcode"
+DATA = REPO / "tests" / "data"  # the repo's own slicer output, made by tests/data/make_slices.py
 SAMPLE_GCODE = REPO / "sample_gcode"
+# The four kinds every file-level test runs on: PrusaSlicer relative E (Cartesian), PrusaSlicer on a
+# delta (origin at the bed centre), Slic3r absolute E, CuraEngine absolute E (Ender 5).
+SLICER_KINDS = (
+    "cura_prism120x20_ender5_m82.gcode",
+    "prusaslicer_cube20_marlin2_m83.gcode",
+    "prusaslicer_cylinder30_delta_offcentre.gcode",
+    "slic3r_cylinder30_m82.gcode",
+)
 
 
-def shared_gcode_files() -> list[pathlib.Path]:
-    """The real slicer files beside the checkout (``../shared/gcode``), sorted by name."""
-    return sorted(SHARED_GCODE.glob("*.gcode"))
+def _unpack_data() -> pathlib.Path:
+    """tests/data/gcode/ as plain files in a temporary folder (the large ones are stored gzipped)."""
+    dst = pathlib.Path(tempfile.mkdtemp(prefix="gcode-fbs-data-"))
+    atexit.register(shutil.rmtree, dst, True)
+    for src in sorted((DATA / "gcode").iterdir()):
+        if src.name.endswith(".gcode.gz"):
+            with gzip.open(src, "rb") as f:
+                (dst / src.name[:-3]).write_bytes(f.read())
+        elif src.name.endswith(".gcode"):
+            shutil.copyfile(src, dst / src.name)
+    return dst
+
+
+SLICER_GCODE = _unpack_data()  # every file of tests/data/gcode/, uncompressed: SLICER_GCODE / "NAME.gcode"
+
+
+def slicer_gcode_files() -> list[pathlib.Path]:
+    """The four slicer kinds (``SLICER_KINDS``), sorted by name."""
+    return [SLICER_GCODE / name for name in SLICER_KINDS]
+
+
+def data_gcode_files() -> list[pathlib.Path]:
+    """Every G-code file of tests/data (the four kinds, the solid blocks, the labelled plates), sorted by name."""
+    return sorted(SLICER_GCODE.glob("*.gcode"))
 
 
 @pytest.fixture(scope="session")
-def shared_gcode() -> list[pathlib.Path]:
-    files = shared_gcode_files()
-    if not files:
-        pytest.fail(f"no G-code in {SHARED_GCODE}: ../shared/ must sit beside the checkout")
+def slicer_gcode() -> list[pathlib.Path]:
+    files = slicer_gcode_files()
+    missing = [p.name for p in files if not p.exists()]
+    if missing:
+        pytest.fail(f"tests/data/gcode/ lacks {missing}: run tests/data/make_slices.py")
     return files
 
 

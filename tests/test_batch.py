@@ -19,7 +19,7 @@ from gcode_fbs.batch import (
 )
 from gcode_fbs.errors import GcodeError, OutputError
 
-from conftest import shared_gcode_files
+from conftest import slicer_gcode_files
 
 
 def fake_process(src, dst, *, profile, compensation, fmt, limits_mode, junction, options):
@@ -134,9 +134,9 @@ def _pipeline_ready():
 
 @pytest.mark.skipif(not _pipeline_ready(), reason="gcode_fbs.pipeline.process_file not available yet")
 def test_real_pipeline_batch(tmp_path):
-    files = shared_gcode_files()[:2]
+    files = slicer_gcode_files()[:2]
     if not files:
-        pytest.skip("no shared G-code")
+        pytest.skip("no slicer G-code in tests/data")
     bad = tmp_path / "broken.gcode"
     bad.write_bytes(b"G1 X10 Y10 F3000\nG1 X1e999 Y0\n")
     res = run_batch([*files, bad], tmp_path / "out", jobs=2, profile="cartesian_generic",

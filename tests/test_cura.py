@@ -12,7 +12,7 @@ import pytest
 
 from gcode_fbs.gcode.writer import INSERTED_TAG
 
-from conftest import SHARED_GCODE
+from conftest import SLICER_GCODE
 
 SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "gcode_fbs" / "integrations" / "cura" / "GcodeFbs.py"
 CLI = f"{shlex.quote(sys.executable)} -c 'from gcode_fbs.cli import main; main()'"
@@ -32,7 +32,7 @@ def cura():
 
 
 def _cura_layers(n_layers=4):
-    text = (SHARED_GCODE / "cura_prism120x20_ender5_m82.gcode").read_text()
+    text = (SLICER_GCODE / "cura_prism120x20_ender5_m82.gcode").read_text()
     lines = text.splitlines(keepends=True)
     marks = [i for i, ln in enumerate(lines) if ln.startswith(";LAYER:")]
     end = marks[n_layers]

@@ -28,9 +28,9 @@ import time
 import pytest
 
 from _reliability import run_cli
-from conftest import SHARED_GCODE
+from conftest import SLICER_GCODE
 
-CUBE = SHARED_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
+CUBE = SLICER_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
 
 
 def sha(path: pathlib.Path) -> str:

@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from conftest import shared_gcode_files
+from conftest import slicer_gcode_files
 from gcode_fbs.cli import main
 from gcode_fbs.gcode.inspect import detect_slicer, format_summary, summarize
 from gcode_fbs.gcode.reader import read_events
@@ -152,8 +152,8 @@ def independent_count(path):
     return motion, e_pos, e_neg
 
 
-@pytest.mark.parametrize("path", shared_gcode_files(), ids=lambda p: p.name)
-def test_shared_files_agree_with_an_independent_count(path):
+@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
+def test_slicer_files_agree_with_an_independent_count(path):
     s = summarize(read_events(path))
     motion, e_pos, e_neg = independent_count(path)
     assert s["motion_moves"] == motion

@@ -1,4 +1,4 @@
-"""Planner properties on the real slicer files in ../shared/gcode/ (streamed, chunk by chunk)."""
+"""Planner properties on the real slicer files of tests/data/ (streamed, chunk by chunk)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.planning import Planner
 from gcode_fbs.profiles import load_profile
 
-from conftest import shared_gcode_files
+from conftest import slicer_gcode_files
 
 REL = 1e-6
 MAX_LINES = 15000  # the long Cura file is cut to its first layers to keep the suite fast
@@ -23,9 +23,9 @@ def _source(path):
     return io.BytesIO(b"".join(lines[:MAX_LINES]))
 
 
-@pytest.mark.parametrize("path", shared_gcode_files(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
 @pytest.mark.parametrize("policy", ["deviation", "exact-stop"])
-def test_shared_file_respects_profile_limits(path, policy):
+def test_slicer_file_respects_profile_limits(path, policy):
     prof = load_profile("cartesian_generic")
     lim = prof.limits
     events = list(read_events(_source(path), path=path.name, home_mm=prof.home_mm))

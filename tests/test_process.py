@@ -16,9 +16,9 @@ from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.gcode.writer import INSERTED_TAG, firmware_lines, is_limit_line
 from gcode_fbs.pipeline import process_file
 
-from conftest import SHARED_GCODE
+from conftest import SLICER_GCODE
 
-CUBE = SHARED_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
+CUBE = SLICER_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
 ROUND_MM = 6e-5  # 4 decimals written
 
 

@@ -20,9 +20,9 @@ from gcode_fbs.pipeline import already_processed, process_file
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.steps import profile_motors, read_step_table
 
-from conftest import SHARED_GCODE
+from conftest import SLICER_GCODE
 
-CUBE = SHARED_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
+CUBE = SLICER_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
 
 
 def run(args, env=None):
@@ -45,7 +45,7 @@ def sha(p: pathlib.Path) -> str:
 
 @pytest.fixture(scope="module")
 def cube_part(tmp_path_factory):
-    """The first layers of a shared PrusaSlicer file (quick to compensate)."""
+    """The first layers of the PrusaSlicer cube (tests/data) (quick to compensate)."""
     d = tmp_path_factory.mktemp("part")
     p = d / "cube_part.gcode"
     p.write_bytes(b"".join(CUBE.read_bytes().splitlines(keepends=True)[:700]))

@@ -8,7 +8,7 @@ import math
 import gcodeparser
 import pytest
 
-from conftest import shared_gcode_files
+from conftest import slicer_gcode_files
 from gcode_fbs.errors import GcodeError
 from gcode_fbs.gcode.model import (
     LimitChange,
@@ -63,8 +63,8 @@ def check_accounting(events, raw_lines):
 # ----------------------------------------------------------------------------- lossless
 
 
-@pytest.mark.parametrize("path", shared_gcode_files(), ids=lambda p: p.name)
-def test_shared_files_round_trip_byte_identical(path):
+@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
+def test_slicer_files_round_trip_byte_identical(path):
     data = path.read_bytes()
     raw = list(iter_raw_lines(path))
     assert b"".join(raw) == data
@@ -78,8 +78,8 @@ def test_shared_files_round_trip_byte_identical(path):
         assert list(read_events(f)) == events
 
 
-@pytest.mark.parametrize("path", shared_gcode_files(), ids=lambda p: p.name)
-def test_shared_files_positions_agree_with_gcodeparser(path):
+@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
+def test_slicer_files_positions_agree_with_gcodeparser(path):
     """Cross-check: every G0/G1 line gcodeparser reads in G90 ends where its words say."""
     events = list(read_events(path))
     end_of_line = {}
@@ -505,7 +505,7 @@ def test_slicer_config_block(tmp_path):
     assert slicer_config(p) == {"layer_height": "0.2", "nozzle_diameter": "0.4"}
     p.write_bytes(b"G1 X1\n")
     assert slicer_config(p) == {}
-    for path in shared_gcode_files():
+    for path in slicer_gcode_files():
         if path.name.startswith("prusaslicer"):
             assert slicer_config(path)["gcode_flavor"] == "marlin2"
 

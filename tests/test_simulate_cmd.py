@@ -98,10 +98,10 @@ def test_plot_written_or_clear_message(tmp_path):
         assert res.exit_code == 0 and png.stat().st_size > 1000
 
 
-def test_racking_fbs_on_real_slicer_layers(tmp_path, shared_gcode):
+def test_racking_fbs_on_real_slicer_layers(tmp_path, slicer_gcode):
     """Cura's 120 x 20 mm prism (its start and the first 300 lines of layer 0) on the H-frame: fbs-racking
     cuts the printing-move contour error at least 5x (max) and 10x (RMS) against none."""
-    src = next(p for p in shared_gcode if p.name.startswith("cura_prism"))
+    src = next(p for p in slicer_gcode if p.name.startswith("cura_prism"))
     lines = src.read_bytes().splitlines(keepends=True)
     cut = next(i for i, ln in enumerate(lines) if ln.startswith(b";LAYER:0")) + 300
     part = tmp_path / "prism_part.gcode"
