@@ -49,9 +49,14 @@ def slicer_gcode_files() -> list[pathlib.Path]:
     return [SLICER_GCODE / name for name in SLICER_KINDS]
 
 
-def data_gcode_files() -> list[pathlib.Path]:
-    """Every G-code file of tests/data (the four kinds, the solid blocks, the labelled plates), sorted by name."""
-    return sorted(SLICER_GCODE.glob("*.gcode"))
+# Long prints kept for the tests that need one (issue 19's solid block); the per-file sweeps skip them.
+LONG_GCODE = ("prusaslicer_block50x50x40_solid_hframe.gcode",)
+
+
+def data_gcode_files(long: bool = False) -> list[pathlib.Path]:
+    """The G-code files of tests/data (the four kinds, the solid block, the labelled plates), sorted by name;
+    ``long=True`` adds ``LONG_GCODE``."""
+    return sorted(p for p in SLICER_GCODE.glob("*.gcode") if long or p.name not in LONG_GCODE)
 
 
 @pytest.fixture(scope="session")

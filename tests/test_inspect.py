@@ -11,7 +11,7 @@ import sys
 
 import pytest
 
-from conftest import slicer_gcode_files
+from conftest import data_gcode_files
 from gcode_fbs.cli import main
 from gcode_fbs.gcode.inspect import detect_slicer, format_summary, summarize
 from gcode_fbs.gcode.reader import read_events
@@ -152,7 +152,7 @@ def independent_count(path):
     return motion, e_pos, e_neg
 
 
-@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", data_gcode_files(), ids=lambda p: p.name)
 def test_slicer_files_agree_with_an_independent_count(path):
     s = summarize(read_events(path))
     motion, e_pos, e_neg = independent_count(path)
@@ -161,7 +161,10 @@ def test_slicer_files_agree_with_an_independent_count(path):
     assert s["e_negative_mm"] == pytest.approx(e_neg, rel=1e-9)
     assert s["lines"] == path.read_bytes().count(b"\n") + (not path.read_bytes().endswith(b"\n"))
     assert s["slicer"] in {"PrusaSlicer", "Cura", "Slic3r"}
-    assert s["barriers"] == [] and s["warnings"] == []
+    # The only barrier in the repo's slices: the labelled plates' colour change (M600), found by text.
+    m600 = [n for n, ln in enumerate(path.read_bytes().splitlines(), 1) if ln.split(b";")[0].strip() == b"M600"]
+    assert len(m600) == ("labels_m600" in path.name)
+    assert s["barriers"] == m600 and s["warnings"] == []
 
 
 # ----------------------------------------------------------------------------- CLI

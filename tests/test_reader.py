@@ -8,7 +8,7 @@ import math
 import gcodeparser
 import pytest
 
-from conftest import slicer_gcode_files
+from conftest import data_gcode_files, slicer_gcode_files
 from gcode_fbs.errors import GcodeError
 from gcode_fbs.gcode.model import (
     LimitChange,
@@ -63,7 +63,7 @@ def check_accounting(events, raw_lines):
 # ----------------------------------------------------------------------------- lossless
 
 
-@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", data_gcode_files(), ids=lambda p: p.name)
 def test_slicer_files_round_trip_byte_identical(path):
     data = path.read_bytes()
     raw = list(iter_raw_lines(path))
