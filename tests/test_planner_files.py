@@ -12,10 +12,12 @@ from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.planning import Planner
 from gcode_fbs.profiles import load_profile
 
-from conftest import slicer_gcode_files
+from conftest import SLICER_GCODE, slicer_gcode_files
 
 REL = 1e-6
 MAX_LINES = 15000  # the long Cura file is cut to its first layers to keep the suite fast
+# The four slicer kinds, and the labelled plate (M486 lines, its M600 barrier at mid-height, inside the cut)
+FILES = [*slicer_gcode_files(), SLICER_GCODE / "prusaslicer_plate2_hframe_labels_m600_m486.gcode"]
 
 
 def _source(path):
@@ -23,7 +25,7 @@ def _source(path):
     return io.BytesIO(b"".join(lines[:MAX_LINES]))
 
 
-@pytest.mark.parametrize("path", slicer_gcode_files(), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", FILES, ids=lambda p: p.name)
 @pytest.mark.parametrize("policy", ["deviation", "exact-stop"])
 def test_slicer_file_respects_profile_limits(path, policy):
     prof = load_profile("cartesian_generic")
