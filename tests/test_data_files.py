@@ -316,3 +316,10 @@ def test_label_conversion_rules_on_a_small_case():
     assert k[2] == ("EXCLUDE_OBJECT_DEFINE NAME=a_b_stl_id_3_copy_1 CENTER=1.667,1.667 "
                     "POLYGON=[[1.000,1.000],[2.000,1.000],[2.000,3.000]]")
     assert k[5] == "EXCLUDE_OBJECT_START NAME=a_b_stl_id_3_copy_1" and k[10] == "EXCLUDE_OBJECT_END NAME=a_b_stl_id_3_copy_1"
+
+
+def test_committed_conversions_are_the_scripts_output():
+    ms = _make_slices()
+    plate = PLATE.read_bytes()
+    assert PLATE_KLIPPER.read_bytes() == ms.to_exclude_object(plate)
+    assert PLATE_MARLIN.read_bytes() == ms.to_m486(plate)
