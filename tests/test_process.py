@@ -19,9 +19,9 @@ from gcode_fbs.gcode.step_rules import StepRules
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.pipeline import process_file
 
-from conftest import SHARED_GCODE
+from conftest import SLICER_GCODE
 
-CUBE = SHARED_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
+CUBE = SLICER_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"
 ROUND_MM = 6e-5  # 4 decimals written
 
 
