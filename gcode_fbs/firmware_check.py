@@ -21,7 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from .firmware import firmware_limits, run_timed_gcode
+from .firmware import firmware_limits, run_timed_gcode, timed_moves
+
+#: A G1 counts as re-timed when the firmware's time for it differs from its own by more than this.
+RETIME_TOLERANCE_S = 0.005
 
 #: The firmware settings the writer's inserted lines establish (M205 B0 for Marlin;
 #: SET_VELOCITY_LIMIT MINIMUM_CRUISE_RATIO=0 for Klipper), so the models run with them.
@@ -29,6 +32,99 @@ INSERTED_SETTINGS: dict[str, dict[str, float]] = {
     "marlin": {"min_segment_time_s": 0.0},
     "klipper": {"minimum_cruise_ratio": 0.0},
 }
+
+
+def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
+    """The firmware-model settings a profile determines (the one place that builds them).
+
+    Marlin: the motor map and steps per mm of the profile's kinematics
+    (:func:`gcode_fbs.steps.profile_motors`): Cartesian motors = axes; an H-frame is
+    Marlin's COREXY (|motor| = |x +- y| times steps_per_rad / r); a delta's carriages
+    through the profile's inverse kinematics; E from ``steps_per_mm_e``.  Klipper: the
+    extruder's nozzle and filament diameters (``[extruder]``; 0.4 / 1.75 mm until
+    the profile has them) and ``[printer]`` max_velocity / max_accel (the profile's
+    limits, from which Klipper derives the extrude-only limits).
+    """
+    fw = firmware.lower()
+    if fw == "marlin":
+        from .steps import profile_motors  # noqa: PLC0415
+
+        kin = profile.kinematics
+        _, _, spu, _ = profile_motors(profile, np.zeros((1, 3)), np.zeros(1))
+        out: dict[str, Any] = {"steps_per_mm_e": float(spu[-1])}
+        if profile.kind == "hframe":
+            per_mm = float(spu[0]) * abs(float(np.asarray(kin.jacobian(np.zeros(3)))[0, 0]))  # steps of phi1 per mm of x
+            out.update(kinematics="corexy", steps_per_mm=(per_mm, per_mm, float(spu[2])))
+        elif profile.kind == "delta":
+            out.update(kinematics="delta", steps_per_mm=tuple(float(v) for v in spu[:3]),
+                       joint_map=lambda xyz: profile_motors(profile, np.asarray(xyz, float))[1])
+        else:
+            out.update(kinematics="cartesian", steps_per_mm=tuple(float(v) for v in spu[:3]))
+        return out
+    if fw == "klipper":
+        extruder = getattr(profile, "extruder", None)  # the [extruder] section, once profiles have it
+        return {
+            "nozzle_diameter_mm": float(getattr(extruder, "nozzle_diameter_mm", 0.4)),
+            "filament_diameter_mm": float(getattr(extruder, "filament_diameter_mm", 1.75)),
+            "printer_velocity_mm_s": float(profile.limits.velocity_mm_s),
+            "printer_accel_mm_s2": float(profile.limits.accel_mm_s2),
+        }
+    raise ValueError(f"unknown firmware {firmware!r}; choose from: {', '.join(INSERTED_SETTINGS)}")
+
+
+def own_times_s(moves: list, start_mm) -> np.ndarray:
+    """Each timed G1's own duration: its XYZ length (|E| for an E-only move) over its feed."""
+    if not moves:
+        return np.zeros(0)
+    ends = np.array([m[0] for m in moves], float)
+    pts = np.vstack([np.asarray(start_mm, float)[None, :], ends])
+    xyz = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    e = np.abs(np.array([m[2] if len(m) > 2 else 0.0 for m in moves], float))
+    feed = np.array([m[1] for m in moves], float)
+    return np.where(xyz > 0, xyz, e) / feed
+
+
+def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals: list | None = None,
+                line_text: Any = None, tolerance_s: float = RETIME_TOLERANCE_S) -> dict:
+    """How the firmware's per-move rules re-time a timed file: the numbers ``simulate --firmware`` reports.
+
+    Each queued block is compared with the G1s it executes (Marlin: a dropped move's
+    distance joins the next block, so the block is compared with both moves' own
+    times).  ``refusals``: ``[(move index, message), ...]`` of every move the firmware
+    would refuse; ``line_text(line) -> str`` gives a line's text for the worst one.
+    """
+    own = own_times_s(moves, start_mm)
+    geom = plan.geometry
+    dur = plan.duration_s if len(geom) else np.zeros(0)
+    src = np.asarray(geom.source, np.int64)
+    first = np.concatenate(([0], src[:-1] + 1)) if src.size else np.zeros(0, np.int64)
+    cum = np.concatenate(([0.0], np.cumsum(own)))
+    planned = cum[src + 1] - cum[first] if src.size else np.zeros(0)
+    diff = dur - planned
+    retimed = np.abs(diff) > tolerance_s
+    worst = None
+    if diff.size:
+        k = int(np.argmax(np.abs(diff)))
+        ln = lines[int(src[k])] if lines else None
+        worst = {"line": ln, "text": (line_text(ln) if (line_text and ln) else None),
+                 "planned_s": float(planned[k]), "firmware_s": float(dur[k])}
+    info = plan.info
+    stopped = info.get("refused")
+    rep = {
+        "g1s": len(moves),
+        "retimed": int(retimed.sum()),
+        "retime_tolerance_s": tolerance_s,
+        "worst": worst,
+        "planned_total_s": float(own.sum()),
+        "firmware_total_s": float(plan.t_end_s),
+        "firmware_moving_s": float(dur.sum()),
+        "dropped": int(np.size(info.get("dropped", ()))),
+        "e_timed": int(np.sum(info.get("e_timed", np.zeros(0, bool)))),
+        "extrude_limited": int(np.sum(info.get("extrude_limited", np.zeros(0, bool)))),
+        "refused": [{"line": lines[i] if lines else None, "message": m} for i, m in (refusals or [])],
+        "stopped_at": stopped,
+    }
+    return rep
 
 
 def timed_profile(profile: Any, firmware: str) -> Any:
@@ -40,16 +136,19 @@ def timed_profile(profile: Any, firmware: str) -> Any:
 
 
 def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: float = 0.25,
-                  settings: dict | None = None, accel_mm_s2: float | None = None):
+                  settings: dict | None = None, accel_mm_s2: float | None = None, line_text: Any = None):
     """Run a timed file's events (written for ``firmware``) through that firmware's planner model.
 
     The firmware has no path-speed limit of its own beyond the F of each G1 and the
     per-axis maxima the inserted M203 / SET_VELOCITY_LIMIT set; the file's own
     (inserted) limit lines before the first move apply on top.  ``settings`` override
-    the model settings the inserted lines establish (:data:`INSERTED_SETTINGS`);
-    ``accel_mm_s2`` caps the acceleration below what the file sets (a printer whose
-    configuration wins over the file).  Returns the trajectory (N, 3), sampled at the
-    profile's period after ``rest_before_s`` at the start, and the firmware's plan.
+    the model settings the profile (:func:`settings_from_profile`) and the inserted
+    lines establish (:data:`INSERTED_SETTINGS`); ``accel_mm_s2`` caps the acceleration
+    below what the file sets (a printer whose configuration wins over the file).
+    Returns the trajectory (N, 3), sampled at the profile's period after
+    ``rest_before_s`` at the start, and the firmware's plan, whose
+    ``info["rules"]`` is the :func:`rule_report` (``line_text(line) -> str`` names the
+    worst line's text).
     """
     from .gcode.writer import INSERTED_VELOCITY_MM_S  # noqa: PLC0415
 
@@ -57,8 +156,16 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     limits = firmware_limits(profile.limits, events, velocity_mm_s=INSERTED_VELOCITY_MM_S)
     if accel_mm_s2 is not None:
         limits = limits.with_values(accel_mm_s2=accel_mm_s2, accel_x_mm_s2=accel_mm_s2, accel_y_mm_s2=accel_mm_s2)
+    cfg = {**settings_from_profile(profile, fw), **INSERTED_SETTINGS[fw], **(settings or {})}
     _, xyz, plan = run_timed_gcode(events, fw, limits, dt_s=profile.sample_period_s, rest_before_s=rest_before_s,
-                                   **{**INSERTED_SETTINGS[fw], **(settings or {})})
+                                   **cfg)
+    moves, start, lines = timed_moves(events)
+    refusals = None
+    if fw == "klipper":
+        from .firmware.klipper import KlipperSettings, extrusion_refusals  # noqa: PLC0415
+
+        refusals = extrusion_refusals(moves, limits, KlipperSettings(**cfg), start_mm=start)
+    plan.info["rules"] = rule_report(plan, moves, start, lines, refusals=refusals, line_text=line_text)
     return np.asarray(xyz, float), plan
 
 
@@ -77,7 +184,8 @@ def firmware_command(
     this run, so the inserted lines are that firmware's), read back with the reader
     and executed by the firmware model (:func:`execute_timed`) at the profile's sample
     period, preceded by ``rest_before_s`` at the start position.  Returns the trajectory
-    and a small dict with the segment count, the firmware's run time and its stall time.
+    and a small dict with the segment count, the firmware's run time, its stall time
+    and ``rules``: the :func:`rule_report` of the file (re-timed G1s, refusals).
     """
     from .gcode.reader import read_events  # noqa: PLC0415
     from .pipeline import process_file  # noqa: PLC0415
@@ -87,7 +195,9 @@ def firmware_command(
         timed = pathlib.Path(tmp) / "timed.gcode"
         summary = process_file(src, timed, profile=prof, compensation=mode, options=dict(options or {}), force=True)
         events = list(read_events(timed, path=str(timed), home_mm=tuple(profile.home_mm)))
-    xyz, plan = execute_timed(profile, events, firmware, rest_before_s=rest_before_s)
+        text = timed.read_bytes().split(b"\n")
+    xyz, plan = execute_timed(profile, events, firmware, rest_before_s=rest_before_s,
+                              line_text=lambda ln: text[ln - 1].decode("utf-8", "replace").strip())
     info = {"segments": int(summary.get("segments", 0)), "firmware_s": float(plan.t_end_s),
-            "stall_s": float(getattr(plan, "stall_s", 0.0))}
+            "stall_s": float(getattr(plan, "stall_s", 0.0)), "rules": plan.info["rules"]}
     return xyz, info

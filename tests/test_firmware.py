@@ -16,6 +16,9 @@ from gcode_fbs.limits import MotionLimits
 
 LIM = MotionLimits(velocity_mm_s=200.0, accel_mm_s2=1000.0, junction_deviation_mm=0.05,
                    square_corner_velocity_mm_s=5.0)
+#: Marlin's step rules off (exact XYZ lengths and directions): the tests here check the planner's
+#: continuous formulas; tests/test_firmware_rules.py checks the step rules themselves.
+NO_STEPS = {"min_steps_per_segment": 0}
 
 
 def _trap_time(L, v0, vp, v1, a):
@@ -70,7 +73,7 @@ def test_marlin_short_move_triangle():
 def test_marlin_junction_deviation_formula(turn_deg):
     th = math.radians(turn_deg)
     moves = [((50.0, 0, 0), 150.0), ((50.0 + 50 * math.cos(th), 50 * math.sin(th), 0), 150.0)]
-    p = MarlinModel().plan(moves, LIM)  # both queued during the first-move delay
+    p = MarlinModel(MarlinSettings(**NO_STEPS)).plan(moves, LIM)  # both queued during the first-move delay
     cos_theta = -math.cos(th)  # Marlin's junction cosine: -prev . next
     sin_h = math.sqrt(0.5 * (1 - cos_theta))
     v = math.sqrt(1000.0 * 0.05 * sin_h / (1 - sin_h))
@@ -89,14 +92,14 @@ def test_marlin_junction_uses_axis_limited_acceleration():
 
 
 def test_marlin_reversal_and_small_segment_arc_rule():
-    p = MarlinModel().plan([((10.0, 0, 0), 100.0), ((0.0, 0, 0), 100.0)], LIM)
+    p = MarlinModel(MarlinSettings(**NO_STEPS)).plan([((10.0, 0, 0), 100.0), ((0.0, 0, 0), 100.0)], LIM)
     assert p.v_exit_mm_s[0] == pytest.approx(0.05)  # 180 degrees: minimum planner speed
     # L < 1 mm, turn of 30 degrees (> 135-degree junction): v^2 <= L a / theta
     lim = LIM.with_values(junction_deviation_mm=10.0)
     th = math.radians(30)
     moves = [((5.0, 0, 0), 200.0), ((5.0 + 0.5 * math.cos(th), 0.5 * math.sin(th), 0), 200.0),
              ((100.0, 0.5 * math.sin(th), 0), 200.0)]
-    p = MarlinModel().plan(moves, lim)
+    p = MarlinModel(MarlinSettings(**NO_STEPS)).plan(moves, lim)
     assert p.v_exit_mm_s[0] == pytest.approx(math.sqrt(0.5 * 1000.0 / th), rel=1e-9)
 
 
@@ -226,7 +229,7 @@ def test_klipper_zigzag_peak(ratio):
 def test_marlin_limited_lookahead_never_faster_than_full(seed):
     rng = np.random.default_rng(80 + seed)
     moves = _random_polyline(rng, 60)
-    cfg = MarlinSettings(max_segments_per_s=math.inf, slowdown=False, small_segments=False)
+    cfg = MarlinSettings(max_segments_per_s=math.inf, slowdown=False, small_segments=False, **NO_STEPS)
     p = MarlinModel(cfg).plan(moves, LIM)
     g = p.geometry
     from gcode_fbs.firmware.marlin import junction_speed_sq as marlin_junction_sq
@@ -240,7 +243,7 @@ def test_marlin_limited_lookahead_never_faster_than_full(seed):
     e2 = _global_passes(g.length_mm, p.accel_mm_s2, p.nominal_mm_s, vj)
     assert np.all(p.v_entry_mm_s <= np.sqrt(e2[:-1]) + 1e-9)
     deep = MarlinModel(MarlinSettings(max_segments_per_s=math.inf, slowdown=False, small_segments=False,
-                                      block_buffer_size=10_000)).plan(moves, LIM)
+                                      block_buffer_size=10_000, **NO_STEPS)).plan(moves, LIM)
     assert deep.t_end_s <= p.t_end_s + 1e-12
 
 
@@ -308,7 +311,7 @@ def test_random_sweep_invariants(firmware, seed):
     )
     settings = {}
     if firmware == "marlin":
-        settings = {"max_segments_per_s": float(rng.choice([np.inf, rng.uniform(20, 500)]))}
+        settings = {"max_segments_per_s": float(rng.choice([np.inf, rng.uniform(20, 500)])), **NO_STEPS}
     model = get_model(firmware, **settings)
     start = (0.0, 0.0, 0.0)
     p = model.plan(moves, lim, start_mm=start)

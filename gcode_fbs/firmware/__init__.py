@@ -18,12 +18,13 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from ..limits import MotionLimits
-from .base import Plan, evaluate_plan, sample_plan
+from .base import FirmwareRefusal, Plan, evaluate_plan, sample_plan
 from .klipper import KlipperModel, KlipperSettings
 from .marlin import MarlinModel, MarlinSettings
 
 __all__ = [
     "FIRMWARES",
+    "FirmwareRefusal",
     "KlipperModel",
     "KlipperSettings",
     "MarlinModel",
@@ -35,6 +36,8 @@ __all__ = [
     "run_timed_gcode",
     "get_model",
     "moves_from_events",
+    "plan_moves",
+    "timed_moves",
     "sample_plan",
 ]
 
@@ -102,6 +105,49 @@ def moves_from_events(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, fl
     return moves, (start if start is not None else (0.0, 0.0, 0.0))
 
 
+def timed_moves(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, float, float], float, float]], tuple, list[int]]:
+    """The move list of a reader event stream with E: what a firmware is sent.
+
+    Returns ``(moves, start_mm, lines)``: every move's machine end point, feed (mm/s)
+    and E distance (``end_e - start_e``), E-only moves included (moves with neither
+    XYZ nor E motion are left out), the start of the first move, and each move's
+    1-based source line.
+    """
+    moves: list[tuple[tuple[float, float, float], float, float]] = []
+    lines: list[int] = []
+    start = None
+    for ev in events:
+        end = getattr(ev, "end", None)
+        feed = getattr(ev, "feed_mm_s", None)
+        st = getattr(ev, "start", None)
+        if end is None or feed is None or st is None:
+            continue
+        if start is None:
+            start = (float(st[0]), float(st[1]), float(st[2]))
+        de = float(end[3]) - float(st[3]) if len(end) > 3 and len(st) > 3 else 0.0
+        if (end[0], end[1], end[2]) == (st[0], st[1], st[2]) and de == 0.0:
+            continue
+        moves.append(((float(end[0]), float(end[1]), float(end[2])), float(feed), de))
+        lines.append(int(getattr(ev, "line", 0) or 0))
+    return moves, (start if start is not None else (0.0, 0.0, 0.0)), lines
+
+
+def plan_moves(firmware: str, moves: Sequence, limits: MotionLimits, *, start_mm: Sequence[float] = (0.0, 0.0, 0.0),
+               **settings: Any) -> tuple[Plan, FirmwareRefusal | None]:
+    """Plan ``moves`` with a firmware model; a refusal stops the run there.
+
+    Returns ``(plan, refusal)``: on a refusal, the plan of what the firmware executed
+    before it stopped (empty if it refused the first move) and the refusal; else the
+    whole plan and None.
+    """
+    model = get_model(firmware, **settings)
+    try:
+        return model.plan(moves, limits, start_mm=start_mm), None
+    except FirmwareRefusal as ref:
+        before = ref.plan if ref.plan is not None else model.plan([], limits, start_mm=start_mm)
+        return before, ref
+
+
 def firmware_limits(base: MotionLimits, events: Iterable[Any] = (), *, accel_mm_s2: float | None = None,
                     velocity_mm_s: float | None = None, keep_file_limits: bool = True) -> MotionLimits:
     """The limits a firmware runs a timed G-code file with.
@@ -147,16 +193,25 @@ def run_timed_gcode(
     rest_before_s: float = 0.0,
     **settings: Any,
 ) -> tuple[np.ndarray, np.ndarray, Plan]:
-    """Execute a timed G-code file's events through a firmware model.
+    """Execute a timed G-code file's events (E included) through a firmware model.
 
     Returns ``(t_s, xyz_mm, plan)``: the firmware's trajectory sampled every ``dt_s``,
     preceded by ``rest_before_s`` at the start position (a plant simulated from rest
     then starts settled), and the firmware's plan (``plan.stall_s``,
-    ``plan.info['slowed']`` for Marlin, ...).
+    ``plan.info['slowed']`` for Marlin, ...).  If the firmware refuses a move, the
+    run stops there: ``plan.info['refused']`` is ``{"index", "line", "message"}``
+    (the trajectory then holds still at the last executed point).
     """
-    moves, start = moves_from_events(events)
-    plan = get_model(firmware, **settings).plan(moves, limits, start_mm=start)
+    moves, start, lines = timed_moves(events)
+    plan, refusal = plan_moves(firmware, moves, limits, start_mm=start, **settings)
+    plan.info["moves"] = len(moves)
+    plan.info["lines"] = lines
+    if refusal is not None:
+        plan.info["refused"] = {"index": refusal.index, "line": lines[refusal.index] if lines else None,
+                                "message": refusal.message}
     t, xyz = sample_plan(plan, dt_s)
+    if len(plan.geometry) == 0:
+        xyz = np.repeat(np.asarray([start], float), t.size, axis=0)
     n_pre = int(round(rest_before_s / dt_s))
     if n_pre > 0:
         xyz = np.vstack([np.repeat(xyz[:1], n_pre, axis=0), xyz])

@@ -6,6 +6,12 @@ cruise, constant deceleration ``a`` down to the exit speed).  The models differ
 in how they choose entry/cruise/exit speeds (junction rules, look-ahead depth,
 buffer starvation); the geometry and the sampling of the result are shared.
 
+A move is ``(end_xyz_mm, feed_mm_s)`` or ``(end_xyz_mm, feed_mm_s, e_mm)`` with
+``e_mm`` the filament distance of the move (relative, signed).  With E the block's
+length is what the firmware times the feed against: the XYZ length, or ``|e_mm|``
+for an extrude-only move (Klipper ``toolhead.py`` ``Move.__init__``; Marlin's own
+rule is in :mod:`.marlin`).
+
 Everything here is pure numpy (mm, s).
 """
 
@@ -17,6 +23,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from ..errors import GcodeFbsError
 from ..limits import MotionLimits
 
 #: Moves shorter than this (mm) are dropped, as firmwares drop moves below one step.
@@ -32,12 +39,19 @@ class Geometry:
     start_mm : ndarray (K, 3)
     end_mm : ndarray (K, 3)
     unit : ndarray (K, 3)
-        Unit direction of each block.
+        XYZ displacement per mm of the block's length: the unit direction of a block
+        timed by its XYZ length, shorter (zero for extrude-only) for one timed by E.
+        ``start + unit * s`` is the position after ``s`` mm of the block.
     length_mm : ndarray (K,)
+        The length the firmware's trapezoid covers (XYZ length, or |E| for a block
+        timed by E).
     feed_mm_s : ndarray (K,)
         Requested feed of each block (> 0).
     source : ndarray (K,) int
-        Index of the input move each block came from (zero-length moves are dropped).
+        Index of the input move each block came from (zero-length moves are dropped;
+        for Marlin, the last of the moves merged into the block).
+    e_mm : ndarray (K,)
+        Filament distance of each block (0 when the moves carry no E).
     """
 
     start_mm: np.ndarray
@@ -46,55 +60,91 @@ class Geometry:
     length_mm: np.ndarray
     feed_mm_s: np.ndarray
     source: np.ndarray
+    e_mm: np.ndarray
+
+    @property
+    def extrude_only(self) -> np.ndarray:
+        """Blocks without XYZ motion (timed by E)."""
+        return ~np.any(self.unit != 0.0, axis=1)
 
     def __len__(self) -> int:
         return int(self.length_mm.size)
 
 
-def build_geometry(
-    moves: Iterable[tuple[Sequence[float], float]], start_mm: Sequence[float] = (0.0, 0.0, 0.0)
-) -> Geometry:
-    """Blocks of a move list ``[(end_xyz_mm, feed_mm_s), ...]`` starting at ``start_mm``.
+def parse_moves(moves: Iterable[Sequence]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(ends (K, 3), feeds (K,), e (K,))`` of a move list, validated.
 
     Raises
     ------
     ValueError
-        On a non-finite coordinate or a feed that is not > 0.
+        On a non-finite coordinate or E, or a feed that is not > 0.
     """
     ends = []
     feeds = []
+    es = []
     for k, mv in enumerate(moves):
         end, feed = mv[0], mv[1]
+        e_mm = float(mv[2]) if len(mv) > 2 else 0.0
         e = np.asarray(end, dtype=np.float64).reshape(-1)
         if e.size != 3 or not np.all(np.isfinite(e)):
             raise ValueError(f"move {k}: end must be 3 finite numbers, got {end!r}")
         f = float(feed)
         if not (f > 0 and math.isfinite(f)):
             raise ValueError(f"move {k}: feed_mm_s must be finite and > 0, got {feed!r}")
+        if not math.isfinite(e_mm):
+            raise ValueError(f"move {k}: e_mm must be finite, got {mv[2]!r}")
         ends.append(e)
         feeds.append(f)
-    p0 = np.asarray(start_mm, dtype=np.float64).reshape(3)
+        es.append(e_mm)
     if not ends:
-        z = np.zeros((0, 3))
-        return Geometry(z, z, z, np.zeros(0), np.zeros(0), np.zeros(0, np.int64))
-    pts = np.vstack([p0[None, :], np.asarray(ends)])
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    return np.asarray(ends), np.asarray(feeds), np.asarray(es)
+
+
+def empty_geometry() -> Geometry:
+    z = np.zeros((0, 3))
+    return Geometry(z, z, z, np.zeros(0), np.zeros(0), np.zeros(0, np.int64), np.zeros(0))
+
+
+def build_geometry(
+    moves: Iterable[Sequence], start_mm: Sequence[float] = (0.0, 0.0, 0.0)
+) -> Geometry:
+    """Blocks of a move list ``[(end_xyz_mm, feed_mm_s[, e_mm]), ...]`` starting at ``start_mm``.
+
+    A move whose XYZ length is at most :data:`MIN_MOVE_MM` is extrude-only: its
+    length is ``|e_mm|`` (Klipper ``toolhead.py`` ``Move.__init__``: ``move_d`` is
+    the largest extra-axis distance); with no E either it is dropped.
+
+    Raises
+    ------
+    ValueError
+        On a non-finite coordinate or a feed that is not > 0.
+    """
+    ends, feeds, es = parse_moves(moves)
+    p0 = np.asarray(start_mm, dtype=np.float64).reshape(3)
+    if ends.shape[0] == 0:
+        return empty_geometry()
+    pts = np.vstack([p0[None, :], ends])
     d = np.diff(pts, axis=0)
     L = np.linalg.norm(d, axis=1)
-    keep = L > MIN_MOVE_MM
-    # A dropped move's end must not become a silent jump: merge it into the next block's start.
+    moving = L > MIN_MOVE_MM
+    keep = moving | (np.abs(es) > MIN_MOVE_MM)
+    # A dropped (or extrude-only) move's end must not become a silent jump: the next block starts
+    # where the last moving block ended.
     starts = np.empty_like(d)
     last = p0.copy()
     for k in range(d.shape[0]):
         starts[k] = last
-        if keep[k]:
+        if moving[k]:
             last = pts[k + 1]
     idx = np.nonzero(keep)[0]
     start = starts[idx]
-    end = pts[idx + 1]
+    end = np.where(moving[idx, None], pts[idx + 1], start)
     dd = end - start
-    length = np.linalg.norm(dd, axis=1)
-    unit = dd / np.where(length > 0, length, 1.0)[:, None]
-    return Geometry(start, end, unit, length, np.asarray(feeds)[idx], idx.astype(np.int64))
+    xyz_len = np.linalg.norm(dd, axis=1)
+    length = np.where(moving[idx], xyz_len, np.abs(es[idx]))
+    unit = np.where(moving[idx, None], dd / np.where(xyz_len > 0, xyz_len, 1.0)[:, None], 0.0)
+    return Geometry(start, end, unit, length, feeds[idx], idx.astype(np.int64), es[idx])
 
 
 def axis_velocity_limits(limits: MotionLimits) -> np.ndarray:
@@ -110,8 +160,9 @@ def axis_accel_limits(limits: MotionLimits) -> np.ndarray:
 def limit_by_axes(value: np.ndarray, direction: np.ndarray, axis_max: np.ndarray) -> np.ndarray:
     """Largest value along ``direction`` whose axis components respect ``axis_max``.
 
-    ``min(value, min_i axis_max_i / |direction_i|)`` row by row (``direction`` (K, 3)
-    unit vectors); the rule Marlin and Klipper apply to feeds and accelerations.
+    ``min(value, min_i axis_max_i / |direction_i|)`` row by row (``direction`` (K, J)
+    axis distances per mm of the block, ``axis_max`` (J,)); the rule Marlin and
+    Klipper apply to feeds and accelerations.
     """
     dirs = np.abs(np.asarray(direction, dtype=np.float64))
     with np.errstate(divide="ignore"):
@@ -126,6 +177,25 @@ def block_speed_and_accel(geom: Geometry, limits: MotionLimits) -> tuple[np.ndar
     a = np.full(len(geom), float(limits.accel_mm_s2))
     a = limit_by_axes(a, geom.unit, axis_accel_limits(limits))
     return v, a
+
+
+class FirmwareRefusal(GcodeFbsError, ValueError):
+    """The firmware refuses a move and stops the print there (Klipper's ``command_error``).
+
+    Attributes
+    ----------
+    index : int
+        Index of the refused move in the model's input.
+    message : str
+        The firmware's own message.
+    plan : Plan or None
+        What the firmware executed before it stopped (the moves before the refused one).
+    """
+
+    def __init__(self, index: int, message: str, plan: "Plan | None" = None, *, line: int | None = None):
+        super().__init__(message, line=line)
+        self.index = int(index)
+        self.plan = plan
 
 
 @dataclass(frozen=True)

@@ -23,8 +23,21 @@ queue's flush; ``minimum_cruise_ratio`` form, Klipper >= 0.12):
 - No minimum segment time and no buffer starvation (the host streams from its own
   file); no stalls.
 
+- The extruder's rules (``kinematics/extruder.py`` ``PrinterExtruder.check_move`` and
+  ``calc_junction``, ``toolhead.py`` ``Move.__init__`` / ``limit_speed``): a move
+  without XYZ motion is extrude-only: its length is ``|E|``, its speed the requested
+  feed (not capped by ``max_velocity``), it starts and ends at rest (no junction with
+  its neighbours).  An extrude-only move, or a move without X/Y motion, or a
+  retraction (E per mm ``axis_r < 0``) is limited to ``max_extrude_only_velocity /
+  |axis_r|`` and ``max_extrude_only_accel / |axis_r|``, and refused when longer than
+  ``max_extrude_only_distance``; a move with X/Y motion whose ``axis_r`` exceeds
+  ``max_extrude_ratio = max_extrude_cross_section / filament_area`` is refused unless
+  its E is at most ``nozzle_diameter * max_extrude_ratio``.  A refusal stops the
+  print there (:class:`~.base.FirmwareRefusal`, with Klipper's message).  A junction
+  whose E-per-mm changes by ``Δr`` is capped at ``instantaneous_corner_velocity / |Δr|``.
+
 Not modelled: input shaping (must be off for compensated G-code), pressure advance,
-the extruder's own limits, step compression (``max_stepper_error`` ≈ 25 µs).
+step compression (``max_stepper_error`` ≈ 25 µs), ``min_extrude_temp``.
 """
 
 from __future__ import annotations
@@ -36,7 +49,11 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from ..limits import MotionLimits
-from .base import Plan, block_speed_and_accel, build_geometry, jd_factor, junction_cos, sample_plan
+from .base import (FirmwareRefusal, Plan, block_speed_and_accel, build_geometry, jd_factor, junction_cos,
+                   sample_plan)
+
+#: The acceleration Klipper gives an extrude-only move before the extruder limits it (``Move.__init__``).
+EXTRUDE_ONLY_ACCEL_MM_S2 = 99999999.9
 
 
 @dataclass(frozen=True)
@@ -50,14 +67,95 @@ class KlipperSettings:
         ``square_corner_velocity`` means "take it from the limits".
     square_corner_velocity_mm_s : float or None
         Overrides ``limits.square_corner_velocity_mm_s`` when given.
+    nozzle_diameter_mm, filament_diameter_mm : float
+        ``[extruder] nozzle_diameter`` / ``filament_diameter`` (0.4, 1.75 here; Klipper
+        requires both in printer.cfg).
+    max_extrude_cross_section_mm2 : float or None
+        ``max_extrude_cross_section``; None: Klipper's default ``4 * nozzle_diameter^2``.
+    max_extrude_only_velocity_mm_s, max_extrude_only_accel_mm_s2 : float or None
+        None: Klipper's defaults, ``max_velocity`` / ``max_accel`` of ``[printer]`` times
+        ``4 nozzle^2 / filament_area`` (the default extrude ratio); ``[printer]`` is taken
+        as the limits the model is given unless ``printer_velocity_mm_s`` /
+        ``printer_accel_mm_s2`` say otherwise (printer.cfg, not a later SET_VELOCITY_LIMIT).
+    max_extrude_only_distance_mm : float
+        ``max_extrude_only_distance`` (50).
+    instantaneous_corner_velocity_mm_s : float
+        ``instantaneous_corner_velocity`` (1).
     """
 
     minimum_cruise_ratio: float = 0.5
     square_corner_velocity_mm_s: float | None = None
+    nozzle_diameter_mm: float = 0.4
+    filament_diameter_mm: float = 1.75
+    max_extrude_cross_section_mm2: float | None = None
+    max_extrude_only_velocity_mm_s: float | None = None
+    max_extrude_only_accel_mm_s2: float | None = None
+    max_extrude_only_distance_mm: float = 50.0
+    instantaneous_corner_velocity_mm_s: float = 1.0
+    printer_velocity_mm_s: float | None = None
+    printer_accel_mm_s2: float | None = None
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.minimum_cruise_ratio < 1.0):
             raise ValueError("minimum_cruise_ratio must be in [0, 1)")
+        if not (self.nozzle_diameter_mm > 0 and self.filament_diameter_mm >= self.nozzle_diameter_mm):
+            raise ValueError("nozzle_diameter_mm must be > 0 and filament_diameter_mm >= it (Klipper's bounds)")
+        for name in ("max_extrude_cross_section_mm2", "max_extrude_only_velocity_mm_s",
+                     "max_extrude_only_accel_mm_s2", "printer_velocity_mm_s", "printer_accel_mm_s2"):
+            v = getattr(self, name)
+            if v is not None and not v > 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.max_extrude_only_distance_mm < 0 or self.instantaneous_corner_velocity_mm_s < 0:
+            raise ValueError("max_extrude_only_distance_mm and instantaneous_corner_velocity_mm_s must be >= 0")
+
+    @property
+    def filament_area_mm2(self) -> float:
+        return math.pi * (self.filament_diameter_mm * 0.5) ** 2
+
+    @property
+    def max_extrude_ratio(self) -> float:
+        """``max_extrude_cross_section / filament_area`` (extruder.py)."""
+        cross = self.max_extrude_cross_section_mm2
+        if cross is None:
+            cross = 4.0 * self.nozzle_diameter_mm**2
+        return cross / self.filament_area_mm2
+
+    def extrude_only_limits(self, limits: MotionLimits) -> tuple[float, float]:
+        """``(max_extrude_only_velocity, max_extrude_only_accel)``, Klipper's defaults where unset."""
+        def_ratio = 4.0 * self.nozzle_diameter_mm**2 / self.filament_area_mm2
+        v_cfg = self.printer_velocity_mm_s if self.printer_velocity_mm_s is not None else limits.velocity_mm_s
+        a_cfg = self.printer_accel_mm_s2 if self.printer_accel_mm_s2 is not None else limits.accel_mm_s2
+        v = self.max_extrude_only_velocity_mm_s
+        a = self.max_extrude_only_accel_mm_s2
+        return (float(v if v is not None else v_cfg * def_ratio), float(a if a is not None else a_cfg * def_ratio))
+
+
+def check_extrusion(e_mm: float, move_d_mm: float, xy_moves: bool, settings: KlipperSettings,
+                    max_e_velocity_mm_s: float, max_e_accel_mm_s2: float) -> tuple[str | None, float, float]:
+    """Klipper's ``PrinterExtruder.check_move`` for one move (``kinematics/extruder.py``).
+
+    ``e_mm``: the move's E distance (non-zero); ``move_d_mm``: its length (XYZ, or |E|
+    if extrude-only); ``xy_moves``: whether X or Y move.  Returns ``(refusal message or
+    None, speed cap, acceleration cap)`` (``inf`` where the move is not limited).
+    """
+    axis_r = e_mm / move_d_mm
+    if not xy_moves or axis_r < 0.0:
+        # Extrude-only move (or retraction): limit accel and velocity.
+        if abs(e_mm) > settings.max_extrude_only_distance_mm:
+            return ("Extrude only move too long (%.3fmm vs %.3fmm)\n"
+                    "See the 'max_extrude_only_distance' config option for details"
+                    % (e_mm, settings.max_extrude_only_distance_mm)), math.inf, math.inf
+        inv = 1.0 / abs(axis_r)
+        return None, max_e_velocity_mm_s * inv, max_e_accel_mm_s2 * inv
+    ratio = settings.max_extrude_ratio
+    if axis_r > ratio:
+        if e_mm <= settings.nozzle_diameter_mm * ratio:
+            return None, math.inf, math.inf  # Klipper permits a tiny amount extruded
+        area = axis_r * settings.filament_area_mm2
+        return ("Move exceeds maximum extrusion (%.3fmm^2 vs %.3fmm^2)\n"
+                "See the 'max_extrude_cross_section' config option for details"
+                % (area, ratio * settings.filament_area_mm2)), math.inf, math.inf
+    return None, math.inf, math.inf
 
 
 def junction_deviation_mm(square_corner_velocity_mm_s: float, accel_mm_s2: float) -> float:
@@ -150,6 +248,25 @@ def lookahead(
     return start, cruise, end
 
 
+def extrusion_refusals(moves: Sequence, limits: MotionLimits, settings: KlipperSettings | None = None, *,
+                       start_mm: Sequence[float] = (0.0, 0.0, 0.0)) -> list[tuple[int, str]]:
+    """Every move Klipper's extruder check would refuse, as ``(move index, message)``.
+
+    The firmware stops at the first (:meth:`KlipperModel.plan` raises it); this lists
+    them all, each judged on its own, for a report.
+    """
+    cfg = settings or KlipperSettings()
+    geom = build_geometry(moves, start_mm)
+    max_e_v, max_e_a = cfg.extrude_only_limits(limits)
+    out = []
+    for k in np.nonzero(geom.e_mm != 0.0)[0]:
+        xy = bool(geom.unit[k, 0] != 0.0 or geom.unit[k, 1] != 0.0)
+        msg, _, _ = check_extrusion(float(geom.e_mm[k]), float(geom.length_mm[k]), xy, cfg, max_e_v, max_e_a)
+        if msg is not None:
+            out.append((int(geom.source[k]), msg))
+    return out
+
+
 class KlipperModel:
     """Klipper's toolhead planner as a function of the moves it is fed."""
 
@@ -172,6 +289,7 @@ class KlipperModel:
         limits, ``square_corner_velocity_mm_s`` the corner speed.
         """
         cfg = self.settings
+        moves = list(moves)
         scv = (
             cfg.square_corner_velocity_mm_s
             if cfg.square_corner_velocity_mm_s is not None
@@ -181,6 +299,24 @@ class KlipperModel:
         K = len(geom)
         v_cruise, acc = block_speed_and_accel(geom, limits)
         L = geom.length_mm
+        eo = geom.extrude_only
+        # Extrude-only moves: the requested speed, Klipper's huge acceleration (Move.__init__).
+        v_cruise = np.where(eo, geom.feed_mm_s, v_cruise)
+        acc = np.where(eo, EXTRUDE_ONLY_ACCEL_MM_S2, acc)
+        e_r = geom.e_mm / np.where(L > 0, L, 1.0)  # axes_r of E
+        max_e_v, max_e_a = cfg.extrude_only_limits(limits)
+        limited = np.zeros(K, bool)
+        for k in np.nonzero(geom.e_mm != 0.0)[0]:
+            xy = bool(geom.unit[k, 0] != 0.0 or geom.unit[k, 1] != 0.0)
+            msg, v_cap, a_cap = check_extrusion(float(geom.e_mm[k]), float(L[k]), xy, cfg, max_e_v, max_e_a)
+            if msg is not None:
+                src = int(geom.source[k])
+                before = self.plan(moves[:src], limits, start_mm=start_mm) if src else None
+                raise FirmwareRefusal(src, msg, before)
+            if v_cap < math.inf:
+                limited[k] = True
+                v_cruise[k] = min(v_cruise[k], v_cap)  # Move.limit_speed
+                acc[k] = min(acc[k], a_cap)
         max_accel = float(limits.accel_mm_s2)
         accel_to_decel = max_accel * (1.0 - cfg.minimum_cruise_ratio)
         max_cruise_v2 = v_cruise**2
@@ -188,8 +324,14 @@ class KlipperModel:
         smooth_delta_v2 = np.minimum(2.0 * accel_to_decel * L, delta_v2)
         max_start_v2 = np.zeros(K)
         max_smoothed_v2 = np.zeros(K)
+        icv = cfg.instantaneous_corner_velocity_mm_s
         for i in range(1, K):
+            if eo[i] or eo[i - 1]:
+                continue  # calc_junction: no junction with an extrude-only move (it starts / ends at rest)
             v2 = min(max_cruise_v2[i], max_cruise_v2[i - 1], max_start_v2[i - 1] + delta_v2[i - 1])
+            diff_r = e_r[i] - e_r[i - 1]
+            if diff_r:  # PrinterExtruder.calc_junction
+                v2 = min(v2, (icv / abs(diff_r)) ** 2)
             v2 = min(
                 v2,
                 junction_speed_sq(
@@ -215,6 +357,7 @@ class KlipperModel:
             "max_smoothed_mm_s": np.sqrt(max_smoothed_v2),
             "accel_to_decel_mm_s2": accel_to_decel,
             "junction_deviation_mm": junction_deviation_mm(scv, max_accel),
+            "extrude_limited": limited,
         }
         return Plan(geom, t_start, v0, vc, v1, acc, np.sqrt(max_cruise_v2), info)
 

@@ -24,8 +24,25 @@ trapezoids, ``S_CURVE_ACCELERATION`` and ``CLASSIC_JERK`` off, ``JD_HANDLE_SMALL
 - ``BLOCK_DELAY_FOR_1ST_MOVE``: a block added to an empty buffer waits up to 100 ms for
   a third block before the stepper takes it.
 
-Not modelled: step-rate quantisation of the trapezoid, LIN_ADVANCE, E, feed-rate
-overrides, the stepper's maximum step frequency.
+- Steps (``planner.cpp`` ``_populate_block``): each target is rounded to whole steps
+  (``LROUND(pos * steps_per_mm)``) and the block's motor steps are the differences
+  from the planner's position in steps (COREXY: motors ``A = X + Y``, ``B = X - Y``;
+  delta: the carriages).  A block whose X/Y/Z motors all make fewer than
+  ``MIN_STEPS_PER_SEGMENT`` steps has ``millimeters = |E|``, so its F times the
+  filament; one with fewer steps than that on every motor and E
+  (``step_event_count``) is dropped without advancing the position, so its distance
+  joins the next block (``_buffer_steps`` returns "queued and done").  XYZ lengths
+  are those of the step-rounded displacement.
+- Per-axis limits on every motor and E (``M203``, ``M201``, incl. E): nominal speed
+  and acceleration capped so that no axis exceeds its maximum; a block with no XYZ
+  steps at all uses the retract acceleration (``M204 R``), one without E steps the
+  travel acceleration (``M204 T``).  The junction vector is the block's
+  axis-space (XYZE, motor-space on COREXY) direction, as Marlin's
+  ``normalize_junction_vector``.
+
+Not modelled: step-rate quantisation of the trapezoid, LIN_ADVANCE, feed-rate
+overrides, the stepper's maximum step frequency, delta segmentation
+(``DELTA_SEGMENTS_PER_SECOND``), float32 arithmetic, G92 (E is accumulated from 0).
 """
 
 from __future__ import annotations
@@ -33,16 +50,18 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
 from ..limits import MotionLimits
 from .base import (
     Plan,
+    Geometry,
     axis_accel_limits,
-    block_speed_and_accel,
-    build_geometry,
+    axis_velocity_limits,
+    empty_geometry,
+    parse_moves,
     jd_factor,
     junction_cos,
     limit_by_axes,
@@ -75,6 +94,24 @@ class MarlinSettings:
         carrying 32-byte timed G1 lines; printing from SD on a 32-bit board is faster.
     small_segments : bool
         ``JD_HANDLE_SMALL_SEGMENTS`` (on by default).
+    min_steps_per_segment : int
+        ``MIN_STEPS_PER_SEGMENT`` (6, ``Configuration_adv.h``); 0 turns the step rules off
+        (blocks are then timed by their exact XYZ length, no rounding).
+    kinematics : str
+        Marlin's motor map: ``"cartesian"`` (motors = axes), ``"corexy"`` (A = X + Y,
+        B = X - Y; an H-bot is the same map) or ``"delta"`` (carriages from ``joint_map``).
+    steps_per_mm : 3 floats
+        ``M92 X Y Z`` (``DEFAULT_AXIS_STEPS_PER_UNIT`` 80, 80, 400); for a delta the
+        carriages' steps per mm.
+    steps_per_mm_e : float
+        ``M92 E`` (500).
+    joint_map : callable or None
+        Delta only: ``xyz_mm (N, 3) -> carriage positions mm (N, 3)`` (the inverse kinematics).
+    max_feedrate_e_mm_s, max_accel_e_mm_s2, retract_accel_mm_s2 : float
+        ``DEFAULT_MAX_FEEDRATE`` E (25), ``DEFAULT_MAX_ACCELERATION`` E (10000),
+        ``DEFAULT_RETRACT_ACCELERATION`` (3000): used where the limits the model is given
+        leave ``velocity_e_mm_s`` / ``accel_e_mm_s2`` / ``retract_accel_mm_s2`` unset (inf);
+        a file's M203 E / M201 E / M204 R reach the limits and win.
     """
 
     block_buffer_size: int = 16
@@ -85,8 +122,29 @@ class MarlinSettings:
     first_move_delay_s: float = 0.100
     max_segments_per_s: float = 115200 / 10 / 32
     small_segments: bool = True
+    min_steps_per_segment: int = 6
+    kinematics: str = "cartesian"
+    steps_per_mm: tuple[float, float, float] = (80.0, 80.0, 400.0)
+    steps_per_mm_e: float = 500.0
+    joint_map: Callable[[np.ndarray], np.ndarray] | None = None
+    max_feedrate_e_mm_s: float = 25.0
+    max_accel_e_mm_s2: float = 10000.0
+    retract_accel_mm_s2: float = 3000.0
 
     def __post_init__(self) -> None:
+        if self.kinematics not in ("cartesian", "corexy", "delta"):
+            raise ValueError(f"kinematics must be cartesian, corexy or delta, got {self.kinematics!r}")
+        if self.kinematics == "delta" and self.joint_map is None:
+            raise ValueError("a delta needs joint_map (xyz -> carriage positions)")
+        if self.min_steps_per_segment < 0:
+            raise ValueError("min_steps_per_segment must be >= 0")
+        spm = tuple(float(v) for v in self.steps_per_mm)
+        if len(spm) != 3 or not all(v > 0 and math.isfinite(v) for v in spm) or not self.steps_per_mm_e > 0:
+            raise ValueError("steps_per_mm must be 3 finite numbers > 0 and steps_per_mm_e > 0")
+        object.__setattr__(self, "steps_per_mm", spm)
+        for name in ("max_feedrate_e_mm_s", "max_accel_e_mm_s2", "retract_accel_mm_s2"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
         if self.block_buffer_size < 3:
             raise ValueError("block_buffer_size must be >= 3")
         if not (self.max_segments_per_s > 0):
@@ -140,6 +198,162 @@ def junction_speed_sq(
     return v2
 
 
+
+def _lround(x: np.ndarray) -> np.ndarray:
+    """C's ``lround``: nearest integer, halves away from zero (Marlin's ``LROUND``)."""
+    return (np.sign(x) * np.floor(np.abs(x) + 0.5)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class MarlinBlocks:
+    """What Marlin's ``_populate_block`` makes of a move list (before any speed planning).
+
+    Attributes
+    ----------
+    geometry : Geometry
+        The blocks that are queued (``length_mm`` = Marlin's ``millimeters``).
+    axis_mm : ndarray (K, 4)
+        Each block's distance on the planner's axes, mm: X Y Z E (COREXY: A = X + Y,
+        B = X - Y; delta: the carriages) -- what M203 / M201 limit.
+    motor_steps : ndarray (K, 4) int
+        ``block->steps`` of the three motors and E.
+    e_timed : ndarray (K,) bool
+        Blocks whose XYZ motors all make fewer than ``MIN_STEPS_PER_SEGMENT`` steps: timed by |E|.
+    dropped : ndarray (D,) int
+        Input moves dropped (fewer steps than that on every motor and E); their
+        distance joins the next queued block.
+    """
+
+    geometry: Geometry
+    axis_mm: np.ndarray
+    motor_steps: np.ndarray
+    e_timed: np.ndarray
+    dropped: np.ndarray
+
+
+def marlin_blocks(moves: Iterable[Sequence], settings: MarlinSettings,
+                  start_mm: Sequence[float] = (0.0, 0.0, 0.0)) -> MarlinBlocks:
+    """Apply Marlin's step rules (``planner.cpp`` ``_populate_block`` / ``_buffer_steps``) to a move list.
+
+    ``moves``: ``[(end_xyz_mm, feed_mm_s[, e_mm]), ...]``; E is accumulated from 0.
+    """
+    ends, feeds, es = parse_moves(moves)
+    n = ends.shape[0]
+    if n == 0:
+        z = np.zeros((0, 4))
+        return MarlinBlocks(empty_geometry(), z, z.astype(np.int64), np.zeros(0, bool), np.zeros(0, np.int64))
+    p0 = np.asarray(start_mm, dtype=np.float64).reshape(3)
+    pts = np.vstack([p0[None, :], ends])
+    e_abs = np.concatenate(([0.0], np.cumsum(es)))
+    spm = np.asarray(settings.steps_per_mm, float)
+    spm_e = float(settings.steps_per_mm_e)
+    kin = settings.kinematics
+    axes_pos = np.asarray(settings.joint_map(pts), float) if kin == "delta" else pts
+    if settings.min_steps_per_segment == 0:
+        # No step rules: exact distances, nothing dropped (the pre-step-rule model).
+        tgt = axes_pos * spm
+        tgt_e = e_abs * spm_e
+    else:
+        tgt = _lround(axes_pos * spm).astype(np.float64)  # target = LROUND(pos * steps_per_mm)
+        tgt_e = _lround(e_abs * spm_e).astype(np.float64)
+    min_steps = settings.min_steps_per_segment
+    keep_idx, starts, axis_rows, step_rows, e_timed, dropped, lengths = [], [], [], [], [], [], []
+    pos = tgt[0].copy()  # the planner's position, in steps
+    pos_e = tgt_e[0]
+    last = p0.copy()  # the commanded point the queued blocks have reached
+    for k in range(n):
+        d = tgt[k + 1] - pos  # steps_dist (X/Y/Z steps; delta: carriage steps)
+        de = tgt_e[k + 1] - pos_e
+        if kin == "corexy":
+            motors = np.array([abs(d[0] + d[1]), abs(d[0] - d[1]), abs(d[2])])
+        else:
+            motors = np.abs(d)
+        esteps = abs(de)
+        step_event_count = max(float(motors.max()), esteps)
+        if step_event_count < min_steps or step_event_count == 0:  # "zero-length" block: dropped
+            dropped.append(k)
+            continue
+        dmm = d / spm
+        e_mm = de / spm_e
+        if kin == "corexy":
+            axis = np.array([dmm[0] + dmm[1], dmm[0] - dmm[1], dmm[2], e_mm])
+        else:
+            axis = np.array([dmm[0], dmm[1], dmm[2], e_mm])
+        enough = bool(np.any(motors >= min_steps)) if min_steps > 0 else bool(np.any(motors > 0))
+        if not enough:  # !XYZ_HAS_ENOUGH_STEPS: millimeters = |E|
+            length = abs(e_mm)
+        elif kin == "delta":  # kinematic: the Cartesian length is passed in (hints.millimeters)
+            length = float(np.linalg.norm(pts[k + 1] - last))
+        else:
+            length = float(np.linalg.norm(dmm))  # get_move_distance of the step-rounded X/Y/Z
+        if not length > 0:
+            dropped.append(k)
+            continue
+        keep_idx.append(k)
+        starts.append(last.copy())
+        axis_rows.append(axis)
+        step_rows.append([*motors, esteps])
+        e_timed.append(not enough)
+        lengths.append(length)
+        pos = tgt[k + 1].copy()
+        pos_e = tgt_e[k + 1]
+        last = pts[k + 1].copy()
+    idx = np.asarray(keep_idx, np.int64)
+    K = idx.size
+    if K == 0:
+        return MarlinBlocks(empty_geometry(), np.zeros((0, 4)), np.zeros((0, 4), np.int64), np.zeros(0, bool),
+                            np.asarray(dropped, np.int64))
+    start = np.asarray(starts)
+    end = pts[idx + 1]
+    length = np.asarray(lengths)
+    unit = (end - start) / length[:, None]
+    axis_mm = np.asarray(axis_rows)
+    geom = Geometry(start, end, unit, length, feeds[idx], idx, axis_mm[:, 3].copy())
+    return MarlinBlocks(geom, axis_mm, np.asarray(step_rows).astype(np.int64), np.asarray(e_timed, bool),
+                        np.asarray(dropped, np.int64))
+
+
+def axis_limits(limits: MotionLimits, settings: MarlinSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis (X Y Z E, or A B Z E) maximum feed and acceleration: ``M203`` / ``M201``.
+
+    E falls back on the settings' defaults where the limits leave it unset (inf).
+    """
+    v = np.append(axis_velocity_limits(limits), limits.velocity_e_mm_s)
+    a = np.append(axis_accel_limits(limits), limits.accel_e_mm_s2)
+    if not math.isfinite(v[3]):
+        v[3] = settings.max_feedrate_e_mm_s
+    if not math.isfinite(a[3]):
+        a[3] = settings.max_accel_e_mm_s2
+    return v, a
+
+
+def block_speed_and_accel(blocks: MarlinBlocks, limits: MotionLimits,
+                          settings: MarlinSettings) -> tuple[np.ndarray, np.ndarray]:
+    """Nominal speed and acceleration of each block (``_populate_block``).
+
+    Speed: the feed (capped by the path limit) times ``speed_factor``, the largest
+    factor keeping every axis (E included) within its M203 maximum.  Acceleration: a
+    block with no XYZ steps takes ``M204 R``; the others ``M204 P`` (with E steps) or
+    ``T`` (without), capped so that no axis, E included, exceeds its M201 maximum.
+    """
+    geom = blocks.geometry
+    K = len(geom)
+    if K == 0:
+        return np.zeros(0), np.zeros(0)
+    vmax, amax = axis_limits(limits, settings)
+    per_mm = blocks.axis_mm / geom.length_mm[:, None]  # axis distance per mm of the block
+    v = np.minimum(geom.feed_mm_s, limits.velocity_mm_s)
+    v = limit_by_axes(v, per_mm, vmax)
+    esteps = blocks.motor_steps[:, 3] > 0
+    travel = limits.travel_accel_mm_s2 if math.isfinite(limits.travel_accel_mm_s2) else limits.accel_mm_s2
+    a = np.where(esteps, float(limits.accel_mm_s2), float(travel))
+    a = limit_by_axes(a, per_mm, amax)
+    retract = limits.retract_accel_mm_s2 if math.isfinite(limits.retract_accel_mm_s2) else settings.retract_accel_mm_s2
+    no_xyz = ~np.any(blocks.motor_steps[:, :3] > 0, axis=1)  # !XYZ_HAS_STEPS: a retract / recover move
+    a = np.where(no_xyz, float(retract), a)
+    return v, a
+
+
 class MarlinModel:
     """Marlin's planner as a function of the moves it is fed.
 
@@ -172,10 +386,14 @@ class MarlinModel:
             Where the machine is before the first move.
         """
         cfg = self.settings
-        geom = build_geometry(moves, start_mm)
+        blocks = marlin_blocks(moves, cfg, start_mm)
+        geom = blocks.geometry
         K = len(geom)
-        v_feed, acc = block_speed_and_accel(geom, limits)
-        ax_acc = axis_accel_limits(limits)
+        v_feed, acc = block_speed_and_accel(blocks, limits, cfg)
+        ax_acc = axis_limits(limits, cfg)[1]
+        # The junction vector: the block's axis-space direction, E included (normalize_junction_vector).
+        jnorm = np.linalg.norm(blocks.axis_mm, axis=1) if K else np.zeros(0)
+        junit = blocks.axis_mm / np.where(jnorm > 0, jnorm, 1.0)[:, None] if K else np.zeros((0, 4))
         L = geom.length_mm
         vmin = cfg.min_planner_speed_mm_s
         vmin2 = vmin * vmin
@@ -259,7 +477,7 @@ class MarlinModel:
                 if moves_queued and prev_nominal2 > 0:
                     p = waiting[-1]
                     v2 = junction_speed_sq(
-                        geom.unit[p], geom.unit[b], acc[b], L[b], limits.junction_deviation_mm, ax_acc,
+                        junit[p], junit[b], acc[b], L[b], limits.junction_deviation_mm, ax_acc,
                         small_segments=cfg.small_segments, min_planner_speed_mm_s=vmin,
                     )
                     max_entry2[b] = min(v2, nom2, prev_nominal2)
@@ -286,6 +504,9 @@ class MarlinModel:
             "slowed": slowed,
             "max_entry_mm_s": np.sqrt(max_entry2),
             "feed_mm_s": v_feed,
+            "e_timed": blocks.e_timed,
+            "dropped": blocks.dropped,
+            "motor_steps": blocks.motor_steps,
         }
         v_entry = np.sqrt(entry2)
         v_peak = peak_speed(L, v_entry, nominal, v_exit, acc) if K else np.zeros(0)
