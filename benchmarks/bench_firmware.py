@@ -24,6 +24,15 @@ printer that ignores or overrides those lines (or reads from SD) would:
     python benchmarks/bench_firmware.py [--mode auto] [--accel-mm-s2 A] [--klipper-cruise-ratio C]
         [--klipper-scv V] [--marlin-min-segment-time-s T] [--marlin-line-rate R]
         [--tolerance-mm X] [--max-segments-per-s Y] [--samples FILE ...]
+        [--rules-only] [--rules-samples PROFILE=FILE ...]
+
+A second table is the firmwares' per-move rule check (``firmware_check.rule_report``,
+what ``simulate --firmware`` prints): for each shipped profile and a shipped sample of
+its kind (extruding ones, so E rules apply), and for each firmware, how many timed
+G1s the firmware re-times by more than 5 ms (Marlin's MIN_STEPS_PER_SEGMENT rules,
+E limits; Klipper's extrude-only limits), the worst one, the total time planned vs
+executed and the moves Klipper refuses.  ``--rules-samples hframe_ender5=cube.gcode``
+adds files (a real slicer file, for instance).
 """
 
 from __future__ import annotations
@@ -40,9 +49,10 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcode_fbs import compensation as comp_table  # noqa: E402
-from gcode_fbs.cli.cmd_simulate import (DEFAULT_PAD_S, build_mode, plan_file, run_mode, simulate,  # noqa: E402
-                                        surviving_fraction)
-from gcode_fbs.firmware_check import execute_timed, timed_profile  # noqa: E402
+from gcode_fbs.cli.cmd_simulate import (DEFAULT_PAD_S, build_mode, plan_file, rules_lines, run_mode,  # noqa: E402
+                                        simulate, surviving_fraction)
+from gcode_fbs.errors import GcodeFbsError  # noqa: E402
+from gcode_fbs.firmware_check import execute_timed, firmware_command, timed_profile  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm  # noqa: E402
 from gcode_fbs.pipeline import process_file  # noqa: E402
@@ -85,6 +95,27 @@ def _firmware_run(profile, src: pathlib.Path, mode: str, firmware: str, segs: di
     return float(contour_error_mm(out, segs["start"], segs["end"]).max()), info
 
 
+#: (profile, shipped sample) pairs of the rule table: each profile with an extruding sample of its kind.
+RULE_CASES = [("hframe_ender5", "hframe_rectangle_print.gcode"), ("cartesian_generic", "hframe_rectangle_print.gcode"),
+              ("delta_mp_pro", "delta_square_print.gcode")]
+
+
+def rules_table(cases: list[tuple[str, pathlib.Path]], mode: str, writer_opts: dict) -> None:
+    """Print the firmware rule check of each (profile, file) for both firmwares."""
+    print("firmware per-move rules (timed G-code of `process --compensation " + mode + "`):")
+    for prof_name, src in cases:
+        profile = load_profile(prof_name)
+        m = comp_table.resolve(mode, profile.kind)
+        for fw in ("marlin", "klipper"):
+            try:
+                _, info = firmware_command(profile, src, mode=m, firmware=fw, options=dict(writer_opts))
+            except GcodeFbsError as exc:
+                print(f"  {src.name} on {prof_name} ({m}), {fw}: not processed: {exc}", flush=True)
+                break
+            for ln in rules_lines(f"{src.name} on {prof_name} ({m}), {fw}", info["rules"]):
+                print("  " + ln, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--mode", default="auto", help="compensation mode compared against none")
@@ -101,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tolerance-mm", type=float, default=None, help="writer decimation tolerance (default: profile)")
     ap.add_argument("--max-segments-per-s", type=float, default=None, help="writer segment-rate cap (default: profile)")
     ap.add_argument("--samples", nargs="*", default=None)
+    ap.add_argument("--rules-only", action="store_true", help="print the firmware rule table only")
+    ap.add_argument("--rules-samples", nargs="*", default=[], metavar="PROFILE=FILE",
+                    help="more (profile, file) pairs for the rule table")
     args = ap.parse_args(argv)
     profile = load_profile("hframe_ender5")
     mode = comp_table.resolve(args.mode, profile.kind)
@@ -110,6 +144,13 @@ def main(argv: list[str] | None = None) -> int:
         writer_opts["tolerance_mm"] = args.tolerance_mm
     if args.max_segments_per_s is not None:
         writer_opts["max_segments_per_s"] = args.max_segments_per_s
+    cases = [(p, ROOT / "sample_gcode" / f) for p, f in RULE_CASES]
+    for pair in args.rules_samples:
+        prof_name, _, path = pair.partition("=")
+        cases.append((prof_name, pathlib.Path(path)))
+    if args.rules_only:
+        rules_table(cases, args.mode, writer_opts)
+        return 0
     fw_settings = {"marlin": {}, "klipper": {}}
     if args.marlin_line_rate is not None:
         fw_settings["marlin"]["max_segments_per_s"] = args.marlin_line_rate
@@ -145,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{src.stem:<28} {fw:<8} {ideal['none'] * 1e3:>10.1f} {ideal[mode] * 1e3:>18.1f} "
                       f"{f_none * 1e3:>9.1f} {f_mode * 1e3:>15.1f} {frac:>9.2f}  {notes}", flush=True)
     print(f"worst surviving fraction: {worst:.2f} (target >= 0.80)")
+    rules_table(cases, args.mode, writer_opts)
     return 0
 
 

@@ -54,3 +54,9 @@ def test_racking_fbs_gain_survives_the_firmware_planner(firmware):
     assert none["firmware_run"]["contour_all_um"]["max_um"] == pytest.approx(none["contour_all_um"]["max_um"], rel=0.05)
     assert fbs["firmware_run"]["surviving_fraction_max"] >= 0.8
     assert fbs["firmware_run"]["segments"] > 0
+    # The rule check (Marlin planner.cpp _populate_block step rules; Klipper extruder.py check_move): the
+    # rectangle does not extrude, so no G1 is re-timed by more than 5 ms and nothing is refused.
+    rules = fbs["firmware_run"]["rules"]
+    assert rules["g1s"] == fbs["firmware_run"]["segments"] and rules["retimed"] == 0 and rules["refused"] == []
+    assert rules["stopped_at"] is None and rules["e_timed"] == 0
+    assert rules["firmware_total_s"] == pytest.approx(rules["planned_total_s"], rel=0.02)

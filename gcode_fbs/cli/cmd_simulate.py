@@ -222,7 +222,29 @@ def _firmware_table(results: list[dict], firmware: str) -> str:
         frac = fw.get("surviving_fraction_max")
         lines.append(f"  {r['mode']:<20} {r['contour_all_um']['max_um']:>10.2f} {fw['contour_all_um']['rms_um']:>8.2f} "
                      f"{fw['contour_all_um']['max_um']:>8.2f} {'-' if frac is None else f'{frac:.2f}':>9} {fw['segments']:>7}")
+    lines.append(f"the {firmware} per-move rules (a G1 is re-timed when the firmware's time differs from its own):")
+    for r in results:
+        rules = r["firmware_run"].get("rules")
+        if rules:
+            lines.extend("  " + ln for ln in rules_lines(r["mode"], rules))
     return "\n".join(lines)
+
+
+def rules_lines(label: str, rules: dict) -> list[str]:
+    """The firmware rule check (:func:`gcode_fbs.firmware_check.rule_report`) in a few lines of text."""
+    tol_ms = rules["retime_tolerance_s"] * 1e3
+    out = [f"{label}: {rules['retimed']} of {rules['g1s']} G1s re-timed by > {tol_ms:g} ms; time planned "
+           f"{rules['planned_total_s']:.2f} s, firmware {rules['firmware_total_s']:.2f} s; "
+           f"{rules['dropped']} dropped, {rules['e_timed']} timed by E, {rules['extrude_limited']} extrude-limited, "
+           f"{len(rules['refused'])} refused"]
+    w = rules.get("worst")
+    if w and w["line"] is not None:
+        out.append(f"  worst: line {w['line']} {w['text'] or ''!s}: planned {w['planned_s'] * 1e3:.1f} ms, "
+                   f"firmware {w['firmware_s'] * 1e3:.1f} ms")
+    stop = rules.get("stopped_at")
+    if stop:
+        out.append(f"  the firmware stops at line {stop['line']}: {stop['message'].splitlines()[0]}")
+    return out
 
 
 def _plot(path: str, planned: np.ndarray, t_s: np.ndarray, curves: dict) -> None:

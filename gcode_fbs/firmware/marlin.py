@@ -418,10 +418,11 @@ class MarlinModel:
         done = 0
 
         def recalc() -> None:
-            # Reverse pass: newest block ends at vmin; the first waiting block's entry is fixed
-            # (it equals the exit of the executing block, or rest).
+            # Reverse pass: newest block ends at vmin (at most its nominal speed: _populate_block's
+            # NOMORE(minimum_planner_speed_sqr, sq(nominal_speed))); the first waiting block's entry is
+            # fixed (it equals the exit of the executing block, or rest).
             idx = list(waiting)
-            nxt2 = vmin2
+            nxt2 = min(vmin2, nominal[idx[-1]] ** 2)
             for j in range(len(idx) - 1, 0, -1):
                 b = idx[j]
                 e2 = min(max_entry2[b], nxt2 + 2.0 * acc[b] * L[b])
@@ -437,7 +438,7 @@ class MarlinModel:
         def take(now: float) -> None:
             nonlocal busy, busy_end
             b = waiting.popleft()
-            exit2 = entry2[waiting[0]] if waiting else vmin2
+            exit2 = entry2[waiting[0]] if waiting else min(vmin2, nominal[b] ** 2)
             v0 = math.sqrt(entry2[b])
             v1 = math.sqrt(exit2)
             vp = float(peak_speed(L[b], v0, nominal[b], v1, acc[b]))
@@ -483,7 +484,7 @@ class MarlinModel:
                     max_entry2[b] = min(v2, nom2, prev_nominal2)
                 else:
                     max_entry2[b] = 0.0  # nothing waiting ahead of it: it starts from rest
-                entry2[b] = vmin2 if max_entry2[b] > 0 else 0.0
+                entry2[b] = min(vmin2, nom2, max_entry2[b]) if max_entry2[b] > 0 else 0.0
                 prev_nominal2 = nom2
                 was_empty = ring == 0
                 waiting.append(b)
