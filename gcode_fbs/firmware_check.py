@@ -25,6 +25,8 @@ from .firmware import firmware_limits, run_timed_gcode, timed_moves
 
 #: A G1 counts as re-timed when the firmware's time for it differs from its own by more than this.
 RETIME_TOLERANCE_S = 0.005
+#: At most this many refused moves are listed (all are counted).
+MAX_LISTED = 50
 
 #: The firmware settings the writer's inserted lines establish (M205 B0 for Marlin;
 #: SET_VELOCITY_LIMIT MINIMUM_CRUISE_RATIO=0 for Klipper), so the models run with them.
@@ -121,7 +123,8 @@ def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals:
         "dropped": int(np.size(info.get("dropped", ()))),
         "e_timed": int(np.sum(info.get("e_timed", np.zeros(0, bool)))),
         "extrude_limited": int(np.sum(info.get("extrude_limited", np.zeros(0, bool)))),
-        "refused": [{"line": lines[i] if lines else None, "message": m} for i, m in (refusals or [])],
+        "refused": [{"line": lines[i] if lines else None, "message": m} for i, m in (refusals or [])[:MAX_LISTED]],
+        "refused_count": len(refusals or []),
         "stopped_at": stopped,
     }
     return rep

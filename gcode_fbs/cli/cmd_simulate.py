@@ -236,7 +236,7 @@ def rules_lines(label: str, rules: dict) -> list[str]:
     out = [f"{label}: {rules['retimed']} of {rules['g1s']} G1s re-timed by > {tol_ms:g} ms; time planned "
            f"{rules['planned_total_s']:.2f} s, firmware {rules['firmware_total_s']:.2f} s; "
            f"{rules['dropped']} dropped, {rules['e_timed']} timed by E, {rules['extrude_limited']} extrude-limited, "
-           f"{len(rules['refused'])} refused"]
+           f"{rules.get('refused_count', len(rules['refused']))} refused"]
     w = rules.get("worst")
     if w and w["line"] is not None:
         out.append(f"  worst: line {w['line']} {w['text'] or ''!s}: planned {w['planned_s'] * 1e3:.1f} ms, "

@@ -79,26 +79,30 @@ def parse_moves(moves: Iterable[Sequence]) -> tuple[np.ndarray, np.ndarray, np.n
     ValueError
         On a non-finite coordinate or E, or a feed that is not > 0.
     """
-    ends = []
-    feeds = []
-    es = []
-    for k, mv in enumerate(moves):
+    moves = list(moves)
+    if not moves:
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    try:  # the fast path: a regular list
+        ends = np.array([mv[0] for mv in moves], dtype=np.float64)
+        feeds = np.array([mv[1] for mv in moves], dtype=np.float64)
+        es = np.array([mv[2] if len(mv) > 2 else 0.0 for mv in moves], dtype=np.float64)
+        ok = (ends.ndim == 2 and ends.shape[1] == 3 and bool(np.isfinite(ends).all())
+              and bool(np.all((feeds > 0) & np.isfinite(feeds))) and bool(np.isfinite(es).all()))
+    except (TypeError, ValueError):
+        ok = False
+    if ok:
+        return ends, feeds, es
+    for k, mv in enumerate(moves):  # find and name the bad move
         end, feed = mv[0], mv[1]
-        e_mm = float(mv[2]) if len(mv) > 2 else 0.0
         e = np.asarray(end, dtype=np.float64).reshape(-1)
         if e.size != 3 or not np.all(np.isfinite(e)):
             raise ValueError(f"move {k}: end must be 3 finite numbers, got {end!r}")
         f = float(feed)
         if not (f > 0 and math.isfinite(f)):
             raise ValueError(f"move {k}: feed_mm_s must be finite and > 0, got {feed!r}")
-        if not math.isfinite(e_mm):
+        if len(mv) > 2 and not math.isfinite(float(mv[2])):
             raise ValueError(f"move {k}: e_mm must be finite, got {mv[2]!r}")
-        ends.append(e)
-        feeds.append(f)
-        es.append(e_mm)
-    if not ends:
-        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
-    return np.asarray(ends), np.asarray(feeds), np.asarray(es)
+    raise ValueError("moves must be (end_xyz_mm, feed_mm_s[, e_mm]) tuples")
 
 
 def empty_geometry() -> Geometry:

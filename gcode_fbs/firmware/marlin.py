@@ -215,8 +215,11 @@ class MarlinBlocks:
     axis_mm : ndarray (K, 4)
         Each block's distance on the planner's axes, mm: X Y Z E (COREXY: A = X + Y,
         B = X - Y; delta: the carriages) -- what M203 / M201 limit.
-    motor_steps : ndarray (K, 4) int
-        ``block->steps`` of the three motors and E.
+    motor_steps : ndarray (K, 4)
+        ``block->steps`` of the three motors and E (whole numbers unless the step rules are off).
+    junction_mm : ndarray (K, 4)
+        The vector Marlin's junction rule normalises: ``axis_mm``, except on a delta,
+        where it is the Cartesian XYZ distance and E (``cart_dist_mm``).
     e_timed : ndarray (K,) bool
         Blocks whose XYZ motors all make fewer than ``MIN_STEPS_PER_SEGMENT`` steps: timed by |E|.
     dropped : ndarray (D,) int
@@ -229,6 +232,7 @@ class MarlinBlocks:
     motor_steps: np.ndarray
     e_timed: np.ndarray
     dropped: np.ndarray
+    junction_mm: np.ndarray
 
 
 def marlin_blocks(moves: Iterable[Sequence], settings: MarlinSettings,
@@ -241,7 +245,7 @@ def marlin_blocks(moves: Iterable[Sequence], settings: MarlinSettings,
     n = ends.shape[0]
     if n == 0:
         z = np.zeros((0, 4))
-        return MarlinBlocks(empty_geometry(), z, z.astype(np.int64), np.zeros(0, bool), np.zeros(0, np.int64))
+        return MarlinBlocks(empty_geometry(), z, z, np.zeros(0, bool), np.zeros(0, np.int64), z)
     p0 = np.asarray(start_mm, dtype=np.float64).reshape(3)
     pts = np.vstack([p0[None, :], ends])
     e_abs = np.concatenate(([0.0], np.cumsum(es)))
@@ -257,60 +261,61 @@ def marlin_blocks(moves: Iterable[Sequence], settings: MarlinSettings,
         tgt = _lround(axes_pos * spm).astype(np.float64)  # target = LROUND(pos * steps_per_mm)
         tgt_e = _lround(e_abs * spm_e).astype(np.float64)
     min_steps = settings.min_steps_per_segment
+    corexy = kin == "corexy"
+    sx, sy, sz = (float(v) for v in spm)
+    T = tgt.tolist()
+    TE = tgt_e.tolist()
+    P = pts.tolist()
     keep_idx, starts, axis_rows, step_rows, e_timed, dropped, lengths = [], [], [], [], [], [], []
-    pos = tgt[0].copy()  # the planner's position, in steps
-    pos_e = tgt_e[0]
-    last = p0.copy()  # the commanded point the queued blocks have reached
+    px, py, pz = T[0]  # the planner's position, in steps
+    pe = TE[0]
+    last = 0  # index into pts of the commanded point the queued blocks have reached
     for k in range(n):
-        d = tgt[k + 1] - pos  # steps_dist (X/Y/Z steps; delta: carriage steps)
-        de = tgt_e[k + 1] - pos_e
-        if kin == "corexy":
-            motors = np.array([abs(d[0] + d[1]), abs(d[0] - d[1]), abs(d[2])])
+        tx, ty, tz = T[k + 1]
+        dx, dy, dz, de = tx - px, ty - py, tz - pz, TE[k + 1] - pe  # steps_dist
+        if corexy:
+            ma, mb, mc = abs(dx + dy), abs(dx - dy), abs(dz)
         else:
-            motors = np.abs(d)
+            ma, mb, mc = abs(dx), abs(dy), abs(dz)
         esteps = abs(de)
-        step_event_count = max(float(motors.max()), esteps)
-        if step_event_count < min_steps or step_event_count == 0:  # "zero-length" block: dropped
+        step_event_count = max(ma, mb, mc, esteps)
+        if step_event_count < min_steps or step_event_count == 0:  # a "zero-length" block: dropped
             dropped.append(k)
             continue
-        dmm = d / spm
-        e_mm = de / spm_e
-        if kin == "corexy":
-            axis = np.array([dmm[0] + dmm[1], dmm[0] - dmm[1], dmm[2], e_mm])
-        else:
-            axis = np.array([dmm[0], dmm[1], dmm[2], e_mm])
-        enough = bool(np.any(motors >= min_steps)) if min_steps > 0 else bool(np.any(motors > 0))
+        xm, ym, zm, em = dx / sx, dy / sy, dz / sz, de / spm_e
+        axis = (xm + ym, xm - ym, zm, em) if corexy else (xm, ym, zm, em)
+        enough = max(ma, mb, mc) >= min_steps if min_steps > 0 else max(ma, mb, mc) > 0
         if not enough:  # !XYZ_HAS_ENOUGH_STEPS: millimeters = |E|
-            length = abs(e_mm)
+            length = abs(em)
         elif kin == "delta":  # kinematic: the Cartesian length is passed in (hints.millimeters)
-            length = float(np.linalg.norm(pts[k + 1] - last))
+            length = math.dist(P[k + 1], P[last])
         else:
-            length = float(np.linalg.norm(dmm))  # get_move_distance of the step-rounded X/Y/Z
+            length = math.sqrt(xm * xm + ym * ym + zm * zm)  # get_move_distance of the step-rounded X/Y/Z
         if not length > 0:
             dropped.append(k)
             continue
         keep_idx.append(k)
-        starts.append(last.copy())
+        starts.append(last)
         axis_rows.append(axis)
-        step_rows.append([*motors, esteps])
+        step_rows.append((ma, mb, mc, esteps))
         e_timed.append(not enough)
         lengths.append(length)
-        pos = tgt[k + 1].copy()
-        pos_e = tgt_e[k + 1]
-        last = pts[k + 1].copy()
+        px, py, pz, pe = tx, ty, tz, TE[k + 1]
+        last = k + 1
     idx = np.asarray(keep_idx, np.int64)
     K = idx.size
     if K == 0:
-        return MarlinBlocks(empty_geometry(), np.zeros((0, 4)), np.zeros((0, 4), np.int64), np.zeros(0, bool),
-                            np.asarray(dropped, np.int64))
-    start = np.asarray(starts)
+        z = np.zeros((0, 4))
+        return MarlinBlocks(empty_geometry(), z, z, np.zeros(0, bool), np.asarray(dropped, np.int64), z)
+    start = pts[np.asarray(starts, np.int64)]
     end = pts[idx + 1]
     length = np.asarray(lengths)
     unit = (end - start) / length[:, None]
     axis_mm = np.asarray(axis_rows)
     geom = Geometry(start, end, unit, length, feeds[idx], idx, axis_mm[:, 3].copy())
-    return MarlinBlocks(geom, axis_mm, np.asarray(step_rows).astype(np.int64), np.asarray(e_timed, bool),
-                        np.asarray(dropped, np.int64))
+    junction = np.column_stack([end - start, axis_mm[:, 3]]) if kin == "delta" else axis_mm
+    return MarlinBlocks(geom, axis_mm, np.asarray(step_rows, float), np.asarray(e_timed, bool),
+                        np.asarray(dropped, np.int64), junction)
 
 
 def axis_limits(limits: MotionLimits, settings: MarlinSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -327,7 +332,7 @@ def axis_limits(limits: MotionLimits, settings: MarlinSettings) -> tuple[np.ndar
     return v, a
 
 
-def block_speed_and_accel(blocks: MarlinBlocks, limits: MotionLimits,
+def marlin_speed_and_accel(blocks: MarlinBlocks, limits: MotionLimits,
                           settings: MarlinSettings) -> tuple[np.ndarray, np.ndarray]:
     """Nominal speed and acceleration of each block (``_populate_block``).
 
@@ -389,11 +394,11 @@ class MarlinModel:
         blocks = marlin_blocks(moves, cfg, start_mm)
         geom = blocks.geometry
         K = len(geom)
-        v_feed, acc = block_speed_and_accel(blocks, limits, cfg)
+        v_feed, acc = marlin_speed_and_accel(blocks, limits, cfg)
         ax_acc = axis_limits(limits, cfg)[1]
         # The junction vector: the block's axis-space direction, E included (normalize_junction_vector).
-        jnorm = np.linalg.norm(blocks.axis_mm, axis=1) if K else np.zeros(0)
-        junit = blocks.axis_mm / np.where(jnorm > 0, jnorm, 1.0)[:, None] if K else np.zeros((0, 4))
+        jnorm = np.linalg.norm(blocks.junction_mm, axis=1)
+        junit = blocks.junction_mm / np.where(jnorm > 0, jnorm, 1.0)[:, None]
         L = geom.length_mm
         vmin = cfg.min_planner_speed_mm_s
         vmin2 = vmin * vmin
