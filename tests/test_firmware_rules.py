@@ -348,7 +348,7 @@ def _klipper_by_hand(moves, start, max_v, max_e_v, ratio, nozzle):
     pos = start
     for i, (end, feed, e) in enumerate(moves):
         d = math.dist(pos, end)
-        if d < 1e-6:
+        if d < 1e-9:  # toolhead.Move.__init__: an extrude-only move
             d, v = abs(e), feed
             extrude_only = True
         else:

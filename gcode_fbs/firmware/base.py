@@ -111,13 +111,13 @@ def empty_geometry() -> Geometry:
 
 
 def build_geometry(
-    moves: Iterable[Sequence], start_mm: Sequence[float] = (0.0, 0.0, 0.0)
+    moves: Iterable[Sequence], start_mm: Sequence[float] = (0.0, 0.0, 0.0), *, min_move_mm: float = MIN_MOVE_MM
 ) -> Geometry:
     """Blocks of a move list ``[(end_xyz_mm, feed_mm_s[, e_mm]), ...]`` starting at ``start_mm``.
 
-    A move whose XYZ length is at most :data:`MIN_MOVE_MM` is extrude-only: its
-    length is ``|e_mm|`` (Klipper ``toolhead.py`` ``Move.__init__``: ``move_d`` is
-    the largest extra-axis distance); with no E either it is dropped.
+    A move whose XYZ length is at most ``min_move_mm`` is extrude-only: its length
+    is ``|e_mm|`` (Klipper ``toolhead.py`` ``Move.__init__``: ``move_d`` is the
+    largest extra-axis distance, below 1e-9 mm of XYZ); with no E either it is dropped.
 
     Raises
     ------
@@ -131,8 +131,8 @@ def build_geometry(
     pts = np.vstack([p0[None, :], ends])
     d = np.diff(pts, axis=0)
     L = np.linalg.norm(d, axis=1)
-    moving = L > MIN_MOVE_MM
-    keep = moving | (np.abs(es) > MIN_MOVE_MM)
+    moving = L > min_move_mm
+    keep = moving | (np.abs(es) > min_move_mm)
     # A dropped (or extrude-only) move's end must not become a silent jump: the next block starts
     # where the last moving block ended.
     starts = np.empty_like(d)

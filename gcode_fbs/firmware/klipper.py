@@ -54,6 +54,8 @@ from .base import (FirmwareRefusal, Plan, block_speed_and_accel, build_geometry,
 
 #: The acceleration Klipper gives an extrude-only move before the extruder limits it (``Move.__init__``).
 EXTRUDE_ONLY_ACCEL_MM_S2 = 99999999.9
+#: Below this much XYZ motion a move is extrude-only (``Move.__init__``: ``move_d < .000000001``).
+KLIPPER_MIN_MOVE_MM = 1e-9
 
 
 @dataclass(frozen=True)
@@ -256,7 +258,7 @@ def extrusion_refusals(moves: Sequence, limits: MotionLimits, settings: KlipperS
     them all, each judged on its own, for a report.
     """
     cfg = settings or KlipperSettings()
-    geom = build_geometry(moves, start_mm)
+    geom = build_geometry(moves, start_mm, min_move_mm=KLIPPER_MIN_MOVE_MM)
     max_e_v, max_e_a = cfg.extrude_only_limits(limits)
     out = []
     for k in np.nonzero(geom.e_mm != 0.0)[0]:
@@ -295,7 +297,7 @@ class KlipperModel:
             if cfg.square_corner_velocity_mm_s is not None
             else limits.square_corner_velocity_mm_s
         )
-        geom = build_geometry(moves, start_mm)
+        geom = build_geometry(moves, start_mm, min_move_mm=KLIPPER_MIN_MOVE_MM)
         K = len(geom)
         v_cruise, acc = block_speed_and_accel(geom, limits)
         L = geom.length_mm
