@@ -122,6 +122,8 @@ def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals:
         "firmware_moving_s": float(dur.sum()),
         "dropped": int(np.size(info.get("dropped", ()))),
         "e_timed": int(np.sum(info.get("e_timed", np.zeros(0, bool)))),
+        "e_timed_moving": int(np.sum(np.asarray(info.get("e_timed", np.zeros(len(geom), bool)), bool)
+                                     & ~geom.extrude_only)) if len(geom) else 0,
         "extrude_limited": int(np.sum(info.get("extrude_limited", np.zeros(0, bool)))),
         "refused": [{"line": lines[i] if lines else None, "message": m} for i, m in (refusals or [])[:MAX_LISTED]],
         "refused_count": len(refusals or []),

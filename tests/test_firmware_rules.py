@@ -258,7 +258,7 @@ def test_rule_report_counts_retimed_lines():
     lim = LIM.with_values(accel_mm_s2=1e7, accel_x_mm_s2=1e7)
     plan = MarlinModel(MarlinSettings(**FREE)).plan(moves, lim)
     rep = rule_report(plan, moves, (0.0, 0.0, 0.0), [11, 12, 13], line_text=lambda ln: f"line {ln}")
-    assert rep["g1s"] == 3 and rep["retimed"] == 1 and rep["e_timed"] == 1
+    assert rep["g1s"] == 3 and rep["retimed"] == 1 and rep["e_timed"] == 1 and rep["e_timed_moving"] == 1
     w = rep["worst"]
     assert w["line"] == 12 and w["text"] == "line 12"
     assert w["planned_s"] == pytest.approx(0.0002 / 0.0125) and w["firmware_s"] == pytest.approx(25.6, abs=1e-3)

@@ -235,7 +235,8 @@ def rules_lines(label: str, rules: dict) -> list[str]:
     tol_ms = rules["retime_tolerance_s"] * 1e3
     out = [f"{label}: {rules['retimed']} of {rules['g1s']} G1s re-timed by > {tol_ms:g} ms; time planned "
            f"{rules['planned_total_s']:.2f} s, firmware {rules['firmware_total_s']:.2f} s; "
-           f"{rules['dropped']} dropped, {rules['e_timed']} timed by E, {rules['extrude_limited']} extrude-limited, "
+           f"{rules['dropped']} dropped, {rules['e_timed']} timed by E ({rules.get('e_timed_moving', 0)} of them with "
+           f"XYZ motion), {rules['extrude_limited']} extrude-limited, "
            f"{rules.get('refused_count', len(rules['refused']))} refused"]
     w = rules.get("worst")
     if w and w["line"] is not None:
