@@ -24,8 +24,25 @@ trapezoids, ``S_CURVE_ACCELERATION`` and ``CLASSIC_JERK`` off, ``JD_HANDLE_SMALL
 - ``BLOCK_DELAY_FOR_1ST_MOVE``: a block added to an empty buffer waits up to 100 ms for
   a third block before the stepper takes it.
 
-Not modelled: step-rate quantisation of the trapezoid, LIN_ADVANCE, E, feed-rate
-overrides, the stepper's maximum step frequency.
+- Steps (``planner.cpp`` ``_populate_block``): each target is rounded to whole steps
+  (``LROUND(pos * steps_per_mm)``) and the block's motor steps are the differences
+  from the planner's position in steps (COREXY: motors ``A = X + Y``, ``B = X - Y``;
+  delta: the carriages).  A block whose X/Y/Z motors all make fewer than
+  ``MIN_STEPS_PER_SEGMENT`` steps has ``millimeters = |E|``, so its F times the
+  filament; one with fewer steps than that on every motor and E
+  (``step_event_count``) is dropped without advancing the position, so its distance
+  joins the next block (``_buffer_steps`` returns "queued and done").  XYZ lengths
+  are those of the step-rounded displacement.
+- Per-axis limits on every motor and E (``M203``, ``M201``, incl. E): nominal speed
+  and acceleration capped so that no axis exceeds its maximum; a block with no XYZ
+  steps at all uses the retract acceleration (``M204 R``), one without E steps the
+  travel acceleration (``M204 T``).  The junction vector is the block's
+  axis-space (XYZE, motor-space on COREXY) direction, as Marlin's
+  ``normalize_junction_vector``.
+
+Not modelled: step-rate quantisation of the trapezoid, LIN_ADVANCE, feed-rate
+overrides, the stepper's maximum step frequency, delta segmentation
+(``DELTA_SEGMENTS_PER_SECOND``), float32 arithmetic, G92 (E is accumulated from 0).
 """
 
 from __future__ import annotations
@@ -33,22 +50,23 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
 from ..limits import MotionLimits
 from .base import (
     Plan,
-    axis_accel_limits,
-    block_speed_and_accel,
-    build_geometry,
     jd_factor,
     junction_cos,
     limit_by_axes,
     peak_speed,
     sample_plan,
 )
+from .marlin_steps import MarlinBlocks, axis_limits, marlin_blocks, marlin_speed_and_accel
+
+__all__ = ["MarlinBlocks", "MarlinModel", "MarlinSettings", "junction_speed_sq", "marlin_blocks",
+           "slowdown_segment_time_s"]
 
 
 @dataclass(frozen=True)
@@ -75,6 +93,24 @@ class MarlinSettings:
         carrying 32-byte timed G1 lines; printing from SD on a 32-bit board is faster.
     small_segments : bool
         ``JD_HANDLE_SMALL_SEGMENTS`` (on by default).
+    min_steps_per_segment : int
+        ``MIN_STEPS_PER_SEGMENT`` (6, ``Configuration_adv.h``); 0 turns the step rules off
+        (blocks are then timed by their exact XYZ length, no rounding).
+    kinematics : str
+        Marlin's motor map: ``"cartesian"`` (motors = axes), ``"corexy"`` (A = X + Y,
+        B = X - Y; an H-bot is the same map) or ``"delta"`` (carriages from ``joint_map``).
+    steps_per_mm : 3 floats
+        ``M92 X Y Z`` (``DEFAULT_AXIS_STEPS_PER_UNIT`` 80, 80, 400); for a delta the
+        carriages' steps per mm.
+    steps_per_mm_e : float
+        ``M92 E`` (500).
+    joint_map : callable or None
+        Delta only: ``xyz_mm (N, 3) -> carriage positions mm (N, 3)`` (the inverse kinematics).
+    max_feedrate_e_mm_s, max_accel_e_mm_s2, retract_accel_mm_s2 : float
+        ``DEFAULT_MAX_FEEDRATE`` E (25), ``DEFAULT_MAX_ACCELERATION`` E (10000),
+        ``DEFAULT_RETRACT_ACCELERATION`` (3000): used where the limits the model is given
+        leave ``velocity_e_mm_s`` / ``accel_e_mm_s2`` / ``retract_accel_mm_s2`` unset (inf);
+        a file's M203 E / M201 E / M204 R reach the limits and win.
     """
 
     block_buffer_size: int = 16
@@ -85,8 +121,29 @@ class MarlinSettings:
     first_move_delay_s: float = 0.100
     max_segments_per_s: float = 115200 / 10 / 32
     small_segments: bool = True
+    min_steps_per_segment: int = 6
+    kinematics: str = "cartesian"
+    steps_per_mm: tuple[float, float, float] = (80.0, 80.0, 400.0)
+    steps_per_mm_e: float = 500.0
+    joint_map: Callable[[np.ndarray], np.ndarray] | None = None
+    max_feedrate_e_mm_s: float = 25.0
+    max_accel_e_mm_s2: float = 10000.0
+    retract_accel_mm_s2: float = 3000.0
 
     def __post_init__(self) -> None:
+        if self.kinematics not in ("cartesian", "corexy", "delta"):
+            raise ValueError(f"kinematics must be cartesian, corexy or delta, got {self.kinematics!r}")
+        if self.kinematics == "delta" and self.joint_map is None:
+            raise ValueError("a delta needs joint_map (xyz -> carriage positions)")
+        if self.min_steps_per_segment < 0:
+            raise ValueError("min_steps_per_segment must be >= 0")
+        spm = tuple(float(v) for v in self.steps_per_mm)
+        if len(spm) != 3 or not all(v > 0 and math.isfinite(v) for v in spm) or not self.steps_per_mm_e > 0:
+            raise ValueError("steps_per_mm must be 3 finite numbers > 0 and steps_per_mm_e > 0")
+        object.__setattr__(self, "steps_per_mm", spm)
+        for name in ("max_feedrate_e_mm_s", "max_accel_e_mm_s2", "retract_accel_mm_s2"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
         if self.block_buffer_size < 3:
             raise ValueError("block_buffer_size must be >= 3")
         if not (self.max_segments_per_s > 0):
@@ -140,6 +197,7 @@ def junction_speed_sq(
     return v2
 
 
+
 class MarlinModel:
     """Marlin's planner as a function of the moves it is fed.
 
@@ -172,10 +230,14 @@ class MarlinModel:
             Where the machine is before the first move.
         """
         cfg = self.settings
-        geom = build_geometry(moves, start_mm)
+        blocks = marlin_blocks(moves, cfg, start_mm)
+        geom = blocks.geometry
         K = len(geom)
-        v_feed, acc = block_speed_and_accel(geom, limits)
-        ax_acc = axis_accel_limits(limits)
+        v_feed, acc = marlin_speed_and_accel(blocks, limits, cfg)
+        ax_acc = axis_limits(limits, cfg)[1]
+        # The junction vector: the block's axis-space direction, E included (normalize_junction_vector).
+        jnorm = np.linalg.norm(blocks.junction_mm, axis=1)
+        junit = blocks.junction_mm / np.where(jnorm > 0, jnorm, 1.0)[:, None]
         L = geom.length_mm
         vmin = cfg.min_planner_speed_mm_s
         vmin2 = vmin * vmin
@@ -200,10 +262,11 @@ class MarlinModel:
         done = 0
 
         def recalc() -> None:
-            # Reverse pass: newest block ends at vmin; the first waiting block's entry is fixed
-            # (it equals the exit of the executing block, or rest).
+            # Reverse pass: newest block ends at vmin (at most its nominal speed: _populate_block's
+            # NOMORE(minimum_planner_speed_sqr, sq(nominal_speed))); the first waiting block's entry is
+            # fixed (it equals the exit of the executing block, or rest).
             idx = list(waiting)
-            nxt2 = vmin2
+            nxt2 = min(vmin2, nominal[idx[-1]] ** 2)
             for j in range(len(idx) - 1, 0, -1):
                 b = idx[j]
                 e2 = min(max_entry2[b], nxt2 + 2.0 * acc[b] * L[b])
@@ -219,7 +282,7 @@ class MarlinModel:
         def take(now: float) -> None:
             nonlocal busy, busy_end
             b = waiting.popleft()
-            exit2 = entry2[waiting[0]] if waiting else vmin2
+            exit2 = entry2[waiting[0]] if waiting else min(vmin2, nominal[b] ** 2)
             v0 = math.sqrt(entry2[b])
             v1 = math.sqrt(exit2)
             vp = float(peak_speed(L[b], v0, nominal[b], v1, acc[b]))
@@ -259,13 +322,13 @@ class MarlinModel:
                 if moves_queued and prev_nominal2 > 0:
                     p = waiting[-1]
                     v2 = junction_speed_sq(
-                        geom.unit[p], geom.unit[b], acc[b], L[b], limits.junction_deviation_mm, ax_acc,
+                        junit[p], junit[b], acc[b], L[b], limits.junction_deviation_mm, ax_acc,
                         small_segments=cfg.small_segments, min_planner_speed_mm_s=vmin,
                     )
                     max_entry2[b] = min(v2, nom2, prev_nominal2)
                 else:
                     max_entry2[b] = 0.0  # nothing waiting ahead of it: it starts from rest
-                entry2[b] = vmin2 if max_entry2[b] > 0 else 0.0
+                entry2[b] = min(vmin2, nom2, max_entry2[b]) if max_entry2[b] > 0 else 0.0
                 prev_nominal2 = nom2
                 was_empty = ring == 0
                 waiting.append(b)
@@ -286,6 +349,9 @@ class MarlinModel:
             "slowed": slowed,
             "max_entry_mm_s": np.sqrt(max_entry2),
             "feed_mm_s": v_feed,
+            "e_timed": blocks.e_timed,
+            "dropped": blocks.dropped,
+            "motor_steps": blocks.motor_steps,
         }
         v_entry = np.sqrt(entry2)
         v_peak = peak_speed(L, v_entry, nominal, v_exit, acc) if K else np.zeros(0)
