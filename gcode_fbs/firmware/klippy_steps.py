@@ -1,0 +1,162 @@
+"""Decode Klipper's MCU step commands into motor positions and XY motion (numpy in/out).
+
+Klipper's host (klippy) sends each stepper its steps as ``queue_step oid interval
+count add`` blocks on the MCU clock: step ``k`` (0-based) of a block comes at
+
+    t_k = t_last + interval * (k + 1) + add * k * (k + 1) / 2
+
+(the MCU adds ``interval`` for the first step, then grows the interval by ``add``
+after each step), where ``t_last`` is the stepper's previous step, or the clock of
+its last ``reset_step_clock``.  ``set_next_step_dir dir`` sets the direction of the
+steps that follow (1 = the coordinate increases, for a dir pin without ``!``).  Text
+in, arrays out: the lines are those of klippy's ``parsedump.py``; nothing here
+opens a file or runs klippy (``tests/klippy_harness.py`` does).
+
+Step counts become positions with Klipper's corexy map (stepper_x = A = X + Y,
+stepper_y = B = X - Y, so X = (A + B)/2, Y = (A - B)/2): the H-frame of Eq. 2.3 up
+to the motors' sign and the pulley radius.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+__all__ = ["StepperSteps", "parse_step_commands", "queue_step_ticks", "step_counts_at", "crossing_positions_at",
+           "corexy_xy_mm", "sample_times_s"]
+
+_CLOCK_WRAP = 1 << 32
+_QUEUE = re.compile(r"queue_step oid=(\d+) interval=(\d+) count=(\d+) add=(-?\d+)")
+_DIR = re.compile(r"set_next_step_dir oid=(\d+) dir=(\d+)")
+_RESET = re.compile(r"reset_step_clock oid=(\d+) clock=(\d+)")
+_CONFIG = re.compile(r"config_stepper oid=(\d+) step_pin=(\S+)")
+
+
+@dataclass
+class StepperSteps:
+    """One stepper's steps: MCU clock ticks (int64, non-decreasing) and directions (+1/-1, int8)."""
+
+    oid: int
+    step_pin: str
+    ticks: np.ndarray
+    direction: np.ndarray
+
+    @property
+    def net_steps(self) -> int:
+        return int(self.direction.astype(np.int64).sum())
+
+
+def queue_step_ticks(last_tick: int, interval: int, count: int, add: int) -> np.ndarray:
+    """The clock of each step of one ``queue_step`` block (int64, (count,))."""
+    k = np.arange(count, dtype=np.int64)
+    return last_tick + interval * (k + 1) + add * k * (k + 1) // 2
+
+
+def _unwrap(clock32: int, reference: int) -> int:
+    """The 64-bit clock nearest ``reference`` whose low 32 bits are ``clock32``."""
+    c = (reference & ~(_CLOCK_WRAP - 1)) | clock32
+    if c < reference - _CLOCK_WRAP // 2:
+        c += _CLOCK_WRAP
+    elif c > reference + _CLOCK_WRAP // 2:
+        c -= _CLOCK_WRAP
+    return c
+
+
+def parse_step_commands(lines: Iterable[str], invert_dir: dict[int, bool] | None = None) -> dict[int, StepperSteps]:
+    """Every stepper's steps from the MCU command stream, in the order klippy sent it.
+
+    ``invert_dir``: oids whose dir pin is inverted (``!`` in printer.cfg), so that
+    ``dir=0`` means the coordinate increases.  A ``reset_step_clock`` clock (32 bits
+    on the wire) is unwrapped against the latest step time of any stepper so far.
+    """
+    invert_dir = invert_dir or {}
+    pins: dict[int, str] = {}
+    last: dict[int, int] = {}
+    cur_dir: dict[int, int] = {}
+    times: dict[int, list[np.ndarray]] = {}
+    dirs: dict[int, list[np.ndarray]] = {}
+    latest = 0
+    for ln in lines:
+        m = _QUEUE.search(ln)
+        if m:
+            oid, interval, count, add = map(int, m.groups())
+            if count == 0:
+                continue
+            ts = queue_step_ticks(last.get(oid, 0), interval, count, add)
+            times.setdefault(oid, []).append(ts)
+            dirs.setdefault(oid, []).append(np.full(count, cur_dir.get(oid, 1), np.int8))
+            last[oid] = int(ts[-1])
+            latest = max(latest, last[oid])
+            continue
+        m = _DIR.search(ln)
+        if m:
+            oid, d = int(m.group(1)), int(m.group(2))
+            cur_dir[oid] = 1 if (d == 1) != bool(invert_dir.get(oid, False)) else -1
+            continue
+        m = _RESET.search(ln)
+        if m:
+            oid = int(m.group(1))
+            last[oid] = _unwrap(int(m.group(2)), latest)
+            continue
+        m = _CONFIG.search(ln)
+        if m:
+            pins[int(m.group(1))] = m.group(2)
+    out = {}
+    for oid in sorted(set(pins) | set(times)):
+        t = np.concatenate(times[oid]) if oid in times else np.zeros(0, np.int64)
+        d = np.concatenate(dirs[oid]) if oid in dirs else np.zeros(0, np.int8)
+        out[oid] = StepperSteps(oid, pins.get(oid, "?"), t, d)
+    return out
+
+
+def step_counts_at(steps: StepperSteps, ticks: np.ndarray) -> np.ndarray:
+    """The stepper's step count (relative to its start, int64) just after each of ``ticks``."""
+    cum = np.concatenate([[0], np.cumsum(steps.direction, dtype=np.int64)])
+    return cum[np.searchsorted(steps.ticks, np.asarray(ticks), side="right")]
+
+
+def crossing_positions_at(steps: StepperSteps, ticks: np.ndarray) -> np.ndarray:
+    """The motion the steps encode, in steps (float): linear in time between half-step crossings.
+
+    A step is made where the commanded position crosses a half-step boundary (as
+    Klipper's itersolve and gcode_fbs.steps both do), so the step that brings the
+    count to ``c`` in direction ``d`` marks the instant the position was ``c - d/2``.
+    Between steps the position is interpolated linearly; before the first step it is
+    0, and after the last step of a stretch (a gap over twice the previous interval)
+    it settles on the count itself, which is where the motion that ended there is to
+    within half a step.
+    """
+    t = np.asarray(steps.ticks, dtype=np.int64)
+    if t.size == 0:
+        return np.zeros(np.shape(ticks))
+    cnt = np.cumsum(steps.direction, dtype=np.int64)
+    pos = cnt - 0.5 * steps.direction
+    gap = np.diff(t)
+    prev = np.concatenate([[gap[0] if gap.size else 1], gap[:-1]]) if gap.size else np.zeros(0, np.int64)
+    ends = np.flatnonzero(gap > 2 * np.maximum(prev, 1))  # last step of a stretch
+    # at the step after a stretch end, also before a stretch start: rest at the count
+    kt = [t.astype(float), t[ends].astype(float) + np.minimum(gap[ends], 2 * np.maximum(prev[ends], 1)) / 2,
+          t[ends + 1].astype(float) - np.minimum(gap[ends], 2 * np.maximum(prev[ends], 1)) / 2]
+    kp = [pos, cnt[ends].astype(float), cnt[ends].astype(float)]
+    first = float(t[0]) - float(gap[0] if gap.size else 1)
+    kt_all = np.concatenate([[first], *kt, [float(t[-1]) + float(prev[-1] if prev.size else 1)]])
+    kp_all = np.concatenate([[0.0], *kp, [float(cnt[-1])]])
+    order = np.argsort(kt_all, kind="stable")
+    return np.interp(np.asarray(ticks, float), kt_all[order], kp_all[order])
+
+
+def corexy_xy_mm(a_steps: np.ndarray, b_steps: np.ndarray, steps_per_mm: float,
+                 origin_mm: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """XY (N, 2) from stepper_x (A = X + Y) and stepper_y (B = X - Y) positions in steps."""
+    a = np.asarray(a_steps, float) / steps_per_mm
+    b = np.asarray(b_steps, float) / steps_per_mm
+    return np.column_stack([origin_mm[0] + 0.5 * (a + b), origin_mm[1] + 0.5 * (a - b)])
+
+
+def sample_times_s(start_s: float, end_s: float, period_s: float = 1e-3) -> np.ndarray:
+    """Sample instants from ``start_s`` through ``end_s`` at ``period_s`` (inclusive ends)."""
+    n = int(np.floor((end_s - start_s) / period_s + 1e-9)) + 1
+    return start_s + period_s * np.arange(max(n, 1))

@@ -1,0 +1,227 @@
+"""Our timed G-code run through real Klipper host code (klippy, batch mode).
+
+klippy comes from PyPI (``tests/klippy_harness.py`` says how; .ci/run installs it
+first).  Where it cannot be had, the klippy tests skip with the reason; the decoder's
+own tests (the first block) need no klippy.
+
+What is asserted is the target, not today's behaviour: klippy executes each mode's
+output without an error, in the time we planned (0.5 %), and at least 90 % of the
+ideal contour-error reduction of fbs-racking survives it (RMS and max, through the
+plant).  Cases the current writer is known to miss are marked ``xfail(strict=True)``
+with the cause measured here, so they turn into failures the day they pass.
+"""
+
+from __future__ import annotations
+
+import pathlib
+
+import numpy as np
+import pytest
+
+from gcode_fbs.firmware.klippy_steps import (
+    StepperSteps, corexy_xy_mm, crossing_positions_at, parse_step_commands, queue_step_ticks, step_counts_at)
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+
+
+# --- the decoder, without klippy ---------------------------------------------------------
+
+def _mcu_step_ticks(last, interval, count, add):
+    """The MCU's own loop (src/stepper.c): first step after ``interval``, then interval += add."""
+    out, t, iv = [], last, interval
+    for _ in range(count):
+        t += iv
+        out.append(t)
+        iv += add
+    return out
+
+
+def test_queue_step_ticks_match_the_mcu_loop():
+    rng = np.random.default_rng(15)
+    for _ in range(200):
+        last = int(rng.integers(0, 2**40))
+        count = int(rng.integers(1, 400))
+        add = int(rng.integers(-30, 30))
+        interval = int(rng.integers(1000, 200000)) + max(0, -add) * count  # intervals stay positive
+        assert queue_step_ticks(last, interval, count, add).tolist() == _mcu_step_ticks(last, interval, count, add)
+
+
+def test_parse_step_commands_directions_blocks_and_clock_wrap():
+    lines = [
+        "config_stepper oid=3 step_pin=gpio5 dir_pin=gpio6 invert_step=0 step_pulse_ticks=100",
+        "set_next_step_dir oid=3 dir=1",
+        "queue_step oid=3 interval=1000 count=3 add=10",      # +3 at 1000, 2010, 3030
+        "set_next_step_dir oid=3 dir=0",
+        "queue_step oid=3 interval=500 count=2 add=0",       # -2 at 3530, 4030
+        "set_next_step_dir oid=3 dir=1",
+        "queue_step oid=3 interval=4294960000 count=1 add=0",  # +1 at 4294964030, just below 2^32
+        "reset_step_clock oid=3 clock=100",                  # 32-bit clock: 2^32 + 100
+        "queue_step oid=3 interval=7 count=1 add=0",
+        "stepper_get_position oid=3",
+    ]
+    st = parse_step_commands(lines)[3]
+    assert st.step_pin == "gpio5"
+    assert st.ticks.tolist() == [1000, 2010, 3030, 3530, 4030, 4294964030, 2**32 + 107]
+    assert st.direction.tolist() == [1, 1, 1, -1, -1, 1, 1]
+    assert st.net_steps == 3
+    inv = parse_step_commands(lines, invert_dir={3: True})[3]
+    assert inv.direction.tolist() == [-1, -1, -1, 1, 1, -1, -1]
+    far = parse_step_commands(["queue_step oid=0 interval=4000000000 count=2 add=0",
+                               "reset_step_clock oid=1 clock=5", "queue_step oid=1 interval=1 count=1 add=0"])
+    assert far[1].ticks.tolist() == [2**33 + 6]  # latest step 8e9: clock 5 unwraps to 2 * 2^32 + 5
+    assert far[0].direction.tolist() == [1, 1]   # no set_next_step_dir yet: taken as increasing
+
+
+def test_corexy_inverse_and_step_counts():
+    rng = np.random.default_rng(7)
+    xy = rng.uniform(-50, 300, size=(100, 2))
+    spm = 500.0 / 5.15
+    back = corexy_xy_mm((xy[:, 0] + xy[:, 1]) * spm, (xy[:, 0] - xy[:, 1]) * spm, spm)
+    np.testing.assert_allclose(back, xy, rtol=0, atol=1e-12)
+    st = StepperSteps(0, "gpio1", np.array([10, 20, 30, 40]), np.array([1, 1, -1, 1], np.int8))
+    assert step_counts_at(st, np.array([0, 10, 15, 20, 30, 39, 40, 99])).tolist() == [0, 1, 1, 2, 1, 1, 2, 2]
+
+
+def test_crossing_positions_recover_a_smooth_motion():
+    # steps made by the half-step-crossing rule from a known motion u(t) (in steps)
+    t = np.linspace(0.0, 1.2, 240001)
+    tm = np.minimum(t, 1.0)  # at rest from t = 1 on
+    u = 300.0 * (1 - np.cos(np.pi * tm)) / 2 + 60.0 * np.sin(np.pi * tm) ** 2 * np.sin(3 * np.pi * tm)
+    n = np.floor(u + 0.5)
+    idx = np.flatnonzero(np.diff(n))
+    ticks = np.round(t[idx + 1] * 1e6).astype(np.int64)
+    st = StepperSteps(0, "gpio1", ticks, np.sign(np.diff(n)[idx]).astype(np.int8))
+    assert (np.diff(n)[idx] < 0).any()  # it reverses on the way
+    q = np.linspace(0.0, 1.2, 1201)
+    rec = crossing_positions_at(st, np.round(q * 1e6))
+    ref = np.interp(q, t, u)
+    assert np.max(np.abs(rec - ref)) < 0.5          # within half a step everywhere (a staircase errs up to 0.5)
+    assert np.sqrt(np.mean((rec - ref) ** 2)) < 0.1  # and far closer on average
+    assert abs(rec[-1] - n[-1]) < 1e-9              # settled on the final count
+
+
+# --- real klippy -------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def harness():
+    import klippy_harness as kh  # noqa: PLC0415
+
+    why = kh.installed()
+    if why:
+        why = kh.install(log=lambda _msg: None)
+    if why:
+        pytest.skip(why)
+    return kh
+
+
+@pytest.fixture(scope="module")
+def cfg(harness, hframe):
+    return harness.CONFIG_DIR / f"{hframe.name}.cfg"
+
+
+def test_single_moves_decode_to_the_exact_trapezoid(harness, cfg, hframe, tmp_path):
+    """G1 X10 then G1 Y5 at 10 mm/s, 1000 mm/s^2: step counts and step instants of the trapezoid."""
+    src = tmp_path / "moves.gcode"
+    src.write_text("G28\nSET_VELOCITY_LIMIT VELOCITY=100 ACCEL=1000 ACCEL_TO_DECEL=1000\n"
+                   "G1 X10 F600\nG4 P200\nG1 Y5 F600\nM400\n")
+    run = harness.run_klippy(cfg, src)
+    assert run.errors == []
+    spm = hframe.kinematics.steps_per_rad / hframe.kinematics.pulley_radius_mm
+    st = {s.step_pin: s for s in parse_step_commands(run.dump.splitlines()).values()}
+    a, b = st[harness.STEP_PINS["x"]], st[harness.STEP_PINS["y"]]
+    # A = X + Y, B = X - Y, each rounded to whole steps at the end of each move
+    assert a.net_steps == int(np.floor(15 * spm + 0.5)) and b.net_steps == int(np.floor(5 * spm + 0.5))
+    n1 = int(np.floor(10 * spm + 0.5))
+    assert (a.direction[:n1] == 1).all() and (b.direction[:n1] == 1).all() and (b.direction[n1:] == -1).all()
+    v, acc = 10.0, 1000.0
+
+    def t_trap(s_mm, length_mm):  # when a trapezoid 0 -> v -> 0 over length_mm has gone s_mm
+        d_acc = v * v / (2 * acc)
+        decel = length_mm - d_acc
+        s = np.asarray(s_mm, float)
+        t_decel = v / acc + (decel - d_acc) / v
+        return np.where(s < d_acc, np.sqrt(2 * s / acc),
+                        np.where(s <= decel, v / acc + (s - d_acc) / v,
+                                 t_decel + (v - np.sqrt(np.maximum(v * v - 2 * acc * (s - decel), 0.0))) / acc))
+
+    starts = []
+    # move 1: A from 0 steps up by n1 (X 0 -> 10); move 2: B from count n1 (true 10 * spm) down (Y 0 -> 5)
+    for steps, idx, length, u0, c0, sign in ((a, slice(0, n1), 10.0, 0.0, 0, 1),
+                                              (b, slice(n1, None), 5.0, 10 * spm, n1, -1)):
+        tk = steps.ticks[idx].astype(float) / harness.MCU_CLOCK_HZ
+        k = np.arange(1, tk.size + 1)
+        crossing = c0 + sign * (k - 0.5)  # the k-th step: where the motor crossed this many steps
+        s_mm = np.abs(crossing - u0) / spm
+        offset = tk - t_trap(s_mm, length)
+        assert np.ptp(offset) < 60e-6, np.ptp(offset)  # every step on the trapezoid (klippy compresses to 25 us)
+        starts.append(offset.mean())
+    # move 1 lasts 2 v/a + (10 - v^2/a)/v = 1.01 s; then G4 P200, and klippy restarts its idle
+    # step generation a little later (measured: 2.0 ms, its kinematic flush delay after the pause)
+    gap = starts[1] - starts[0] - (1.01 + 0.2)
+    assert 0.0 <= gap < 5e-3, gap
+
+
+def _short_print(tmp: pathlib.Path) -> pathlib.Path:
+    """The first two layers of the printable rectangle (extruding, with a prime and a z hop per layer)."""
+    lines = (REPO / "sample_gcode" / "hframe_rectangle_print.gcode").read_text().splitlines(keepends=True)
+    cut = next(i for i, ln in enumerate(lines) if ln.startswith(";LAYER:2"))
+    out = tmp / "rectangle_print_2layers.gcode"
+    out.write_text("".join(lines[:cut]) + "M400\n")
+    return out
+
+
+FILES = {"highspeed": lambda tmp: REPO / "sample_gcode" / "hframe_rectangle_highspeed.gcode", "print2": _short_print}
+MODES = ("none", "fbs-racking")
+
+
+@pytest.fixture(scope="module")
+def results(harness, cfg, hframe, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("klippy")
+    cache = {}
+
+    def get(file_key: str, mode: str):
+        if (file_key, mode) not in cache:
+            cache[file_key, mode] = harness.compare(hframe, FILES[file_key](tmp), mode, cfg)
+        return cache[file_key, mode]
+    return get
+
+
+_EXTRUSION = pytest.mark.xfail(strict=True, reason="current writer: an fbs-racking segment with E but almost no XY "
+                                                  "(Move exceeds maximum extrusion, 2886 mm^2 vs 0.64); klippy stops")
+_ZSEGMENTS = pytest.mark.xfail(strict=True, reason="current writer: timed Z segments are re-planned by klippy at "
+                                                  "max_z_accel (SET_VELOCITY_LIMIT does not lift it), and fbs-racking's "
+                                                  "sub-step XY reversals during Z moves stop at each junction")
+CASES = [pytest.param("highspeed", "none", id="highspeed-none"),
+         pytest.param("highspeed", "fbs-racking", id="highspeed-fbs-racking"),
+         pytest.param("print2", "none", id="print2-none"),
+         pytest.param("print2", "fbs-racking", id="print2-fbs-racking")]
+
+
+def _marked(cases, marks: dict):
+    return [pytest.param(*c.values, id=c.id, marks=marks.get(c.id, ())) for c in cases]
+
+
+@pytest.mark.parametrize("file_key,mode", _marked(CASES, {"print2-fbs-racking": _EXTRUSION}))
+def test_klippy_runs_our_output_without_error(results, file_key, mode):
+    c = results(file_key, mode)
+    assert c.errors == []
+    assert c.klippy_print_time_s is not None  # klippy reached the end of the file
+
+
+@pytest.mark.parametrize("file_key,mode", _marked(CASES, {"highspeed-fbs-racking": _ZSEGMENTS, "print2-none": _ZSEGMENTS,
+                                                          "print2-fbs-racking": _EXTRUSION}))
+def test_klippy_takes_the_time_we_planned(results, file_key, mode):
+    c = results(file_key, mode)
+    assert c.errors == [] and c.klippy_motion_s is not None
+    assert c.klippy_motion_s == pytest.approx(c.our_motion_s, rel=0.005)
+
+
+@pytest.mark.parametrize("file_key", [pytest.param("highspeed"), pytest.param("print2", marks=_EXTRUSION)])
+def test_compensation_survives_klippy(results, harness, file_key):
+    none, fbs = results(file_key, "none"), results(file_key, "fbs-racking")
+    assert fbs.errors == []
+    # the uncompensated file is a fair yardstick: klippy moves it as we planned (within 10 % of its error)
+    assert none.klippy_um["rms_um"] == pytest.approx(none.ideal_um["rms_um"], rel=0.1)
+    for key in ("rms_um", "max_um"):
+        frac = harness.surviving(none, fbs, key)
+        assert frac is not None and frac >= 0.9, (key, frac, fbs.klippy_um, fbs.ideal_um, none.ideal_um)
