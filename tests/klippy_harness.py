@@ -201,20 +201,45 @@ class KlippyRun:
     """What one batch run of klippy produced."""
 
     errors: list[str]          # klippy's error lines ("!! ...", "Move exceeds ...", config errors)
-    print_time_s: float | None  # "Exiting (print time ...)" from the log; None when klippy stopped early
+    print_time_s: float | None  # "Exiting (print time ...)" from the log less the lead-in; None if it stopped early
     dump: str                  # parsedump's text of the MCU command stream
     log: str
     returncode: int
 
 
+#: A rest that batch mode needs before the first move (print-time seconds).  klippy's batch
+#: mode has no MCU clock: its estimated print time stays 0, so whenever the reactor runs its
+#: lookahead flush timer between two 4096-byte reads of the input while the print time is
+#: under buffer_time_low (1 s), it takes the input for dry and flushes the lookahead to a
+#: full stop (measured: a 2 ms stall in the middle of a travel move, depending only on where
+#: the first read ended).  A printer's clock advances and its SD reads are far ahead, so
+#: this dwell at rest (before any motion) keeps batch mode from stopping where no printer would.
+BATCH_LEAD_IN_S = 1.5
+
+
 def batch_input(src: bytes, home_mm=(0.0, 0.0, 0.0)) -> bytes:
-    """``src`` as klippy's batch input: heater waits dropped, G28 replaced by SET_KINEMATIC_POSITION."""
+    """``src`` as klippy's batch input.
+
+    Heater waits are dropped, G28 becomes SET_KINEMATIC_POSITION at ``home_mm`` (no
+    endstops in batch mode), and :data:`BATCH_LEAD_IN_S` of dwell is put before the
+    first G28 (or at the top when there is none).
+    """
     out = []
     kin = f"SET_KINEMATIC_POSITION X={home_mm[0]:g} Y={home_mm[1]:g} Z={home_mm[2]:g}".encode()
+    lead = f"G4 P{BATCH_LEAD_IN_S * 1000:.0f} ; gcode-fbs test harness: batch-mode lead-in\n".encode()
+    led = False
     for line in src.splitlines(keepends=True):
         if _DROP.match(line):
             continue
-        out.append(_G28.sub(kin, line, count=1))
+        new = _G28.sub(kin, line, count=1)
+        if new != line and not led:
+            out.append(new if new.endswith(b"\n") else new + b"\n")
+            out.append(lead)
+            led = True
+            continue
+        out.append(new)
+    if not led:
+        out.insert(0, lead)
     return b"".join(out)
 
 
@@ -249,7 +274,7 @@ def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0
                                stdin=subprocess.DEVNULL)
             dump = d.stdout
     errors = [e for e in _ERROR.findall(log) if "Traceback" not in e]
-    return KlippyRun(errors=errors, print_time_s=float(m[-1]) if m else None, dump=dump, log=log,
+    return KlippyRun(errors=errors, print_time_s=float(m[-1]) - BATCH_LEAD_IN_S if m else None, dump=dump, log=log,
                      returncode=res.returncode)
 
 

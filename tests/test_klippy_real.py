@@ -188,9 +188,12 @@ def results(harness, cfg, hframe, tmp_path_factory):
 
 _EXTRUSION = pytest.mark.xfail(strict=True, reason="current writer: an fbs-racking segment with E but almost no XY "
                                                   "(Move exceeds maximum extrusion, 2886 mm^2 vs 0.64); klippy stops")
-_ZSEGMENTS = pytest.mark.xfail(strict=True, reason="current writer: timed Z segments are re-planned by klippy at "
-                                                  "max_z_accel (SET_VELOCITY_LIMIT does not lift it), and fbs-racking's "
-                                                  "sub-step XY reversals during Z moves stop at each junction")
+_ZACCEL = pytest.mark.xfail(strict=True, reason="current writer: klippy re-plans the timed Z segments within "
+                                               "max_z_accel (SET_VELOCITY_LIMIT does not lift it): +9 ms per Z move, "
+                                               "+0.74 % on print2")
+_ZREVERSALS = pytest.mark.xfail(strict=True, reason="current writer: fbs-racking's sub-step XY back-and-forth "
+                                                   "(0 <-> 4 um, the travel clamp at x, y = 0) on the Z segments makes "
+                                                   "klippy stop at each reversal at Z accel: +1.0 % on highspeed")
 CASES = [pytest.param("highspeed", "none", id="highspeed-none"),
          pytest.param("highspeed", "fbs-racking", id="highspeed-fbs-racking"),
          pytest.param("print2", "none", id="print2-none"),
@@ -208,7 +211,7 @@ def test_klippy_runs_our_output_without_error(results, file_key, mode):
     assert c.klippy_print_time_s is not None  # klippy reached the end of the file
 
 
-@pytest.mark.parametrize("file_key,mode", _marked(CASES, {"highspeed-fbs-racking": _ZSEGMENTS, "print2-none": _ZSEGMENTS,
+@pytest.mark.parametrize("file_key,mode", _marked(CASES, {"highspeed-fbs-racking": _ZREVERSALS, "print2-none": _ZACCEL,
                                                           "print2-fbs-racking": _EXTRUSION}))
 def test_klippy_takes_the_time_we_planned(results, file_key, mode):
     c = results(file_key, mode)
