@@ -118,7 +118,8 @@ def install(log=print) -> str | None:
 #: with a newer Klipper's arguments than its own kin_shaper.c defines (and its
 #: input_shaper.py calls), so [input_shaper] fails at connect; the declaration is set to
 #: the package's own C signature (nothing else in klippy is touched).
-_SHAPER_CDEF_BAD = re.compile(r"double input_shaper_get_step_generation_window\(int n, double a\[\]\s*,\s*double t\[\]\);")
+_SHAPER_CDEF_BAD = re.compile(
+    r"double input_shaper_get_step_generation_window\(int n, double a\[\]\s*,\s*double t\[\]\);")
 _SHAPER_CDEF_GOOD = "double input_shaper_get_step_generation_window(struct stepper_kinematics *sk);"
 
 

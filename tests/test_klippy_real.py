@@ -170,7 +170,9 @@ def _short_print(tmp: pathlib.Path) -> pathlib.Path:
     return out
 
 
-FILES = {"highspeed": lambda tmp: REPO / "sample_gcode" / "hframe_rectangle_highspeed.gcode", "print2": _short_print}
+FILES = {"baseline": lambda tmp: REPO / "sample_gcode" / "hframe_rectangle_baseline.gcode",
+         "highspeed": lambda tmp: REPO / "sample_gcode" / "hframe_rectangle_highspeed.gcode",
+         "print2": _short_print}
 MODES = ("none", "fbs-racking")
 
 
@@ -194,7 +196,12 @@ _ZACCEL = pytest.mark.xfail(strict=True, reason="current writer: klippy re-plans
 _ZREVERSALS = pytest.mark.xfail(strict=True, reason="current writer: fbs-racking's sub-step XY back-and-forth "
                                                    "(0 <-> 4 um, the travel clamp at x, y = 0) on the Z segments makes "
                                                    "klippy stop at each reversal at Z accel: +1.0 % on highspeed")
-CASES = [pytest.param("highspeed", "none", id="highspeed-none"),
+_DWELL = pytest.mark.xfail(strict=True, reason="current writer: the source's G4 P0 at each corner is written inside "
+                                              "the moving fbs-racking command (up to 228 mm/s there); klippy stops dead "
+                                              "at it: 12.5 um max on baseline, 0.79 of the max reduction survives")
+CASES = [pytest.param("baseline", "none", id="baseline-none"),
+         pytest.param("baseline", "fbs-racking", id="baseline-fbs-racking"),
+         pytest.param("highspeed", "none", id="highspeed-none"),
          pytest.param("highspeed", "fbs-racking", id="highspeed-fbs-racking"),
          pytest.param("print2", "none", id="print2-none"),
          pytest.param("print2", "fbs-racking", id="print2-fbs-racking")]
@@ -219,7 +226,8 @@ def test_klippy_takes_the_time_we_planned(results, file_key, mode):
     assert c.klippy_motion_s == pytest.approx(c.our_motion_s, rel=0.005)
 
 
-@pytest.mark.parametrize("file_key", [pytest.param("highspeed"), pytest.param("print2", marks=_EXTRUSION)])
+@pytest.mark.parametrize("file_key", [pytest.param("baseline", marks=_DWELL), pytest.param("highspeed"),
+                                      pytest.param("print2", marks=_EXTRUSION)])
 def test_compensation_survives_klippy(results, harness, file_key):
     none, fbs = results(file_key, "none"), results(file_key, "fbs-racking")
     assert fbs.errors == []

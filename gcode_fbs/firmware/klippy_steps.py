@@ -124,28 +124,28 @@ def crossing_positions_at(steps: StepperSteps, ticks: np.ndarray) -> np.ndarray:
     A step is made where the commanded position crosses a half-step boundary (as
     Klipper's itersolve and gcode_fbs.steps both do), so the step that brings the
     count to ``c`` in direction ``d`` marks the instant the position was ``c - d/2``.
-    Between steps the position is interpolated linearly; before the first step it is
-    0, and after the last step of a stretch (a gap over twice the previous interval)
-    it settles on the count itself, which is where the motion that ended there is to
-    within half a step.
+    Between steps the position is interpolated linearly.  Where the steps pause (a gap
+    over twice the interval before it, and at both ends) the motion is taken to rest on
+    the count ``c`` itself, reached ``h`` after the last step and left ``h`` before the
+    next, ``h`` the smaller of that interval and half the gap: a motion that stops
+    within half a step of ``c``.
     """
     t = np.asarray(steps.ticks, dtype=np.int64)
+    q = np.asarray(ticks, dtype=float)
     if t.size == 0:
-        return np.zeros(np.shape(ticks))
-    cnt = np.cumsum(steps.direction, dtype=np.int64)
-    pos = cnt - 0.5 * steps.direction
-    gap = np.diff(t)
-    prev = np.concatenate([[gap[0] if gap.size else 1], gap[:-1]]) if gap.size else np.zeros(0, np.int64)
-    ends = np.flatnonzero(gap > 2 * np.maximum(prev, 1))  # last step of a stretch
-    # at the step after a stretch end, also before a stretch start: rest at the count
-    kt = [t.astype(float), t[ends].astype(float) + np.minimum(gap[ends], 2 * np.maximum(prev[ends], 1)) / 2,
-          t[ends + 1].astype(float) - np.minimum(gap[ends], 2 * np.maximum(prev[ends], 1)) / 2]
-    kp = [pos, cnt[ends].astype(float), cnt[ends].astype(float)]
-    first = float(t[0]) - float(gap[0] if gap.size else 1)
-    kt_all = np.concatenate([[first], *kt, [float(t[-1]) + float(prev[-1] if prev.size else 1)]])
-    kp_all = np.concatenate([[0.0], *kp, [float(cnt[-1])]])
-    order = np.argsort(kt_all, kind="stable")
-    return np.interp(np.asarray(ticks, float), kt_all[order], kp_all[order])
+        return np.zeros(q.shape)
+    d = steps.direction.astype(np.int64)
+    count = np.cumsum(d)
+    gap = np.diff(t).astype(float)
+    before = np.concatenate([gap[:1], gap[:-1]]) if gap.size else np.ones(0)  # interval before each gap
+    rest = np.flatnonzero(gap > 2 * np.maximum(before, 1.0))  # step i is the last before a pause
+    h = np.minimum(np.maximum(before[rest], 1.0), gap[rest] / 2)
+    lead = float(gap[0]) if gap.size else 1.0
+    tail = float(gap[-1]) if gap.size else 1.0
+    knot_t = np.concatenate([[t[0] - lead], t, t[rest] + h, t[rest + 1] - h, [t[-1] + tail]])
+    knot_u = np.concatenate([[0.0], count - 0.5 * d, count[rest], count[rest], [count[-1]]]).astype(float)
+    order = np.argsort(knot_t, kind="stable")
+    return np.interp(q, knot_t[order], knot_u[order])
 
 
 def corexy_xy_mm(a_steps: np.ndarray, b_steps: np.ndarray, steps_per_mm: float,
