@@ -25,6 +25,7 @@ from .fit import ModalFit, Mode, fit_delay_and_gains, fit_modes, modal_response
 from .frf import Frf, FrfError, check_excitation, estimate_offset, h1_estimate
 from .racking import RackingFit, fit_racking
 from .recordings import RecordingError
+from .uncertainty import mode_bands
 
 #: measured samples kept after the end of the sweep (ring-down)
 TAIL_S = 0.3
@@ -57,7 +58,9 @@ class AxisResult:
 
     ``static_gain`` is the sum of the fitted gains before any normalisation (the
     measured level relative to the command: sensor scale, or a wrong
-    ``accel_per_hz``).
+    ``accel_per_hz``).  ``per_recording`` holds each recording's own fit when
+    there are several (their spread enters :attr:`bands`), ``bands`` the
+    uncertainty of each mode (:func:`gcode_fbs.identify.uncertainty.mode_bands`).
     """
 
     axis: str
@@ -66,6 +69,8 @@ class AxisResult:
     band_hz: tuple[float, float]
     pairs: tuple[AlignedPair, ...] = field(default=())
     static_gain: float = 1.0
+    per_recording: tuple[ModalFit, ...] = field(default=())
+    bands: tuple = field(default=())
 
 
 def sweep_frequency_at(sweep: KlipperSweep, t_s: float) -> float:
@@ -164,6 +169,7 @@ def identify_axis(axis: str, pairs: list[AlignedPair], band_hz: tuple[float, flo
     ``accel_per_hz``) must not become a scale error of every compensated
     position; the frequencies and damping come from the free fit either way.
     """
+    singles = []
     if sweep is not None:
         refined = []
         for p in pairs:
@@ -172,9 +178,15 @@ def identify_axis(axis: str, pairs: list[AlignedPair], band_hz: tuple[float, flo
             b = f.band(*band_hz)
             one = fit_modes(b.freq_hz, b.h, n_modes=n_modes, coherence=b.coherence, fit_delay=True)
             _check_polarity(one, axis, p.path)
+            singles.append(one)
             refined.append(_shift(p, sweep, one.delay_s))
         pairs = refined
         fit_delay = False
+    elif len(pairs) > 1:
+        for p in pairs:
+            b = frf_of([p], nperseg).band(*band_hz)
+            singles.append(fit_modes(b.freq_hz, b.h, n_modes=n_modes, coherence=b.coherence, fit_delay=fit_delay,
+                                     delay_bounds_s=(0.0, 0.05)))
     frf = frf_of(pairs, nperseg)
     _check(frf, band_hz, pairs[0].path if len(pairs) == 1 else None)
     b = frf.band(*band_hz)
@@ -189,7 +201,8 @@ def identify_axis(axis: str, pairs: list[AlignedPair], band_hz: tuple[float, flo
                 f"run, and the sensor's scale", path=pairs[0].path if len(pairs) == 1 else None)
         fit = dataclasses.replace(fit, modes=tuple(dataclasses.replace(m, gain=m.gain / static)
                                                    for m in fit.modes))
-    return AxisResult(axis, frf, fit, band_hz, tuple(pairs), static)
+    singles = tuple(singles) if len(pairs) > 1 else ()
+    return AxisResult(axis, frf, fit, band_hz, tuple(pairs), static, singles, mode_bands(fit, singles))
 
 
 def _check_polarity(fit: ModalFit, axis: str, path) -> float:

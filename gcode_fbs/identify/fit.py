@@ -54,6 +54,10 @@ class ModalFit:
         The same with the complex difference ``|M - P| / |M|``.
     freq_hz : ndarray
         Frequencies the fit used.
+    freq_rel_std, damping_log_std : tuple of float
+        Standard deviation of each mode's ``log f`` (the relative frequency error)
+        and ``log damping`` from the fit's covariance, ``s^2 (J^T J)^-1`` with
+        ``s^2`` the weighted residual variance (empty when not computed).
     """
 
     modes: tuple[Mode, ...]
@@ -62,6 +66,8 @@ class ModalFit:
     accuracy_phase_pct: float
     accuracy_complex_pct: float
     freq_hz: np.ndarray
+    freq_rel_std: tuple[float, ...] = ()
+    damping_log_std: tuple[float, ...] = ()
 
 
 def modal_response(modes, freq_hz, delay_s: float = 0.0) -> np.ndarray:
@@ -238,21 +244,35 @@ def fit_modes(freq_hz, h, *, n_modes: int = 1, coherence=None, weights=None,
 
         sol = optimize.least_squares(resid, x0, bounds=(lb, ub), x_scale="jac", max_nfev=400 * x0.size)
         modes, tau = model(sol.x)
-        return modes, tau, float(sol.cost)
+        return modes, tau, float(sol.cost), _log_std(sol, k)
 
     if fit_delay:
         # the phase slope far from resonances gives a starting delay
         delay0 = _delay_guess(freq_hz, h, wts, guesses, delay_bounds_s, dc_gain)
-    modes, tau, cost = run(guesses, delay0)
+    modes, tau, cost, std = run(guesses, delay0)
     # more modes requested than peaks found: add one where the residual is largest
     while len(modes) < n_modes:
         r = np.abs(modal_response(modes, freq_hz, tau) - h) * wts
         i = int(np.argmax(r))
         fz = [(m.freq_hz, m.damping) for m in modes] + [(float(freq_hz[i]), 0.05)]
-        modes, tau, cost = run(fz, tau)
-    modes = tuple(sorted(modes, key=lambda m: m.freq_hz))
+        modes, tau, cost, std = run(fz, tau)
+    order = sorted(range(len(modes)), key=lambda i: modes[i].freq_hz)
+    modes = tuple(modes[i] for i in order)
     acc = fit_accuracy(h, modal_response(modes, freq_hz, tau))
-    return ModalFit(modes, tau, *acc, freq_hz=freq_hz)
+    f_std, z_std = std
+    return ModalFit(modes, tau, *acc, freq_hz=freq_hz, freq_rel_std=tuple(f_std[i] for i in order),
+                    damping_log_std=tuple(z_std[i] for i in order))
+
+
+def _log_std(sol, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Standard deviations of the first ``2k`` parameters (``log f``, ``log damping``) of a
+    ``least_squares`` solution: ``s^2 (J^T J)^+`` with ``s^2 = 2 cost / (m - p)``."""
+    jac = np.asarray(sol.jac, dtype=float)
+    m, p = jac.shape
+    s2 = 2.0 * float(sol.cost) / max(m - p, 1)
+    cov = np.linalg.pinv(jac.T @ jac) * s2
+    std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    return std[:k], std[k:2 * k]
 
 
 def _delay_guess(freq_hz, h, wts, guesses, bounds_s, dc_gain=None):

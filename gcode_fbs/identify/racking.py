@@ -38,6 +38,9 @@ class RackingFit:
     accuracy_mag_pct: float
     accuracy_phase_pct: float
     accuracy_complex_pct: float
+    #: the racking mode's log-frequency and log-damping standard deviations (fit covariance)
+    freq_rel_std: float = float("nan")
+    damping_log_std: float = float("nan")
 
 
 def racking_acceleration(y1_dd_mm_s2, y2_dd_mm_s2, bridge_length_mm: float) -> np.ndarray:
@@ -99,4 +102,5 @@ def fit_racking(f1: Frf, f2: Frf, x_modes, band_hz: tuple[float, float], *, p1_x
                   for x, bi in ((p1_x_mm, b1), (p2_x_mm, b2)))
         den = 2.0 * np.sum(w * np.abs(b.h) ** 2)
         pivot_x_mm = float(num / den)
-    return RackingFit(mode.freq_hz, mode.damping, mode.gain, float(pivot_x_mm), *acc), theta
+    return RackingFit(mode.freq_hz, mode.damping, mode.gain, float(pivot_x_mm), *acc,
+                      freq_rel_std=fit.freq_rel_std[0], damping_log_std=fit.damping_log_std[0]), theta

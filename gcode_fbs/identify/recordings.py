@@ -19,6 +19,7 @@ short gaps).
 from __future__ import annotations
 
 import os
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -283,3 +284,53 @@ def sniff_kind(path: str | os.PathLike) -> str:
             names = [c.strip().lstrip("#").strip().lower() for c in text.split(",")]
             return "klipper" if tuple(names[:4]) == KLIPPER_COLUMNS else "csv"
     return "csv"
+
+
+# ----------------------------------------------------------------------------- file names
+
+@dataclass(frozen=True, slots=True)
+class KlipperName:
+    """What a Klipper ``raw_data`` file name says (``ResonanceTester.get_filename``).
+
+    ``raw_data_<axis>[_<chip>][_<x>_<y>_<z>]_<NAME>.csv``: ``<axis>`` is ``x``,
+    ``y``, ``z`` or ``axis=<dx>,<dy>,<dz>`` (a direction, ``%.3f``); the point
+    (``%.3f`` each) is there when the test ran at several ``probe_points``; the
+    chip name when ``CHIPS=`` was given (spaces as ``_``).
+
+    Attributes
+    ----------
+    axis : str
+        As written (``"x"`` or ``"axis=1.000,-1.000,0.000"``).
+    direction : (float, float, float)
+        Unit vector of the test's motion.
+    point_mm : (float, float, float) or None
+        Where the test ran, None when the name has no point.
+    """
+
+    axis: str
+    direction: tuple[float, float, float]
+    point_mm: tuple[float, float, float] | None
+
+
+_NAME_AXIS = re.compile(r"^raw_data_(x|y|z|axis=(-?[\d.]+),(-?[\d.]+),(-?[\d.]+))_(.+)\.csv$", re.IGNORECASE)
+_NAME_POINT = re.compile(r"(?:^|_)(-?\d+\.\d{3})_(-?\d+\.\d{3})_(-?\d+\.\d{3})_")
+
+
+def parse_klipper_name(path: str | os.PathLike) -> KlipperName | None:
+    """The test axis and point from a Klipper raw_data file name, None if it is not one."""
+    name = os.path.basename(os.fspath(path))
+    m = _NAME_AXIS.match(name)
+    if m is None:
+        return None
+    axis = m.group(1).lower()
+    if axis in ("x", "y", "z"):
+        direction = tuple(float(axis == a) for a in "xyz")
+    else:
+        v = np.array([float(m.group(i)) for i in (2, 3, 4)])
+        norm = float(np.linalg.norm(v))
+        if not np.isfinite(norm) or norm == 0.0:
+            return None
+        direction = tuple(float(c) for c in v / norm)
+    p = _NAME_POINT.search(m.group(5))
+    point = tuple(float(p.group(i)) for i in (1, 2, 3)) if p else None
+    return KlipperName(axis, direction, point)

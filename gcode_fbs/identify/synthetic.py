@@ -53,8 +53,13 @@ def _modal_ss(modes, racking=None):
 
 
 def simulate_response(modes, sweep: KlipperSweep, fs_hz: float, n: int, *, lead_s: float = 0.0,
-                      delay_s: float = 0.0, racking=None, oversample: int = 8) -> tuple[np.ndarray, np.ndarray]:
+                      delay_s: float = 0.0, racking=None, oversample: int = 8,
+                      state_space=None) -> tuple[np.ndarray, np.ndarray]:
     """Commanded and actual acceleration sampled at ``fs_hz``.
+
+    ``state_space = (A, B, C, D)`` (SISO, continuous) replaces the modal model
+    ``modes`` (e.g. a delta's nozzle response at a point,
+    :func:`gcode_fbs.identify.delta_fit.task_state_space`).
 
     The model is simulated at ``oversample * fs_hz`` with the exactly cell-averaged
     command (zero-order hold of the cell means) and point-sampled, so switching
@@ -71,7 +76,8 @@ def simulate_response(modes, sweep: KlipperSweep, fs_hz: float, n: int, *, lead_
     # u_fine[j] = mean of the command over [t_j, t_j + dt): exactly what a ZOH step
     # from t_j integrates, so y_fine[j] is the response at t_j (up to the cell mean)
     u_fine = sample_command(end_s, accel, fine_fs, n_fine, start_s=-lead_s - delay_s + 0.5 / fine_fs)
-    ad, bd, cd, dd, _ = signal.cont2discrete(_modal_ss(modes, racking), 1.0 / fine_fs, method="zoh")
+    ad, bd, cd, dd, _ = signal.cont2discrete(state_space if state_space is not None else _modal_ss(modes, racking),
+                                            1.0 / fine_fs, method="zoh")
     z, p, k = signal.ss2zpk(ad, bd, cd, dd)
     y_fine = signal.sosfilt(signal.zpk2sos(z, p, k), u_fine)
     # zpk2sos pads the missing zeros at the origin, which drops the relative-degree delay

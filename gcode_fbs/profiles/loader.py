@@ -40,10 +40,13 @@ from .settings import (
     FIRMWARES,
     JUNCTIONS,
     KINDS,
+    PAYLOAD_LAWS,
     RESTORES,
     ExtruderSettings,
     FbsSettings,
     FirmwareSettings,
+    ModeUncertainty,
+    PayloadSettings,
     Profile,
     SafetySettings,
     WriterSettings,
@@ -60,7 +63,11 @@ _WHEEL_DIR = pathlib.Path(__file__).resolve().parents[1] / "_shipped_profiles"
 _IN_CHECKOUT = (_REPO_DIR.parent / "pyproject.toml").is_file() and _REPO_DIR.is_dir()
 _DEFAULT_DIR = _REPO_DIR if _IN_CHECKOUT else _WHEEL_DIR
 
-SECTIONS = ("machine", "travel", "limits", "kinematics", "dynamics", "fbs", "writer", "safety", "firmware", "extruder")
+SECTIONS = ("machine", "travel", "limits", "kinematics", "dynamics", "fbs", "writer", "safety", "firmware", "extruder",
+            "payload")
+#: model uncertainty keys: per mode in a ``modes`` list, or for a whole table (racking, delta, a
+#: continuous/discrete model, or a default for the table's modes)
+UNCERTAINTY_KEYS = ("freq_tolerance", "damping_scale")
 DYNAMICS_KEYS = {"cartesian": ("x", "y", "z"), "hframe": ("x", "y", "z", "racking"), "delta": ("delta",)}
 
 _cache: dict[tuple[str, int, int], Profile] = {}
@@ -231,6 +238,8 @@ def _build(doc: dict, path: pathlib.Path) -> Profile:
         safety=_safety(get_table(doc, "safety", "", default={})),
         firmware=_firmware(get_table(doc, "firmware", "", default={}), limits),
         extruder=_extruder(get_table(doc, "extruder", "", default={})),
+        uncertainty=_uncertainty(dyn_sec),
+        payload=_payload(get_table(doc, "payload", "", default=None), kind, dyn_sec),
     )
 
 
@@ -278,7 +287,7 @@ def _kinematics(kind: str, sec: dict, tmin: tuple, tmax: tuple) -> Any:
 
 def _lti(sec: dict, where: str, dt_s: float, *, gain_unit: str = "mm/mm") -> DiscreteLTI:
     """One LTI block: exactly one of ``modes``, ``continuous``, ``discrete``; optional ``delay_s``."""
-    check_keys(sec, ("modes", "continuous", "discrete", "delay_s"), where)
+    check_keys(sec, ("modes", "continuous", "discrete", "delay_s") + UNCERTAINTY_KEYS, where)
     forms = [k for k in ("modes", "continuous", "discrete") if k in sec]
     if len(forms) != 1:
         raise fail(where, None, f"give exactly one of modes, continuous, discrete (found: {', '.join(forms) or 'none'})")
@@ -287,7 +296,7 @@ def _lti(sec: dict, where: str, dt_s: float, *, gain_unit: str = "mm/mm") -> Dis
         if forms[0] == "modes":
             modes = []
             for m, mw in get_table_list(sec, "modes", where):
-                check_keys(m, ("freq_hz", "damping", "gain"), mw, required=("freq_hz", "damping"))
+                check_keys(m, ("freq_hz", "damping", "gain") + UNCERTAINTY_KEYS, mw, required=("freq_hz", "damping"))
                 modes.append((
                     get_float(m, "freq_hz", mw, min=0.0, min_inclusive=False, max=1e5, unit="Hz"),
                     get_float(m, "damping", mw, min=0.0, min_inclusive=False, max=10.0),
@@ -331,7 +340,8 @@ def _hframe_dynamics(sec: dict, dt_s: float) -> HFrameDynamics:
     w = "dynamics.racking"
     r = get_table(sec, "racking", "dynamics")
     modal = ("freq_hz", "damping", "gain_rad_per_mm_s2")
-    check_keys(r, modal + ("pivot_x_mm", "continuous", "discrete", "delay_s"), w, required=("pivot_x_mm",))
+    check_keys(r, modal + ("pivot_x_mm", "continuous", "discrete", "delay_s") + UNCERTAINTY_KEYS, w,
+               required=("pivot_x_mm",))
     pivot = get_float(r, "pivot_x_mm", w, min=-1e4, max=1e4, unit="mm")
     if any(k in r for k in modal):
         if "continuous" in r or "discrete" in r:
@@ -370,8 +380,8 @@ def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, A
     try:
         kinematics = parse_kinematics(kin_sec, "kinematics")
         section = "dynamics.delta"
-        dynamics = parse_dynamics(get_table(dyn_sec, "delta", "dynamics"), "dynamics.delta", dt_s,
-                                  kinematics=kinematics)
+        delta_sec = {k: v for k, v in get_table(dyn_sec, "delta", "dynamics").items() if k not in UNCERTAINTY_KEYS}
+        dynamics = parse_dynamics(delta_sec, "dynamics.delta", dt_s, kinematics=kinematics)
     except ProfileError:
         raise
     except (ArithmeticError, ValueError) as exc:  # numerical failure of a degenerate geometry (LinAlgError too)
@@ -381,6 +391,46 @@ def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, A
     tmin = tuple(float(v) for v in kinematics.travel_min_mm)
     tmax = tuple(float(v) for v in kinematics.travel_max_mm)
     return kinematics, dynamics, tmin, tmax
+
+
+def _band(sec: dict, where: str, default: ModeUncertainty) -> ModeUncertainty:
+    """``freq_tolerance`` and ``damping_scale`` of one mode (or table), ``default`` where absent."""
+    tol = get_float(sec, "freq_tolerance", where, min=0.0, max=0.5, default=default.freq_tolerance)
+    scale = get_float_list(sec, "damping_scale", where, length=2, min=0.0, min_inclusive=False, max=100.0,
+                           default=default.damping_scale)
+    if not scale[0] <= 1.0 <= scale[1]:
+        raise fail(where, "damping_scale", f"= {list(scale)!r} must be [low, high] with low <= 1 <= high "
+                                           f"(factors on the damping ratio)")
+    return ModeUncertainty(tol, (float(scale[0]), float(scale[1])))
+
+
+def _uncertainty(dyn_sec: dict) -> dict[str, tuple[ModeUncertainty, ...]]:
+    """The model uncertainty of every dynamics table (validated where the tables were built)."""
+    out = {}
+    for name, sec in dyn_sec.items():
+        where = f"dynamics.{name}"
+        table = _band(sec, where, ModeUncertainty())
+        if isinstance(sec.get("modes"), list):
+            out[name] = tuple(_band(m, f"{where}.modes[{i}]", table) for i, m in enumerate(sec["modes"]))
+        else:
+            out[name] = (table,)
+    return out
+
+
+def _payload(sec: dict | None, kind: str, dyn_sec: dict) -> PayloadSettings | None:
+    """``[payload]``: axis, empty moving mass, law; the axis must be a ``modes`` table."""
+    if sec is None:
+        return None
+    w = "payload"
+    check_keys(sec, ("axis", "empty_mass_kg", "law"), w, required=("axis", "empty_mass_kg"))
+    if kind == "delta":
+        raise fail(w, None, "is not used by a delta profile (its masses are in [dynamics.delta])")
+    axis = get_str(sec, "axis", w, choices=("x", "y", "z"))
+    if not isinstance(dyn_sec.get(axis, {}).get("modes"), list):
+        raise fail(w, "axis", f"= {axis!r} needs [dynamics.{axis}] as modes (the law scales each mode)")
+    mass = get_float(sec, "empty_mass_kg", w, min=0.0, min_inclusive=False, max=1000.0,
+                     unit="kg; a mass that is not positive makes the modes unstable")
+    return PayloadSettings(axis, mass, get_str(sec, "law", w, choices=PAYLOAD_LAWS, default="fixed-k-c"))
 
 
 def _auto_int(sec: dict, key: str, where: str, *, min: int, max: int, default: Any) -> int | None:

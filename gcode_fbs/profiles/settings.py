@@ -2,19 +2,64 @@
 
 from __future__ import annotations
 
+import math
 import pathlib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from ..limits import MotionLimits
 
-__all__ = ["Profile", "FbsSettings", "WriterSettings", "SafetySettings", "FirmwareSettings", "ExtruderSettings", "KINDS",
-           "JUNCTIONS", "FIRMWARES", "RESTORES"]
+__all__ = ["Profile", "FbsSettings", "WriterSettings", "SafetySettings", "FirmwareSettings", "ExtruderSettings",
+           "ModeUncertainty", "PayloadSettings", "KINDS", "JUNCTIONS", "FIRMWARES", "RESTORES", "PAYLOAD_LAWS"]
 
 KINDS = ("cartesian", "hframe", "delta")
 JUNCTIONS = ("deviation", "square-corner", "exact-stop")
 RESTORES = ("values", "m501")
 FIRMWARES = ("marlin", "klipper", "reprapfirmware")
+#: payload laws: "fixed-k-c" keeps stiffness and damping coefficient (f and damping ratio
+#: scale with 1/sqrt(m)); "fixed-k-zeta" keeps stiffness and damping ratio (f ~ 1/sqrt(m))
+PAYLOAD_LAWS = ("fixed-k-c", "fixed-k-zeta")
+
+
+@dataclass(frozen=True)
+class ModeUncertainty:
+    """How well one mode is known (``freq_tolerance``, ``damping_scale`` of a dynamics table).
+
+    Attributes
+    ----------
+    freq_tolerance : float
+        The true natural frequency lies within ``f * (1 +- freq_tolerance)``.
+    damping_scale : (float, float)
+        The true damping ratio lies within ``[lo * damping, hi * damping]``, ``lo <= 1 <= hi``.
+    """
+
+    freq_tolerance: float = 0.10
+    damping_scale: tuple[float, float] = (0.5, 2.0)
+
+
+@dataclass(frozen=True)
+class PayloadSettings:
+    """``[payload]``: how the modes of one axis move with a mass carried on it (a bed-slinger's print).
+
+    The axis's ``[dynamics.<axis>]`` modes are those of the empty axis, moving mass
+    ``empty_mass_kg``; with ``payload_kg`` more, every mode of that axis scales as
+    the ``law`` says (see :data:`PAYLOAD_LAWS`).
+    """
+
+    axis: str
+    empty_mass_kg: float
+    law: str = "fixed-k-c"
+
+    def mode_at(self, freq_hz: float, damping: float, payload_kg: float) -> tuple[float, float]:
+        """``(freq_hz, damping)`` of one empty-axis mode with ``payload_kg`` on the axis."""
+        m = self.empty_mass_kg + payload_kg
+        if not (math.isfinite(payload_kg) and m > 0):
+            from ..errors import ProfileError
+
+            raise ProfileError(f"payload.empty_mass_kg + payload = {m:g} kg must be > 0 (a mass that is not "
+                               f"positive makes the {self.axis} modes unstable)")
+        r = math.sqrt(self.empty_mass_kg / m)  # k fixed: w^2 = k/m
+        return freq_hz * r, damping * r if self.law == "fixed-k-c" else damping  # c fixed: 2 zeta w m = c
 
 
 @dataclass(frozen=True)
@@ -178,6 +223,10 @@ class Profile:
         Discretised at ``sample_period_s`` (ZOH) when loaded.
     fbs, writer, safety, firmware, extruder
         Settings groups.
+    uncertainty : dict
+        ``freq_tolerance``/``damping_scale`` of each dynamics table (defaults 0.10 and [0.5, 2.0]).
+    payload : PayloadSettings or None
+        ``[payload]``: the payload law of one axis.
 
     Profiles compare and hash by identity (their models hold arrays), so one can
     key a cache; ``load_profile`` returns the same object while the file is unchanged.
@@ -201,6 +250,10 @@ class Profile:
     safety: SafetySettings
     firmware: FirmwareSettings = FirmwareSettings()
     extruder: ExtruderSettings = ExtruderSettings()
+    #: per dynamics table ("x", "y", "z", "racking", "delta"): one ModeUncertainty per mode
+    #: of a ``modes`` table, one for the whole table otherwise (the delta: every mode anywhere)
+    uncertainty: dict[str, tuple[ModeUncertainty, ...]] = field(default_factory=dict)
+    payload: PayloadSettings | None = None
 
     @property
     def sample_rate_hz(self) -> float:
