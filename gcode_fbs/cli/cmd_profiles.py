@@ -93,6 +93,24 @@ def _delta_lines(p: Any) -> list[str]:
     return out
 
 
+def _uncertainty_lines(p: Any) -> list[str]:
+    """Each dynamics table's model uncertainty (freq_tolerance, damping_scale) and the payload law."""
+    out = []
+    for name, bands in getattr(p, "uncertainty", {}).items():
+        for i, b in enumerate(bands):
+            label = f"{name} mode {i + 1}" if name in ("x", "y", "z") else f"{name} (all modes)"
+            out.append(_row(f"uncert. {label}", f"frequency +-{100 * b.freq_tolerance:g} %, damping "
+                                                f"x{b.damping_scale[0]:g} .. x{b.damping_scale[1]:g}"))
+    pay = getattr(p, "payload", None)
+    if pay is not None:
+        out.append("payload")
+        out.append(_row("axis", pay.axis))
+        out.append(_row("empty_mass_kg", _value("empty_mass_kg", pay.empty_mass_kg)))
+        out.append(_row("law", pay.law + (" (f, damping ~ 1/sqrt(mass))" if pay.law == "fixed-k-c"
+                                          else " (f ~ 1/sqrt(mass), damping ratio fixed)")))
+    return out
+
+
 def describe(profile: Any) -> str:
     """A profile in words, every value with its unit."""
     p = profile
@@ -139,6 +157,7 @@ def describe(profile: Any) -> str:
         out.append(_row("pivot_x_mm", f"{d.pivot_x_mm:g} mm"))
     else:
         out.extend(_delta_lines(p))
+    out.extend(_uncertainty_lines(p))
     out.append("fbs")
     for f in dataclasses.fields(p.fbs):
         v = getattr(p.fbs, f.name)

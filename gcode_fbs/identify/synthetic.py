@@ -76,16 +76,42 @@ def simulate_response(modes, sweep: KlipperSweep, fs_hz: float, n: int, *, lead_
     # u_fine[j] = mean of the command over [t_j, t_j + dt): exactly what a ZOH step
     # from t_j integrates, so y_fine[j] is the response at t_j (up to the cell mean)
     u_fine = sample_command(end_s, accel, fine_fs, n_fine, start_s=-lead_s - delay_s + 0.5 / fine_fs)
-    ad, bd, cd, dd, _ = signal.cont2discrete(state_space if state_space is not None else _modal_ss(modes, racking),
-                                            1.0 / fine_fs, method="zoh")
-    z, p, k = signal.ss2zpk(ad, bd, cd, dd)
-    y_fine = signal.sosfilt(signal.zpk2sos(z, p, k), u_fine)
-    # zpk2sos pads the missing zeros at the origin, which drops the relative-degree delay
-    shift = len(p) - len(z)
-    y_fine = np.concatenate((np.zeros(shift), y_fine[: y_fine.size - shift]))
+    if state_space is not None:
+        y_fine = _modal_filter(state_space, u_fine, 1.0 / fine_fs)
+    else:
+        ad, bd, cd, dd, _ = signal.cont2discrete(_modal_ss(modes, racking), 1.0 / fine_fs, method="zoh")
+        z, p, k = signal.ss2zpk(ad, bd, cd, dd)
+        y_fine = signal.sosfilt(signal.zpk2sos(z, p, k), u_fine)
+        # zpk2sos pads the missing zeros at the origin, which drops the relative-degree delay
+        shift = len(p) - len(z)
+        y_fine = np.concatenate((np.zeros(shift), y_fine[: y_fine.size - shift]))
     y = y_fine[::oversample][:n]
     u = sample_command(end_s, accel, fs_hz, n, start_s=-lead_s)
     return u, y
+
+
+def _modal_filter(state_space, u: np.ndarray, dt_s: float) -> np.ndarray:
+    """Zero-order-hold response of a SISO state space, one first-order filter per eigenvalue.
+
+    ``x' = A x + B u`` diagonalised, ``A = V diag(lam) V^-1``: each modal state
+    ``z_i[k+1] = e^{lam_i T} z_i[k] + (e^{lam_i T} - 1)/lam_i (V^-1 B)_i u[k]`` (exact ZOH),
+    ``y[k] = C V z[k] + D u[k]``.  Stays accurate at high oversampling, where a
+    high-order transfer function's coefficients do not (a delta's 18 states).
+    """
+    from scipy import linalg
+
+    a, b, c, d = (np.asarray(m, dtype=float) for m in state_space)
+    lam, vec = linalg.eig(a)
+    bm = np.linalg.solve(vec, b[:, 0])
+    cm = (c @ vec)[0]
+    y = np.zeros(u.size)
+    for li, bi, ci in zip(lam, bm, cm):
+        pole = np.exp(li * dt_s)
+        gain = (pole - 1.0) / li * bi if li != 0 else dt_s * bi
+        # z[k] from u[0..k-1]: y = C z (the state before this sample's input), as the ZOH step
+        zk = signal.lfilter([0.0, gain], [1.0, -pole], u.astype(complex))
+        y += (ci * zk).real
+    return y + float(d[0, 0]) * u
 
 
 def klipper_csv_text(accel_xyz_mm_s2: np.ndarray, fs_hz: float, start_s: float = 0.0) -> str:
