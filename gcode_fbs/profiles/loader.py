@@ -370,7 +370,7 @@ def _hframe_dynamics(sec: dict, dt_s: float) -> HFrameDynamics:
 def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, Any, tuple, tuple]:
     """Delegate to the delta engineer's parsers; the travel box comes from the kinematics."""
     try:
-        from ..dynamics.delta import parse_dynamics
+        from ..dynamics.delta import _KEYS as _DELTA_KEYS, parse_dynamics
         from ..machines.delta import parse_kinematics
     except ImportError as exc:
         raise ProfileError(f"delta profiles need the delta model, which is not available: {exc}") from exc
@@ -380,7 +380,10 @@ def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, A
     try:
         kinematics = parse_kinematics(kin_sec, "kinematics")
         section = "dynamics.delta"
-        delta_sec = {k: v for k, v in get_table(dyn_sec, "delta", "dynamics").items() if k not in UNCERTAINTY_KEYS}
+        delta_sec = get_table(dyn_sec, "delta", "dynamics")
+        # the uncertainty keys are the loader's: name them (and typos of them) among the delta's own
+        check_keys(delta_sec, tuple(_DELTA_KEYS) + UNCERTAINTY_KEYS, "dynamics.delta")
+        delta_sec = {k: v for k, v in delta_sec.items() if k not in UNCERTAINTY_KEYS}
         dynamics = parse_dynamics(delta_sec, "dynamics.delta", dt_s, kinematics=kinematics)
     except ProfileError:
         raise
