@@ -389,3 +389,16 @@ def test_command_stays_short():
     from gcode_fbs.cli import cmd_identify
 
     assert len(inspect.getsource(cmd_identify._identify).splitlines()) < 100
+
+
+def test_sweep_end_is_not_guessed_from_a_wrong_rate():
+    """A test run at 2 Hz/s read as 1 Hz/s: the ridge fades at once, no end is claimed."""
+    rng = np.random.default_rng(8)
+    sweep = KlipperSweep(min_freq_hz=5.0, max_freq_hz=100.0, hz_per_sec=2.0)
+    fs = 1600.0
+    n = int((duration_s(sweep) + 0.9) * fs)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        _, y = simulate_response([Mode(46.0, 0.1, 1.0)], sweep, fs, n, lead_s=0.4, oversample=4)
+    y = y + rng.normal(0, NOISE_MM_S2, n)
+    assert infer_sweep_end(y, fs, KlipperSweep(min_freq_hz=5.0, max_freq_hz=100.0, hz_per_sec=1.0)).freq_hz is None

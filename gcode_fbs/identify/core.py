@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import GcodeFbsError
 from .excitation import KlipperSweep, command_segments, duration_s, pulse_segments, sample_command
 from .fit import ModalFit, Mode, fit_delay_and_gains, fit_modes, modal_response
 from .frf import Frf, FrfError, check_excitation, estimate_offset, h1_estimate
@@ -183,10 +184,13 @@ def identify_axis(axis: str, pairs: list[AlignedPair], band_hz: tuple[float, flo
         pairs = refined
         fit_delay = False
     elif len(pairs) > 1:
-        for p in pairs:
+        for p in pairs:  # each alone, for the spread (a recording too poor alone only adds to the pool)
             b = frf_of([p], nperseg).band(*band_hz)
-            singles.append(fit_modes(b.freq_hz, b.h, n_modes=n_modes, coherence=b.coherence, fit_delay=fit_delay,
-                                     delay_bounds_s=(0.0, 0.05)))
+            try:
+                singles.append(fit_modes(b.freq_hz, b.h, n_modes=n_modes, coherence=b.coherence,
+                                         fit_delay=fit_delay, delay_bounds_s=(0.0, 0.05)))
+            except GcodeFbsError:
+                pass
     frf = frf_of(pairs, nperseg)
     _check(frf, band_hz, pairs[0].path if len(pairs) == 1 else None)
     b = frf.band(*band_hz)

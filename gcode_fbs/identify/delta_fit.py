@@ -19,8 +19,10 @@ excite (e.g. ``k_z`` without z tests) where they were.
 
 The uncertainty written with it (``freq_tolerance``, ``damping_scale`` of
 ``[dynamics.delta]``: one band for every mode of the model at every position)
-comes from the fit's covariance propagated to the modes of the model at each
-measured point, within the fitted band.
+comes from the fit's covariance (the data's, without the prior) propagated to
+the modes of the model at each measured point and direction, within the fitted
+band, for the modes the recordings see (peak contribution >= 5 % of the static
+response).
 """
 
 from __future__ import annotations
@@ -168,23 +170,33 @@ def _delay_guess(h_model, frf: Frf, wts) -> float:
     return best
 
 
-def _modes(model: DeltaModel, params: DeltaParameters, point_mm) -> np.ndarray:
-    """(freq_hz, damping) of the continuous model's oscillatory poles at a point, sorted."""
+#: a mode whose peak contributes less than this to a measured nozzle FRF (static gain 1) is not
+#: seen by the recordings: its uncertainty is not claimed (and it matters as little to the nozzle)
+VISIBLE = 0.05
+
+
+def _modes(model: DeltaModel, params: DeltaParameters, point_mm, direction) -> np.ndarray:
+    """(freq_hz, damping, peak contribution) of the oscillatory poles of the nozzle response at a point.
+
+    The contribution of pole ``lam`` with residue ``r`` peaks at ``|r| / |Re lam|``.
+    """
     m = dataclasses.replace(model, params=params)
-    ev = np.linalg.eigvals(m.state_space(np.asarray(point_mm, dtype=float)).A)
-    up = ev[ev.imag > 1e-6]
-    wn = np.abs(up)
-    out = np.column_stack((wn / (2 * np.pi), -up.real / wn))
+    a, b, c, _ = task_state_space(m, point_mm, direction)
+    lam, vec = np.linalg.eig(a)
+    res = (c @ vec)[0] * np.linalg.solve(vec, b[:, 0])
+    up = lam.imag > 1e-6
+    wn = np.abs(lam[up])
+    out = np.column_stack((wn / (2 * np.pi), -lam[up].real / wn, np.abs(res[up]) / np.abs(lam[up].real)))
     return out[np.argsort(out[:, 0])]
 
 
-def _mode_band(model, params, cov, band_hz, points) -> ModeUncertainty:
-    """Covariance of the parameters -> the worst mode within the band at any measured point."""
+def _mode_band(model, params, cov, band_hz, measured) -> ModeUncertainty:
+    """Covariance of the parameters -> the worst visible mode within the band at any measured point."""
     x0 = _encode(params)
     worst_f = worst_z = 0.0
-    for p in points:
-        m0 = _modes(model, params, p)
-        keep = (m0[:, 0] >= band_hz[0]) & (m0[:, 0] <= band_hz[1])
+    for point, direction in sorted({(tuple(m.point_mm), tuple(m.direction)) for m in measured}):
+        m0 = _modes(model, params, point, direction)
+        keep = (m0[:, 0] >= band_hz[0]) & (m0[:, 0] <= band_hz[1]) & (m0[:, 2] >= VISIBLE)
         if not keep.any():
             continue
         grads = []
@@ -192,10 +204,10 @@ def _mode_band(model, params, cov, band_hz, points) -> ModeUncertainty:
             h = 1e-4
             xp = x0.copy()
             xp[i] += h
-            mp = _modes(model, _decode(xp, params), p)
-            if mp.shape != m0.shape:
-                return band(math.inf, math.inf)
-            grads.append((np.log(mp) - np.log(m0)) / h)
+            mp = _modes(model, _decode(xp, params), point, direction)
+            # pair each mode with the nearest perturbed one
+            j = np.argmin(np.abs(mp[None, :, 0] - m0[:, None, 0]), axis=1)
+            grads.append((np.log(mp[j, :2]) - np.log(m0[:, :2])) / h)
         g = np.stack(grads, axis=-1)  # (modes, 2, params)
         var = np.einsum("mkp,pq,mkq->mk", g, cov, g)
         std = np.sqrt(np.maximum(var, 0.0))[keep]
@@ -253,10 +265,12 @@ def fit_delta(model: DeltaModel, measured: list[PointFrf], band_hz: tuple[float,
     except GcodeFbsError as exc:
         raise DeltaFitError(f"the fitted delta model is unstable ({exc.message}): the recordings do not "
                             f"determine it; check the points in the file names and the sweep") from None
-    jac = np.asarray(sol.jac)
-    m_res = jac.shape[0] - n_p
-    s2 = 2.0 * float(sol.cost) / max(m_res - jac.shape[1], 1)
-    cov = np.linalg.pinv(jac.T @ jac)[:n_p, :n_p] * s2
+    # the data's covariance alone (without the prior's rows): a parameter the recordings do not
+    # determine keeps a large variance instead of the prior's
+    jac = np.asarray(sol.jac)[:-n_p]
+    r_data = sol.fun[:-n_p]
+    s2 = float(r_data @ r_data) / max(jac.shape[0] - jac.shape[1], 1)
+    cov = np.linalg.pinv(jac.T @ jac, rcond=1e-12)[:n_p, :n_p] * s2
     std = np.sqrt(np.maximum(np.diag(cov), 0.0))
     rel_std = {f"{n}[{j}]" if j is not None else n: float(v) for (n, j), v in zip(_names(), std)}
     gain = float(np.exp(sol.x[n_p + n_r]))
@@ -264,6 +278,5 @@ def fit_delta(model: DeltaModel, measured: list[PointFrf], band_hz: tuple[float,
     for g, m, tau in zip(geos, measured, sol.x[n_p:n_p + n_r]):
         hm = gain * np.exp(-2j * np.pi * m.frf.freq_hz * tau) * task_frf(params, g, m.frf.freq_hz)
         acc.append(tuple(float(a) for a in fit_accuracy(m.frf.h, hm)))
-    points = sorted({tuple(m.point_mm) for m in measured})
     return DeltaFit(params, tuple(float(t) for t in sol.x[n_p:n_p + n_r]), gain, tuple(acc),
-                    _mode_band(model, params, cov, band_hz, points), rel_std)
+                    _mode_band(model, params, cov, band_hz, measured), rel_std)

@@ -14,7 +14,8 @@ up to any instant does not depend on the end, so:
    the last window where the ridge stands clear is the end of the test;
 3. the end frequency is snapped to Klipper's defaults or to a whole Hz.
 
-When the recording stops while the ridge is still clear (Klipper itself stops
+A ridge that fades long before the recording ends (a wrong ``hz_per_sec`` or start)
+gives no end.  When the recording stops while the ridge is still clear (Klipper itself stops
 recording with the last move) the end is the recording's end if that is close
 to one of Klipper's defaults; otherwise the caller's default stays and the
 "recording too short" check reports the truncated recording.
@@ -121,4 +122,8 @@ def infer_sweep_end(measured_mm_s2: np.ndarray, fs_hz: float, sweep: KlipperSwee
     if until_end:
         near = [c for c in KLIPPER_SWEEP_ENDS_HZ if raw - 1.0 <= c <= raw + 2.0]
         return SweepEnd(near[0] if near else None, raw, True)
+    # Klipper stops recording with the test's last move: a ridge that fades long before the
+    # recording ends means the sweep's other parameters (rate, start) are not the test's
+    if t_last - centres[last] > max(3.0, 0.2 * centres[last]):
+        return SweepEnd(None, raw, False)
     return SweepEnd(_snap(raw), raw, False)
