@@ -402,3 +402,29 @@ def test_sweep_end_is_not_guessed_from_a_wrong_rate():
         _, y = simulate_response([Mode(46.0, 0.1, 1.0)], sweep, fs, n, lead_s=0.4, oversample=4)
     y = y + rng.normal(0, NOISE_MM_S2, n)
     assert infer_sweep_end(y, fs, KlipperSweep(min_freq_hz=5.0, max_freq_hz=100.0, hz_per_sec=1.0)).freq_hz is None
+
+
+def test_written_bands_round_trip_through_the_loader(tmp_path):
+    """axis_table / racking_table / delta_table / payload_table with bands load back as written."""
+    from gcode_fbs.identify.fit import ModalFit
+    from gcode_fbs.identify.racking import RackingFit
+    from gcode_fbs.identify.toml_out import axis_table, delta_table, merge_into_profile, payload_table, racking_table
+    from gcode_fbs.identify.uncertainty import band
+    from gcode_fbs.profiles import load_profile
+
+    fit = ModalFit((Mode(50.0, 0.08, 0.9), Mode(120.0, 0.05, 0.1)), 0.0, 99.0, 99.0, 99.0, np.zeros(1))
+    bands = (band(0.0123, math.log(1.3)), band(0.2, math.log(3.0)))
+    rack = RackingFit(110.0, 0.2, 4e-7, 140.0, 99.0, 99.0, 99.0)
+    text = merge_into_profile(_profile_text("hframe_ender5"), {
+        "x": axis_table("x", fit, bands=bands), "racking": racking_table(rack, band=band(0.03, math.log(1.2))),
+        "payload": payload_table("x", 0.8, "fixed-k-zeta")})
+    p, _ = _load_text(text, tmp_path)
+    assert [b.freq_tolerance for b in p.uncertainty["x"]] == [0.0123, 0.2]
+    assert p.uncertainty["x"][1].damping_scale[0] <= 1 / 3.0 and p.uncertainty["x"][1].damping_scale[1] >= 3.0
+    assert p.uncertainty["racking"][0].freq_tolerance == 0.03
+    assert (p.payload.axis, p.payload.empty_mass_kg, p.payload.law) == ("x", 0.8, "fixed-k-zeta")
+    assert p.payload.mode_at(50.0, 0.08, 0.8) == pytest.approx((50.0 / math.sqrt(2.0), 0.08))
+    true = load_profile("delta_mp_pro")
+    d, _ = _load_text(merge_into_profile(_profile_text("delta_mp_pro"), {
+        "delta": delta_table(true.dynamics.params, band=band(0.05, math.log(1.5)))}), tmp_path, "d.toml")
+    assert d.dynamics.params == true.dynamics.params and d.uncertainty["delta"][0].freq_tolerance == 0.05

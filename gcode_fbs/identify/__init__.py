@@ -5,7 +5,11 @@ Modules: :mod:`.excitation` (Klipper's TEST_RESONANCES command regenerated),
 alignment), :mod:`.fit` (stable modal fit, Eq. 3.80 accuracy), :mod:`.racking`
 (H-frame racking, Eq. 2.7), :mod:`.core` (the pipeline), :mod:`.toml_out`
 (profile tables), :mod:`.synthetic` (simulated recordings), :mod:`.plot`,
-:mod:`.delta` (the delta printer's Sec. 3.4 parameter least squares).
+:mod:`.delta` (the delta printer's Sec. 3.4 parameter least squares), :mod:`.delta_fit`
+(a delta's ``[dynamics.delta]`` from nozzle FRFs at several points, Eq. 3.38),
+:mod:`.sweep_end` (where a Klipper test ended, from the recording),
+:mod:`.uncertainty` (a mode's ``freq_tolerance`` / ``damping_scale``), :mod:`.payload`
+(a bed-slinger's payload law).
 """
 
 from .fit import Mode, ModalFit, fit_modes, mean_absolute_percentage_accuracy, modal_response
