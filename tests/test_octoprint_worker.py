@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import pathlib
 import threading
@@ -12,6 +13,7 @@ import time
 
 
 from gcode_fbs.octoprint_plugin.worker import (
+    Cancelled,
     ConversionWorker,
     Job,
     has_fbs_header,
@@ -56,7 +58,7 @@ class Folder:
             self.messages.append(message)
 
 
-def copy_convert(src, dst, progress):
+def copy_convert(src, dst, progress, stop=None):
     data = pathlib.Path(src).read_bytes()
     if b"BROKEN" in data:
         raise ValueError("line 3: cannot parse")
@@ -112,7 +114,11 @@ def test_worker_converts_once_and_reports(tmp_path):
     assert prog[-1]["fraction"] == 1.0 and prog[-1]["done"] == prog[-1]["total"] == SMALL_GCODE.count(b"\n")
     assert [d for d, _, _ in folder.published] == ["sub/part_fbs.gcode"]
     done = [r for r in w.results if r.status == "done"]
-    assert len(done) == 1 and done[0].summary == {"lines": SMALL_GCODE.count(b"\n")}
+    n_out = len(b"; gcode-fbs 0.1.0: timed G-code, planned at 1000 Hz\n") + len(SMALL_GCODE)
+    assert len(done) == 1 and done[0].summary == {"lines": SMALL_GCODE.count(b"\n"), "input_bytes": len(SMALL_GCODE),
+                                                  "output_bytes": n_out,
+                                                  "size_ratio": round(n_out / len(SMALL_GCODE), 1)}
+    assert f"{round(n_out / len(SMALL_GCODE), 1)}x the input's size" in done[0].message
 
 
 def test_worker_refuses_files_being_printed(tmp_path):
@@ -133,7 +139,8 @@ def test_worker_refuses_files_being_printed(tmp_path):
         w.stop()
     status = {r.job.path: (r.status, r.message) for r in w.results}
     assert status["b.gcode"][0] == "refused"
-    assert status["c.gcode"] == ("refused", "the printer is printing c_fbs.gcode; not overwriting it")
+    assert status["c.gcode"] == ("refused", "the printer is printing c_fbs.gcode; not overwriting it; will retry when "
+                                            "possible")
     assert (tmp_path / "c_fbs.gcode").read_bytes() == b"old result being printed\n"
     assert not (tmp_path / "a_fbs.gcode").exists() and not (tmp_path / "b_fbs.gcode").exists()
 
@@ -171,3 +178,119 @@ def test_progress_is_throttled(tmp_path):
     assert result.status == "done" and result.output_path == "p_fbs.gcode"
     prog = [m for m in folder.messages if m["type"] == "progress"]
     assert len(prog) == 2 and prog[-1]["fraction"] == 1.0  # the first one and the last one only
+
+
+# ---------------------------------------------------------------------- held, persisted, interrupted
+
+
+def test_refused_files_are_held_and_retried(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "a.gcode").write_bytes(SMALL_GCODE)
+    folder.printing = {"a.gcode"}
+    logged = []
+    w = _worker(folder, defer_while_printing=False, on_result=logged.append, state_file=str(tmp_path / "q.json"))
+    w.start()
+    try:
+        r = w.submit("local", "a.gcode")
+        assert r.status == "refused" and r.message.endswith("will retry when possible")
+        assert [h["path"] for h in w.status()["held"]] == ["a.gcode"]
+        assert json.loads((tmp_path / "q.json").read_text())["held"][0]["path"] == "a.gcode"
+        assert w.retry_held() == 1 and w.wait_idle(10)  # still printing: held again
+        assert not (tmp_path / "a_fbs.gcode").exists() and len(w.status()["held"]) == 1
+        folder.printing.clear()  # the print ended
+        assert w.retry_held() == 1 and w.wait_idle(10)
+    finally:
+        w.stop()
+    assert (tmp_path / "a_fbs.gcode").is_file()
+    assert [r.status for r in logged] == ["refused", "refused", "done"]
+    assert w.status()["held"] == [] and json.loads((tmp_path / "q.json").read_text()) == {"queued": [], "held": []}
+
+
+def test_not_ready_holds_until_the_settings_work(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "a.gcode").write_bytes(SMALL_GCODE)
+    problem = ["no machine profile chosen yet"]
+    w = _worker(folder, ready=lambda: problem[0])
+    w.start()
+    try:
+        assert w.submit("local", "a.gcode") is None and w.wait_idle(10)
+        assert w.results[-1].status == "refused" and w.results[-1].message.startswith("no machine profile chosen yet")
+        problem[0] = None
+        w.retry_held()
+        assert w.wait_idle(10)
+    finally:
+        w.stop()
+    assert w.results[-1].status == "done" and (tmp_path / "a_fbs.gcode").is_file()
+
+
+def test_interrupted_job_is_restored_and_temp_is_removed(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "slow.gcode").write_bytes(SMALL_GCODE)
+    (tmp_path / "next.gcode").write_bytes(SMALL_GCODE)
+    temp = tmp_path / "tmp"
+    state = str(tmp_path / "queue.json")
+    started = threading.Event()
+
+    def blocking_convert(src, dst, progress, stop):
+        pathlib.Path(dst + ".partial").write_bytes(b"G1 X1\n" * 1000)  # as the pipeline's own temporary file
+        started.set()
+        assert stop.wait(20)
+        raise Cancelled("stopped")
+
+    w = _worker(folder, convert=blocking_convert, temp_dir=str(temp), state_file=state)
+    w.start()
+    assert w.submit("local", "slow.gcode") is None and w.submit("local", "next.gcode") is None
+    assert started.wait(20)
+    assert w.status()["running"]["path"] == "slow.gcode" and w.status()["queued"] == ["next.gcode"]
+    w.stop(timeout_s=20)
+    assert w.results[-1].status == "interrupted"
+    assert list(temp.iterdir()) == []  # no temporary file outlives its job
+    assert json.loads(pathlib.Path(state).read_text())["queued"] == [["local", "slow.gcode"], ["local", "next.gcode"]]
+    # a killed server leaves a folder behind: the next start removes it
+    (temp / "gcode-fbs-left").mkdir()
+    (temp / "gcode-fbs-left" / "x_fbs.gcode").write_bytes(b"partial")
+    w2 = _worker(folder, temp_dir=str(temp), state_file=state)
+    assert w2.sweep_temp() == 1 and list(temp.iterdir()) == []
+    w2.start()
+    try:
+        assert w2.restore() == [("local", "slow.gcode"), ("local", "next.gcode")]
+        assert w2.wait_idle(10)
+    finally:
+        w2.stop()
+    assert [r.status for r in w2.results] == ["done", "done"]
+    assert (tmp_path / "slow_fbs.gcode").is_file() and (tmp_path / "next_fbs.gcode").is_file()
+    assert json.loads(pathlib.Path(state).read_text()) == {"queued": [], "held": []}
+
+
+def test_failure_messages_name_storage_paths_not_server_paths(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "bad.gcode").write_bytes(SMALL_GCODE)
+
+    def failing(src, dst, progress, stop):
+        raise ValueError(f"{src}:3: bad number; could not write {dst}")
+
+    w = _worker(folder, convert=failing, temp_dir=str(tmp_path / "tmp"))
+    r = w.process(Job("local", "sub/bad.gcode"))
+    assert r.status == "failed" and r.message == "sub/bad.gcode:3: bad number; could not write sub/bad_fbs.gcode"
+    assert str(tmp_path) not in r.message
+    st = w.status()
+    assert st["failed"][0]["message"] == r.message and st["done"] == [] and st["running"] is None
+
+
+def test_defer_setting_is_read_at_each_job(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "a.gcode").write_bytes(SMALL_GCODE)
+    defer = [True]
+    busy = threading.Event()
+    busy.set()
+    w = _worker(folder, printer_busy=busy.is_set, defer_while_printing=lambda: defer[0])
+    w.start()
+    try:
+        assert w.submit("local", "a.gcode") is None
+        assert not w.wait_idle(0.3) and w.status()["running"]["phase"] == "waiting"
+        defer[0] = False  # the user turned it off while the job waited: no restart needed
+        assert w.wait_idle(10)
+    finally:
+        w.stop()
+    assert w.results[-1].status == "done"
