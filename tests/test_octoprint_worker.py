@@ -72,7 +72,8 @@ def copy_convert(src, dst, progress, stop=None):
 def _worker(folder, **kw):
     return ConversionWorker(convert=kw.pop("convert", copy_convert), path_on_disk=folder.path_on_disk,
                             publish=folder.publish, in_use=folder.in_use, notify=folder.notify,
-                            progress_interval_s=kw.pop("progress_interval_s", 0.0), poll_s=0.01, **kw)
+                            progress_interval_s=kw.pop("progress_interval_s", 0.0), poll_s=0.01,
+                            retry_s=kw.pop("retry_s", 3600.0), **kw)
 
 
 def test_names_and_header_tag(tmp_path):
@@ -294,3 +295,26 @@ def test_defer_setting_is_read_at_each_job(tmp_path):
     finally:
         w.stop()
     assert w.results[-1].status == "done"
+
+
+def test_held_jobs_are_retried_once_the_printer_is_idle(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "a.gcode").write_bytes(SMALL_GCODE)
+    busy = threading.Event()
+    busy.set()
+    folder.printing = {"a.gcode"}
+    w = _worker(folder, printer_busy=busy.is_set, defer_while_printing=False, retry_s=0.05)
+    w.start()
+    try:
+        assert w.submit("local", "a.gcode").status == "refused"
+        time.sleep(0.3)  # busy: no retry
+        assert [r.status for r in w.results] == ["refused"] and not (tmp_path / "a_fbs.gcode").exists()
+        folder.printing.clear()
+        busy.clear()  # the print ended without an event the plugin saw
+        deadline = time.monotonic() + 10
+        while not (tmp_path / "a_fbs.gcode").exists() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert w.wait_idle(10)
+    finally:
+        w.stop()
+    assert [r.status for r in w.results] == ["refused", "done"]

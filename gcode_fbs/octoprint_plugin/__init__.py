@@ -296,7 +296,8 @@ if _op_plugin is not None:
                 return
             worker = self._ensure_worker()
             self._drop_stale_result(location, path)
-            worker.submit(location, path)
+            if worker.submit(location, path) is None:
+                self._logger.info("queued %s (%s)", path, payload.get("operation") or "added")
 
         def _drop_stale_result(self, location: str, path: str) -> None:
             """A source was added again: its old result is out of date, so it goes at once."""

@@ -158,6 +158,8 @@ class ConversionWorker:
         At most one progress message per interval (plus the first and the last).
     poll_s : float
         How often a deferred job re-checks the printer.
+    retry_s : float
+        How often held jobs are retried while the printer is idle and the settings work.
     """
 
     def __init__(
@@ -176,6 +178,7 @@ class ConversionWorker:
         state_file: str | None = None,
         progress_interval_s: float = 0.5,
         poll_s: float = 1.0,
+        retry_s: float = 5.0,
     ):
         self._convert = convert
         self._path_on_disk = path_on_disk
@@ -190,6 +193,7 @@ class ConversionWorker:
         self._state_file = state_file
         self._progress_interval_s = progress_interval_s
         self._poll_s = poll_s
+        self._retry_s = retry_s
         self._queue: queue.Queue[Job | None] = queue.Queue()
         self._pending: dict[tuple[str, str], Job] = {}  # queued or running, in order
         self._held: dict[tuple[str, str], tuple[Job, str]] = {}
@@ -380,7 +384,14 @@ class ConversionWorker:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            job = self._queue.get()
+            try:
+                job = self._queue.get(timeout=self._retry_s)
+            except queue.Empty:
+                # Held jobs go through once nothing stands in their way (the plugin also
+                # retries on the events that end a print and on a settings change).
+                if self._held and not self._printer_busy() and not self._ready():
+                    self.retry_held()
+                continue
             if job is None or self._stop.is_set():
                 break
             finished = True
