@@ -259,8 +259,7 @@ def test_watched_folder_files_are_converted(server):
 
 
 def test_bad_file_fails_cleanly_in_log_and_api(server):
-    bad = part_gcode(1).replace(b"G1 X120 Y20 E2.0 F3000", b"G1 X900 Y20 E2.0 F3000", 1)
-    assert bad != part_gcode(1)
+    bad = part_gcode(1).replace(b"M84\n", b"G1 X900 Y20 F6000\nM84\n")  # far outside the travel
     t0 = time.time()
     path = server.upload("bad.gcode", bad)
     failed = server.wait_result(path, after=t0 - 1)
@@ -308,10 +307,14 @@ def test_shutdown_mid_conversion_resumes_at_the_next_start(server):
     assert sorted(p.name for p in server.uploads.iterdir()) == sorted(
         [".metadata.json", "big.gcode", "bad.gcode", "cube.gcode", "cube_fbs.gcode", "dropped.gcode",
          "dropped_fbs.gcode", "early.gcode", "early_fbs.gcode"])
-    assert json.loads((server.data / "queue.json").read_text())["queued"] == [["local", "big.gcode"]]
-    assert any("interrupted big.gcode: OctoPrint stopped" in ln for ln in server.log_lines())
+    state = json.loads((server.data / "queue.json").read_text())
+    assert state["queued"] == state["interrupted"] == [["local", "big.gcode"]]  # stopped by the plugin's on_shutdown
+    # (OctoPrint 1.11 logs nothing once its shutdown has begun, so the next start says it)
     server.start()
     done = server.wait_result(path, after=t0)
     assert done["status"] == "done" and (server.uploads / "big_fbs.gcode").is_file()
-    assert any("queued again after a restart: big.gcode" in ln for ln in server.log_lines())
+    log = server.log_lines()
+    assert any("interrupted by the last shutdown: big.gcode" in ln for ln in log)
+    assert any("queued again after a restart: big.gcode" in ln for ln in log)
+    assert "interrupted" not in json.loads((server.data / "queue.json").read_text())
     assert server.file_bytes(path) == data

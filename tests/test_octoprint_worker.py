@@ -246,7 +246,9 @@ def test_interrupted_job_is_restored_and_temp_is_removed(tmp_path):
     w.stop(timeout_s=20)
     assert w.results[-1].status == "interrupted"
     assert list(temp.iterdir()) == []  # no temporary file outlives its job
-    assert json.loads(pathlib.Path(state).read_text())["queued"] == [["local", "slow.gcode"], ["local", "next.gcode"]]
+    saved = json.loads(pathlib.Path(state).read_text())
+    assert saved["queued"] == [["local", "slow.gcode"], ["local", "next.gcode"]]
+    assert saved["interrupted"] == [["local", "slow.gcode"]]
     # a killed server leaves a folder behind: the next start removes it
     (temp / "gcode-fbs-left").mkdir()
     (temp / "gcode-fbs-left" / "x_fbs.gcode").write_bytes(b"partial")
@@ -255,6 +257,7 @@ def test_interrupted_job_is_restored_and_temp_is_removed(tmp_path):
     w2.start()
     try:
         assert w2.restore() == [("local", "slow.gcode"), ("local", "next.gcode")]
+        assert w2.last_interrupted == [("local", "slow.gcode")]
         assert w2.wait_idle(10)
     finally:
         w2.stop()

@@ -257,6 +257,9 @@ if _op_plugin is not None:
                     self._logger.info("removed %d temporary folder(s) left by an interrupted conversion", swept)
                 self.worker.start()
                 restored = self.worker.restore()
+                if self.worker.last_interrupted:
+                    self._logger.warning("interrupted by the last shutdown: %s",
+                                         ", ".join(p for _, p in self.worker.last_interrupted))
                 if restored:
                     self._logger.info("queued again after a restart: %s", ", ".join(p for _, p in restored))
             return self.worker

@@ -197,6 +197,7 @@ class ConversionWorker:
         self._queue: queue.Queue[Job | None] = queue.Queue()
         self._pending: dict[tuple[str, str], Job] = {}  # queued or running, in order
         self._held: dict[tuple[str, str], tuple[Job, str]] = {}
+        self._interrupted: list[tuple[str, str]] = []
         self._running: dict | None = None
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -204,6 +205,8 @@ class ConversionWorker:
         self._idle = threading.Event()
         self._idle.set()
         self.results: collections.deque[JobResult] = collections.deque(maxlen=KEEP_RESULTS)
+        #: The jobs the previous run's shutdown interrupted (read by :meth:`restore`).
+        self.last_interrupted: list[tuple[str, str]] = []
         if temp_dir is not None:
             os.makedirs(temp_dir, exist_ok=True)
 
@@ -292,6 +295,8 @@ class ConversionWorker:
             "queued": [[j.location, j.path] for j in self._pending.values()],
             "held": [{"location": j.location, "path": j.path, "reason": r} for j, r in self._held.values()],
         }
+        if self._interrupted:
+            state["interrupted"] = [list(k) for k in self._interrupted]
         tmp = f"{self._state_file}.{os.getpid()}.tmp"
         try:
             with open(tmp, "w", encoding="utf-8") as fh:
@@ -312,6 +317,7 @@ class ConversionWorker:
                 state = json.load(fh)
         except (OSError, ValueError):
             return []
+        self.last_interrupted = [tuple(k) for k in state.get("interrupted", [])]
         keys = [tuple(k) for k in state.get("queued", [])]
         keys += [(h["location"], h["path"]) for h in state.get("held", [])]
         seen = []
@@ -397,6 +403,10 @@ class ConversionWorker:
             finished = True
             try:
                 finished = self.process(job).status != "interrupted"
+                if not finished:
+                    with self._lock:
+                        self._interrupted.append(job.key)
+                        self._save_state()
             except Exception as exc:  # noqa: BLE001 - never kill the thread
                 self._record(JobResult(job, "failed", f"internal error: {type(exc).__name__}: {exc}"))
             finally:
