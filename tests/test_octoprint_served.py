@@ -10,6 +10,7 @@ stopped at the end.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import pathlib
@@ -27,6 +28,7 @@ requests = pytest.importorskip("requests")
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 API_KEY = "GCODEFBSTESTKEY0123456789ABCDEF0"
+SALT, PASSWORD = "0123456789abcdef0123456789abcdef", "test-password"
 PROFILE, MODE = "cartesian_generic", "fbs"
 START_TIMEOUT_S = 120.0
 CONVERT_TIMEOUT_S = 180.0
@@ -71,14 +73,16 @@ class Server:
         config = {
             "server": {"firstRun": False, "onlineCheck": {"enabled": False}, "pluginBlacklist": {"enabled": False},
                        "seenWizards": {"corewizard": 4}},
-            "accessControl": {"salt": "0123456789abcdef0123456789abcdef"},
+            "accessControl": {"salt": SALT},
             "folder": {"watched": str(self.watched)},
             "feature": {"pollWatched": True},
             "plugins": {"_disabled": disabled, "virtual_printer": {"enabled": True}},
         }
         # JSON is YAML: no yaml writer needed.
         (self.base / "config.yaml").write_text(json.dumps(config))
-        users = {"admin": {"active": True, "apikey": API_KEY, "groups": ["admins", "users"], "password": "-",
+        # OctoPrint's legacy password hash (sha512 of password + salt) is still accepted at login.
+        password = hashlib.sha512((PASSWORD + SALT).encode()).hexdigest()
+        users = {"admin": {"active": True, "apikey": API_KEY, "groups": ["admins", "users"], "password": password,
                            "permissions": [], "roles": ["user", "admin"], "settings": {}}}
         (self.base / "users.yaml").write_text(json.dumps(users))
 
@@ -187,6 +191,27 @@ def cli_bytes(tmp_path: pathlib.Path, data: bytes, profile: str, mode: str) -> b
 
 
 # ---------------------------------------------------------------------- the tests, in the order a user meets them
+
+
+def test_the_page_renders_the_settings_and_start_logs_no_warnings(server):
+    with requests.Session() as web:
+        web.get(server.url + "/", timeout=120)  # the login page sets the CSRF cookie
+        csrf = next(v for k, v in web.cookies.items() if k.startswith("csrf_token"))
+        login = web.post(server.url + "/api/login", json={"user": "admin", "pass": PASSWORD, "remember": False},
+                         headers={"X-CSRF-Token": csrf}, timeout=30)
+        assert login.ok, login.text
+        page = web.get(server.url + "/", timeout=120)
+    assert page.ok and 'id="settings_plugin_gcode_fbs"' in page.text and "Which machine is this?" in page.text
+    assert "plugin/gcode_fbs/static/js/gcode_fbs.js" in page.text or "packed_plugins" in page.text
+    text = server.log.read_text(errors="replace")
+    plugin_lines = [ln for ln in text.splitlines() if "gcode_fbs" in ln or "gcode-fbs" in ln]
+    assert not [ln for ln in plugin_lines if "autoescape" in ln or "is_api_protected" in ln], plugin_lines
+
+
+@pytest.mark.skipif(shutil.which("node") is None, reason="node is not installed (JavaScript syntax check)")
+def test_page_script_parses():
+    js = REPO / "gcode_fbs" / "octoprint_plugin" / "static" / "js" / "gcode_fbs.js"
+    subprocess.run(["node", "--check", str(js)], check=True, timeout=60)
 
 
 def test_first_start_asks_for_the_machine_and_refuses_bad_settings(server):

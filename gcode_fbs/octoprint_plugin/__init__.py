@@ -292,7 +292,11 @@ if _op_plugin is not None:
                 return
             location = payload.get("storage") or "local"
             path = payload.get("path") or payload.get("name")
-            if not path or location != "local" or "gcode" not in (payload.get("type") or ["gcode"]):
+            if not path or "gcode" not in (payload.get("type") or ["gcode"]):
+                return
+            if location != "local":
+                self._logger.info("skipped %s: on the printer's SD card (%s); only OctoPrint's own files are "
+                                  "converted", path, location)
                 return
             if not self._settings.get_boolean(["enabled"]):
                 self._logger.info("skipped %s: converting is turned off in the settings", path)
