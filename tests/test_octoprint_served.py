@@ -90,6 +90,9 @@ class Server:
     def start(self) -> None:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [env.get("PYTHONPATH")])])
+        # OctoPrint started with a multithreaded BLAS (this suite sets one thread for
+        # itself): the plugin's conversions must still use one, as the CLI does.
+        env["OPENBLAS_NUM_THREADS"] = env["MKL_NUM_THREADS"] = "4"
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "octoprint", "serve", "--iknowwhatimdoing", "--basedir", str(self.base),
              "--host", "127.0.0.1", "--port", str(self.port)],
