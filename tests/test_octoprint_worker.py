@@ -321,3 +321,35 @@ def test_held_jobs_are_retried_once_the_printer_is_idle(tmp_path):
     finally:
         w.stop()
     assert [r.status for r in w.results] == ["refused", "done"]
+
+
+def test_a_file_replaced_during_its_conversion_is_converted_again(tmp_path):
+    folder = Folder(tmp_path)
+    (tmp_path / "a.gcode").write_bytes(SMALL_GCODE)
+    started, release = threading.Event(), threading.Event()
+    seen = []
+
+    def slow_convert(src, dst, progress, stop):
+        seen.append(pathlib.Path(src).read_bytes())
+        if len(seen) == 1:
+            started.set()
+            assert release.wait(20)
+        return copy_convert(src, dst, progress)
+
+    w = _worker(folder, convert=slow_convert)
+    w.start()
+    try:
+        assert w.submit("local", "a.gcode") is None
+        assert started.wait(20)
+        (tmp_path / "a.gcode").write_bytes(SMALL_GCODE + b"G1 X11\n")  # a new upload under the same name
+        r = w.submit("local", "a.gcode")
+        assert r.status == "skipped" and "again afterwards" in r.message
+        release.set()
+        deadline = time.monotonic() + 20
+        while len([x for x in w.results if x.status == "done"]) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert w.wait_idle(20)
+    finally:
+        w.stop()
+    assert seen == [SMALL_GCODE, SMALL_GCODE + b"G1 X11\n"]
+    assert (tmp_path / "a_fbs.gcode").read_bytes().endswith(b"G1 X11\n")

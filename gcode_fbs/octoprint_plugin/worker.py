@@ -198,6 +198,7 @@ class ConversionWorker:
         self._pending: dict[tuple[str, str], Job] = {}  # queued or running, in order
         self._held: dict[tuple[str, str], tuple[Job, str]] = {}
         self._interrupted: list[tuple[str, str]] = []
+        self._again: set[tuple[str, str]] = set()
         self._running: dict | None = None
         self._lock = threading.RLock()
         self._thread: threading.Thread | None = None
@@ -240,11 +241,16 @@ class ConversionWorker:
             return self._record(JobResult(job, status, reason))
         with self._lock:
             duplicate = job.key in self._pending
+            running = self._running is not None and (self._running["location"], self._running["path"]) == job.key
+            if duplicate and running:
+                self._again.add(job.key)  # the file changed under its conversion: once more after it
             if not duplicate:
                 self._held.pop(job.key, None)
                 self._pending[job.key] = job
                 self._idle.clear()
                 self._save_state()
+        if duplicate and running:
+            return self._record(JobResult(job, "skipped", "being converted now; converting it again afterwards"))
         if duplicate:
             return self._record(JobResult(job, "skipped", "already queued"))
         self._queue.put(job)
@@ -414,8 +420,12 @@ class ConversionWorker:
                     if finished:
                         self._pending.pop(job.key, None)
                         self._save_state()
-                    if not self._pending or self._stop.is_set():
+                    again = job.key in self._again
+                    self._again.discard(job.key)
+                    if (not self._pending and not again) or self._stop.is_set():
                         self._idle.set()
+                if again and finished and not self._stop.is_set():
+                    self.submit(job.location, job.path)
 
     # ------------------------------------------------------------------ one job
 
