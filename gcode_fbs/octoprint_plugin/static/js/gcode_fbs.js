@@ -50,6 +50,17 @@ $(function () {
         };
         self.onSettingsShown = self.refresh;
 
+        /* Another machine kind: keep the mode only if that machine has it, else auto. */
+        self.onBeforeBinding = function () {
+            self.selectedKind.subscribe(function (kind) {
+                var mode = self.pluginSettings().compensation;
+                var offered = kind ? (self.modesByKind()[kind] || []) : [];
+                if (kind && !_.find(offered, function (m) { return m.value === mode(); })) {
+                    mode("auto");
+                }
+            });
+        };
+
         self.onDataUpdaterPluginMessage = function (plugin, data) {
             if (plugin !== "gcode_fbs" || !data) {
                 return;
