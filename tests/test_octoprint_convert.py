@@ -19,7 +19,7 @@ from gcode_fbs.octoprint_plugin.convert import (
     resolve_profile,
     validate,
 )
-from gcode_fbs.octoprint_plugin.worker import Cancelled
+from gcode_fbs.octoprint_plugin.jobs import Cancelled
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 

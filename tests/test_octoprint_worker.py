@@ -12,14 +12,8 @@ import threading
 import time
 
 
-from gcode_fbs.octoprint_plugin.worker import (
-    Cancelled,
-    ConversionWorker,
-    Job,
-    has_fbs_header,
-    is_tagged_name,
-    result_name,
-)
+from gcode_fbs.octoprint_plugin.jobs import Cancelled, Job, has_fbs_header, is_tagged_name, result_name
+from gcode_fbs.octoprint_plugin.worker import ConversionWorker
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SMALL_GCODE = (

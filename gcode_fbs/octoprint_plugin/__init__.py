@@ -21,7 +21,8 @@ from __future__ import annotations
 
 import os
 
-from .worker import METADATA_KEY, ConversionWorker, metadata_for, result_path  # noqa: F401
+from .jobs import METADATA_KEY, metadata_for, result_path  # noqa: F401
+from .worker import ConversionWorker  # noqa: F401
 
 __plugin_name__ = "gcode-fbs"
 __plugin_pythoncompat__ = ">=3.11,<4"
@@ -308,7 +309,7 @@ if _op_plugin is not None:
 
         def _drop_stale_result(self, location: str, path: str) -> None:
             """A source was added again: its old result is out of date, so it goes at once."""
-            from .worker import is_tagged_name  # noqa: PLC0415
+            from .jobs import is_tagged_name  # noqa: PLC0415
 
             out = result_path(path)
             fm = self._file_manager

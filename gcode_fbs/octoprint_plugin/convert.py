@@ -16,7 +16,7 @@ from typing import Callable
 
 from .. import compensation as comp_table
 from ..errors import GcodeFbsError
-from .worker import Cancelled
+from .jobs import Cancelled
 
 #: The environment of a conversion process, over OctoPrint's own (the CLI's settings).
 CHILD_ENV = {"OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "GCODE_FBS_OCTOPRINT_CHILD": "1"}
