@@ -20,6 +20,7 @@ name, so ``gcode_fbs.octoprint_plugin.worker`` stays importable for tests.
 from __future__ import annotations
 
 import os
+import threading
 
 from .jobs import METADATA_KEY, metadata_for, result_path  # noqa: F401
 from .worker import ConversionWorker  # noqa: F401
@@ -70,6 +71,7 @@ if _op_plugin is not None:
             super().__init__()
             self.worker: ConversionWorker | None = None
             self.settings_error: str | None = None
+            self._worker_lock = threading.Lock()
 
         # ------------------------------------------------------------ folders
         def user_profile_dir(self) -> str:
@@ -251,6 +253,10 @@ if _op_plugin is not None:
             )
 
         def _ensure_worker(self) -> ConversionWorker:
+            with self._worker_lock:  # the event thread and the start-up thread may both get here
+                return self._ensure_worker_locked()
+
+        def _ensure_worker_locked(self) -> ConversionWorker:
             if self.worker is None:
                 self.worker = self.build_worker()
                 swept = self.worker.sweep_temp()
