@@ -252,7 +252,7 @@ def test_first_start_asks_for_the_machine_and_refuses_bad_settings(server):
 
 
 def test_upload_gives_the_cli_bytes_and_is_reported(server, tmp_path):
-    data = part_gcode(3)
+    data = part_gcode(2)
     t0 = time.time()
     path = server.upload("cube.gcode", data)
     done = server.wait_result(path, after=t0 - 1)
@@ -270,7 +270,7 @@ def test_upload_gives_the_cli_bytes_and_is_reported(server, tmp_path):
     assert not (server.uploads / "cube_fbs_fbs.gcode").exists()
     # a re-upload removes the out-of-date result at once, then converts again
     t1 = time.time()
-    server.upload("cube.gcode", part_gcode(2))
+    server.upload("cube.gcode", part_gcode(3))
     server.wait_for(lambda: any("removed cube_fbs.gcode: its source cube.gcode was replaced" in ln
                                 for ln in server.log_lines()), "the old result to go", 30)
     assert server.wait_result("cube.gcode", after=t1)["status"] == "done"
@@ -325,7 +325,7 @@ def test_a_print_in_progress_is_never_touched_and_retried_after(server):
 
 
 def test_shutdown_mid_conversion_resumes_at_the_next_start(server):
-    data = part_gcode(20)
+    data = part_gcode(8)
     t0 = time.time()
     path = server.upload("big.gcode", data)
     server.wait_for(lambda: (server.status()["running"] or {}).get("phase") == "converting", "the conversion to start")
