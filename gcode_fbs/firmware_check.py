@@ -204,5 +204,24 @@ def firmware_command(
     xyz, plan = execute_timed(profile, events, firmware, rest_before_s=rest_before_s,
                               line_text=lambda ln: text[ln - 1].decode("utf-8", "replace").strip())
     info = {"segments": int(summary.get("segments", 0)), "firmware_s": float(plan.t_end_s),
-            "stall_s": float(getattr(plan, "stall_s", 0.0)), "rules": plan.info["rules"]}
+            "stall_s": float(getattr(plan, "stall_s", 0.0)), "rules": plan.info["rules"],
+            "cancellation": cancellation_check(prof, events, text)}
     return xyz, info
+
+
+def cancellation_check(profile: Any, events: list, text: list[bytes]) -> dict:
+    """Drop each object of the timed file as the firmware would: the jumps it then plans, at which limits.
+
+    Returns ``objects`` (:func:`gcode_fbs.cancellation.cancellation_report`), the file's
+    ``normal_accel_mm_s2`` and ``ok``: every jump at no more than the normal limits.
+    """
+    from .cancellation import cancellation_report, object_regions  # noqa: PLC0415
+    from .gcode.model import ObjectMark  # noqa: PLC0415
+
+    normal = profile.firmware.resolved(profile.limits)
+    regions = object_regions(ev for ev in events if isinstance(ev, ObjectMark))
+    lines = [b.decode("utf-8", "replace") for b in text]
+    normal_accel = max(normal.accel_mm_s2, normal.travel_accel_mm_s2)
+    objects = cancellation_report(lines, regions, normal_accel) if regions else []
+    return {"normal_accel_mm_s2": normal_accel, "objects": objects,
+            "ok": all(o["peak_accel_mm_s2"] <= normal_accel for o in objects)}

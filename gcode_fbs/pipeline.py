@@ -169,6 +169,27 @@ def _xyz_offset_changes(prev: Any, ev: Any) -> bool:
     return isinstance(ev, StateChange) and tuple(ev.state.offset_mm[:3]) != tuple(prev.offset_mm[:3])
 
 
+def file_extruder(src: pathlib.Path, default: Any) -> Any:
+    """The nozzle and filament the slicer wrote in the file's config block, else ``default`` (the profile's)."""
+    import dataclasses  # noqa: PLC0415
+
+    from .gcode.reader import slicer_config  # noqa: PLC0415
+
+    try:
+        cfg = slicer_config(src)
+    except (OSError, GcodeFbsError):
+        return default
+    vals = {}
+    for key, field in (("nozzle_diameter", "nozzle_diameter_mm"), ("filament_diameter", "filament_diameter_mm")):
+        try:
+            v = float(cfg[key].split(",")[0])
+        except (KeyError, ValueError, IndexError):
+            continue
+        if 0.05 <= v <= 5.0:
+            vals[field] = v
+    return dataclasses.replace(default, **vals) if vals else default
+
+
 def firmware_travel_s(distance_mm: float, feed_mm_s: float, normal: Any) -> float:
     """How long the firmware takes for a travel it plans itself: a trapezoid at its normal limits, from rest to rest."""
     v = min(feed_mm_s, normal.velocity_mm_s) if feed_mm_s > 0 else normal.velocity_mm_s
@@ -401,7 +422,7 @@ def process_file(
         writer = TimedGcodeWriter(
             dst_p, sample_period_s=profile.sample_period_s, tolerance_mm=tol_mm, max_segments_per_s=seg_rate, header=header,
             limits=LimitSwitcher(fw, normal) if insert_fw else None, summary_slot=True, mode=mode_bits,
-            rules=StepRules.from_profile(profile) if step_rules else None,
+            rules=StepRules.from_profile(profile, file_extruder(src_p, profile.extruder)) if step_rules else None,
         )
     elif fmt == "steps":
         from .steps import StepTableChunkWriter  # noqa: PLC0415
@@ -475,6 +496,9 @@ def process_file(
             ]
             if clamped:
                 trailer.append(f"{clamped} command samples clamped onto the travel")
+            if getattr(writer, "over_extrusion", 0):
+                trailer.append(f"{writer.over_extrusion} segments over Klipper's max_extrude_cross_section "
+                               f"(first at {writer.over_extrusion_t_s:.3f} s)")
         try:
             res = writer.close(trailer)
         except OSError as exc:
@@ -508,6 +532,8 @@ def process_file(
         "peak_speed_mm_s": getattr(writer, "peak_speed_mm_s", None),
         "peak_accel_mm_s2": getattr(writer, "peak_accel_mm_s2", None),
         "tolerance_mm": tol_mm,
+        "over_extrusion_segments": getattr(writer, "over_extrusion", None),
+        "merged_points": getattr(writer, "merged_points", None),
         "warnings": len(warnings),
         "warning_messages": [f"line {w.line}: {w.message}" for w in warnings[:20]],
         "wall_s": time.perf_counter() - t_wall,

@@ -118,11 +118,12 @@ def test_path_within_tolerance_and_positive_e_preserved(cube_out):
     got = [m for m in read_events(str(out)) if isinstance(m, Move)]
     a, b = _polyline(src)
     tol = summary["tolerance_mm"]
-    assert summary["max_deviation_mm"] <= tol + 1e-12
     # Marlin's MIN_STEPS_PER_SEGMENT: a corner closer than a segment of min_steps + 1 steps to the kept
     # point before it is cut (as Marlin itself does when it drops a short block): by less than half such a segment
     rules = StepRules.from_profile(load_profile("cartesian_generic"))
-    assert _path_deviation(got, a, b) <= 0.5 * rules.xyz_threshold / min(rules.steps_per_unit[:2]) + ROUND_MM
+    cut_mm = 0.5 * rules.xyz_threshold / min(rules.steps_per_unit[:2])
+    assert summary["max_deviation_mm"] <= max(tol, cut_mm) + 1e-12
+    assert _path_deviation(got, a, b) <= max(tol, cut_mm) + ROUND_MM
     e_src = sum(max(m.end[3] - m.start[3], 0) for m in src)
     e_out = sum(max(m.end[3] - m.start[3], 0) for m in got)
     assert e_out == pytest.approx(e_src, rel=1e-6)  # 5-decimal E on ~1e5 segments

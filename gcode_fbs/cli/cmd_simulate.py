@@ -227,7 +227,22 @@ def _firmware_table(results: list[dict], firmware: str) -> str:
         rules = r["firmware_run"].get("rules")
         if rules:
             lines.extend("  " + ln for ln in rules_lines(r["mode"], rules))
+    for r in results:
+        lines.extend(cancellation_lines(r["mode"], r["firmware_run"].get("cancellation")))
     return "\n".join(lines)
+
+
+def cancellation_lines(label: str, check: dict) -> list[str]:
+    """The cancellation check (:func:`gcode_fbs.firmware_check.cancellation_check`) in a few lines of text."""
+    if not check or not check.get("objects"):
+        return []
+    out = [f"{label}: each object cancelled in turn (its moves skipped as the firmware does), the jumps the firmware "
+           f"then plans itself (normal acceleration {check['normal_accel_mm_s2']:g} mm/s^2):"]
+    for o in check["objects"]:
+        flag = "ok" if o["peak_accel_mm_s2"] <= check["normal_accel_mm_s2"] else "ABOVE THE NORMAL LIMITS"
+        out.append(f"  {o['object']}: {o['jumps']} jumps, longest {o['longest_jump_mm']:.1f} mm, at up to "
+                   f"{o['peak_accel_mm_s2']:g} mm/s^2 ({flag}" + (f", line {o['worst_line']})" if o["worst_line"] else ")"))
+    return out
 
 
 def rules_lines(label: str, rules: dict) -> list[str]:

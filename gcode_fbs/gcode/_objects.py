@@ -32,6 +32,11 @@ _NAME_ARG = re.compile(r'NAME=("[^"]*"|\S+)', re.IGNORECASE)
 _M486_WORD = re.compile(r"([A-Za-z])\s*(\"[^\"]*\"|[^\sA-Za-z;]*)")
 
 
+def _boundary(n: int, raw: bytes) -> Passthrough:
+    """An object's start or end: the firmware may stop and skip from here, so it runs at the normal limits."""
+    return Passthrough(n, raw, firmware_moves=True)
+
+
 def is_object_comment(stripped: str) -> bool:
     """Cheap test: could this comment-only line be a PrusaSlicer object label?"""
     return "printing object" in stripped
@@ -67,7 +72,7 @@ class ObjectTracker:
             if label is None:
                 return [Passthrough(n, raw), Warning_(n, "EXCLUDE_OBJECT_DEFINE without NAME=")]
             self.defined.add(label.upper())
-            return [Passthrough(n, raw), ObjectMark(n, label, "define")]
+            return [Passthrough(n, raw), ObjectMark(n, label, "define")]  # before the first move: plain
         if name == "EXCLUDE_OBJECT_START":
             if label is None:
                 return [Passthrough(n, raw), Warning_(n, "EXCLUDE_OBJECT_START without NAME=: Klipper cannot skip it")]
@@ -96,7 +101,7 @@ class ObjectTracker:
             if ident < 0:
                 return self._end(n, raw, self.current or "")
             name = words.get("A", "").strip('"') or str(ident)
-            out: list[Event] = [Passthrough(n, raw)]
+            out: list[Event] = [_boundary(n, raw)]
             if self.current is not None:  # M486 S<id> ends the object before
                 out.append(ObjectMark(n, self.current, "end"))
                 self.pending_jump = True
@@ -107,7 +112,7 @@ class ObjectTracker:
 
     def _start(self, n: int, raw: bytes, name: str) -> list[Event]:
         self.seen = True
-        out: list[Event] = [Passthrough(n, raw), ObjectMark(n, name, "start")]
+        out: list[Event] = [_boundary(n, raw), ObjectMark(n, name, "start")]
         if self.current is not None:
             out.append(Warning_(n, f"object {name!r} starts while {self.current!r} (line {self.current_line}) "
                                    "has not ended: a firmware skipping one would skip the other's moves too"))
@@ -116,7 +121,7 @@ class ObjectTracker:
         return out
 
     def _end(self, n: int, raw: bytes, name: str) -> list[Event]:
-        out: list[Event] = [Passthrough(n, raw), ObjectMark(n, name, "end")]
+        out: list[Event] = [_boundary(n, raw), ObjectMark(n, name, "end")]
         if self.current is None:
             out.append(Warning_(n, f"object {name!r} ends here but never started"))
         elif name and name.upper() != self.current.upper():

@@ -36,6 +36,17 @@ class StepRules:
     steps_per_unit: np.ndarray  #: (3,) steps per joint unit
     steps_per_mm_e: float
     min_steps: int = 6  #: Marlin's MIN_STEPS_PER_SEGMENT (0: no minimum)
+    #: Klipper's check_move: E per mm of motion above this is refused ...
+    max_extrude_ratio: float = 4 * 0.4 ** 2 / (np.pi * 1.75 ** 2 / 4)
+    #: ... unless the move's E is at most this (mm)
+    tiny_extrude_mm: float = 0.4 * 4 * 0.4 ** 2 / (np.pi * 1.75 ** 2 / 4)
+
+    def over_extrusion(self, d_mm: np.ndarray) -> np.ndarray:
+        """Segments (rows of xyz-e deltas, mm) Klipper's ``check_move`` would refuse."""
+        de = d_mm[:, 3]
+        dxy = np.sqrt(d_mm[:, 0] * d_mm[:, 0] + d_mm[:, 1] * d_mm[:, 1])
+        dist = np.sqrt(dxy * dxy + d_mm[:, 2] * d_mm[:, 2])
+        return (dxy > 0.0) & (de > self.tiny_extrude_mm) & (de > self.max_extrude_ratio * dist)
 
     @property
     def xyz_threshold(self) -> float:
@@ -51,11 +62,18 @@ class StepRules:
         return np.asarray(self.kinematics.to_joints(xyz_mm), dtype=float) * self.steps_per_unit
 
     @classmethod
-    def from_profile(cls, profile: Any) -> "StepRules":
-        """The profile's motors; the minimum segment only for Marlin (Klipper and RepRapFirmware have none)."""
+    def from_profile(cls, profile: Any, extruder: Any = None) -> "StepRules":
+        """The profile's motors; the minimum segment only for Marlin (Klipper and RepRapFirmware have none).
+
+        ``extruder`` (an ``ExtruderSettings``; default the profile's) gives Klipper's extrusion limit.
+        """
         kin = profile.kinematics
+        ext = extruder if extruder is not None else profile.extruder
         min_steps = int(profile.firmware.min_steps_per_segment) if profile.writer.firmware == "marlin" else 0
-        return cls(kin, np.asarray(kin.steps_per_unit, dtype=float), float(kin.steps_per_mm_e), min_steps)
+        area = np.pi * ext.filament_diameter_mm ** 2 / 4.0
+        ratio = ext.max_extrude_cross_section_mm2(profile.firmware) / area
+        return cls(kin, np.asarray(kin.steps_per_unit, dtype=float), float(kin.steps_per_mm_e), min_steps,
+                   float(ratio), float(ext.nozzle_diameter_mm * ratio))
 
 
 def _max_abs_cols(d: np.ndarray) -> np.ndarray:
@@ -122,7 +140,16 @@ def _corners(xyz: np.ndarray, q: np.ndarray, thr: float) -> np.ndarray:
     return out
 
 
-def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules) -> tuple[np.ndarray, int, np.ndarray]:
+def _moves_before(i: int, keep: list, q0: list, q1: list, q2: list, qe: list) -> bool:
+    """True when the kept segment ending at ``i`` moves (joining a rest would shift the motion in time)."""
+    h = i - 1
+    while h > 0 and not keep[h]:
+        h -= 1
+    return q0[h] != q0[i] or q1[h] != q1[i] or q2[h] != q2[i] or qe[h] != qe[i]
+
+
+def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules, t_s: np.ndarray | None = None,
+                         max_s: float = 0.0) -> tuple[np.ndarray, int, np.ndarray]:
     """Which points to keep so that every segment between kept points runs as timed under Marlin's rule.
 
     Parameters
@@ -132,6 +159,9 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules)
     hard : ndarray (n,) of bool
         Points that must stay (the first and last, modal-state changes, repositions, E turns).
     rules : StepRules
+    t_s : ndarray (n,), optional
+        The points' planned times; with ``max_s`` > 0 no merged segment lasts longer than that
+        (slow motion stays in short segments rather than being averaged over a long time).
 
     Returns
     -------
@@ -182,19 +212,20 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules)
     keep_l = [True] * (n - lo)
     last = n - 1 - lo
     bad_l = (bad - lo).tolist()
+    t_l = t_s[lo:].tolist() if (t_s is not None and max_s > 0) else None
     while b < nb:
         i = bad_l[b]  # kept: the start of a short segment
         j = i + 1
         a0, a1, a2, ei = q0[i], q1[i], q2[i], qe_l[i]
         while j < last and not hard_l[j]:
             m = max(abs(q0[j] - a0), abs(q1[j] - a1), abs(q2[j] - a2))
-            if m >= thr:
+            if m >= thr or (t_l is not None and t_l[j] - t_l[i] > max_s):
                 break
             if m == 0.0:
                 e = abs(qe_l[j] - ei)
                 if e >= thr_e or e == 0.0:
                     break
-            if corner_l[j] and i > 0 and not hard_l[i] and not corner_l[i]:
+            if corner_l[j] and i > 0 and not hard_l[i] and not corner_l[i] and _moves_before(i, keep_l, q0, q1, q2, qe_l):
                 keep_l[i] = False  # keep the vertex: the short piece before it joins the segment before
                 break
             keep_l[j] = False
@@ -205,7 +236,7 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules)
             if not (m >= thr or (m == 0.0 and (e >= thr_e or e == 0.0))):
                 # the short remainder before a hard point: join it to the segment before, if that is free,
                 # else hold XYZ there (its sub-threshold motion goes into the next segment)
-                if i > 0 and not hard_l[i]:
+                if i > 0 and not hard_l[i] and _moves_before(i, keep_l, q0, q1, q2, qe_l):
                     keep_l[i] = False
                 elif e != 0.0 and (m > 0.0 or e < thr_e):
                     short += 1
@@ -219,9 +250,132 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules)
     qk = q[idx]
     dk = _max_abs_cols(np.diff(qk, axis=0))
     ek = np.diff(qe[idx])
-    still_short = np.flatnonzero((dk > 0.0) & (dk < thr) & (ek == 0.0))
+    still_short = (dk > 0.0) & (dk < thr) & (ek == 0.0)
+    if t_s is not None and max_s > 0:
+        still_short &= np.diff(np.asarray(t_s)[idx]) <= max_s  # slow motion left as it is, not held
+    still_short = np.flatnonzero(still_short)
     if still_short.size:
         points = points.copy()
         for k in still_short.tolist():
             points[idx[k + 1], :3] = points[idx[k], :3]
     return keep, short, points
+
+
+def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarray, hard: np.ndarray,
+                            rules: StepRules, max_samples: int = 0) -> np.ndarray:
+    """Move the decimated segment ends so that each segment meets Marlin's minimum in steps, at sample resolution.
+
+    Parameters
+    ----------
+    xyz_mm, e_mm : ndarray (m, 3), (m,)
+        The samples the decimation chose from.
+    keep : ndarray of int
+        The decimation's kept sample indices (sorted; first and last sample included).
+    hard : ndarray (m,) of bool
+        Samples that must stay kept (modal-state changes, repositions, E turns, firmware lines).
+    max_samples : int
+        Longest a lengthened segment may last, in samples (0: no limit).
+
+    Returns
+    -------
+    ndarray of int
+        The new kept indices.  A short segment is extended to the first *sample* at which
+        the motion since its start reaches the threshold on some motor (so an acceleration
+        from rest is not merged into the long segment after it); a corner of the decimated
+        path inside that reach is kept instead when the short piece can join the segment
+        before; where no sample before the next hard one reaches the threshold the piece
+        joins the segment before (a rest is never joined).  What remains short is left to
+        :func:`merge_short_segments` on the written points.
+    """
+    thr, thr_e = rules.xyz_threshold, rules.e_threshold
+    K = np.asarray(keep, dtype=np.int64)
+    if K.size < 2 or rules.min_steps <= 0:
+        return K
+    q = rules.motor_steps(xyz_mm)
+    qe = np.asarray(e_mm, dtype=float) * rules.steps_per_mm_e
+    dq = _max_abs_cols(q[K[1:]] - q[K[:-1]])
+    de = np.abs(qe[K[1:]] - qe[K[:-1]])
+    ok = (dq >= thr) | ((dq == 0.0) & ((de >= thr_e) | (de == 0.0)))
+    if ok.all():
+        return K
+    corner_k = _corners(xyz_mm[K], q[K], thr)
+    corner_s = np.zeros(len(xyz_mm), dtype=bool)
+    corner_s[K[corner_k]] = True
+    hard = np.asarray(hard, dtype=bool).copy()
+    hard[K[0]] = hard[K[-1]] = True
+    hard_idx = np.flatnonzero(hard)
+    Kl = K.tolist()
+    okl = ok.tolist()
+    out = [Kl[0]]
+    s = Kl[0]
+    i = 0  # Kl[i] <= s < Kl[i + 1]
+    n = len(Kl)
+    while i < n - 1:
+        nxt = Kl[i + 1]
+        if s == Kl[i] and okl[i]:
+            out.append(nxt)
+            s = nxt
+            i += 1
+            continue
+        if s != Kl[i]:  # s is a sample between kept points: test the way to the next kept one
+            m = float(_max_abs_cols((q[nxt] - q[s])[None, :])[0])
+            e = abs(qe[nxt] - qe[s])
+            if m >= thr or (m == 0.0 and (e >= thr_e or e == 0.0)):
+                out.append(nxt)
+                s = nxt
+                i += 1
+                continue
+        h = int(hard_idx[np.searchsorted(hard_idx, s, side="right")])  # the next hard sample
+        if max_samples and h - s > max_samples:
+            # slow motion (a settling creep, a pre-actuation starting from rest): a segment may not
+            # average it over longer than max_samples; if the minimum is not reached by then, the
+            # decimation's own segment stays (Marlin joins it to the next block, by under min_steps)
+            w = _max_abs_cols(q[s + 1 : s + max_samples + 1] - q[s])
+            we = np.abs(qe[s + 1 : s + max_samples + 1] - qe[s])
+            if not ((w >= thr) | ((w == 0.0) & ((we >= thr_e) | (we == 0.0)))).any():
+                out.append(nxt)
+                s = nxt
+                i += 1
+                continue
+            h = min(h, s + max_samples)
+        span = slice(s + 1, h + 1)
+        mq = _max_abs_cols(q[span] - q[s])
+        me = np.abs(qe[span] - qe[s])
+        good = (mq >= thr) | ((mq == 0.0) & ((me >= thr_e) | (me == 0.0)))
+        good[-1] = True  # the hard sample ends the search
+        m_at = s + 1 + int(np.argmax(good))
+        cs = np.flatnonzero(corner_s[s + 1 : m_at])
+        if cs.size and len(out) > 1 and not hard[s] and _moves(q, qe, out[-2], s):
+            out[-1] = s + 1 + int(cs[0])  # keep the corner: the short piece joins the segment before
+        elif m_at == h and not good[:-1].any() and mq[-1] < thr and len(out) > 1 and not hard[s] \
+                and _moves(q, qe, out[-2], s):
+            # the short remainder before a hard sample: start the last segment earlier, at the last
+            # sample a full segment before h (the segment before keeps the rest), else join them
+            a = out[-2]
+            r = _rest_from(q, qe, s, h)  # a rest before h ends the motion there
+            back = _max_abs_cols(q[a + 1 : s + 1] - q[r]) >= thr
+            fore = _max_abs_cols(q[a + 1 : s + 1] - q[a]) >= thr
+            both = np.flatnonzero(back & fore)
+            if both.size:
+                out[-1] = a + 1 + int(both[-1])
+                out.append(r)
+            else:
+                out[-1] = r
+            if r != h:
+                out.append(h)
+        else:
+            out.append(m_at)
+        s = out[-1]
+        i = int(np.searchsorted(K, s, side="right")) - 1
+    return np.asarray(out, dtype=np.int64)
+
+
+def _rest_from(q: np.ndarray, qe: np.ndarray, s: int, h: int) -> int:
+    """The first sample in (s, h] from which nothing moves until h (h itself if the last interval moves)."""
+    d = (_max_abs_cols(q[s + 1 : h + 1] - q[h]) > 0.0) | (qe[s + 1 : h + 1] != qe[h])
+    moving = np.flatnonzero(d)  # slice index k is sample s + 1 + k
+    return s + 2 + int(moving[-1]) if moving.size else s + 1
+
+
+def _moves(q: np.ndarray, qe: np.ndarray, a: int, b: int) -> bool:
+    return bool(np.any(q[a] != q[b]) or qe[a] != qe[b])

@@ -37,7 +37,7 @@ from ..errors import OutputError
 from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
 from ..planning.trajectory import Chunk, ETurn, Reposition
 from ._g1format import G1Block
-from .step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
+from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
 from .firmware_lines import (
     INSERTED_ACCEL_MM_S2,
     INSERTED_TAG,
@@ -57,6 +57,9 @@ E_DECIMALS = 5
 F_DECIMALS = 3
 #: The segment-rate cap holds over any this many consecutive segments (Marlin's planner holds 16 blocks).
 RATE_WINDOW = 16
+#: Longest a segment lengthened to Marlin's minimum in steps may last (s): slower motion is not averaged
+#: over longer (it would smear a pre-actuation that starts from rest).
+MAX_MERGED_S = 0.025
 
 
 class AtomicFile:
@@ -204,6 +207,9 @@ class TimedGcodeWriter:
         self.merged_points = 0
         self.short_segments = 0
         self.e_only_holds = 0
+        #: segments Klipper's check_move would refuse as over-extrusion, and the planned instant of the first
+        self.over_extrusion = 0
+        self.over_extrusion_t_s: float | None = None
         self.ts = float(sample_period_s)
         self.tol = float(tolerance_mm)
         self.min_mean = 1.0 / (max_segments_per_s * self.ts)  # samples per segment, on average over a window
@@ -279,13 +285,26 @@ class TimedGcodeWriter:
         m = pos.shape[0]
         forced = np.zeros(m, dtype=bool)
         forced[1:] = kind[1:] != kind[:-1]
+        rules = self.rules if self.rules is not None and self.rules.min_steps > 0 else None
+        hard = np.zeros(m, dtype=bool) if rules is not None else None
         for mk in chunk.markers:
             li = mk.index - g0
             forced[li] = True
-            if li >= 1 and (isinstance(mk.event, Reposition) or mk.t_s < mk.index * ts - 1e-9):
+            exact = _needs_exact_point(mk.event)
+            if li >= 1 and (isinstance(mk.event, Reposition) or (exact and mk.t_s < mk.index * ts - 1e-9)):
                 forced[li - 1] = True
+            if hard is not None and exact:
+                hard[li] = True
+                if isinstance(mk.event, Reposition) and li >= 1:
+                    hard[li - 1] = True
         curv = second_difference(pos)
         keep = decimate_rate_capped(pos, self.tol, min_mean_samples=self.min_mean, window=self.window, forced=forced, curvature=curv)
+        if rules is not None:
+            d = np.diff(pos, axis=0)
+            e_only = (d[:, 0] == 0.0) & (d[:, 1] == 0.0) & (d[:, 2] == 0.0) & (d[:, 3] != 0.0)
+            hard[1:-1] |= e_only[1:] != e_only[:-1]  # an E-only stretch keeps its ends
+            keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
+                                           max_samples=int(round(MAX_MERGED_S / ts)))
         self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos[:, :3], keep, self.tol, curvature=curv))
         self._emit(pos, resid, keep, chunk.markers, g0, first)
         self._last = pos[-1].copy()
@@ -339,7 +358,7 @@ class TimedGcodeWriter:
                 j_cur = j
                 continue
             t_m = grp[0].t_s
-            if j > j_cur and t_m < tk[j] - 1e-9:
+            if j > j_cur and t_m < tk[j] - 1e-9 and any(_needs_exact_point(mk.event) for mk in grp):
                 # The event falls between two samples: split the interval at its instant so the
                 # line executes exactly where and when it did (a G92 there must see that position).
                 add(rows[j_cur + 1 : j], tk[j_cur + 1 : j])
@@ -415,7 +434,7 @@ class TimedGcodeWriter:
             elif isinstance(ev, Reposition):
                 hard[idx] = True
                 hard[min(idx + 1, n - 1)] = True
-        keep, short, R = merge_short_segments(R, hard, self.rules)
+        keep, short, R = merge_short_segments(R, hard, self.rules, T, MAX_MERGED_S)
         self.short_segments += short
         if keep.all():
             return R, T, after
@@ -470,6 +489,12 @@ class TimedGcodeWriter:
             changed[int(np.argmax(changed.any(axis=1))), :3] = True
             self._first_line = False
         live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]  # rows with a line (columns: faster)
+        if self.rules is not None:
+            over = self.rules.over_extrusion(d * (MM_PER_INCH if st.inches else 1.0))
+            if over.any():
+                if self.over_extrusion_t_s is None:
+                    self.over_extrusion_t_s = float(t_s[int(np.argmax(over))])
+                self.over_extrusion += int(np.count_nonzero(over))
         dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
         dur = np.diff(t_s)
         self._track_rates(d[:, :3] * (MM_PER_INCH if st.inches else 1.0), dur, t_s)
@@ -590,6 +615,12 @@ class TimedGcodeWriter:
 
     def abort(self) -> None:
         self.out.abort()
+
+
+def _needs_exact_point(ev: Any) -> bool:
+    """Must this marker's line run exactly at its planned point (a modal-state change, a reset, an E turn,
+    a line where the firmware moves by itself)?  A plain line may run at the next segment end instead."""
+    return isinstance(ev, (StateChange, Reposition, ETurn)) or (isinstance(ev, Passthrough) and ev.firmware_moves)
 
 
 class SamplesWriter:
