@@ -44,9 +44,9 @@ sys.path.insert(0, str(ROOT))
 
 from gcode_fbs import compensation as comp_table  # noqa: E402
 from gcode_fbs.dynamics.delta_simulate import simulate_delta  # noqa: E402
-from gcode_fbs.fbs.delta_report import carriage_acceleration_stats  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
+from gcode_fbs.metrics_delta import carriage_acceleration_stats  # noqa: E402
 from gcode_fbs.planning import plan_trajectory  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
@@ -97,11 +97,11 @@ def planned(name: str, profile, junction: str, pad_s: float):
 
 
 def run_mode(profile, mode: str, xyz: np.ndarray, chunk: int = 4096):
-    comp = comp_table.build(mode, profile, {"max_correction_mm": 5.0})
+    comp = comp_table.build(mode, profile, {})
     t_cpu, t_wall = time.process_time(), time.perf_counter()
     parts = [comp.push(xyz[i:i + chunk]) for i in range(0, xyz.shape[0], chunk)] + [comp.finish()]
     cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall
-    return np.concatenate(parts), cpu, wall, comp.stream
+    return np.concatenate(parts), cpu, wall, comp.core
 
 
 def corners_of(xyz: np.ndarray, dt_s: float) -> np.ndarray:

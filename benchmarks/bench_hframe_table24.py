@@ -6,7 +6,7 @@
   compensation, FBS without racking compensation and FBS with racking compensation
   (decoupled, and coupled), beside the thesis's numbers.  The decoupled row
   "(x B.3)" solves x by Eq. (B.3) alone, as the thesis does; ``fbs-racking``
-  solves it by Eq. (C.3) at a fixed design lever (``gcode_fbs.fbs.racking_xsolve``).  Three FBS settings:
+  solves it by Eq. (C.3) at a fixed design lever (``gcode_fbs.fbs.hframe.xsolve``).  Three FBS settings:
   the thesis's literally (m=5, L=20, L_C=220, n_C=22, n_up=11), the thesis's with a
   window long enough to see the coefficients it commits (L_C=440), and the
   profile's defaults.  Every error is measured on the independent plant simulator.
@@ -41,8 +41,8 @@ import numpy as np  # noqa: E402
 from gcode_fbs import compensation  # noqa: E402
 from gcode_fbs.dynamics.simulate import simulate_plant  # noqa: E402
 from gcode_fbs.errors import CompensationError  # noqa: E402
-from gcode_fbs.fbs.racking import DecoupledRackingStream, racking_full  # noqa: E402
-from gcode_fbs.fbs.rectangle import thesis_rectangle  # noqa: E402
+from gcode_fbs.fbs.hframe.racking import racking_full  # noqa: E402
+from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
@@ -67,11 +67,10 @@ def contour(profile, cmd, verts):
 
 
 def run(profile, mode, traj, opts):
-    comp = compensation.build(mode if mode != B3 else "fbs-racking", profile, opts if mode != "none" else {})
     if mode == B3:  # the thesis's decoupled x solve, Eq. (B.3), in place of Eq. (C.3) at the design lever
-        s = comp.core._s
-        comp.core._s = DecoupledRackingStream(s.x_solver, s.y_solver, s.theta_ba, s.pivot_x_mm, lever=s.lever,
-                                              design_lever_mm=0.0)
+        comp = compensation.build("fbs-racking", profile, {**opts, "design_lever_mm": 0.0})
+    else:
+        comp = compensation.build(mode, profile, opts if mode != "none" else {})
     t0 = time.process_time()  # CPU time: the machine is shared
     out = [comp.push(c) for c in np.array_split(traj, 4)] + [comp.finish()]
     return np.concatenate(out), time.process_time() - t0

@@ -59,16 +59,16 @@ ALL_KINDS = frozenset({"cartesian", "hframe", "delta"})
 TABLE: tuple[CompensatorSpec, ...] = (
     CompensatorSpec("none", ALL_KINDS, "gcode_fbs.compensation:build_identity", "no compensation: the planned motion as is"),
     # Filtered B-splines (Ch. II, App. B/C).
-    CompensatorSpec("fbs", frozenset({"cartesian", "hframe"}), "gcode_fbs.fbs.compensators:build_fbs", "windowed FBS per axis (on an H-frame: without racking compensation)"),
-    CompensatorSpec("fbs-racking", frozenset({"hframe"}), "gcode_fbs.fbs.compensators:build_fbs_racking", "H-frame FBS with racking compensation, decoupled (Eq. 2.23/C.4)"),
-    CompensatorSpec("fbs-racking-coupled", frozenset({"hframe"}), "gcode_fbs.fbs.compensators:build_fbs_racking_coupled", "H-frame FBS with racking compensation, coupled (Eq. 2.22/C.3; slower)"),
+    CompensatorSpec("fbs", frozenset({"cartesian", "hframe"}), "gcode_fbs.fbs.builders:build_fbs", "windowed FBS per axis (on an H-frame: without racking compensation)"),
+    CompensatorSpec("fbs-racking", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking", "H-frame FBS with racking compensation, decoupled (Eq. 2.23/C.4)"),
+    CompensatorSpec("fbs-racking-coupled", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking_coupled", "H-frame FBS with racking compensation, coupled (Eq. 2.22/C.3; slower)"),
     # Delta LPV FBS (Ch. IV): joint-space windows, Cartesian in and out.
-    CompensatorSpec("fbs-baseline", frozenset({"delta"}), "gcode_fbs.fbs.delta_compensators:build_fbs_baseline", "delta: LTI FBS with the model frozen at the bed centre (option baseline_at=X,Y,Z)"),
-    CompensatorSpec("lpv-exact", frozenset({"delta"}), "gcode_fbs.fbs.delta_compensators:build_lpv_exact", "delta LPV FBS (a): direct model at every window point (slow)"),
-    CompensatorSpec("lpv-param", frozenset({"delta"}), "gcode_fbs.fbs.delta_compensators:build_lpv_param", "delta LPV FBS (b): parameterised model at every window point"),
-    CompensatorSpec("lpv-single", frozenset({"delta"}), "gcode_fbs.fbs.delta_compensators:build_lpv_single", "delta LPV FBS (c): one (median) configuration per window"),
-    CompensatorSpec("lpv-switch", frozenset({"delta"}), "gcode_fbs.fbs.delta_compensators:build_lpv_switch", "delta LPV FBS (d): (c) + switching compensation (Eq. 4.10, KKT by LU)"),
-    CompensatorSpec("lpv", frozenset({"delta"}), "gcode_fbs.fbs.delta_compensators:build_lpv", "delta LPV FBS (e): (d) with the window solved by QR (Eq. 4.25-4.29)"),
+    CompensatorSpec("fbs-baseline", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_fbs_baseline", "delta: LTI FBS with the model frozen at the bed centre (option baseline_at=X,Y,Z)"),
+    CompensatorSpec("lpv-exact", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_exact", "delta LPV FBS (a): direct model at every window point (slow)"),
+    CompensatorSpec("lpv-param", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_param", "delta LPV FBS (b): parameterised model at every window point"),
+    CompensatorSpec("lpv-single", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_single", "delta LPV FBS (c): one (median) configuration per window"),
+    CompensatorSpec("lpv-switch", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_switch", "delta LPV FBS (d): (c) + switching compensation (Eq. 4.10, KKT by LU)"),
+    CompensatorSpec("lpv", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv", "delta LPV FBS (e): (d) with the window solved by QR (Eq. 4.25-4.29)"),
     # Firmware-style input shapers (Klipper's definitions), per Cartesian axis before kinematics.
     CompensatorSpec("zv", ALL_KINDS, "gcode_fbs.shapers.compensators:build_shaper_zv", "ZV input shaper per axis (baseline)"),
     CompensatorSpec("mzv", ALL_KINDS, "gcode_fbs.shapers.compensators:build_shaper_mzv", "MZV input shaper per axis (baseline)"),

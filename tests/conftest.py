@@ -40,6 +40,6 @@ def hframe():
 @pytest.fixture(scope="module")
 def high_speed():
     """The thesis's high-speed rectangle (150 mm/s, 1e4 mm/s^2, 5e7 mm/s^3; Table 2.4)."""
-    from gcode_fbs.fbs.rectangle import thesis_rectangle  # noqa: PLC0415
+    from gcode_fbs.paths import thesis_rectangle  # noqa: PLC0415
 
     return thesis_rectangle(150.0, 1e4, 5e7)

@@ -12,21 +12,23 @@ from scipy import signal
 from gcode_fbs import compensation as comp_table
 from gcode_fbs.dynamics.delta_simulate import simulate_delta
 from gcode_fbs.errors import CompensationError
-from gcode_fbs.fbs.bspline import uniform_kernel
-from gcode_fbs.fbs.delta_compensators import DeltaCompensator, derive_delta_settings, window_length_procedure
-from gcode_fbs.fbs.delta_report import carriage_acceleration_stats
-from gcode_fbs.fbs.delta_switch import pinv_solve, qr_factor, qr_solve, switching_kkt, switching_operator
-from gcode_fbs.fbs.delta_window import (WindowGeometry, current_matrix, modal_filtered_kernels, mode_kernels,
+from gcode_fbs.fbs.builders import build_delta
+from gcode_fbs.fbs.core.bspline import uniform_kernel
+from gcode_fbs.fbs.delta.settings import derive_delta_settings, window_length_procedure
+from gcode_fbs.fbs.delta.solve import pinv_solve, qr_factor, qr_solve, switching_kkt, switching_operator
+from gcode_fbs.fbs.delta.window import (DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels,
                                         past_matrix)
 from gcode_fbs.metrics import contour_error_mm
+from gcode_fbs.metrics_delta import carriage_acceleration_stats
 from gcode_fbs.planning import plan_trajectory
 from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.profiles import load_profile
+from gcode_fbs.safety import check_command
 
 PROFILE = load_profile("delta_mp_pro")
 MODEL = PROFILE.dynamics
 KIN = PROFILE.kinematics
-OPTS = {"max_correction_mm": 5.0}
+OPTS: dict = {}
 
 
 def run(mode: str, xyz: np.ndarray, options: dict | None = None, chunk: int | None = None) -> np.ndarray:
@@ -87,7 +89,7 @@ def test_modal_filtered_kernels_equal_direct_impulse_convolution(xyz):
 
 
 def test_window_matrices_layout():
-    geom = WindowGeometry(5, 5, 196, 44, 22, 6)
+    geom = DeltaWindowSettings(5, 5, 196, 44, 22, switch_coefficients=6)
     assert geom.n_cur == 39  # basis J + 39 starts after the window's last row
     rng = np.random.default_rng(1)
     F = rng.normal(size=(3, 3, geom.n_lags))
@@ -174,7 +176,7 @@ def test_lpv_accuracy_against_exact_and_baseline_off_centre():
 def test_switching_compensation_makes_the_prediction_continuous():
     # Eq. 4.10: after the correction, model 2's prediction at the window boundary has model 1's
     # position and velocity.
-    import gcode_fbs.fbs.delta_lpv as dl
+    import gcode_fbs.fbs.delta.lpv as dl
 
     seen = []
     orig = dl.DeltaLpvStream._switch
@@ -189,19 +191,19 @@ def test_switching_compensation_makes_the_prediction_continuous():
         return corr
 
     xyz, _ = corner_piece((-80.0, 0.0), side_mm=50.0)
-    comp = DeltaCompensator(PROFILE, "switch", OPTS)
-    comp.stream._switch = spy.__get__(comp.stream)
+    comp = build_delta(PROFILE, "lpv-switch", OPTS)
+    comp.core._switch = spy.__get__(comp.core)
     comp.push(xyz)
     comp.finish()
     jumps = np.array(seen)
     assert jumps[:, 0].max() > 1e-5  # models did switch (a jump of more than 10 nm somewhere)
     assert jumps[:, 1].max() <= 1e-9 and jumps[:, 2].max() <= 1e-9
     # the stream's record of the boundary mismatch (what the benchmark prints): one per switched window
-    st = comp.stream
+    st = comp.core
     assert len(st.switch_mismatch_mm) == len(seen) == st.windows - 1  # the first window has no past model
     np.testing.assert_allclose(np.frombuffer(st.switch_mismatch_mm), jumps[:, 3], rtol=0, atol=1e-9)
-    adv = comp.geom.update * comp.geom.knot_spacing  # entry i is window i + 1
-    np.testing.assert_array_equal(np.arange(1, len(seen) + 1) * adv + comp.geom.row0, jumps[:, 4])
+    adv = comp.settings.update * comp.settings.knot_spacing  # entry i is window i + 1
+    np.testing.assert_array_equal(np.arange(1, len(seen) + 1) * adv + comp.settings.row0, jumps[:, 4])
 
 
 # ---- streaming, safety, table -------------------------------------------------------------------
@@ -219,12 +221,20 @@ def test_streaming_in_chunks_equals_one_push_and_rest_stays_at_rest():
     np.testing.assert_allclose(run("lpv-switch", rest), rest, rtol=0, atol=1e-12)
 
 
-def test_correction_bound_and_reach_stop_the_run_with_the_time():
+def test_correction_bound_is_the_safety_check_and_reach_stops_the_run_with_the_time():
+    # the correction bound has one place for every kind: safety.check_command (the pipeline's guard)
     xyz, _ = corner_piece((40.0, -69.0), side_mm=50.0)
-    comp = comp_table.build("lpv", PROFILE, {"max_correction_mm": 0.01})
-    with pytest.raises(CompensationError, match=r"t = \d+\.\d{3} s .*max_correction_mm"):
-        comp.push(xyz)
-        comp.finish()
+    comp = comp_table.build("lpv", PROFILE, {})
+    cmd = np.concatenate([comp.push(xyz), comp.finish()])
+    corr = np.linalg.norm(cmd - xyz, axis=1).max()
+    assert 0.01 < corr < PROFILE.safety.max_correction_mm
+    with pytest.raises(CompensationError, match="max_correction_mm"):
+        check_command(xyz, cmd, max_correction_mm=0.01, travel_min_mm=PROFILE.travel_min_mm,
+                      travel_max_mm=PROFILE.travel_max_mm, kinematics=KIN)
+    check_command(xyz, cmd, max_correction_mm=PROFILE.safety.max_correction_mm, travel_min_mm=PROFILE.travel_min_mm,
+                  travel_max_mm=PROFILE.travel_max_mm, kinematics=KIN)
+    with pytest.raises(CompensationError, match="unknown delta FBS option"):
+        comp_table.build("lpv", PROFILE, {"max_correction_mm": 1.0})  # not an FBS setting any more
     comp = comp_table.build("lpv", PROFILE, {})
     far = np.repeat([[0.0, 0.0, 30.0]], 50, axis=0)
     far[40:] = [400.0, 0.0, 30.0]
@@ -233,12 +243,12 @@ def test_correction_bound_and_reach_stop_the_run_with_the_time():
 
 
 def test_reach_check_allows_half_a_step_at_the_boundary():
-    comp = DeltaCompensator(PROFILE, "qr", OPTS)
+    comp = build_delta(PROFILE, "lpv", OPTS)
     half = 0.5 / 80.0
     top = float(KIN.z_range_mm[1])
     pts = np.array([[0.0, 0.0, top + 0.9 * half], [0.0, 0.0, top + 1.1 * half], [130.0 + 0.9 * half, 0.0, 30.0],
                     [0.0, -130.0 - 1.1 * half, 30.0], [10.0, 10.0, 100.0]])
-    ok, proj = comp._reachable(pts)
+    ok, proj = comp.map.reachable(pts)
     assert ok.tolist() == [True, False, True, False, True]
     assert proj[0, 2] == top and np.hypot(*proj[2, :2]) == pytest.approx(130.0, abs=1e-12)
     assert np.all(KIN.reachable(proj[ok]))

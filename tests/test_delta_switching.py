@@ -16,7 +16,7 @@ from gcode_fbs.planning import plan_trajectory
 from gcode_fbs.profiles import load_profile
 
 PROFILE = load_profile("delta_mp_pro")
-OPTS = {"max_correction_mm": 5.0}
+OPTS: dict = {}
 
 
 def test_switch_coefficients_below_two_are_refused():
@@ -57,7 +57,7 @@ def test_switching_with_a_corner_on_a_window_boundary_is_applied_and_bounded():
     # position/velocity match (or one with acceleration and jerk added) does not follow; the
     # motion moves by at most ~0.5 um and the error not consistently down.  What must hold: the
     # correction is applied and does not amplify (2-4 switch coefficients do: see
-    # delta_compensators).
+    # gcode_fbs.fbs.delta.settings).
     xyz, verts, k0 = _corner_on_boundary()
     assert (k0 - 1) % (PROFILE.fbs.update * PROFILE.fbs.knot_spacing) == 0
     out = {}

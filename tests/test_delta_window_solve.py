@@ -1,16 +1,16 @@
-"""The delta LPV window solve's blocked N_C (delta_lpv._factor) against the full matrix of delta_window."""
+"""The delta LPV window solve's blocked N_C (fbs.delta.lpv._factor) against the full matrix of fbs.delta.window."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gcode_fbs.fbs.delta_compensators import DeltaCompensator
-from gcode_fbs.fbs.delta_window import current_matrix, past_matrix
+from gcode_fbs.fbs.builders import build_delta
+from gcode_fbs.fbs.delta.window import current_matrix, past_matrix
 from gcode_fbs.profiles import load_profile
 
 PROFILE = load_profile("delta_mp_pro")
-OPTS = {"max_correction_mm": 5.0}
+OPTS: dict = {}
 XYZ = np.array([[0.0, 0.0, 30.0], [-80.0, 0.0, 30.0], [40.0, 69.0, 120.0], [90.0, -60.0, 5.0]])
 
 
@@ -24,9 +24,9 @@ def _reordered(st, F):
     return N[rows][:, cols]
 
 
-@pytest.mark.parametrize("mode", ["qr", "switch"])
+@pytest.mark.parametrize("mode", ["lpv", "lpv-switch"])
 def test_blocked_normal_equations_equal_the_full_matrix(mode):
-    st = DeltaCompensator(PROFILE, mode, OPTS).stream
+    st = build_delta(PROFILE, mode, OPTS).core
     models = st._window_models(XYZ)
     batch = st._prepare(models["F"])
     rng = np.random.default_rng(7)
@@ -40,7 +40,7 @@ def test_blocked_normal_equations_equal_the_full_matrix(mode):
         np.testing.assert_allclose(s, 1.0 / np.linalg.norm(N, axis=0), rtol=1e-12)
         Ns = N * s
         G = Ns.T @ Ns
-        if mode == "qr":  # CholeskyQR: R^T R = S N^T N S (Eq. 4.25)
+        if mode == "lpv":  # CholeskyQR: R^T R = S N^T N S (Eq. 4.25)
             R = prep["R"]
             assert np.allclose(R, np.triu(R))
             np.testing.assert_allclose(R.T @ R, G, rtol=0, atol=1e-12)
@@ -52,7 +52,7 @@ def test_blocked_normal_equations_equal_the_full_matrix(mode):
 
 
 def test_switching_columns_equal_the_past_matrix():
-    st = DeltaCompensator(PROFILE, "qr", OPTS).stream
+    st = build_delta(PROFILE, "lpv", OPTS).core
     models = st._window_models(XYZ)
     batch = st._prepare(models["F"])
     nsw = st.geom.switch_coefficients

@@ -7,10 +7,10 @@ import pytest
 from scipy.interpolate import BSpline
 from scipy.signal import cont2discrete, lfilter
 
-from gcode_fbs.fbs.bspline import (evaluate_uniform, normalized_basis_matrix, open_basis_matrix, open_knots,
+from gcode_fbs.fbs.core.bspline import (evaluate_uniform, normalized_basis_matrix, open_basis_matrix, open_knots,
                                    uniform_basis_matrix, uniform_kernel)
-from gcode_fbs.fbs.filtered import truncate_impulse
-from gcode_fbs.fbs.windowed import LtiFbsStream, LtiWindowSolver, WindowSettings, fbs_full
+from gcode_fbs.fbs.core.filtered import truncate_impulse
+from gcode_fbs.fbs.core.lti import LtiFbsStream, LtiWindowSolver, WindowSettings, fbs_full
 
 
 def second_order(f_hz, zeta, dt=1e-3):
@@ -170,3 +170,56 @@ def test_settings_validation():
         WindowSettings(5, 4, 200, 10, 11)
     with pytest.raises(ValueError, match="advance"):
         WindowSettings(5, 20, 100, 22, 11)
+
+
+# --- the window-stream base and the package map ----------------------------------------------
+
+def test_long_stream_trims_its_buffers_and_keeps_the_output():
+    # > 4 TRIM samples in small chunks: the base drops the consumed front of both buffers
+    # (absolute indexing survives the drops) and the output equals a single push's
+    from gcode_fbs.fbs.core.stream import TRIM
+
+    b, a = second_order(52.8, 0.1)
+    target = smooth_moves(5 * TRIM, np.random.default_rng(7))
+    solver = LtiWindowSolver(truncate_impulse((b, a), 1e-6), WindowSettings(5, 2, 120, 65, 20, 1e-6))
+    one = run_stream(solver, target, chunks=1)
+    st = LtiFbsStream(solver)
+    many = np.concatenate([st.push(c) for c in np.array_split(target, 97)] + [st.finish()])
+    # (rounding of the batched recursion only: a misplaced index after a drop would be a mm step)
+    np.testing.assert_allclose(many, one, rtol=0, atol=1e-12 * np.abs(one).max())
+    assert st._x0 > 0 and st._coff > 0  # both fronts were dropped
+    assert st._x.shape[0] < 2 * TRIM and st._c.shape[0] < 2 * TRIM + 1024
+    assert abs(many[-1] - target[-1]) < 1e-9
+
+
+def test_finish_holds_the_last_value_or_the_given_tail():
+    b, a = second_order(52.8, 0.1)
+    solver = LtiWindowSolver(truncate_impulse((b, a), 1e-6), WindowSettings(5, 3, 210, 75, 23, 1e-6))
+    target = smooth_moves(1500, np.random.default_rng(3))
+    held = LtiFbsStream(solver)
+    out_held = np.concatenate([held.push(target), held.finish()])
+    explicit = LtiFbsStream(solver)
+    out_tail = np.concatenate([explicit.push(target), explicit.finish(tail=np.full(5, target[-1]))])
+    np.testing.assert_array_equal(out_held, out_tail)  # a constant tail is the held value
+    other = LtiFbsStream(solver)
+    out_other = np.concatenate([other.push(target), other.finish(tail=np.full(5, target[-1] + 1.0))])
+    assert out_other.shape == target.shape
+    assert np.abs(out_other[-50:] - out_held[-50:]).max() > 1e-3  # the preview sees the tail
+
+
+def test_package_map_names_every_fbs_mode_and_imports_nothing_numerical():
+    import subprocess
+    import sys
+
+    import gcode_fbs.fbs as fbs
+    from gcode_fbs import compensation
+
+    fbs_modes = [s for s in compensation.TABLE if s.builder.startswith("gcode_fbs.fbs.")]
+    assert {s.name for s in fbs_modes} == {"fbs", "fbs-racking", "fbs-racking-coupled", "fbs-baseline", "lpv-exact",
+                                           "lpv-param", "lpv-single", "lpv-switch", "lpv"}
+    for s in fbs_modes:
+        assert f"``{s.name}``" in fbs.__doc__
+        assert s.builder.startswith("gcode_fbs.fbs.builders:build_")
+    code = "import sys, gcode_fbs.fbs; print(sorted(m for m in sys.modules if m.startswith('gcode_fbs.fbs.')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

@@ -334,7 +334,7 @@ def _contour_gain_kept(name, ident_path, mode):
     """
     from gcode_fbs import compensation
     from gcode_fbs.dynamics.simulate import simulate_plant
-    from gcode_fbs.fbs.rectangle import thesis_rectangle
+    from gcode_fbs.paths import thesis_rectangle
     from gcode_fbs.metrics import contour_error_mm, summarize_um
     from gcode_fbs.profiles import load_profile
 

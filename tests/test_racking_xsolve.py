@@ -10,14 +10,15 @@ import pytest
 import scipy.linalg
 
 from gcode_fbs import compensation
+from gcode_fbs.errors import CompensationError
 from gcode_fbs.dynamics.simulate import simulate_plant
-from gcode_fbs.fbs.bspline import uniform_kernel
-from gcode_fbs.fbs.filtered import filtered_kernel, truncate_impulse
-from gcode_fbs.fbs.racking import CoupledRackingStream, DecoupledRackingStream, default_design_lever_mm
-from gcode_fbs.fbs.racking_xsolve import FixedLeverXSolver, FixedLeverXStream
-from gcode_fbs.fbs.rectangle import thesis_rectangle
-from gcode_fbs.fbs.windowed import LtiFbsStream, window_matrices
+from gcode_fbs.fbs.core.bspline import uniform_kernel
+from gcode_fbs.fbs.core.filtered import filtered_kernel, truncate_impulse
+from gcode_fbs.fbs.hframe.racking import CoupledRackingStream, DecoupledRackingStream, default_design_lever_mm
+from gcode_fbs.fbs.hframe.xsolve import FixedLeverXSolver, FixedLeverXStream
+from gcode_fbs.fbs.core.lti import LtiFbsStream, window_matrices
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
+from gcode_fbs.paths import thesis_rectangle
 
 
 def _run_stream(stream, traj, chunks=3):
@@ -38,7 +39,7 @@ def _contour(profile, cmd, verts):
 @pytest.fixture(scope="module")
 def parts(hframe):
     comp = compensation.build("fbs-racking", hframe, {})
-    s = comp.core._s
+    s = comp.core.stream
     return s.x_solver, s.y_solver, s.theta_ba, hframe.dynamics
 
 
@@ -50,10 +51,20 @@ def test_default_decoupled_solves_x_by_the_fixed_lever_window(hframe, parts):
     assert DecoupledRackingStream(x_solver, y_solver, theta_ba, d.pivot_x_mm, design_lever_mm=0.0).x_solve == "B.3"
 
 
+def test_design_lever_option_selects_the_x_solve(hframe):
+    # --option design_lever_mm=0 is the thesis's decoupled x solve (Eq. B.3); a lever is Eq. C.3 at it
+    s0 = compensation.build("fbs-racking", hframe, {"design_lever_mm": 0}).core.stream
+    assert s0.x_solve == "B.3" and s0.design_lever_mm == 0.0
+    s1 = compensation.build("fbs-racking", hframe, {"design_lever_mm": "50"}).core.stream
+    assert s1.x_solve.startswith("C.3") and s1.design_lever_mm == 50.0
+    with pytest.raises(CompensationError, match="design_lever_mm"):
+        compensation.build("fbs-racking", hframe, {"design_lever_mm": "far"})
+
+
 def test_rcond_option_reaches_the_fixed_lever_x_solve(hframe):
     # --option rcond=... was dropped on the way to the fixed-lever x solve (it always used 1e-10)
     def x_gain(opts):
-        s = compensation.build("fbs-racking", hframe, opts).core._s
+        s = compensation.build("fbs-racking", hframe, opts).core.stream
         assert s.x_solve.startswith("C.3")
         return s, s._xs.solver.gain
 
@@ -75,7 +86,8 @@ def test_zero_lever_is_eq_b3_exactly(parts, high_speed):
     sol = FixedLeverXSolver(xi, ti, y_solver.impulse, x_solver.settings, 0.0)
     xd, yd = traj[:, 0] - traj[0, 0], traj[:, 1] - traj[0, 1]
     fl = FixedLeverXStream(sol)
-    a = np.concatenate([fl.push(xd[:1000], yd[:1000]), fl.push(xd[1000:], yd[1000:]), fl.finish()])
+    xy = np.column_stack([xd, yd])
+    a = np.concatenate([fl.push(xy[:1000]), fl.push(xy[1000:]), fl.finish()])
     lti = LtiFbsStream(x_solver)
     b = np.concatenate([lti.push(xd), lti.finish()])
     assert a.shape == b.shape == xd.shape

@@ -323,10 +323,10 @@ def _smoothing_plant(k: int) -> np.ndarray:
 
 
 def test_shipped_fbs_windows_are_well_conditioned():
-    from gcode_fbs.fbs.bspline import uniform_kernel
-    from gcode_fbs.fbs.defaults import derive_settings
-    from gcode_fbs.fbs.filtered import filtered_kernel, truncate_impulse
-    from gcode_fbs.fbs.windowed import window_matrices
+    from gcode_fbs.fbs.core.bspline import uniform_kernel
+    from gcode_fbs.fbs.core.settings import derive_settings
+    from gcode_fbs.fbs.core.filtered import filtered_kernel, truncate_impulse
+    from gcode_fbs.fbs.core.lti import window_matrices
 
     for name in ("cartesian_generic", "hframe_ender5"):
         prof = load_profile(name)
@@ -341,9 +341,9 @@ def test_shipped_fbs_windows_are_well_conditioned():
 
 
 def test_check_conditioning_flags_a_smoothing_plant():
-    from gcode_fbs.fbs.bspline import uniform_kernel
-    from gcode_fbs.fbs.filtered import TruncatedImpulse, filtered_kernel
-    from gcode_fbs.fbs.windowed import WindowSettings, pinv_rows, window_matrices
+    from gcode_fbs.fbs.core.bspline import uniform_kernel
+    from gcode_fbs.fbs.core.filtered import TruncatedImpulse, filtered_kernel
+    from gcode_fbs.fbs.core.lti import WindowSettings, pinv_rows, window_matrices
 
     st = WindowSettings(5, 5, 240, 53, 16)
     fk = filtered_kernel(uniform_kernel(st.degree, st.knot_spacing), TruncatedImpulse(h=_smoothing_plant(6), delay=0, tolerance=1e-6))
@@ -358,8 +358,8 @@ def test_check_conditioning_flags_a_smoothing_plant():
 
 
 def test_fbs_solver_refuses_ill_conditioned_window():
-    from gcode_fbs.fbs.filtered import TruncatedImpulse
-    from gcode_fbs.fbs.windowed import LtiWindowSolver, WindowSettings
+    from gcode_fbs.fbs.core.filtered import TruncatedImpulse
+    from gcode_fbs.fbs.core.lti import LtiWindowSolver, WindowSettings
 
     st = WindowSettings(5, 5, 240, 53, 16)
     try:

@@ -158,7 +158,7 @@ def evaluate(profile, planned: np.ndarray, kind: np.ndarray, segs: dict, cmd: np
         "max_correction_um": float(corr.max() * 1e3) if corr.size else 0.0,
     }
     if joints is not None:
-        from ..fbs.delta_report import carriage_acceleration_stats  # noqa: PLC0415
+        from ..metrics_delta import carriage_acceleration_stats  # noqa: PLC0415
 
         rep["carriage_acceleration"] = carriage_acceleration_stats(
             joints, profile.kinematics.to_joints(planned), profile.sample_period_s, names=tuple(profile.kinematics.joint_names))

@@ -9,19 +9,19 @@ carriage committed, the window then advances ``n_up L`` samples.
 
 Modes (``mode=``):
 
-``"baseline"``
+``"fbs-baseline"``
     LTI FBS, the model frozen at one configuration (the thesis's baseline: the
     bed centre); the window gain is pre-inverted once (App. B).
-``"exact"``
+``"lpv-exact"``
     Controller (a): every window row uses the model at that row's configuration,
     evaluated directly (matrix form, Eq. 3.37-3.38, per-sample ZOH), pseudo-inverse.
-``"param"``
+``"lpv-param"``
     Controller (b): the same with the parameterised model (Sec. 4.2.2).
-``"single"``
+``"lpv-single"``
     Controller (c): one configuration per window, the middle (median) sample.
-``"switch"``
+``"lpv-switch"``
     Controller (d): (c) plus the switching compensation of Eq. 4.10 (KKT, LU).
-``"qr"``
+``"lpv"``
     Controller (e): (d) with the window least squares solved by QR (Eq. 4.25-4.29).
 
 Past coefficients enter through the model's state, not a truncated ``N_PC``:
@@ -33,7 +33,8 @@ recursion); the position-dependent ones over ``n_taps`` past samples, chosen so
 that the neglected tail is provably below ``tail_tol`` (a bound from the modal form).
 
 Everything here is numpy in / numpy out; the Cartesian wrapper (IK/FK, safety
-checks) is :mod:`.delta_compensators`.
+checks) is :class:`~gcode_fbs.fbs.compensator.DeltaJointMap` in the one
+:class:`~gcode_fbs.fbs.compensator.FbsCompensator`.
 """
 
 from __future__ import annotations
@@ -44,63 +45,29 @@ import numpy as np
 import scipy.linalg
 import scipy.linalg.blas
 
-from ..errors import CompensationError
-
-from .bspline import evaluate_uniform
-from .delta_switch import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
-from .delta_window import (WindowGeometry, current_matrix, modal_filtered_kernels, mode_kernels,
+from ...errors import CompensationError
+from ..core.bspline import evaluate_uniform
+from ..core.stream import WindowStream
+from .models import direct_impulse_batch, impulse_taps, workspace_grid
+from .solve import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
+from .window import (DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels,
                            rowwise_filtered_kernels)
 
-__all__ = ["DeltaLpvStream", "MODES", "direct_impulse_batch", "impulse_taps"]
+__all__ = ["DeltaLpvStream", "MODES"]
 
-MODES = ("baseline", "exact", "param", "single", "switch", "qr")
+MODES = ("fbs-baseline", "lpv-exact", "lpv-param", "lpv-single", "lpv-switch", "lpv")
 _BATCH = 48  #: windows whose models are evaluated together
 _CHUNKS = 4  #: row chunks of the block lower triangular N_C (see DeltaLpvStream._factor)
 
 
-def impulse_taps(model, tol: float, xyz_mm: np.ndarray, *, skip_fixed: bool) -> int:
-    """Taps after which the impulse-response tail is below ``tol`` at every given configuration."""
-    mf = model.parameterised().modal(np.asarray(xyz_mm, float).reshape(-1, 3))
-    return int(np.max(mf.taps_for(tol, skip=mf.n_fixed if skip_fixed else 0))) + 1
-
-
-def direct_impulse_batch(model, xyz_mm: np.ndarray, n: int, cache: dict | None = None,
-                         keys=None) -> np.ndarray:
-    """Impulse responses of the **direct** model (``DeltaModel.discrete``, Eq. 3.37-3.38) at N positions.
-
-    The discrete state space is evaluated per position (optionally cached by
-    ``keys``); the responses ``h[j] = C A^(j-1) B`` are then computed for all
-    positions at once.  Returns (N, n, 3, 3).
-    """
-    xyz = np.asarray(xyz_mm, float).reshape(-1, 3)
-    ads, bds = [], []
-    for k, p in enumerate(xyz):
-        key = None if keys is None else int(keys[k])
-        ss = cache.get(key) if (cache is not None and key is not None) else None
-        if ss is None:
-            d = model.discrete(p)
-            ss = (d.A, d.B)
-            if cache is not None and key is not None:
-                cache[key] = ss
-        ads.append(ss[0])
-        bds.append(ss[1])
-    A = np.stack(ads)
-    X = np.stack(bds).copy()  # (N, ns, 3)
-    h = np.zeros((xyz.shape[0], n, 3, 3))
-    q = slice(6, 9)  # output: the carriage positions (see DeltaModel.state_space)
-    for j in range(1, n):
-        h[:, j] = X[:, q, :]
-        X = A @ X
-    return h
-
-
-class DeltaLpvStream:
+class DeltaLpvStream(WindowStream):
     """Streaming LPV FBS of the three carriages (see module doc).
 
     Parameters
     ----------
     model : DeltaModel
-    geom : WindowGeometry
+    geom : DeltaWindowSettings
+        The window settings (also this stream's ``settings``).
     mode : str
         One of :data:`MODES`.
     baseline_xyz_mm : (3,), optional
@@ -108,13 +75,16 @@ class DeltaLpvStream:
     tail_tol : float
         Bound on each neglected impulse-response tail (mm per mm).
     qr_method : {'cholesky', 'householder'}
-        How mode ``qr`` factorises ``N_C`` (Eq. 4.25).
+        How mode ``lpv`` factorises ``N_C`` (Eq. 4.25).
     """
 
-    def __init__(self, model, geom: WindowGeometry, mode: str = "qr", *, baseline_xyz_mm=(0.0, 0.0, 30.0),
+    def __init__(self, model, geom: DeltaWindowSettings, mode: str = "lpv", *, baseline_xyz_mm=(0.0, 0.0, 30.0),
                  tail_tol: float = 1e-9, qr_method: str = "cholesky"):
         if mode not in MODES:
             raise ValueError(f"unknown delta FBS mode {mode!r}; choose from {', '.join(MODES)}")
+        # coefficient sequences: the carriages A, B, C; desired rows: carriage deviations, then the
+        # nozzle position (the configuration of the model)
+        super().__init__(geom, geom.row0, max(geom.degree + 1, geom.switch_coefficients + 1), width=3, columns=6)
         self.model = model
         self.pm = model.parameterised()
         self.geom = geom
@@ -144,14 +114,14 @@ class DeltaLpvStream:
         adv = g.advance  # samples committed per window
         self._pw_e = self._lam_e ** np.arange(adv - 1, -1, -1) if self._nf else None
         self._lam_e_adv = self._lam_e ** adv if self._nf else 0.0
-        grid = _grid(model.kinematics)
+        grid = workspace_grid(model.kinematics)
         self._n_taps = impulse_taps(model, self.tail_tol, grid, skip_fixed=True)
         self._blk = 64
         self._nblk = -(-self._n_taps // self._blk)
         self._n_taps = self._blk * self._nblk
-        self._n_h = impulse_taps(model, self.tail_tol, grid, skip_fixed=False) if mode in ("exact", "param") else 0
+        self._n_h = impulse_taps(model, self.tail_tol, grid, skip_fixed=False) if mode in ("lpv-exact", "lpv-param") else 0
         self._baseline = None
-        if mode == "baseline":
+        if mode == "fbs-baseline":
             self._baseline = self._window_models(np.asarray(baseline_xyz_mm, float).reshape(1, 3))
             F = self._baseline["F"][0]
             N = current_matrix(F, g)
@@ -160,26 +130,15 @@ class DeltaLpvStream:
             self._gain = (np.linalg.pinv(Ns) * s[:, None]).reshape(3, self._n, -1)[:, :self._nup].reshape(
                 3 * self._nup, -1)  # App. B: pre-inverted once
         self._ss_cache: dict = {}
-        # streaming state
-        pad = max(self._m + 1, g.switch_coefficients + 1)
-        self._pad = pad
-        self._p = np.zeros((pad + 1024, 3))  # coefficient j of carriage i at [j + pad - poff, i]
-        self._poff = 0
-        self._J = 0
-        self._x = np.zeros((0, 3))  # desired deviations from absolute index _x0
-        self._xyz = np.zeros((0, 3))  # desired nozzle positions (configurations)
-        self._x0 = 0
-        self._n_in = 0
+        # streaming state beyond the base's: the committed command (the models' input history)
         hist = max(self._n_taps, self._n_h) + 2
         self._cmd = np.zeros((hist + 1 + 8192, 3))  # committed command, absolute index _c0 .. (rows < _K - _c0 valid)
         self._c0 = -hist  # samples before 0 are at rest (0)
         self._K = 1  # committed samples: 0 .. K - 1
         self._zeta = np.zeros(3, dtype=complex)  # sum_(j>=1) lam_e^(j-1) v[K - j]
-        self._n_out = 0
-        self._prev = None  # previous window's model (modes switch, qr: the switching compensation)
-        self._finished = False
+        self._prev = None  # previous window's model (lpv-switch, lpv: the switching compensation)
         self.windows = 0
-        #: modes ``switch``, ``qr``: the largest carriage position mismatch ``|r|`` of Eq. 4.10 at
+        #: modes ``lpv-switch``, ``lpv``: the largest carriage position mismatch ``|r|`` of Eq. 4.10 at
         #: each window boundary (mm); entry ``i`` is window ``i + 1`` (the first has no past model),
         #: whose first row is sample ``(i + 1) n_up L + row0``
         self.switch_mismatch_mm = array.array("d")
@@ -228,14 +187,6 @@ class DeltaLpvStream:
         return {key: val[k] for key, val in models.items()}
 
     # ---- helpers -------------------------------------------------------------------------
-    def _coef(self, j0: int, j1: int) -> np.ndarray:
-        return self._p[j0 + self._pad - self._poff: j1 + self._pad - self._poff]
-
-    def _grow(self, n: int) -> None:
-        need = self._J + self._pad - self._poff + n + self._m + 2
-        if need > self._p.shape[0]:
-            self._p = np.concatenate([self._p, np.zeros((max(need - self._p.shape[0], self._p.shape[0]), 3))])
-
     def _tail(self) -> np.ndarray:
         """Committed-only spline on samples ``k0 .. k0 + m L - 1`` (past bases still active), (m L, 3)."""
         J, m = self._J, self._m
@@ -298,8 +249,7 @@ class DeltaLpvStream:
     def _commit(self, p_new: np.ndarray) -> None:
         """Store the committed coefficients and append the final command samples."""
         m, L, J, nup = self._m, self._L, self._J, self._nup
-        base = J + self._pad - self._poff
-        self._p[base:base + nup] = p_new
+        self._set_coef(J, p_new)
         # samples J L + 1 .. (J + nup) L are now final
         new = self._commit_mat @ self._coef(J - m, J + nup)
         # electrical recursion over the new samples: zeta[k+1] = lam zeta[k] + v[k]
@@ -307,7 +257,7 @@ class DeltaLpvStream:
         if self._nf:
             pw = self._pw_e  # lam_e^(n-1-k), k = 0 .. n - 1
             self._zeta = self._lam_e_adv * self._zeta + (pw.real @ new + 1j * (pw.imag @ new))
-        prev = self._prev  # set in modes switch and qr only
+        prev = self._prev  # set in modes lpv-switch and lpv only
         if prev is not None and "z_mech" in prev and n < self._n_taps:
             # carry the previous window's mechanical modal states over the new samples (switching, Eq. 4.10)
             # z <- lam^n z + sum_(k=0..n-1) lam^(n-1-k) b v[K + k]
@@ -327,10 +277,6 @@ class DeltaLpvStream:
             rest = self._K - self._c0 - drop
             self._cmd[:rest] = self._cmd[drop:drop + rest].copy()
             self._c0 += drop
-        cut = self._J - self._pad - 4 - self._poff
-        if cut > 4096:
-            self._p = self._p[cut:]
-            self._poff += cut
 
     # ---- one window --------------------------------------------------------------------
     def _prepare(self, F: np.ndarray) -> dict:
@@ -344,7 +290,7 @@ class DeltaLpvStream:
         Fq = np.zeros((W, 3, front + F.shape[3], 3))
         Fq[:, :, front:, :] = F.transpose(0, 2, 3, 1)
         out = {"Fq": Fq}
-        if self.mode in ("switch", "qr"):
+        if self.mode in ("lpv-switch", "lpv"):
             nsw = g.switch_coefficients
             if g.row0 + LC + nsw * L > F.shape[3]:
                 raise ValueError("filtered kernels too short for the switching columns")
@@ -384,14 +330,14 @@ class DeltaLpvStream:
         prep = {"parts": parts, "s": sc}
         if "M" in batch:
             prep["M"] = batch["M"][w]
-        if self.mode == "qr" and self.qr_method == "cholesky":
+        if self.mode == "lpv" and self.qr_method == "cholesky":
             R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)  # R of N_C S = Q R (Eq. 4.25, CholeskyQR)
             if info != 0:
                 raise CompensationError(f"delta FBS window least squares is rank deficient (Cholesky info {info})")
             prep["R"] = R
             return prep
         try:
-            if self.mode == "qr":  # Householder QR of the scaled N_C (Eq. 4.25; slower, for comparison)
+            if self.mode == "lpv":  # Householder QR of the scaled N_C (Eq. 4.25; slower, for comparison)
                 NT = np.zeros((3 * n, 3 * LC))
                 for (a, b, nk), A in zip(self._chunks, parts):
                     NT[:3 * nk, 3 * a:3 * b] = A
@@ -413,15 +359,15 @@ class DeltaLpvStream:
     def _solve_window(self, mdl: dict | None, prep: dict | None = None) -> None:
         g, LC, L, J = self.geom, self._LC, self._L, self._J
         k0 = J * L + g.row0
-        xd = self._x[k0 - self._x0:k0 - self._x0 + LC].T  # (3, L_C)
+        xd = self._rows(k0, k0 + LC)[:, :3].T  # (3, L_C)
         tail = self._tail()
-        if self.mode in ("exact", "param"):
+        if self.mode in ("lpv-exact", "lpv-param"):
             self._solve_rowwise(xd, tail, k0)
             return
         yP = self._modal_past(mdl, tail, LC)  # N_PC p_P through the window's model
-        if self.mode in ("switch", "qr") and self._prev is not None:
+        if self.mode in ("lpv-switch", "lpv") and self._prev is not None:
             yP = yP + self._switch(prep, yP, tail)
-        if self.mode == "baseline":
+        if self.mode == "fbs-baseline":
             p = (self._gain @ (xd - yP).ravel()).reshape(3, self._nup).T
         else:
             rhs = (xd - yP).T.ravel()  # rows (rho, o), as in _factor
@@ -430,14 +376,14 @@ class DeltaLpvStream:
                 x = scipy.linalg.solve_triangular(prep["R"], prep["Q"].T @ rhs, check_finite=False)
             else:
                 w = s * self._nt_apply(prep, rhs)
-                if self.mode == "qr":  # R^T w' = S N^T q (Eq. 4.28), R p = w' (Eq. 4.29)
+                if self.mode == "lpv":  # R^T w' = S N^T q (Eq. 4.28), R p = w' (Eq. 4.29)
                     x, info = _potrs(prep["R"], w, lower=0)
                     if info != 0:
                         raise CompensationError(f"delta FBS window: triangular solve failed (info {info})")
                 else:  # pseudo-inverse, Eq. 4.5-4.6
                     x = prep["Ginv"] @ w
             p = (s * x).reshape(self._n, 3)[:self._nup]  # coefficients (c, i)
-        if self.mode in ("switch", "qr"):
+        if self.mode in ("lpv-switch", "lpv"):
             self._prev = mdl  # the past model of the next window's switching compensation
         self._commit(p)
 
@@ -454,8 +400,8 @@ class DeltaLpvStream:
     def _solve_rowwise(self, xd: np.ndarray, tail: np.ndarray, k0: int) -> None:
         """Controllers (a)/(b): a model per row."""
         g, LC, n_h = self.geom, self._LC, self._n_h
-        conf = self._xyz[k0 - self._x0:k0 - self._x0 + LC]
-        if self.mode == "exact":
+        conf = np.ascontiguousarray(self._rows(k0, k0 + LC)[:, 3:])
+        if self.mode == "lpv-exact":
             for key in [k for k in self._ss_cache if k < k0]:
                 del self._ss_cache[key]
             h = direct_impulse_batch(self.model, conf, n_h, self._ss_cache, np.arange(k0, k0 + LC))
@@ -480,22 +426,17 @@ class DeltaLpvStream:
         self._commit(p)
 
     # ---- streaming -----------------------------------------------------------------------
-    def _solve_available(self) -> None:
+    def _solve(self, n_win: int) -> None:
         g, L, LC = self.geom, self._L, self._LC
-        j_max = (self._n_in - g.row0 - LC) // L  # window J needs rows up to J L + row0 + LC - 1
-        if j_max < self._J:
-            return
-        n_win = (j_max - self._J) // self._nup + 1
-        self._grow(n_win * self._nup)
         w = 0
         while w < n_win:
             nb = min(_BATCH, n_win - w)
             models = None
-            if self.mode in ("single", "switch", "qr"):
+            if self.mode in ("lpv-single", "lpv-switch", "lpv"):
                 mids = (self._J + np.arange(nb) * self._nup) * L + g.row0 + LC // 2  # Sec. 4.2.2: median
-                models = self._window_models(self._xyz[mids - self._x0])
+                models = self._window_models(self._x[mids - self._x0, 3:])
             mdls = [None] * nb
-            if self.mode == "baseline":
+            if self.mode == "fbs-baseline":
                 mdls = [self._take(self._baseline, 0)] * nb
             elif models is not None:
                 mdls = [self._take(models, k) for k in range(nb)]
@@ -504,11 +445,6 @@ class DeltaLpvStream:
                 self._solve_window(mdls[k], None if batch is None else self._factor(batch, k))
             w += nb
         self.windows += n_win
-        keep_from = self._J * L + g.row0 - self._x0
-        if keep_from > 8192:
-            self._x = self._x[keep_from:]
-            self._xyz = self._xyz[keep_from:]
-            self._x0 += keep_from
 
     def _emit(self, limit: int) -> np.ndarray:
         hi = min(self._K, limit)
@@ -521,30 +457,8 @@ class DeltaLpvStream:
 
     def push(self, dev_mm: np.ndarray, xyz_mm: np.ndarray) -> np.ndarray:
         """Append desired carriage deviations (n, 3) and nozzle positions (n, 3); return final commands."""
-        if self._finished:
-            raise RuntimeError("push after finish")
         dev = np.asarray(dev_mm, float).reshape(-1, 3)
-        xyz = np.asarray(xyz_mm, float).reshape(-1, 3)
-        self._x = np.concatenate([self._x, dev])
-        self._xyz = np.concatenate([self._xyz, xyz])
-        self._n_in += dev.shape[0]
-        self._solve_available()
-        return self._emit(self._n_in)
-
-    def finish(self) -> np.ndarray:
-        """Solve the last windows with the final sample held; return the rest of the command."""
-        if self._finished:
-            return np.zeros((0, 3))
-        self._finished = True
-        n = self._n_in
-        if n == 0:
-            return np.zeros((0, 3))
-        extra = self._LC + 2 * self.geom.advance + 2 * self._L + 2
-        self._x = np.concatenate([self._x, np.repeat(self._x[-1:], extra, axis=0)])
-        self._xyz = np.concatenate([self._xyz, np.repeat(self._xyz[-1:], extra, axis=0)])
-        self._n_in += extra
-        self._solve_available()
-        return self._emit(n)
+        return self._push_rows(np.concatenate([dev, np.asarray(xyz_mm, float).reshape(-1, 3)], axis=1))
 
 
 _dsyrk = scipy.linalg.blas.dsyrk
@@ -560,14 +474,3 @@ def _spline_matrix(m: int, L: int, n_coef: int, n_rows: int) -> np.ndarray:
         v = evaluate_uniform(np.concatenate([e, np.zeros(q)]), m, L, 0, q)
         S[:, j] = v[1:n_rows + 1]
     return S
-
-
-def _grid(kinematics, n_ring: int = 12) -> np.ndarray:
-    """Centre and two rings of the printable disc (where the tail bounds are taken)."""
-    r = kinematics.printable_radius_mm
-    z = float(kinematics.z_range_mm[0])
-    pts = [(0.0, 0.0, z)]
-    for frac in (0.5, 1.0):
-        for a in np.linspace(0, 2 * np.pi, n_ring, endpoint=False):
-            pts.append((frac * r * np.cos(a), frac * r * np.sin(a), z))
-    return np.array(pts)

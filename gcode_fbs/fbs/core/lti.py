@@ -22,61 +22,14 @@ from typing import Callable
 import numpy as np
 import scipy.linalg
 
-from ..errors import CompensationError
-from .bspline import evaluate_uniform, phase_matrix, uniform_basis_matrix, uniform_kernel
-from ..safety import check_window_gain
+from ...safety import check_window_gain
+from .bspline import uniform_basis_matrix, uniform_kernel
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
+from .settings import WindowSettings
+from .stream import WindowStream
 
 #: largest accepted spectral radius of a window recursion (the LTI solvers' and the racking x solve's)
 STABLE_RADIUS = 0.9
-
-
-@dataclass(frozen=True, slots=True)
-class WindowSettings:
-    """Settings of the limited-preview solve (all integers except the tolerance).
-
-    Attributes
-    ----------
-    degree : int
-        B-spline degree ``m``.
-    knot_spacing : int
-        ``L``, samples between knots.
-    window_points : int
-        ``L_C``, trajectory samples per window.
-    coefficients : int
-        ``n_C``, coefficients solved per window.
-    update : int
-        ``n_up``, coefficients kept per window (``1 <= n_up <= n_C``).
-    impulse_tolerance : float
-        Relative threshold at which the plant's impulse response is truncated.
-    """
-
-    degree: int
-    knot_spacing: int
-    window_points: int
-    coefficients: int
-    update: int
-    impulse_tolerance: float = 1e-6
-
-    def __post_init__(self) -> None:
-        for name in ("degree", "knot_spacing", "window_points", "coefficients", "update"):
-            v = getattr(self, name)
-            if int(v) != v or v < (0 if name == "degree" else 1):
-                raise ValueError(f"FBS {name} must be a positive integer, got {v!r}")
-        if self.update > self.coefficients:
-            raise ValueError(f"FBS update (n_up = {self.update}) must not exceed coefficients (n_C = {self.coefficients})")
-        if self.update * self.knot_spacing > self.window_points:
-            raise ValueError(
-                f"FBS window advance n_up * L = {self.update * self.knot_spacing} samples exceeds the window "
-                f"(L_C = {self.window_points}); the window must overlap the samples it commits"
-            )
-        if not 0 < self.impulse_tolerance < 1:
-            raise ValueError(f"FBS impulse_tolerance must be in (0, 1), got {self.impulse_tolerance!r}")
-
-    @property
-    def advance(self) -> int:
-        """Samples the window moves per solve, ``n_up L``."""
-        return self.update * self.knot_spacing
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,8 +154,8 @@ def recursion_fir(step: Callable[..., np.ndarray], update: int, n_past: int, par
     return None
 
 
-class LtiFbsStream:
-    """Streaming windowed FBS of one scalar signal through one LTI plant.
+class LtiFbsStream(WindowStream):
+    """Streaming windowed FBS of one scalar signal through one LTI plant (Eq. B.3).
 
     Input and output are deviations from the starting rest value; before the
     first sample the signal and all coefficients are at rest (zero).
@@ -210,67 +163,34 @@ class LtiFbsStream:
     ``push(target)`` returns the command samples that are final; ``finish(tail)``
     solves the remaining windows with ``tail`` (default: the last value held) as
     the desired samples past the end and returns the rest, so that the total
-    output length equals the total input length.
+    output length equals the total input length.  Buffers, counts and padding are
+    :class:`~.stream.WindowStream`'s.
 
-    Subclasses with several desired signals per sample (rows of ``_x``) or further
-    coefficient sequences override :meth:`_window_inputs`, :meth:`_loop_step`,
-    :meth:`_grow_p` and :meth:`_drop_coefficients`.
+    A solver with several desired signals per sample or further (internal)
+    coefficient sequences overrides :meth:`_window_inputs` and :meth:`_loop_step`
+    and passes ``width`` / ``columns``.
     """
 
-    #: desired samples per row of ``_x`` (None: a 1-D signal)
-    _columns: int | None = None
-    #: width of one window's ``u`` (the committed rows of all coefficient sequences)
-    _u_width_factor = 1
-
-    def __init__(self, solver: LtiWindowSolver):
+    def __init__(self, solver: LtiWindowSolver, width: int = 1, columns: int = 1):
+        super().__init__(solver.settings, solver.row0, max(solver.n_past, solver.settings.degree), width, columns)
         self.solver = solver
-        s = solver.settings
-        self._m, self._L, self._LC, self._nup = s.degree, s.knot_spacing, s.window_points, s.update
-        self._phase = phase_matrix(self._m, self._L)
-        self._pad = max(solver.n_past, self._m)  # zero coefficients of bases before t = 0
-        self._p = np.zeros(self._pad + 1024)  # _p[j + pad - _poff] is coefficient j
-        self._poff = 0  # coefficients dropped from the front of _p
-        self._J = 0  # next free coefficient
-        self._x = np.zeros(0 if self._columns is None else (0, self._columns))  # desired, from absolute index _x0
-        self._x0 = 0
-        self._n_in = 0
-        self._n_out = 0  # samples emitted (always a multiple of L until finish)
-        self._finished = False
         fir = solver.recursion_fir
-        self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, self._u_width_factor * self._nup))
+        self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, width * self._nup))
 
-    # -- hooks -----------------------------------------------------------------------------
     def _window_inputs(self, starts: np.ndarray) -> np.ndarray:
-        """``u = K x_C`` of every window starting at the rows ``starts`` of ``_x``, (n_win, n_up)."""
-        view = np.lib.stride_tricks.sliding_window_view(self._x, self._LC)
-        return view[starts] @ self.solver.gain.T
+        """``u = K x_C`` of every window starting at the absolute rows ``starts``, (n_win, n_up)."""
+        view = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], self._LC)
+        return view[starts - self._x0] @ self.solver.gain.T
 
     def _loop_step(self, u: np.ndarray, j: int) -> None:
         """One window of Eq. B.3 (when the recursion is not unrolled): ``p = u - M p_past``."""
         n_p = self.solver.n_past
-        self._p[j:j + self._nup] = u - self.solver.past_gain @ self._p[j - n_p:j]
+        self._set_coef(j, u - self.solver.past_gain @ self._coef_seq(j - n_p, j, 0), 0)
 
-    def _grow_p(self, n: int) -> None:
-        need = self._J + self._pad - self._poff + n + self._m + 1
-        if need > self._p.size:
-            self._p = np.concatenate([self._p, np.zeros(max(need - self._p.size, self._p.size))])
-
-    def _drop_coefficients(self, cut: int) -> None:
-        self._p = self._p[cut:]
-        self._poff += cut
-
-    # -- internals -------------------------------------------------------------------------
-    def _solve_available(self) -> None:
-        L, LC, nup, r0 = self._L, self._LC, self._nup, self.solver.row0
-        # window J needs rows up to J L + r0 + L_C - 1 < n_in
-        j_max = (self._n_in - r0 - LC) // L
-        if j_max < self._J:
-            return
-        n_win = (j_max - self._J) // nup + 1
-        self._grow_p(n_win * nup)
-        starts = (self._J + np.arange(n_win) * nup) * L + r0 - self._x0
+    def _solve(self, n_win: int) -> None:
+        L, nup = self._L, self._nup
+        starts = (self._J + np.arange(n_win) * nup) * L + self.row0
         bx = self._window_inputs(starts)  # K x_C for every window at once
-        j = self._J + self._pad - self._poff
         fir = self.solver.recursion_fir
         if fir is not None:
             # p_w = u_w - M p_past unrolled: p_w = sum_k R_k u_(w-k) (Eq. B.3 for all windows at once)
@@ -280,73 +200,13 @@ class LtiFbsStream:
             stacked = np.lib.stride_tricks.sliding_window_view(u, (k_len, u.shape[1]))[:, 0].reshape(n_win, -1)
             pw = stacked @ self.solver.recursion_stack
             self._u_hist = u[u.shape[0] - (k_len - 1):] if k_len > 1 else u[:0]
-            self._p[j:j + n_win * nup] = pw.ravel()
+            self._set_coef(self._J, pw.ravel(), 0)  # the stack holds sequence 0's rows only
         else:
+            j = self._J
             for w in range(n_win):  # the recursion through the past coefficients (Eq. B.3)
                 self._loop_step(bx[w], j)
                 j += nup
         self._J += n_win * nup
-
-    def _emit(self, limit: int | None = None) -> np.ndarray:
-        # samples q L + r are final for q <= J - 1
-        L, m = self._L, self._m
-        q0 = self._n_out // L
-        q1 = self._J
-        base = q0 - m + self._pad - self._poff  # index of coefficient q0 - m in _p
-        out = evaluate_uniform(self._p[base:], m, L, 0, q1 - q0, self._phase)
-        out = out[self._n_out - q0 * L:]
-        if limit is not None:
-            out = out[: max(0, limit - self._n_out)]
-        self._n_out += out.size
-        # drop desired samples and coefficients no later window or sample needs
-        keep_from = self._J * L + self.solver.row0 - self._x0
-        if keep_from > 4096:
-            self._x = self._x[keep_from:]
-            self._x0 += keep_from
-        keep_j = min(self._J - self.solver.n_past, self._n_out // L - m) - 1
-        cut = keep_j + self._pad - self._poff
-        if cut > 8192:
-            self._drop_coefficients(cut)
-        return out
-
-    # -- public ----------------------------------------------------------------------------
-    @property
-    def latency(self) -> int:
-        """Samples of preview needed beyond an emitted sample (at most)."""
-        return self.solver.row0 + self._LC + self._nup * self._L
-
-    def push(self, target: np.ndarray) -> np.ndarray:
-        """Append desired samples (deviation from rest); return the command samples now final."""
-        if self._finished:
-            raise RuntimeError("push after finish")
-        target = np.asarray(target, dtype=float)
-        target = target.ravel() if self._columns is None else target.reshape(-1, self._columns)
-        self._x = np.concatenate([self._x, target])
-        self._n_in += target.shape[0]
-        self._solve_available()
-        return self._emit(limit=self._n_in)
-
-    def finish(self, tail: np.ndarray | None = None) -> np.ndarray:
-        """Solve the last windows with ``tail`` (or the last value held) past the end; return the rest."""
-        if self._finished:
-            return np.empty(0)
-        self._finished = True
-        n = self._n_in
-        L = self._L
-        need_j = -(-n // L) + 1
-        need_rows = need_j * L + self.solver.row0 + self._LC + self._nup * L
-        extra = max(0, need_rows - n)
-        last = self._x[-1] if self._x.shape[0] else np.zeros(self._x.shape[1:])
-        pad = np.repeat(np.asarray(last, dtype=float)[None], extra, axis=0)
-        if tail is not None:
-            tail = np.asarray(tail, dtype=float).reshape((-1,) + pad.shape[1:])[:extra]
-            pad[: tail.shape[0]] = tail
-            if tail.shape[0]:
-                pad[tail.shape[0]:] = tail[-1]
-        self._x = np.concatenate([self._x, pad])
-        self._n_in += extra
-        self._solve_available()
-        return self._emit(limit=n)
 
 
 def fbs_full(impulse: TruncatedImpulse | np.ndarray, target: np.ndarray, degree: int, knot_spacing: int,
@@ -376,34 +236,3 @@ def fbs_full(impulse: TruncatedImpulse | np.ndarray, target: np.ndarray, degree:
     Nf = shifted_columns(f, np.arange(n), np.arange(N.shape[1]) * knot_spacing)  # G N, Eq. (2.12)
     p = scipy.linalg.lstsq(Nf, target, cond=rcond)[0]  # Eq. (2.16)
     return N @ p, p
-
-
-def planned_samples(xyz_mm: np.ndarray, done: bool) -> np.ndarray:
-    """The samples a compensator's ``push`` takes, as a float (n, 3) array, checked.
-
-    Raises :class:`~gcode_fbs.errors.CompensationError` after ``finish`` or on a
-    non-finite sample.
-    """
-    if done:
-        raise CompensationError("push() after finish()")
-    xyz = np.asarray(xyz_mm, dtype=float).reshape(-1, 3)
-    if not np.all(np.isfinite(xyz)):
-        raise CompensationError("non-finite sample in the planned trajectory")
-    return xyz
-
-
-def fade_into_final_rest(values: np.ndarray, planned: np.ndarray, target: np.ndarray, max_samples: int) -> np.ndarray:
-    """Fade ``values`` onto ``target`` over the trailing samples where ``planned`` rests at its end.
-
-    The last windows leave a residual correction on the final rest; a raised-cosine
-    fade over at most ``max_samples`` of that rest (a window) makes the command end
-    exactly at ``target``, the final rest position.  ``values`` is changed in place
-    and returned.
-    """
-    same = np.all(planned == planned[-1], axis=1)
-    run = planned.shape[0] if same.all() else int(np.argmin(same[::-1]))
-    t = min(run, int(max_samples))
-    if t > 0:
-        w = 0.5 * (1.0 + np.cos(np.pi * np.arange(1, t + 1) / t))
-        values[-t:] = target + (values[-t:] - target) * w[:, None]
-    return values

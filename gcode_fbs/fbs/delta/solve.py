@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from ..errors import CompensationError
+from ...errors import CompensationError
 
 __all__ = ["column_scale", "pinv_solve", "qr_factor", "qr_solve", "switching_kkt", "switching_operator"]
 

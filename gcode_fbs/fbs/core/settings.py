@@ -20,14 +20,62 @@
 from __future__ import annotations
 
 import math
-from dataclasses import fields
+from dataclasses import dataclass, fields
 from typing import Any, Iterable
 
 import numpy as np
 
-from ..errors import CompensationError
+from ...errors import CompensationError
 from .filtered import settling_samples
-from .windowed import WindowSettings
+
+@dataclass(frozen=True, slots=True)
+class WindowSettings:
+    """Settings of the limited-preview solve (all integers except the tolerance).
+
+    Attributes
+    ----------
+    degree : int
+        B-spline degree ``m``.
+    knot_spacing : int
+        ``L``, samples between knots.
+    window_points : int
+        ``L_C``, trajectory samples per window.
+    coefficients : int
+        ``n_C``, coefficients solved per window.
+    update : int
+        ``n_up``, coefficients kept per window (``1 <= n_up <= n_C``).
+    impulse_tolerance : float
+        Relative threshold at which the plant's impulse response is truncated.
+    """
+
+    degree: int
+    knot_spacing: int
+    window_points: int
+    coefficients: int
+    update: int
+    impulse_tolerance: float = 1e-6
+
+    def __post_init__(self) -> None:
+        for name in ("degree", "knot_spacing", "window_points", "coefficients", "update"):
+            v = getattr(self, name)
+            if int(v) != v or v < (0 if name == "degree" else 1):
+                raise ValueError(f"FBS {name} must be a positive integer, got {v!r}")
+        if self.update > self.coefficients:
+            raise ValueError(f"FBS update (n_up = {self.update}) must not exceed coefficients (n_C = {self.coefficients})")
+        if self.update * self.knot_spacing > self.window_points:
+            raise ValueError(
+                f"FBS window advance n_up * L = {self.update * self.knot_spacing} samples exceeds the window "
+                f"(L_C = {self.window_points}); the window must overlap the samples it commits"
+            )
+        if not 0 < self.impulse_tolerance < 1:
+            raise ValueError(f"FBS impulse_tolerance must be in (0, 1), got {self.impulse_tolerance!r}")
+
+    @property
+    def advance(self) -> int:
+        """Samples the window moves per solve, ``n_up L``."""
+        return self.update * self.knot_spacing
+
+
 
 KNOTS_PER_PERIOD = 4.0
 SETTLE_TOLERANCE = 1e-3

@@ -14,7 +14,7 @@ exactly as for Eq. (B.3), and the window recursion is unrolled into an FIR over
 windows (no per-window factorisation).  The y coefficients of that solve are
 internal (a shadow of y that carries the recursion); the y command itself is
 still solved by Eq. (C.4) from the committed x command with the true,
-position-dependent lever (:class:`~gcode_fbs.fbs.racking.DecoupledRackingStream`).
+position-dependent lever (:class:`~gcode_fbs.fbs.hframe.racking.DecoupledRackingStream`).
 ``d0 = 0`` gives Eq. (B.3) exactly.
 """
 
@@ -23,10 +23,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from ..safety import check_window_gain
-from .bspline import uniform_kernel
-from .filtered import TruncatedImpulse, filtered_kernel
-from .windowed import LtiFbsStream, WindowSettings, past_count, recursion_fir, window_matrices
+from ...safety import check_window_gain
+from ..core.bspline import uniform_kernel
+from ..core.filtered import TruncatedImpulse, filtered_kernel
+from ..core.lti import LtiFbsStream, past_count, recursion_fir, window_matrices
+from ..core.settings import WindowSettings
 
 
 class FixedLeverXSolver:
@@ -75,7 +76,7 @@ class FixedLeverXSolver:
         return u - self.past_gain_x @ hx - self.past_gain_y @ hy
 
     def _recursion_fir(self) -> np.ndarray | None:
-        """Blocks ``R_k`` (2 n_up x 2 n_up) of ``p_w = sum_k R_k u_(w-k)`` (:func:`~.windowed.recursion_fir`)."""
+        """Blocks ``R_k`` (2 n_up x 2 n_up) of ``p_w = sum_k R_k u_(w-k)`` (:func:`~..core.lti.recursion_fir`)."""
         return recursion_fir(self._step, self.settings.update, self.n_past, 2)
 
     def recursion_radius(self) -> float:
@@ -99,41 +100,25 @@ class FixedLeverXSolver:
 class FixedLeverXStream(LtiFbsStream):
     """Streaming x command of :class:`FixedLeverXSolver` (deviations from the starting rest).
 
-    ``push(x_dev, y_dev)`` returns the x command samples that are final;
-    ``finish()`` holds the last desired values past the end and returns the rest
-    (total output length = total input length), like ``LtiFbsStream``, whose
-    windowing and bookkeeping it shares: the desired rows are (x, y) and the shadow
-    y coefficients ride along with the x ones (``_p``).
+    ``push(rows)`` takes desired ``(x, y)`` rows and returns the x command samples
+    that are final; ``finish()`` holds the last row past the end and returns the
+    rest (total output length = total input length).  The coefficient buffer holds
+    two sequences: x, and the shadow y that carries the recursion of Eq. (C.3)
+    (read only when the recursion is not unrolled).
     """
 
-    _columns = 2
-    _u_width_factor = 2  # u holds the committed x and shadow y rows
-
     def __init__(self, solver: FixedLeverXSolver):
-        super().__init__(solver)
-        self._py = np.zeros_like(self._p)  # shadow y coefficients (loop recursion only)
+        super().__init__(solver, width=2, columns=2)
 
     def _window_inputs(self, starts: np.ndarray) -> np.ndarray:
         LC, k = self._LC, self.solver.gain
-        vx = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], LC)[starts]
-        vy = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], LC)[starts]
+        vx = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], LC)[starts - self._x0]
+        vy = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], LC)[starts - self._x0]
         return vx @ k[:, :LC].T + vy @ k[:, LC:].T  # K [x_C; y_C] of every window, (n_win, 2 n_up)
 
     def _loop_step(self, u: np.ndarray, j: int) -> None:
         # the recursion of Eq. (C.3) through both axes' past coefficients
         n_p, nup = self.solver.n_past, self._nup
-        p = self.solver._step(u, self._p[j - n_p:j], self._py[j - n_p:j])
-        self._p[j:j + nup], self._py[j:j + nup] = p[:nup], p[nup:]
-
-    def _grow_p(self, n: int) -> None:
-        super()._grow_p(n)
-        if self._py.size < self._p.size:
-            self._py = np.concatenate([self._py, np.zeros(self._p.size - self._py.size)])
-
-    def _drop_coefficients(self, cut: int) -> None:
-        super()._drop_coefficients(cut)
-        self._py = self._py[cut:]
-
-    def push(self, x_dev: np.ndarray, y_dev: np.ndarray) -> np.ndarray:
-        rows = np.column_stack([np.asarray(x_dev, float).ravel(), np.asarray(y_dev, float).ravel()])
-        return super().push(rows)
+        p = self.solver._step(u, self._coef_seq(j - n_p, j, 0), self._coef_seq(j - n_p, j, 1))
+        self._set_coef(j, p[:nup], 0)
+        self._set_coef(j, p[nup:], 1)

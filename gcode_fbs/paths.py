@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..planning.scurve import phase_states, segment_phases
+from .planning.scurve import phase_states, segment_phases
 
 
 def polyline_trajectory(vertices_mm: np.ndarray, speed_mm_s: float, accel_mm_s2: float, jerk_mm_s3: float,

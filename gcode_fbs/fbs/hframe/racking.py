@@ -16,7 +16,7 @@ simplification about the pivot, REFERENCE §1.1).
   of preview and predicts the racking the command will actually cause.
   The x coefficients are by default not Eq. B.3's (x fitted alone) but those
   of Eq. C.3 with ``D_xd`` frozen at a design lever arm (still LTI and
-  pre-inverted, :mod:`.racking_xsolve`): an x command fitted to ``x_d`` alone
+  pre-inverted, :mod:`.xsolve`): an x command fitted to ``x_d`` alone
   excites racking the y basis cannot cancel, and on ``hframe_ender5`` with its
   default L = 2 that doubled the contour error against the coupled solve.
   ``design_lever_mm=0`` restores Eq. B.3.
@@ -36,12 +36,13 @@ import numpy as np
 import scipy.linalg
 from scipy.signal import lfilter
 
-from ..errors import CompensationError
-from .bspline import evaluate_uniform, normalized_basis_matrix, phase_matrix
-from .bspline import uniform_kernel
-from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
-from .racking_xsolve import FixedLeverXSolver, FixedLeverXStream
-from .windowed import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, WindowSettings, past_count, window_matrices
+from ...errors import CompensationError
+from ..core.bspline import normalized_basis_matrix, uniform_kernel
+from ..core.filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
+from ..core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, past_count, window_matrices
+from ..core.settings import WindowSettings
+from ..core.stream import WindowStream
+from .xsolve import FixedLeverXSolver, FixedLeverXStream
 
 
 def default_design_lever_mm(pivot_x_mm: float) -> float:
@@ -63,7 +64,7 @@ class DecoupledRackingStream:
         ``D_xd`` of the y solve from the x command (the plant's lever arm) or from ``x_d``.
     design_lever_mm : float, optional
         Lever arm ``d0`` at which x is solved by Eq. (C.3) with ``D_xd = d0 I``
-        (:class:`~gcode_fbs.fbs.racking_xsolve.FixedLeverXSolver`); default
+        (:class:`~gcode_fbs.fbs.hframe.xsolve.FixedLeverXSolver`); default
         :func:`default_design_lever_mm`.  0 solves x by Eq. (B.3) alone, as the
         thesis's decoupled controller does; so does an unstable or
         ill-conditioned fixed-lever window (``x_solve`` says which ran).
@@ -142,7 +143,8 @@ class DecoupledRackingStream:
             self._x_start_minus_pivot = float(np.asarray(x_abs, float)[0] - x_dev[0]) - self.pivot_x_mm
         self._y_pending = np.concatenate([self._y_pending, np.asarray(y_dev, float)])
         self._lever_pending = np.concatenate([self._lever_pending, np.asarray(x_abs, float) - self.pivot_x_mm])
-        cx = self._xs.push(x_dev, y_dev) if isinstance(self._xs, FixedLeverXStream) else self._xs.push(x_dev)
+        # the x stream reads x (Eq. B.3) or x and y (Eq. C.3 at the design lever): its first `columns`
+        cx = self._xs.push(np.column_stack([x_dev, np.asarray(y_dev, float)])[:, :self._xs.columns])
         return self._pop(self._feed_y(cx))
 
     def finish(self) -> tuple[np.ndarray, np.ndarray]:
@@ -156,7 +158,7 @@ class DecoupledRackingStream:
         return self._pop(np.concatenate(cy))
 
 
-class CoupledRackingStream:
+class CoupledRackingStream(WindowStream):
     """Streaming coupled racking FBS: the joint window solve of Eq. (C.3).
 
     Parameters
@@ -188,45 +190,22 @@ class CoupledRackingStream:
         self._xc, self._xp = mx.current, mx.past[:, ::-1].copy()
         self._tc, self._tp = mt.current, mt.past[:, ::-1].copy()
         self._yc, self._yp = my.current, my.past[:, ::-1].copy()
-        self._m, self._L = s.degree, s.knot_spacing
         rows = self.row0 + np.arange(s.window_points)
         # the x command over the window's rows: past (oldest first) and current basis functions
         self._bp = shifted_columns(kern, rows, -np.arange(n_p, 0, -1) * s.knot_spacing)
         self._bc = shifted_columns(kern, rows, np.arange(s.coefficients) * s.knot_spacing)
-        self._phase = phase_matrix(s.degree, s.knot_spacing)
-        self._pad = max(n_p, s.degree)
-        self._px = np.zeros(self._pad + 1024)
-        self._py = np.zeros(self._pad + 1024)
-        self._poff = 0  # coefficients dropped from the front of _px/_py: _px[j + pad - _poff] is p_x,j
-        self._J = 0
-        self._buf = np.zeros((0, 3))  # x_dev, y_dev, lever from absolute index _b0
-        self._b0 = 0
-        self._n_in = 0
-        self._n_out = 0
-        self._finished = False
+        # coefficient sequences p_x, p_y; desired rows x_dev, y_dev, lever (x_d - pivot)
+        super().__init__(s, self.row0, max(n_p, s.degree), width=2, columns=3)
 
-    @property
-    def latency(self) -> int:
-        return self.row0 + self.settings.window_points + self.settings.advance
-
-    def _grow(self, n: int) -> None:
-        need = self._J + self._pad - self._poff + n + self._m + 1
-        if need > self._px.size:
-            extra = np.zeros(max(need - self._px.size, self._px.size))
-            self._px = np.concatenate([self._px, extra])
-            self._py = np.concatenate([self._py, extra])
-
-    def _solve_available(self) -> None:
+    def _solve(self, n_win: int) -> None:
         s, L, r0 = self.settings, self._L, self.row0
         LC, nC, nup, n_p = s.window_points, s.coefficients, s.update, self.n_past
         zeros = np.zeros((LC, nC))
-        while (self._J * L + r0 + LC) <= self._n_in:
-            self._grow(nup)
-            i0 = self._J * L + r0 - self._b0
-            w = self._buf[i0:i0 + LC]
+        for _ in range(n_win):
+            J = self._J
+            w = self._rows(J * L + r0, J * L + r0 + LC)
             d = w[:, 2:3]  # D_xd of the window's rows
-            j = self._J + self._pad - self._poff
-            pxp, pyp = self._px[j - n_p:j], self._py[j - n_p:j]
+            pxp, pyp = self._coef_seq(J - n_p, J, 0), self._coef_seq(J - n_p, J, 1)
             rhs = np.concatenate([w[:, 0] - self._xp @ pxp,
                                   w[:, 1] - d[:, 0] * (self._tp @ pxp) - self._yp @ pyp])
             a = np.block([[self._xc, zeros], [d * self._tc, self._yc]])  # Eq. (C.3)
@@ -237,48 +216,17 @@ class CoupledRackingStream:
                 rhs[LC:] = w[:, 1] - d[:, 0] * (self._tp @ pxp) - self._yp @ pyp
                 a[LC:, :nC] = d * self._tc
                 sol = scipy.linalg.lstsq(a, rhs, cond=self.rcond, lapack_driver="gelsy", check_finite=False)[0]
-            self._px[j:j + nup] = sol[:nup]
-            self._py[j:j + nup] = sol[nC:nC + nup]
+            self._set_coef(J, sol[:nup], 0)
+            self._set_coef(J, sol[nC:nC + nup], 1)
             self._J += nup
 
     def _emit(self, limit: int) -> tuple[np.ndarray, np.ndarray]:
-        L, m = self._L, self._m
-        q0 = self._n_out // L
-        nq = self._J - q0
-        off = self._n_out - q0 * L
-        base = q0 - m + self._pad - self._poff  # index of coefficient q0 - m
-        cx = evaluate_uniform(self._px[base:], m, L, 0, nq, self._phase)[off:]
-        cy = evaluate_uniform(self._py[base:], m, L, 0, nq, self._phase)[off:]
-        k = max(0, min(cx.size, limit - self._n_out))
-        self._n_out += k
-        keep_from = self._J * L + self.row0 - self._b0
-        if keep_from > 4096:
-            self._buf = self._buf[keep_from:]
-            self._b0 += keep_from
-        cut = min(self._J - self.n_past, self._n_out // L - m) - 1 + self._pad - self._poff
-        if cut > 8192:
-            self._px, self._py = self._px[cut:], self._py[cut:]
-            self._poff += cut
-        return cx[:k], cy[:k]
+        cx, cy = self._emit_spline(limit, (0, 1))
+        return cx, cy
 
     def push(self, x_dev: np.ndarray, y_dev: np.ndarray, x_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        rows = np.column_stack([x_dev, y_dev, np.asarray(x_abs, float) - self.pivot_x_mm])
-        self._buf = np.concatenate([self._buf, rows])
-        self._n_in += rows.shape[0]
-        self._solve_available()
-        return self._emit(self._n_in)
-
-    def finish(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._finished:
-            return np.zeros(0), np.zeros(0)
-        self._finished = True
-        n = self._n_in
-        need = (-(-n // self._L) + 1) * self._L + self.latency
-        last = self._buf[-1] if self._buf.shape[0] else np.zeros(3)
-        self._buf = np.concatenate([self._buf, np.tile(last, (max(0, need - n), 1))])
-        self._n_in = max(n, need)
-        self._solve_available()
-        return self._emit(n)
+        """Desired x, y (deviations from the start) and the absolute x (for ``D_xd``); the final (x, y) commands."""
+        return self._push_rows(np.column_stack([x_dev, y_dev, np.asarray(x_abs, float) - self.pivot_x_mm]))
 
 
 # --- full preview (Fig. 2.7) ------------------------------------------------------------------

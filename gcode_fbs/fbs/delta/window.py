@@ -1,6 +1,6 @@
 """Per-window filtered B-spline matrices of the delta's joint-space LPFBS (Eq. 4.1-4.4, 4.9).
 
-Window geometry (the uniform knots of :mod:`.bspline`, as in :mod:`.windowed`):
+Window geometry (the uniform knots of :mod:`..core.bspline`, as in :mod:`..core.lti`):
 coefficient ``j`` of carriage ``i`` belongs to the basis function living on
 samples ``(j L, (j + m + 1) L)``.  The window of the first still-free coefficient
 ``J`` holds the ``L_C`` rows ``k0 .. k0 + L_C - 1`` with ``k0 = J L + 1`` (the
@@ -35,31 +35,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bspline import uniform_kernel
+from ..core.bspline import uniform_kernel
+from ..core.settings import WindowSettings
 
-__all__ = ["WindowGeometry", "mode_kernels", "modal_filtered_kernels", "current_matrix", "past_matrix",
+__all__ = ["DeltaWindowSettings", "mode_kernels", "modal_filtered_kernels", "current_matrix", "past_matrix",
            "rowwise_filtered_kernels"]
 
 
-@dataclass(frozen=True)
-class WindowGeometry:
-    """Sizes and index tables of one window (shared by every window).
+@dataclass(frozen=True, slots=True)
+class DeltaWindowSettings(WindowSettings):
+    """The window settings of :class:`~gcode_fbs.fbs.core.settings.WindowSettings` (``m``, ``L``,
+    ``L_C``, ``n``: the most current coefficients per carriage, ``n_up``) plus the delta's
+    switching size, and the index tables every window shares.
 
     Parameters
     ----------
-    degree, knot_spacing, window_points, coefficients, update : int
-        ``m``, ``L``, ``L_C``, ``n`` (the most current coefficients per carriage)
-        and ``n_up`` (coefficients committed per window).
     switch_coefficients : int
         Past coefficients per carriage that the switching compensation may move
         (Eq. 4.10).
     """
 
-    degree: int
-    knot_spacing: int
-    window_points: int
-    coefficients: int
-    update: int
     switch_coefficients: int = 6
 
     @property
@@ -76,11 +71,6 @@ class WindowGeometry:
         """
         reach = (self.row0 + self.window_points - 3) // self.knot_spacing + 1
         return int(max(1, min(self.coefficients, reach)))
-
-    @property
-    def advance(self) -> int:
-        """Samples the window moves per solve, ``n_up L``."""
-        return self.update * self.knot_spacing
 
     @property
     def kernel(self) -> np.ndarray:
@@ -161,7 +151,7 @@ def modal_filtered_kernels(c: np.ndarray, b: np.ndarray, weight: np.ndarray, g: 
     return out.reshape(W, 3, 3, g.shape[-1])
 
 
-def current_matrix(F: np.ndarray, geom: WindowGeometry) -> np.ndarray:
+def current_matrix(F: np.ndarray, geom: DeltaWindowSettings) -> np.ndarray:
     """``N_C`` of Eq. 4.2/4.9 from 3x3 filtered kernels ``F`` (3, 3, T) of one window.
 
     Rows ``(o, rho)`` (output carriage, window row), columns ``(i, c)`` (input
@@ -179,7 +169,7 @@ def current_matrix(F: np.ndarray, geom: WindowGeometry) -> np.ndarray:
     return np.ascontiguousarray(view).reshape(3 * n, 3 * LC).T
 
 
-def past_matrix(F: np.ndarray, geom: WindowGeometry, n_past: int) -> np.ndarray:
+def past_matrix(F: np.ndarray, geom: DeltaWindowSettings, n_past: int) -> np.ndarray:
     """``N_PC`` columns of the last ``n_past`` past coefficients per carriage, (3 L_C, 3 n_past).
 
     Column ``(i, q)`` is the past coefficient ``J - 1 - q`` of carriage ``i``.

@@ -1,0 +1,41 @@
+"""Filtered B-splines (FBS): the thesis's controllers, one module per family.
+
+Which class is which controller (the CLI name is the one name used in code and docs;
+``--compensation NAME`` builds it through :mod:`gcode_fbs.compensation`):
+
+=========================  ==========================  ===========================================  ==================
+Thesis controller          CLI name                    Window stream (solve)                        Equations
+=========================  ==========================  ===========================================  ==================
+LTI FBS per axis           ``fbs``                     ``core.lti.LtiFbsStream``                    2.16, B.2-B.3
+H-frame, decoupled         ``fbs-racking``             ``hframe.racking.DecoupledRackingStream``    2.23, C.4 (x: C.3
+                                                       (x: ``hframe.xsolve.FixedLeverXStream``)     at a fixed lever)
+H-frame, coupled           ``fbs-racking-coupled``     ``hframe.racking.CoupledRackingStream``      2.22, C.3
+delta LTI baseline         ``fbs-baseline``            ``delta.lpv.DeltaLpvStream``                 4.2-4.6, App. B
+delta (a) exact LPV        ``lpv-exact``               ``delta.lpv.DeltaLpvStream``                 3.37-3.38, 4.3-4.6
+delta (b) parameterised    ``lpv-param``               ``delta.lpv.DeltaLpvStream``                 Sec. 4.2.2, 4.3-4.6
+delta (c) single point     ``lpv-single``              ``delta.lpv.DeltaLpvStream``                 Sec. 4.2.2 (median)
+delta (d) switching        ``lpv-switch``              ``delta.lpv.DeltaLpvStream``                 4.10, 4.14-4.19
+delta (e) QR               ``lpv``                     ``delta.lpv.DeltaLpvStream``                 4.25-4.29
+=========================  ==========================  ===========================================  ==================
+
+Layout:
+
+* :mod:`.core` -- what every family shares: the uniform B-spline basis
+  (:mod:`.core.bspline`), plant impulse responses and filtered kernels
+  (:mod:`.core.filtered`), the window settings and their derivation
+  (:mod:`.core.settings`), the window-stream base that owns the coefficient and
+  input buffers, trimming and end padding (:mod:`.core.stream`) and the LTI
+  window solve (:mod:`.core.lti`).
+* :mod:`.hframe` -- the racking solves of the H-frame (Ch. II, App. C).
+* :mod:`.delta` -- the delta's joint-space LPV solves (Ch. IV): window geometry
+  and kernels (:mod:`.delta.window`), least-squares / QR / switching solves
+  (:mod:`.delta.solve`), the model where windows evaluate it (:mod:`.delta.models`),
+  the stream (:mod:`.delta.lpv`) and its settings
+  (:mod:`.delta.settings`).
+* :mod:`.compensator` -- the one Cartesian wrapper of every kind (origin,
+  planned buffer, counts, the end fade) with the joint map as its parameter
+  (identity per axis, or the delta's IK/FK with its reach and correction checks);
+  :mod:`.builders` -- the builders of the compensation table and their option checks.
+
+Importing this package imports nothing numerical.
+"""

@@ -1,0 +1,1 @@
+"""The parts every FBS family shares (see :mod:`gcode_fbs.fbs`)."""
