@@ -463,7 +463,8 @@ def process_file(
         n_samples += len(ready)
         duration = float(ready.t_s[-1])
 
-    events = read_events(src_p, path=str(src_p), home_mm=tuple(profile.home_mm), arc_tolerance_mm=arc_tol)
+    events = read_events(src_p, path=str(src_p), home_mm=tuple(profile.home_mm), arc_tolerance_mm=arc_tol,
+                         firmware_travel=fmt == "gcode")
     events = _at_boundaries(_refuse_feed_override(events, str(src_p)), 0.0 if mode == "none" else pad_s, normal)
     try:
         for ev in events:

@@ -126,7 +126,9 @@ def _run(data: bytes, profile, compensation: str, check_timing: bool) -> None:
         dst = pathlib.Path(d) / "out.gcode"
         n_lines = len(list(iter_raw_lines(str(src))))
         try:
-            summary = process_file(src, dst, profile=profile, compensation=compensation)
+            # without Marlin's per-move rules: this checks the timed output against the plan exactly;
+            # the rules (which merge segments on purpose) are checked in test_step_rules.py
+            summary = process_file(src, dst, profile=profile, compensation=compensation, options={"step_rules": 0})
         except GcodeFbsError as exc:
             assert exc.line is not None and 1 <= exc.line <= n_lines, exc
             assert any(r in exc.message for r in REFUSALS), exc
@@ -169,7 +171,7 @@ def _run(data: bytes, profile, compensation: str, check_timing: bool) -> None:
             return
         # 4. the timed output is the planned trajectory (positions at equal moving time)
         csv = pathlib.Path(d) / "samples.csv"
-        process_file(src, csv, profile=profile, compensation=compensation, fmt="samples")
+        process_file(src, csv, profile=profile, compensation=compensation, fmt="samples", options={"step_rules": 0})
         s = np.loadtxt(csv, delimiter=",", comments=("#", "t"), ndmin=2)
         tau_plan = _moving_time(s[:, 0], s[:, 1:5])
         pts, t_out, *_ = readback(dst)

@@ -29,8 +29,15 @@ PLATES = {
 _XY = re.compile(r"([XY])(-?[0-9.]+)")
 
 
-def ev(text: str):
-    return list(read_events(io.BytesIO(text.encode())))
+def ev(text: str, **kw):
+    return list(read_events(io.BytesIO(text.encode()), **kw))
+
+
+def test_comment_and_firmware_labels_together_are_two_channels():
+    src = ("; printing object a\nEXCLUDE_OBJECT_START NAME=a\nG1 X1 F600\nEXCLUDE_OBJECT_END NAME=a\n"
+           "; stop printing object a\n")
+    assert not [e for e in ev(src) if isinstance(e, Warning_)]
+    assert [m.kind for m in ev(src) if isinstance(m, ObjectMark)] == ["start", "start", "end", "end"]
 
 
 def test_the_three_label_kinds_read_alike():
@@ -72,7 +79,9 @@ def test_a_cancel_inside_the_file_is_refused_naming_the_line(line):
 
 
 def test_the_first_travel_after_an_end_is_firmware_motion():
-    evs = ev("; printing object a\nG1 X1 E1 F600\n; stop printing object a\nG1 Z1\nG1 X50 Y50 F9000\nG1 X51 E2\n")
+    text = "; printing object a\nG1 X1 E1 F600\n; stop printing object a\nG1 Z1\nG1 X50 Y50 F9000\nG1 X51 E2\n"
+    assert not [e for e in ev(text) if isinstance(e, Stop)]  # read as written (inspect, the firmware models)
+    evs = ev(text, firmware_travel=True)  # as the pipeline writes it
     pt = [e for e in evs if isinstance(e, Passthrough) and e.line == 5][0]
     stop = [e for e in evs if isinstance(e, Stop) and e.line == 5][0]
     assert pt.firmware_moves and stop.reason == "travel" and stop.travel_mm == pytest.approx((49 ** 2 + 50 ** 2) ** 0.5)

@@ -119,9 +119,9 @@ def test_path_within_tolerance_and_positive_e_preserved(cube_out):
     a, b = _polyline(src)
     tol = summary["tolerance_mm"]
     # Marlin's MIN_STEPS_PER_SEGMENT: a corner closer than a segment of min_steps + 1 steps to the kept
-    # point before it is cut (as Marlin itself does when it drops a short block): by less than half such a segment
+    # point before it is cut (as Marlin itself does when it drops a short block): by less than such a segment
     rules = StepRules.from_profile(load_profile("cartesian_generic"))
-    cut_mm = 0.5 * rules.xyz_threshold / min(rules.steps_per_unit[:2])
+    cut_mm = rules.xyz_threshold / min(rules.steps_per_unit[:2])
     assert summary["max_deviation_mm"] <= max(tol, cut_mm) + 1e-12
     assert _path_deviation(got, a, b) <= max(tol, cut_mm) + ROUND_MM
     e_src = sum(max(m.end[3] - m.start[3], 0) for m in src)

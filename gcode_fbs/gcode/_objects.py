@@ -43,27 +43,43 @@ def is_object_comment(stripped: str) -> bool:
 
 
 class ObjectTracker:
-    """Object state across lines: open object, defined names, the pending jump after an end."""
+    """Object state across lines: open object, defined names, the pending jump after an end.
 
-    def __init__(self, path: str | None):
+    Slicers that write firmware labels often keep their comments too (PrusaSlicer 2.6+
+    writes both), so comments and firmware labels are tracked as two channels: each is
+    checked for pairing on its own.  With ``jumps`` the first travel after an object's end
+    becomes firmware motion (the pipeline's reading; ``inspect`` and the firmware models
+    read it as the move it is).
+    """
+
+    def __init__(self, path: str | None, jumps: bool = False):
         self.path = path
+        self.jumps = jumps
         self.defined: set[str] = set()
-        self.current: str | None = None
-        self.current_line = 0
+        self.open: dict[str, tuple[str, int]] = {}  # channel ('comment' | 'firmware') -> (name, line)
         #: after an object's end: the next XY travel becomes firmware motion
         self.pending_jump = False
         self.seen = False
+
+    @property
+    def current(self) -> str | None:
+        cur = self.open.get("firmware") or self.open.get("comment")
+        return cur[0] if cur else None
 
     # ---- label lines
 
     def comment(self, n: int, raw: bytes, text: str) -> list[Event] | None:
         m = _PRUSA_END.match(text)
         if m is not None:
-            return self._end(n, raw, m.group(1) or (self.current or ""))
+            return self._end(n, raw, m.group(1) or self._open_name("comment"), "comment")
         m = _PRUSA_START.match(text)
         if m is not None:
-            return self._start(n, raw, m.group(1))
+            return self._start(n, raw, m.group(1), "comment")
         return None
+
+    def _open_name(self, channel: str) -> str:
+        cur = self.open.get(channel)
+        return cur[0] if cur else ""
 
     def klipper(self, n: int, raw: bytes, name: str, args: str) -> list[Event]:
         m = _NAME_ARG.search(args)
@@ -76,12 +92,12 @@ class ObjectTracker:
         if name == "EXCLUDE_OBJECT_START":
             if label is None:
                 return [Passthrough(n, raw), Warning_(n, "EXCLUDE_OBJECT_START without NAME=: Klipper cannot skip it")]
-            out = self._start(n, raw, label)
+            out = self._start(n, raw, label, "firmware")
             if self.defined and label.upper() not in self.defined:
                 out.append(Warning_(n, f"object {label!r} was never defined by EXCLUDE_OBJECT_DEFINE"))
             return out
         if name == "EXCLUDE_OBJECT_END":
-            return self._end(n, raw, label if label is not None else (self.current or ""))
+            return self._end(n, raw, label if label is not None else self._open_name("firmware"), "firmware")
         # EXCLUDE_OBJECT: with NAME= (or CURRENT=1) it cancels an object; alone it lists them
         if label is not None or re.search(r"CURRENT\s*=\s*1", args, re.IGNORECASE):
             raise self._cancel_error(n, raw)
@@ -99,36 +115,34 @@ class ObjectTracker:
             except ValueError:
                 return [Passthrough(n, raw), Warning_(n, f"M486 S{words['S']}: not an object number")]
             if ident < 0:
-                return self._end(n, raw, self.current or "")
+                return self._end(n, raw, self._open_name("firmware"), "firmware")
             name = words.get("A", "").strip('"') or str(ident)
             out: list[Event] = [_boundary(n, raw)]
-            if self.current is not None:  # M486 S<id> ends the object before
-                out.append(ObjectMark(n, self.current, "end"))
-                self.pending_jump = True
-            self.current = None
-            rest = self._start(n, raw, name)
+            if "firmware" in self.open:  # M486 S<id> ends the object before
+                out.append(ObjectMark(n, self.open.pop("firmware")[0], "end"))
+                self.pending_jump = self.jumps
+            rest = self._start(n, raw, name, "firmware")
             return out + rest[1:]
         return [Passthrough(n, raw)]
 
-    def _start(self, n: int, raw: bytes, name: str) -> list[Event]:
+    def _start(self, n: int, raw: bytes, name: str, channel: str) -> list[Event]:
         self.seen = True
         out: list[Event] = [_boundary(n, raw), ObjectMark(n, name, "start")]
-        if self.current is not None:
-            out.append(Warning_(n, f"object {name!r} starts while {self.current!r} (line {self.current_line}) "
+        cur = self.open.get(channel)
+        if cur is not None:
+            out.append(Warning_(n, f"object {name!r} starts while {cur[0]!r} (line {cur[1]}) "
                                    "has not ended: a firmware skipping one would skip the other's moves too"))
-        self.current = name
-        self.current_line = n
+        self.open[channel] = (name, n)
         return out
 
-    def _end(self, n: int, raw: bytes, name: str) -> list[Event]:
+    def _end(self, n: int, raw: bytes, name: str, channel: str) -> list[Event]:
         out: list[Event] = [_boundary(n, raw), ObjectMark(n, name, "end")]
-        if self.current is None:
+        cur = self.open.pop(channel, None)
+        if cur is None:
             out.append(Warning_(n, f"object {name!r} ends here but never started"))
-        elif name and name.upper() != self.current.upper():
-            out.append(Warning_(n, f"object {name!r} ends here but the open object is {self.current!r} "
-                                   f"(line {self.current_line})"))
-        self.current = None
-        self.pending_jump = True
+        elif name and name.upper() != cur[0].upper():
+            out.append(Warning_(n, f"object {name!r} ends here but the open object is {cur[0]!r} (line {cur[1]})"))
+        self.pending_jump = self.jumps
         return out
 
     def _cancel_error(self, n: int, raw: bytes) -> GcodeError:
@@ -157,6 +171,4 @@ class ObjectTracker:
         return [Passthrough(n, raw, firmware_moves=True), Stop(n, 0.0, "travel", dist, moves[-1].feed_mm_s), *rest]
 
     def finish(self, n: int) -> list[Event]:
-        if self.current is not None:
-            return [Warning_(self.current_line, f"object {self.current!r} starts here and never ends")]
-        return []
+        return [Warning_(line, f"object {name!r} starts here and never ends") for name, line in self.open.values()]

@@ -159,7 +159,8 @@ def _params(letter: str, number: str, words: list[tuple[str, str, str]]) -> dict
 class _Interpreter(MotionMixin):
     """Modal state and position; :meth:`feed` turns one raw line into its events."""
 
-    def __init__(self, path: str | None, home_mm: tuple[float, float, float], tol_mm: float, flavor: str):
+    def __init__(self, path: str | None, home_mm: tuple[float, float, float], tol_mm: float, flavor: str,
+                 firmware_travel: bool = False):
         if len(home_mm) != 3 or not all(math.isfinite(float(h)) for h in home_mm):
             raise ValueError(f"home_mm must be three finite numbers, got {home_mm!r}")
         if not (tol_mm > 0.0 and math.isfinite(tol_mm)):
@@ -183,7 +184,7 @@ class _Interpreter(MotionMixin):
         self._limit_cache: dict[tuple, tuple[dict[str, float], list[str]]] = {}
         self.unit = 1.0
         self._n = 0  # line being interpreted on the full path
-        self.objects = ObjectTracker(path)
+        self.objects = ObjectTracker(path, jumps=firmware_travel)
 
     # ---- helpers
 
@@ -532,6 +533,7 @@ def read_events(
     home_mm: tuple[float, float, float] = (0.0, 0.0, 0.0),
     arc_tolerance_mm: float = 0.01,
     flavor: str = "auto",
+    firmware_travel: bool = False,
 ) -> Iterator[Event]:
     """Stream the events of a G-code file, in file order (see the module notes).
 
@@ -547,6 +549,9 @@ def read_events(
         Largest distance between an arc and its chords, mm (> 0).
     flavor : {"auto", "marlin", "klipper", "rrf"}
         Firmware whose rules apply where firmware differs.
+    firmware_travel : bool
+        The first travel after an object's end as firmware motion (``Passthrough`` with
+        ``firmware_moves`` and ``Stop("travel")``), as the pipeline writes it; else a move.
 
     Yields
     ------
@@ -567,7 +572,7 @@ def read_events(
         flavor = detect_flavor(source)
     elif flavor not in FLAVORS:
         raise ValueError(f"flavor must be 'auto' or one of {FLAVORS}, got {flavor!r}")
-    interp = _Interpreter(path, home_mm, arc_tolerance_mm, flavor)
+    interp = _Interpreter(path, home_mm, arc_tolerance_mm, flavor, firmware_travel)
     feed = interp.feed
     n = 0
     for raw in iter_raw_lines(source):

@@ -140,6 +140,14 @@ def _corners(xyz: np.ndarray, q: np.ndarray, thr: float) -> np.ndarray:
     return out
 
 
+def _rest_edges(dq: np.ndarray, de: np.ndarray) -> np.ndarray:
+    """Points where a rest starts or ends (a merged segment never spans part of a rest: its time would move)."""
+    still = (dq == 0.0) & (de == 0.0)
+    out = np.zeros(dq.size + 1, dtype=bool)
+    out[1:-1] = still[1:] != still[:-1]
+    return out
+
+
 def _moves_before(i: int, keep: list, q0: list, q1: list, q2: list, qe: list) -> bool:
     """True when the kept segment ending at ``i`` moves (joining a rest would shift the motion in time)."""
     h = i - 1
@@ -193,7 +201,7 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
     if bad.size == 0:
         return keep, 0, points
     corner = _corners(points[:, :3], q, thr)
-    hard = hard.copy()
+    hard = hard | _rest_edges(dq, de)
     # An E-only stretch (XYZ exactly still, E moving) keeps its ends: it is written E-only,
     # never merged into the XYZ motion around it.
     e_only = (dq == 0.0) & (de != 0.0)

@@ -301,8 +301,10 @@ class TimedGcodeWriter:
         keep = decimate_rate_capped(pos, self.tol, min_mean_samples=self.min_mean, window=self.window, forced=forced, curvature=curv)
         if rules is not None:
             d = np.diff(pos, axis=0)
-            e_only = (d[:, 0] == 0.0) & (d[:, 1] == 0.0) & (d[:, 2] == 0.0) & (d[:, 3] != 0.0)
-            hard[1:-1] |= e_only[1:] != e_only[:-1]  # an E-only stretch keeps its ends
+            xyz_still = (d[:, 0] == 0.0) & (d[:, 1] == 0.0) & (d[:, 2] == 0.0)
+            e_only = xyz_still & (d[:, 3] != 0.0)
+            rest = xyz_still & (d[:, 3] == 0.0)
+            hard[1:-1] |= (e_only[1:] != e_only[:-1]) | (rest[1:] != rest[:-1])  # E-only stretches, rests keep their ends
             keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
                                            max_samples=int(round(MAX_MERGED_S / ts)))
         self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos[:, :3], keep, self.tol, curvature=curv))
@@ -423,7 +425,7 @@ class TimedGcodeWriter:
         """Drop the points that would make segments too short in motor steps (Marlin's MIN_STEPS_PER_SEGMENT).
 
         Points where the modal state changes, the position is reset or E turns stay; a
-        plain line at a dropped point moves to the kept point before it.
+        plain line at a dropped point moves to the kept point after it.
         """
         n = R.shape[0]
         hard = np.zeros(n, dtype=bool)
@@ -439,8 +441,9 @@ class TimedGcodeWriter:
         if keep.all():
             return R, T, after
         self.merged_points += int(n - np.count_nonzero(keep))
-        new_index = np.cumsum(keep) - 1  # a dropped point's events go to the kept point before it
-        return R[keep], T[keep], [(int(new_index[idx]), ev, p) for idx, ev, p in after]
+        kept = np.flatnonzero(keep)  # a dropped point's events go to the kept point after it (as _emit does)
+        new_index = np.searchsorted(kept, [idx for idx, _, _ in after]).tolist()
+        return R[keep], T[keep], [(j, ev, p) for j, (_, ev, p) in zip(new_index, after)]
 
     def _write_g1(self, text: bytes) -> None:
         if not text:
