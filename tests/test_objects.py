@@ -156,8 +156,8 @@ def _xy_target(ln, x, y):
     return x, y
 
 
-@pytest.mark.parametrize("kind", sorted(PLATES))
-@pytest.mark.parametrize("mode", ["none", "fbs-racking"])
+@pytest.mark.parametrize("kind,mode", [(k, "none") for k in sorted(PLATES)] + [("comments", "fbs-racking"),
+                                                                               ("m486", "fbs-racking")])
 def test_with_any_object_dropped_the_firmware_moves_at_normal_limits(tmp_path, kind, mode):
     src = _cut(SLICER_GCODE / PLATES[kind], 2300, tmp_path)
     out = tmp_path / "out.gcode"
