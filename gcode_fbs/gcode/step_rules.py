@@ -312,12 +312,35 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     hard = np.asarray(hard, dtype=bool).copy()
     hard[K[0]] = hard[K[-1]] = True
     hard_idx = np.flatnonzero(hard)
+    # plain Python lists from here: the loop visits a few samples per short segment, and numpy's
+    # per-call overhead on such small slices was most of the writer's time
+    q0, q1, q2 = (q[:, c].tolist() for c in range(3))
+    ql = qe.tolist()
+    hard_l = hard.tolist()
+    corner_l = corner_s.tolist()
+    hard_list = hard_idx.tolist()
+
+    def reach(s: int, h: int) -> tuple[int, float]:
+        """The first sample in (s, h] where the segment from s meets the rule (else h), and its motion."""
+        a0, a1, a2, ae = q0[s], q1[s], q2[s], ql[s]
+        m = 0.0
+        for k in range(s + 1, h + 1):
+            m = max(abs(q0[k] - a0), abs(q1[k] - a1), abs(q2[k] - a2))
+            if m >= thr:
+                return k, m
+            if m == 0.0:
+                e = abs(ql[k] - ae)
+                if e >= thr_e or e == 0.0:
+                    return k, m
+        return -1, m
+
     Kl = K.tolist()
     okl = ok.tolist()
     out = [Kl[0]]
     s = Kl[0]
     i = 0  # Kl[i] <= s < Kl[i + 1]
     n = len(Kl)
+    hp = 0  # hard_list[hp] is the first hard sample after s
     while i < n - 1:
         nxt = Kl[i + 1]
         if s == Kl[i] and okl[i]:
@@ -326,37 +349,33 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
             i += 1
             continue
         if s != Kl[i]:  # s is a sample between kept points: test the way to the next kept one
-            m = float(_max_abs_cols((q[nxt] - q[s])[None, :])[0])
-            e = abs(qe[nxt] - qe[s])
+            m = max(abs(q0[nxt] - q0[s]), abs(q1[nxt] - q1[s]), abs(q2[nxt] - q2[s]))
+            e = abs(ql[nxt] - ql[s])
             if m >= thr or (m == 0.0 and (e >= thr_e or e == 0.0)):
                 out.append(nxt)
                 s = nxt
                 i += 1
                 continue
-        h = int(hard_idx[np.searchsorted(hard_idx, s, side="right")])  # the next hard sample
+        while hard_list[hp] <= s:
+            hp += 1
+        h = hard_list[hp]  # the next hard sample
         if max_samples and h - s > max_samples:
             # slow motion (a settling creep, a pre-actuation starting from rest): a segment may not
             # average it over longer than max_samples; if the minimum is not reached by then, the
             # decimation's own segment stays (Marlin joins it to the next block, by under min_steps)
-            w = _max_abs_cols(q[s + 1 : s + max_samples + 1] - q[s])
-            we = np.abs(qe[s + 1 : s + max_samples + 1] - qe[s])
-            if not ((w >= thr) | ((w == 0.0) & ((we >= thr_e) | (we == 0.0)))).any():
+            k, _ = reach(s, s + max_samples)
+            if k < 0:
                 out.append(nxt)
                 s = nxt
                 i += 1
                 continue
-            h = min(h, s + max_samples)
-        span = slice(s + 1, h + 1)
-        mq = _max_abs_cols(q[span] - q[s])
-        me = np.abs(qe[span] - qe[s])
-        good = (mq >= thr) | ((mq == 0.0) & ((me >= thr_e) | (me == 0.0)))
-        good[-1] = True  # the hard sample ends the search
-        m_at = s + 1 + int(np.argmax(good))
-        cs = np.flatnonzero(corner_s[s + 1 : m_at])
-        if cs.size and len(out) > 1 and not hard[s] and _moves(q, qe, out[-2], s):
-            out[-1] = s + 1 + int(cs[0])  # keep the corner: the short piece joins the segment before
-        elif m_at == h and not good[:-1].any() and mq[-1] < thr and len(out) > 1 and not hard[s] \
-                and _moves(q, qe, out[-2], s):
+            h = s + max_samples
+        k, m_h = reach(s, h)
+        m_at = k if k >= 0 else h
+        corner_at = next((c for c in range(s + 1, m_at) if corner_l[c]), -1)
+        if corner_at >= 0 and len(out) > 1 and not hard_l[s] and _moves(q, qe, out[-2], s):
+            out[-1] = corner_at  # keep the corner: the short piece joins the segment before
+        elif (k < 0 or k == h) and m_h < thr and len(out) > 1 and not hard_l[s] and _moves(q, qe, out[-2], s):
             # the short remainder before a hard sample: start the last segment earlier, at the last
             # sample a full segment before h (the segment before keeps the rest), else join them
             a = out[-2]
@@ -374,7 +393,8 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
         else:
             out.append(m_at)
         s = out[-1]
-        i = int(np.searchsorted(K, s, side="right")) - 1
+        while i + 1 < n and Kl[i + 1] <= s:
+            i += 1
     return np.asarray(out, dtype=np.int64)
 
 
