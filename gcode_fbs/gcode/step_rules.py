@@ -320,8 +320,15 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     corner_l = corner_s.tolist()
     hard_list = hard_idx.tolist()
 
+    first = _first_reach(q, qe, thr, thr_e, max_samples) if max_samples else None
+
     def reach(s: int, h: int) -> tuple[int, float]:
-        """The first sample in (s, h] where the segment from s meets the rule (else h), and its motion."""
+        """The first sample in (s, h] where the segment from s meets the rule (-1 if none), and the motion there."""
+        if first is not None and h - s <= max_samples:
+            k = s + first[s]
+            if k <= h:
+                return k, max(abs(q0[k] - q0[s]), abs(q1[k] - q1[s]), abs(q2[k] - q2[s]))
+            return -1, max(abs(q0[h] - q0[s]), abs(q1[h] - q1[s]), abs(q2[h] - q2[s]))
         a0, a1, a2, ae = q0[s], q1[s], q2[s], ql[s]
         m = 0.0
         for k in range(s + 1, h + 1):
@@ -396,6 +403,24 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
         while i + 1 < n and Kl[i + 1] <= s:
             i += 1
     return np.asarray(out, dtype=np.int64)
+
+
+def _first_reach(q: np.ndarray, qe: np.ndarray, thr: float, thr_e: float, window: int) -> list:
+    """For every sample s: the offset (1..window) of the first later sample a segment from s may end at
+    under the rule, or window + 1 (vectorised over the chunk, one pass per offset)."""
+    m = q.shape[0]
+    first = np.full(m, window + 1, dtype=np.int64)
+    todo = np.ones(m, dtype=bool)
+    for j in range(1, window + 1):
+        if j >= m:
+            break
+        d = _max_abs_cols(q[j:] - q[:-j])
+        e = np.abs(qe[j:] - qe[:-j])
+        g = (d >= thr) | ((d == 0.0) & ((e >= thr_e) | (e == 0.0)))
+        hit = np.flatnonzero(g & todo[: m - j])
+        first[hit] = j
+        todo[hit] = False
+    return first.tolist()
 
 
 def _rest_from(q: np.ndarray, qe: np.ndarray, s: int, h: int) -> int:
