@@ -78,7 +78,7 @@ def test_delta_modes_from_its_cartesian_response():
 
     profile = SimpleNamespace(kind="delta", dynamics=DeltaModel(), sample_period_s=0.001)
     modes = profile_modes(profile)
-    for axis in ("x", "y"):  # ../shared/REFERENCE.md 1.2: peak near 60.5 Hz, damping ~0.05
+    for axis in ("x", "y"):  # the reference delta (REFERENCE.md 1.2): peak near 60.5 Hz, damping ~0.05
         assert modes[axis][0] == pytest.approx(60.5, abs=0.5)
         assert modes[axis][1] == pytest.approx(0.05, abs=0.01)
     assert isinstance(build_shaper(profile, {"shaper": "zv"}), ShaperCompensator)
