@@ -60,6 +60,7 @@ TABLE: tuple[CompensatorSpec, ...] = (
     CompensatorSpec("none", ALL_KINDS, "gcode_fbs.compensation:build_identity", "no compensation: the planned motion as is"),
     # Filtered B-splines (Ch. II, App. B/C).
     CompensatorSpec("fbs", frozenset({"cartesian", "hframe"}), "gcode_fbs.fbs.builders:build_fbs", "windowed FBS per axis (on an H-frame: without racking compensation)"),
+    CompensatorSpec("fbs-payload", frozenset({"cartesian"}), "gcode_fbs.fbs.payload.builder:build_fbs_payload", "bed-slinger: FBS per axis, the [payload] axis's model scheduled on the mass the print has deposited"),
     CompensatorSpec("fbs-racking", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking", "H-frame FBS with racking compensation, decoupled (Eq. 2.23/C.4)"),
     CompensatorSpec("fbs-racking-coupled", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking_coupled", "H-frame FBS with racking compensation, coupled (Eq. 2.22/C.3; slower)"),
     # Delta LPV FBS (Ch. IV): joint-space windows, Cartesian in and out.
@@ -80,6 +81,8 @@ TABLE: tuple[CompensatorSpec, ...] = (
 
 #: What ``--compensation auto`` picks for each machine kind: the best mode it supports.
 AUTO: dict[str, str] = {"cartesian": "fbs", "hframe": "fbs-racking", "delta": "lpv"}
+#: ... and for a profile with ``[payload]`` (a bed-slinger: the model follows the print's mass)
+AUTO_PAYLOAD: dict[str, str] = {"cartesian": "fbs-payload"}
 
 
 def spec(name: str) -> CompensatorSpec:
@@ -93,10 +96,15 @@ def names() -> list[str]:
     return [s.name for s in TABLE]
 
 
-def resolve(name: str, kind: str) -> str:
-    """Turn ``auto`` into a concrete mode and check the mode supports the machine kind."""
+def resolve(name: str, kind: str, profile: Any = None) -> str:
+    """Turn ``auto`` into a concrete mode and check the mode supports the machine kind.
+
+    With ``profile`` given, ``auto`` on a profile with ``[payload]`` is :data:`AUTO_PAYLOAD`'s mode.
+    """
     if name == "auto":
         name = AUTO[kind]
+        if getattr(profile, "payload", None) is not None:
+            name = AUTO_PAYLOAD.get(kind, name)
     s = spec(name)
     if kind not in s.kinds:
         supported = [t.name for t in TABLE if kind in t.kinds]
@@ -108,6 +116,6 @@ def resolve(name: str, kind: str) -> str:
 
 def build(name: str, profile: Any, options: dict | None = None) -> Compensator:
     """Build the compensator ``name`` (or ``auto``) for ``profile``."""
-    name = resolve(name, profile.kind)
+    name = resolve(name, profile.kind, profile)
     module, func = spec(name).builder.split(":")
     return getattr(importlib.import_module(module), func)(profile, dict(options or {}))

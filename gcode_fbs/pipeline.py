@@ -66,8 +66,11 @@ def _count_lines(path: pathlib.Path) -> int:
 class _Realigner:
     """Pairs the compensator's delayed output with the chunks it belongs to."""
 
-    def __init__(self, compensator: Any, rebuild: Callable[[], Any] | None = None):
+    def __init__(self, compensator: Any, rebuild: Callable[[], Any] | None = None, deposit: Any = None):
         self.c = compensator
+        #: with ``deposit`` (a :class:`~gcode_fbs.deposition.DepositedMass`), a compensator that
+        #: ``takes_payload`` gets the mass deposited at each sample beside the samples
+        self.deposit = deposit
         #: with ``rebuild``, a fresh compensator takes over at every Reposition (a G28 in the
         #: middle of the file): the machine homes there, so no correction may stream across
         #: the jump of the planned position (the old one finishes first).
@@ -106,12 +109,13 @@ class _Realigner:
         self.pending.append(ch)
         self.n_in += len(ch)
         n = len(ch)
+        pay = self.deposit.push(ch.e_mm) if self.deposit is not None else None
         cuts: list[int] = []
         if self.rebuild is not None and ch.markers:
             cuts = sorted({mk.index - ch.start_index for mk in ch.markers
                            if isinstance(mk.event, Reposition) and 0 <= mk.index - ch.start_index < n})
         if not cuts:
-            out = self.c.push(ch.xyz_mm)
+            out = self.c.push(ch.xyz_mm) if pay is None else self.c.push(ch.xyz_mm, pay)
             self.n_out += len(out)
             self.n_in_c += n
             return self._take(out)
@@ -119,7 +123,7 @@ class _Realigner:
         lo = 0
         for k in [*cuts, n]:
             if k > lo:
-                out = self.c.push(ch.xyz_mm[lo:k])
+                out = self.c.push(ch.xyz_mm[lo:k]) if pay is None else self.c.push(ch.xyz_mm[lo:k], pay[lo:k])
                 self.n_out += len(out)
                 self.n_in_c += k - lo
                 ready += self._take(out)
@@ -169,25 +173,12 @@ def _xyz_offset_changes(prev: Any, ev: Any) -> bool:
     return isinstance(ev, StateChange) and tuple(ev.state.offset_mm[:3]) != tuple(prev.offset_mm[:3])
 
 
-def file_extruder(src: pathlib.Path, default: Any) -> Any:
-    """The nozzle and filament the slicer wrote in the file's config block, else ``default`` (the profile's)."""
-    import dataclasses  # noqa: PLC0415
+def file_extruder(src: pathlib.Path, default: Any, *, strict: bool = False) -> Any:
+    """The nozzle and filament the slicer wrote in the file's header, else ``default`` (the profile's);
+    see :func:`gcode_fbs.gcode.filament.file_extruder`."""
+    from .gcode.filament import file_extruder as header_extruder  # noqa: PLC0415
 
-    from .gcode.reader import slicer_config  # noqa: PLC0415
-
-    try:
-        cfg = slicer_config(src)
-    except (OSError, GcodeFbsError):
-        return default
-    vals = {}
-    for key, field in (("nozzle_diameter", "nozzle_diameter_mm"), ("filament_diameter", "filament_diameter_mm")):
-        try:
-            v = float(cfg[key].split(",")[0])
-        except (KeyError, ValueError, IndexError):
-            continue
-        if 0.05 <= v <= 5.0:
-            vals[field] = v
-    return dataclasses.replace(default, **vals) if vals else default
+    return header_extruder(src, default, strict=strict)
 
 
 def firmware_travel_s(distance_mm: float, feed_mm_s: float, normal: Any) -> float:
@@ -375,7 +366,7 @@ def process_file(
     arc_tol = float(options.pop("arc_tolerance_mm", 0.01))
     insert_fw = bool(options.pop("firmware_lines", True))
     step_rules = bool(options.pop("step_rules", True))
-    mode = comp_table.resolve(compensation, profile.kind)
+    mode = comp_table.resolve(compensation, profile.kind, profile)
     comp_options = dict(options)
     compensator = comp_table.build(mode, profile, dict(comp_options))
     pad_s = max(pad_s, float(getattr(compensator, "pad_s", 0.0) or 0.0))
@@ -437,7 +428,14 @@ def process_file(
         from .gcode.writer import INSERTED_ACCEL_MM_S2, INSERTED_VELOCITY_MM_S  # noqa: PLC0415
 
         fw_limits = (INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
-    align = _Realigner(compensator, None if mode == "none" else (lambda: comp_table.build(mode, profile, dict(comp_options))))
+    deposit = None
+    if getattr(compensator, "takes_payload", False):  # a bed-slinger's schedule: the mass deposited from E
+        from .deposition import DepositedMass  # noqa: PLC0415
+
+        ext = file_extruder(src_p, profile.extruder, strict=True)
+        deposit = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)
+    align = _Realigner(compensator, None if mode == "none" else (lambda: comp_table.build(mode, profile, dict(comp_options))),
+                       deposit)
     n_samples = 0
     duration = 0.0
     last_line = 0

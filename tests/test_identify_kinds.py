@@ -18,33 +18,15 @@ import warnings
 import numpy as np
 import pytest
 
-from gcode_fbs.cli import main
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.identify.excitation import KlipperSweep, duration_s
 from gcode_fbs.identify.fit import Mode, fit_modes, modal_response
 from gcode_fbs.identify.recordings import parse_klipper_name
 from gcode_fbs.identify.sweep_end import infer_sweep_end
-from gcode_fbs.identify.synthetic import GRAVITY_MM_S2, klipper_csv_text, quantise, simulate_response
+from gcode_fbs.identify.synthetic import quantise, simulate_response
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-NOISE_MM_S2 = 200.0
-LSB_MM_S2 = 0.0039 * GRAVITY_MM_S2
-
-
-def run_cli(args, capsys):
-    try:
-        main(args)
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def _error(args, capsys):
-    code, out, err = run_cli(args, capsys)
-    assert code == 1 and "Traceback" not in err and err.startswith("gcode-fbs: error: "), err
-    return err
+from _identify_helpers import LSB_MM_S2, NOISE_MM_S2, cli_error as _error, load_text as _load_text, \
+    profile_text, resting_sensor, run_cli, write_recording
 
 
 def _record(path, sweep, fs, rng, *, modes=None, state_space=None, lead_s=0.37, tail_s=0.6, column="x",
@@ -54,11 +36,9 @@ def _record(path, sweep, fs, rng, *, modes=None, state_space=None, lead_s=0.37, 
         warnings.simplefilter("ignore")
         _, y = simulate_response(modes, sweep, fs, n, lead_s=lead_s, oversample=oversample,
                                  state_space=state_space)
-    acc = np.column_stack((rng.normal(0, NOISE_MM_S2, (n, 2)) + [35.0, -20.0],
-                           GRAVITY_MM_S2 + rng.normal(0, NOISE_MM_S2, n)))
+    acc = resting_sensor(rng, n, interleaved=True)
     acc[:, "xyz".index(column)] += y
-    path.write_text(klipper_csv_text(quantise(acc, LSB_MM_S2), fs, start_s=4711.123456))
-    return path
+    return write_recording(path, acc, fs)
 
 
 # ----------------------------------------------------------------------------- Klipper's names
@@ -149,15 +129,7 @@ def test_fit_covariance_matches_the_scatter():
 
 
 def _profile_text(name):
-    return (REPO / "profiles" / f"{name}.toml").read_text()
-
-
-def _load_text(text, tmp_path, name="p.toml"):
-    from gcode_fbs.profiles import load_profile
-
-    path = tmp_path / name
-    path.write_text(text)
-    return load_profile(path), path
+    return profile_text(name, without=("payload",))
 
 
 def test_uncertainty_keys_load_and_default(tmp_path):

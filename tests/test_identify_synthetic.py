@@ -10,22 +10,20 @@ recording that starts a few hundred ms before the test.
 from __future__ import annotations
 
 import json
-import pathlib
 import tomllib
 import warnings
 
 import numpy as np
 import pytest
 
-from gcode_fbs.cli import main
 from gcode_fbs.identify.excitation import KlipperSweep, duration_s
 from gcode_fbs.identify.fit import Mode
 from gcode_fbs.identify.synthetic import GRAVITY_MM_S2, klipper_csv_text, quantise, simulate_response
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+from _identify_helpers import LSB_MM_S2, NOISE_MM_S2, REPO, cli_error as _error, resting_sensor, run_cli, \
+    write_recording
+
 FS_HZ = 3200.0
-NOISE_MM_S2 = 200.0
-LSB_MM_S2 = 0.0039 * GRAVITY_MM_S2
 SWEEP = KlipperSweep(min_freq_hz=5.0, max_freq_hz=150.0, accel_per_hz=60.0, hz_per_sec=2.0)
 SWEEP_ARGS = ["--sweep-min-hz", "5", "--sweep-max-hz", "150", "--accel-per-hz", "60", "--hz-per-sec", "2"]
 
@@ -38,32 +36,15 @@ def _profile(name):
 
 
 def _write_klipper(path, response, column, rng, *, lead_s, n, truncate_to=None, clip_mm_s2=None):
-    acc = np.column_stack((rng.normal(0, NOISE_MM_S2, n) + 35.0, rng.normal(0, NOISE_MM_S2, n) - 20.0,
-                           GRAVITY_MM_S2 + rng.normal(0, NOISE_MM_S2, n)))
+    acc = resting_sensor(rng, n)
     acc[:, "xyz".index(column)] += response
-    acc = quantise(acc, LSB_MM_S2)
-    if clip_mm_s2 is not None:  # a saturating sensor holds its extreme reading
-        acc = np.clip(acc, -clip_mm_s2, clip_mm_s2)
-    if truncate_to is not None:
-        acc = acc[:truncate_to]
-    path.write_text(klipper_csv_text(acc, FS_HZ, start_s=4711.123456))
-    return path
+    return write_recording(path, acc, FS_HZ, truncate_to=truncate_to, clip_mm_s2=clip_mm_s2)
 
 
 def _simulate(modes, lead_s, n, racking=None, delay_s=0.0):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return simulate_response(modes, SWEEP, FS_HZ, n, lead_s=lead_s, racking=racking, delay_s=delay_s)
-
-
-def run_cli(args, capsys):
-    try:
-        main(args)
-        code = 0
-    except SystemExit as exc:
-        code = exc.code
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 @pytest.fixture(scope="module")
@@ -191,12 +172,6 @@ def test_command_csv_with_delay(tmp_path, capsys):
 
 
 # ----------------------------------------------------------------------------- bad data
-
-
-def _error(args, capsys):
-    code, out, err = run_cli(args, capsys)
-    assert code == 1 and "Traceback" not in err and err.startswith("gcode-fbs: error: ")
-    return err
 
 
 def test_truncated_recording_is_too_short(hframe_files, tmp_path, capsys):

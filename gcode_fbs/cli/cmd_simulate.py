@@ -329,7 +329,7 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
         modes = [m.strip() for m in modes_csv.split(",") if m.strip()]
         if not modes:
             raise click.BadParameter("no mode given", param_hint="--compensation")
-    modes = list(dict.fromkeys(comp_table.resolve(m, profile.kind) for m in modes))
+    modes = list(dict.fromkeys(comp_table.resolve(m, profile.kind, profile) for m in modes))
     comps = {m: build_mode(profile, m, options) for m in modes}  # each run once, below
     pad_s = DEFAULT_PAD_S
     for comp in comps.values():  # the compensators may ask for more rest around the motion

@@ -433,7 +433,11 @@ def _payload(sec: dict | None, kind: str, dyn_sec: dict) -> PayloadSettings | No
         raise fail(w, "axis", f"= {axis!r} needs [dynamics.{axis}] as modes (the law scales each mode)")
     mass = get_float(sec, "empty_mass_kg", w, min=0.0, min_inclusive=False, max=1000.0,
                      unit="kg; a mass that is not positive makes the modes unstable")
-    return PayloadSettings(axis, mass, get_str(sec, "law", w, choices=PAYLOAD_LAWS, default="fixed-k-c"))
+    axis_sec = dyn_sec[axis]
+    # the modes as [dynamics.<axis>] gave them (validated there): the law scales them per payload
+    modes = tuple((float(m["freq_hz"]), float(m["damping"]), float(m.get("gain", 1.0))) for m in axis_sec["modes"])
+    return PayloadSettings(axis, mass, get_str(sec, "law", w, choices=PAYLOAD_LAWS, default="fixed-k-c"),
+                           modes=modes, delay_s=float(axis_sec.get("delay_s", 0.0)))
 
 
 def _auto_int(sec: dict, key: str, where: str, *, min: int, max: int, default: Any) -> int | None:
@@ -504,9 +508,11 @@ def _firmware(sec: dict, limits: MotionLimits) -> FirmwareSettings:
 
 def _extruder(sec: dict) -> ExtruderSettings:
     w = "extruder"
-    check_keys(sec, ("nozzle_diameter_mm", "filament_diameter_mm"), w)
+    check_keys(sec, ("nozzle_diameter_mm", "filament_diameter_mm", "filament_density_g_cm3"), w)
     nozzle = get_float(sec, "nozzle_diameter_mm", w, min=0.05, max=5.0, unit="mm", default=0.4)
     filament = get_float(sec, "filament_diameter_mm", w, min=0.5, max=5.0, unit="mm", default=1.75)
     if filament < nozzle:
         raise fail(w, "filament_diameter_mm", f"= {filament:g} is below the nozzle diameter {nozzle:g} mm")
-    return ExtruderSettings(nozzle_diameter_mm=nozzle, filament_diameter_mm=filament)
+    density = get_float(sec, "filament_density_g_cm3", w, min=0.0, min_inclusive=False, max=25.0, unit="g/cm^3",
+                        default=1.24)
+    return ExtruderSettings(nozzle_diameter_mm=nozzle, filament_diameter_mm=filament, filament_density_g_cm3=density)

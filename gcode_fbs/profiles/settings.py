@@ -49,6 +49,9 @@ class PayloadSettings:
     axis: str
     empty_mass_kg: float
     law: str = "fixed-k-c"
+    #: the empty axis's modes ``(freq_hz, damping, gain)`` and its delay (s), as in ``[dynamics.<axis>]``
+    modes: tuple[tuple[float, float, float], ...] = ()
+    delay_s: float = 0.0
 
     def mode_at(self, freq_hz: float, damping: float, payload_kg: float) -> tuple[float, float]:
         """``(freq_hz, damping)`` of one empty-axis mode with ``payload_kg`` on the axis."""
@@ -60,6 +63,18 @@ class PayloadSettings:
                                f"positive makes the {self.axis} modes unstable)")
         r = math.sqrt(self.empty_mass_kg / m)  # k fixed: w^2 = k/m
         return freq_hz * r, damping * r if self.law == "fixed-k-c" else damping  # c fixed: 2 zeta w m = c
+
+    def modes_at(self, payload_kg: float) -> tuple[tuple[float, float, float], ...]:
+        """The axis's ``(freq_hz, damping, gain)`` modes with ``payload_kg`` on it (the gains are static: k fixed)."""
+        return tuple((*self.mode_at(f, z, payload_kg), g) for f, z, g in self.modes)
+
+    def plant_at(self, payload_kg: float, dt_s: float) -> Any:
+        """The axis's plant (:class:`~gcode_fbs.dynamics.lti.DiscreteLTI`, ZOH) with ``payload_kg`` on it."""
+        from ..dynamics.lti import DiscreteLTI  # noqa: PLC0415
+
+        if not self.modes:
+            raise ValueError("this PayloadSettings carries no modes (build it with the profile loader)")
+        return DiscreteLTI.from_modes(self.modes_at(payload_kg), dt_s, delay_s=self.delay_s)
 
 
 @dataclass(frozen=True)
@@ -174,10 +189,14 @@ class ExtruderSettings:
     Attributes
     ----------
     nozzle_diameter_mm, filament_diameter_mm : float
+    filament_density_g_cm3 : float
+        The filament's density (the deposited mass on a ``[payload]`` axis).
     """
 
     nozzle_diameter_mm: float = 0.4
     filament_diameter_mm: float = 1.75
+    #: g/cm^3: what a bed-slinger's deposited mass is computed with (PLA's 1.24 by default)
+    filament_density_g_cm3: float = 1.24
 
     def max_extrude_cross_section_mm2(self, firmware: FirmwareSettings) -> float:
         """Klipper's limit on E per mm of XY motion times the filament area (default 4 x nozzle^2)."""

@@ -1,0 +1,149 @@
+"""Issue 19: ``fbs-payload``, the mass-scheduled LTI FBS of a bed-slinger's bed axis."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from gcode_fbs import compensation
+from gcode_fbs.errors import CompensationError
+from gcode_fbs.profiles import load_profile
+
+
+@pytest.fixture(scope="module")
+def prof():
+    return load_profile("cartesian_generic")
+
+
+def _path(seed=0, n=24_000):
+    """A smooth seeded random walk in x and y, at rest for the first and last 0.6 s."""
+    rng = np.random.default_rng(seed)
+    xyz = np.zeros((n, 3))
+    for k in range(2):
+        v = np.convolve(rng.normal(0, 1.0, n), np.ones(40) / 40, "same")
+        v[:600] = v[-600:] = 0.0
+        xyz[:, k] = 110.0 + 0.02 * np.cumsum(v)
+    xyz[:, 2] = 0.3
+    return xyz
+
+
+def _run(comp, xyz, pay=None, chunk=4096):
+    out = []
+    for i in range(0, xyz.shape[0], chunk):
+        out.append(comp.push(xyz[i:i + chunk]) if pay is None else comp.push(xyz[i:i + chunk], pay[i:i + chunk]))
+    out.append(comp.finish())
+    return np.concatenate(out)
+
+
+def test_auto_picks_it_on_a_profile_with_payload(prof):
+    assert compensation.resolve("auto", "cartesian", prof) == "fbs-payload"
+    assert compensation.resolve("auto", "cartesian") == "fbs"
+    plain = dataclasses.replace(prof, payload=None)
+    assert compensation.resolve("auto", "cartesian", plain) == "fbs"
+    with pytest.raises(CompensationError, match="needs a cartesian profile with a \\[payload\\]"):
+        compensation.build("fbs-payload", plain)
+    with pytest.raises(CompensationError, match="does not apply to a hframe"):
+        compensation.build("fbs-payload", load_profile("hframe_ender5"))
+
+
+def test_nothing_deposited_is_the_fixed_model_fbs(prof):
+    xyz = _path(1)
+    a = _run(compensation.build("fbs", prof), xyz)
+    b = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]), chunk=3001)
+    np.testing.assert_allclose(b, a, rtol=0, atol=1e-11)
+    assert np.abs(a - xyz).max() > 1e-3  # it does compensate
+
+
+@pytest.mark.parametrize("payload_kg", [0.05, 0.124])
+def test_a_constant_payload_is_fbs_on_the_levels_model(prof, payload_kg):
+    """At a constant payload the schedule is one level: fbs on a profile whose y mode is that level's."""
+    comp = compensation.build("fbs-payload", prof)
+    lv = comp.levels
+    k = lv.level_of(payload_kg)
+    f_lev = 42.5 * (1 - lv.freq_step) ** k
+    f_law, z_law = prof.payload.mode_at(42.5, 0.1, payload_kg)
+    assert abs(math.log(f_lev / f_law)) <= 0.5 * lv.freq_step + 1e-12  # nearest level: within half a step
+    z_lev = 0.1 * f_lev / 42.5  # fixed-k-c: zeta scales as f
+    dyn = dataclasses.replace(prof.dynamics, axes={**prof.dynamics.axes,
+                                                   "y": type(prof.dynamics.axes["y"]).from_modes([(f_lev, z_lev, 1.0)], 1e-3)})
+    xyz = _path(2)
+    ref = _run(compensation.build("fbs", dataclasses.replace(prof, dynamics=dyn, payload=None),
+                                  {"window_points": comp.settings.window_points, "update": comp.settings.update}), xyz)
+    got = _run(comp, xyz, np.full(xyz.shape[0], payload_kg))
+    np.testing.assert_allclose(got[:, 1], ref[:, 1], rtol=0, atol=1e-9)
+
+
+def _reference_windows(comp, xyz, pay):
+    """Eq. B.3 window by window with each window's level (no runs, no unrolled recursion): y column."""
+    from gcode_fbs.fbs.core.bspline import evaluate_uniform, phase_matrix
+
+    lv, s = comp.levels, comp.settings
+    L, m, LC, nup = s.knot_spacing, s.degree, s.window_points, s.update
+    dev = xyz[:, 1] - xyz[0, 1]
+    n = dev.size
+    pad_rows = (-(-n // L) + 2) * L + lv.row0 + LC + nup * L
+    x = np.concatenate([dev, np.full(pad_rows, dev[-1])])
+    payx = np.concatenate([pay, np.full(pad_rows, pay[-1])])
+    P = lv.n_past_max + m + 1
+    coef = np.zeros(P + n // L + 4 * nup + 64)
+    J = 0
+    while J * L < n + L:
+        r = J * L + lv.row0
+        sv = lv.solver(int(lv.level_of(payx[r])))
+        past = coef[P + J - sv.n_past:P + J]
+        coef[P + J:P + J + nup] = sv.gain @ x[r:r + LC] - sv.past_gain @ past
+        J += nup
+    q = n // L + 1
+    spline = evaluate_uniform(coef[P - m:P + q], m, L, 0, q, phase_matrix(m, L))[:n]
+    return xyz[0, 1] + spline
+
+
+def test_switches_match_a_window_by_window_solve(prof):
+    xyz = _path(3, 30_000)
+    pay = np.linspace(0.0, 0.03, xyz.shape[0]) ** 1.0  # ~12 levels, a switch every ~2 s
+    comp = compensation.build("fbs-payload", prof)
+    got = _run(comp, xyz, pay, chunk=2777)
+    assert comp.core._streams[1].switches >= 10
+    ref = _reference_windows(compensation.build("fbs-payload", prof), xyz, pay)
+    body = slice(0, xyz.shape[0] - comp.settings.window_points)  # before the end fade
+    np.testing.assert_allclose(got[body, 1], ref[body], rtol=0, atol=1e-9)
+    again = _run(compensation.build("fbs-payload", prof), xyz, pay, chunk=30_000)
+    np.testing.assert_allclose(again, got, rtol=0, atol=1e-11)
+
+
+def _late_error(prof, mode, xyz, pay, options=None):
+    from gcode_fbs.dynamics.payload import simulate_payload_plant
+
+    comp = compensation.build(mode, prof, options or {})
+    cmd = _run(comp, xyz, pay if getattr(comp, "takes_payload", False) else None)
+    out = simulate_payload_plant(prof, cmd, pay)
+    return np.linalg.norm(out[:, :2] - xyz[:, :2], axis=1)
+
+
+def test_the_schedule_follows_the_mass_and_a_plain_switch_costs_nothing(prof):
+    """On the mass-varying plant: fixed-model fbs degrades as mass is added, fbs-payload does not;
+    ten times finer levels (ten times the switches) change the error by a negligible amount."""
+    xyz = _path(4, 40_000)
+    pay = np.clip((np.arange(xyz.shape[0]) - 8000) / 16000, 0, 1) * 0.124  # the block's mass, fast
+    late = slice(26_000, 39_000)
+    fbs = _late_error(prof, "fbs", xyz, pay)[late].max()
+    sched = _late_error(prof, "fbs-payload", xyz, pay)[late].max()
+    fine = _late_error(prof, "fbs-payload", xyz, pay, {"freq_step": 0.00025})[late].max()
+    early = _late_error(prof, "fbs-payload", xyz, np.zeros(xyz.shape[0]))[late].max()  # the same path, empty bed
+    assert sched < 0.25 * fbs
+    assert sched < 1.5 * early
+    assert abs(fine - sched) < 0.05 * sched
+
+
+def test_options_are_checked(prof):
+    for opts, msg in (({"freq_step": 0.5}, "freq_step must be in"), ({"max_payload_kg": -1}, "max_payload_kg"),
+                      ({"freq_step": "x"}, "must be numbers"), ({"nope": 1}, "unknown fbs-payload option")):
+        with pytest.raises(CompensationError, match=msg):
+            compensation.build("fbs-payload", prof, opts)
+    comp = compensation.build("fbs-payload", prof, {"max_payload_kg": 0.01})
+    xyz = _path(5, 6000)
+    with pytest.raises(CompensationError, match="raise the option max_payload_kg"):
+        _run(comp, xyz, np.full(xyz.shape[0], 0.05))
