@@ -86,7 +86,10 @@ class MassLevels:
         s = self._make(plant, self.settings, self.row0)
         if self.row0 is not None and s.row0 != self.row0:
             raise CompensationError("internal error: the payload levels' windows start at different rows")
-        radius = s.recursion_radius()
+        # an unrolled recursion (recursion_fir not None) has decayed below 1e-13 within 64 windows,
+        # so its spectral radius is far below STABLE_RADIUS (0.9^64 ~ 1e-3): the eigenvalues
+        # (most of a level's build time) are needed only when it has not
+        radius = 0.0 if s.recursion_fir is not None else s.recursion_radius()
         if radius >= STABLE_RADIUS:
             raise CompensationError(
                 f"FBS window recursion of the {self.payload.axis} axis with {self.payload_of(level) * 1e3:.0f} g on it "
