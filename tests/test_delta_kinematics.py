@@ -9,7 +9,8 @@ import pytest
 
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.machines.base import Kinematics
-from gcode_fbs.machines.delta import DeltaKinematics, parse_kinematics
+from gcode_fbs.machines.delta import DeltaKinematics
+from gcode_fbs.profiles.delta import parse_kinematics
 
 N_SWEEP = 20_000
 

@@ -15,12 +15,13 @@ from gcode_fbs.dynamics.delta import (
     check_stability,
     force_distribution,
     gqd_continuous,
-    parse_dynamics,
+    settling_samples,
+    workspace_grid_xy,
 )
-from gcode_fbs.dynamics.delta_param import settling_samples, workspace_grid_xy
 from gcode_fbs.dynamics.delta_report import THESIS_POSITIONS_MM, baseline_error, mirror_mismatch
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.machines.delta import DeltaKinematics
+from gcode_fbs.profiles.delta import parse_dynamics
 
 MODEL = DeltaModel()
 CENTRE = np.array([0.0, 0.0, 30.0])

@@ -55,7 +55,7 @@ def test_knot_rate_is_above_every_frf_peak(profile):
     # anywhere on the printable disc.
     from scipy.signal import find_peaks
 
-    from gcode_fbs.dynamics.delta_param import workspace_grid_xy
+    from gcode_fbs.dynamics.delta import workspace_grid_xy
 
     f = np.arange(20.0, 400.0, 0.5)
     pts = workspace_grid_xy(profile.kinematics, spacing_mm=20.0)

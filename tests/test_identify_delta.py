@@ -1,6 +1,6 @@
 """Delta identification (Sec. 3.4): carriage sub-model (Eq. 3.50-3.52) and effector b_j, k_j (Eq. 3.77).
 
-Synthetic FRFs come from the delta engineer's model (gcode_fbs/dynamics/delta.py)
+Synthetic FRFs come from the delta engineer's model (gcode_fbs/dynamics/delta/)
 with the Table 3.1 parameters of the shipped delta_mp_pro profile.
 """
 

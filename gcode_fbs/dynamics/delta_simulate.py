@@ -14,7 +14,7 @@ so truncation acts on how far the carriage moved, not on its absolute height,
 and a machine at rest stays exactly at rest.  Before the first sample the
 machine rests at the first command.
 
-In the modal form of the model (:meth:`~.delta_param.ParameterisedDeltaModel.modal`)
+In the modal form of the model (:meth:`~.delta.ParameterisedDeltaModel.modal`)
 each ``h_k`` is a sum of ``R <= 9`` geometric sequences ``lam_r^(j-1)``:
 
 * the three electrical modes (Gqd_e, the slowest: ``|lam| = exp(-d2/2 T)``) have
@@ -31,7 +31,7 @@ each ``h_k`` is a sum of ``R <= 9`` geometric sequences ``lam_r^(j-1)``:
 frozen model).  Evaluation is exact per sample and vectorised; no impulse
 response is tabulated or interpolated.
 
-This module depends only on the model (:mod:`.delta`, :mod:`.delta_param`) and
+This module depends only on the model (:mod:`.delta`) and
 the kinematics, never on FBS code.
 """
 

@@ -66,7 +66,7 @@ def racking_table(fit: RackingFit, *, comment: str = "", band=None) -> str:
     return "\n".join(lines) + "\n"
 
 
-#: [dynamics.delta] keys (gcode_fbs.dynamics.delta.parse_dynamics) -> DeltaParameters fields
+#: [dynamics.delta] keys (gcode_fbs.profiles.delta.parse_dynamics) -> DeltaParameters fields
 DELTA_KEYS = (("m_c_kg", "m_c_kg"), ("m_f_kg", "m_f_kg"), ("m1_kg", "m1_kg"), ("m2_kg", "m2_kg"),
               ("c_n_s_m", "c_n_s_m"), ("b_n_s_m", "b_n_s_m"), ("k_n_m", "k_n_m"), ("be_n_s_m", "be_n_s_m"),
               ("ke_n_m", "ke_n_m"), ("d0_per_s2", "d0_s2"), ("d1_per_s", "d1_s"), ("d2_per_s", "d2_s"),

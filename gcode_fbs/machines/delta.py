@@ -32,7 +32,7 @@ import numpy as np
 
 from .base import as_points
 
-__all__ = ["DeltaKinematics", "parse_kinematics"]
+__all__ = ["DeltaKinematics"]
 
 
 @dataclass(frozen=True)
@@ -246,63 +246,3 @@ class DeltaKinematics:
         far = np.max(np.hypot(self.towers_xy_mm[:, 0], self.towers_xy_mm[:, 1])) + self.printable_radius_mm
         h2 = self.arm_length_mm ** 2 - far ** 2
         return math.sqrt(h2) if h2 >= 0 else math.nan
-
-
-_KEYS = {
-    "arm_length_mm", "radius_mm", "tower_angles_deg", "effector_height_mm", "printable_radius_mm",
-    "z_mm", "min_arm_height_mm", "steps_per_mm", "steps_per_mm_e",
-}
-
-
-def parse_kinematics(section: dict, where: str) -> DeltaKinematics:
-    """Build :class:`DeltaKinematics` from a profile's ``[kinematics]`` table.
-
-    Keys (all but ``arm_length_mm`` and ``radius_mm`` optional, defaults as the
-    dataclass): ``arm_length_mm``, ``radius_mm``, ``tower_angles_deg`` (3 numbers),
-    ``effector_height_mm``, ``printable_radius_mm``, ``z_mm`` ([low, high]),
-    ``min_arm_height_mm``, ``steps_per_mm`` (3 numbers), ``steps_per_mm_e``.
-
-    Raises
-    ------
-    ProfileError
-        Unknown key, value out of range, or a printable cylinder the forearms
-        cannot reach with the margin (named with the numbers involved).
-    """
-    from ..profiles.schema import check_keys, fail, get_float, get_float_list, get_interval
-
-    check_keys(section, _KEYS, where, required=("arm_length_mm", "radius_mm"))
-    arm = get_float(section, "arm_length_mm", where, min=1.0, max=1e4, unit="mm")
-    radius = get_float(section, "radius_mm", where, min=1.0, max=1e4, unit="mm")
-    d = DeltaKinematics()
-    angles = get_float_list(section, "tower_angles_deg", where, length=3, min=-360.0, max=360.0,
-                            unit="deg", default=d.tower_angles_deg)
-    height = get_float(section, "effector_height_mm", where, min=-1000.0, max=1000.0, unit="mm",
-                       default=d.effector_height_mm)
-    r_print = get_float(section, "printable_radius_mm", where, min=0.0, min_inclusive=False, unit="mm",
-                        default=d.printable_radius_mm)
-    z_range = get_interval(section, "z_mm", where, min=-1000.0, max=10000.0, unit="mm", default=d.z_range_mm)
-    margin = get_float(section, "min_arm_height_mm", where, min=0.0, max=arm, min_inclusive=False, unit="mm",
-                       default=0.1 * arm)
-    steps = get_float_list(section, "steps_per_mm", where, length=3, min=0.0, min_inclusive=False,
-                           unit="steps/mm", default=d.steps_per_mm)
-    steps_e = get_float(section, "steps_per_mm_e", where, min=0.0, min_inclusive=False, unit="steps/mm",
-                        default=d.steps_per_mm_e)
-    # Distinct columns, so trilateration is defined.
-    a = np.radians(np.asarray(angles))
-    pts = np.stack([np.cos(a), np.sin(a)], axis=1)
-    cross = (pts[1, 0] - pts[0, 0]) * (pts[2, 1] - pts[0, 1]) - (pts[1, 1] - pts[0, 1]) * (pts[2, 0] - pts[0, 0])
-    if abs(cross) < 1e-3:
-        raise fail(where, "tower_angles_deg", f"= {list(angles)!r} must place the three columns on a triangle "
-                                              "(distinct, not collinear angles)")
-    kin = DeltaKinematics(arm_length_mm=arm, radius_mm=radius, tower_angles_deg=tuple(angles),
-                          effector_height_mm=height, printable_radius_mm=r_print, z_range_mm=z_range,
-                          min_arm_height_mm=margin, steps_per_mm=tuple(steps), steps_per_mm_e=steps_e)
-    worst = kin.worst_arm_height_mm()
-    if not (worst >= margin):
-        far = radius + r_print
-        raise fail(where, "printable_radius_mm",
-                   f"= {r_print:g} is out of reach: a point on the printable rim is {far:g} mm from a column, "
-                   f"so its forearm (arm_length_mm = {arm:g}) would stand only "
-                   f"{worst if worst == worst else 0.0:.3g} mm tall, below min_arm_height_mm = {margin:g}; "
-                   f"allowed: printable_radius_mm <= {math.sqrt(max(arm * arm - margin * margin, 0.0)) - radius:.4g} (mm)")
-    return kin

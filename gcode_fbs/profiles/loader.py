@@ -5,8 +5,7 @@ problem raises one :class:`~gcode_fbs.errors.ProfileError` that names the file,
 the line where it can be found, ``section.key``, the value and the allowed range.
 
 Delta profiles delegate their ``[kinematics]`` and ``[dynamics.delta]`` tables to
-``gcode_fbs.machines.delta.parse_kinematics(section, where)`` and
-``gcode_fbs.dynamics.delta.parse_dynamics(section, where, sample_period_s)``.
+:func:`.delta.parse_kinematics` and :func:`.delta.parse_dynamics`.
 """
 
 from __future__ import annotations
@@ -24,6 +23,7 @@ from ..errors import ProfileError
 from ..limits import MotionLimits
 from ..machines.cartesian import CartesianKinematics
 from ..machines.hframe import HFrameKinematics
+from .delta import DYNAMICS_KEYS as DELTA_DYNAMICS_KEYS, parse_dynamics, parse_kinematics
 from .schema import (
     check_keys,
     fail,
@@ -368,12 +368,7 @@ def _hframe_dynamics(sec: dict, dt_s: float) -> HFrameDynamics:
 
 
 def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, Any, tuple, tuple]:
-    """Delegate to the delta engineer's parsers; the travel box comes from the kinematics."""
-    try:
-        from ..dynamics.delta import _KEYS as _DELTA_KEYS, parse_dynamics
-        from ..machines.delta import parse_kinematics
-    except ImportError as exc:
-        raise ProfileError(f"delta profiles need the delta model, which is not available: {exc}") from exc
+    """Delegate to the delta parsers (:mod:`.delta`); the travel box comes from the kinematics."""
     if "delta" not in dyn_sec:
         raise fail("dynamics", "delta", "is missing: a delta profile needs [dynamics.delta]")
     section = "kinematics"
@@ -382,7 +377,7 @@ def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, A
         section = "dynamics.delta"
         delta_sec = get_table(dyn_sec, "delta", "dynamics")
         # the uncertainty keys are the loader's: name them (and typos of them) among the delta's own
-        check_keys(delta_sec, tuple(_DELTA_KEYS) + UNCERTAINTY_KEYS, "dynamics.delta")
+        check_keys(delta_sec, tuple(DELTA_DYNAMICS_KEYS) + UNCERTAINTY_KEYS, "dynamics.delta")
         delta_sec = {k: v for k, v in delta_sec.items() if k not in UNCERTAINTY_KEYS}
         dynamics = parse_dynamics(delta_sec, "dynamics.delta", dt_s, kinematics=kinematics)
     except ProfileError:

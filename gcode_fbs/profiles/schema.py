@@ -1,7 +1,7 @@
 """Typed getters for profile sections: range checks, unknown keys rejected.
 
 Every parser of a profile section (this package's loader, and the kind-specific
-parsers such as ``gcode_fbs.machines.delta.parse_kinematics``) reads its values
+parsers such as ``gcode_fbs.profiles.delta.parse_kinematics``) reads its values
 through these helpers, so every message has the same shape::
 
     FILE: dynamics.x.modes[0].freq_hz = -3.0 is out of range; allowed: > 0 (Hz)

@@ -51,7 +51,7 @@ def window_length_procedure(model, tol: float = SETTLE_TOLERANCE, spacing_mm: fl
         Settling length in samples (the window length ``L_C`` before rounding to
         knot spans) and the configuration where it is worst.
     """
-    from ...dynamics.delta_param import worst_settling_samples  # noqa: PLC0415
+    from ...dynamics.delta import worst_settling_samples  # noqa: PLC0415
 
     return worst_settling_samples(model, tol=tol, spacing_mm=spacing_mm, n_max=n_max)
 

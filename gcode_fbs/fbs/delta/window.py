@@ -12,7 +12,7 @@ Two ways to filter the basis through the model:
 
 * **modal** (one configuration per window, controllers (c)-(e) and the LTI
   baseline): the impulse response of the discrete (ZOH) model at a configuration
-  is ``h[j] = sum_r w_r Re(c_r lam_r^(j-1) b_r)`` (:class:`~gcode_fbs.dynamics.delta_param.ModalForm`).
+  is ``h[j] = sum_r w_r Re(c_r lam_r^(j-1) b_r)`` (:class:`~gcode_fbs.dynamics.delta.ModalForm`).
   The basis kernel filtered by one pole, ``g_r[t] = sum_(j>=1) lam_r^(j-1) B(t - j)``,
   is computed **once** for the position-independent electrical poles (Gqd_e, the
   ``n_fixed`` leading modes: Fig. 4.2's offline pre-filtering) and per window

@@ -4,7 +4,7 @@ In Eq. 4.7 only the Jacobian ``J(X)`` depends on the position; the force sharing
 ``P_i``, the effector impedance ``W(s)``, ``Gqd`` and ``GFq`` do not.  Here they
 (and every constant block of the state-space matrices) are computed once; per
 position only ``J`` (closed form, batched), ``M = [J_i^T P_i]`` and one 3x3
-inverse remain.  The results equal :class:`~.delta.DeltaModel`'s direct
+inverse remain.  The results equal :class:`~.model.DeltaModel`'s direct
 evaluation to rounding (tests check 1e-9 relative).
 
 Everything is batched over positions: ``xyz_mm`` of shape ``(N, 3)``.
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .delta import StateSpace, effector_impedance, force_distribution, gqd_continuous, zoh
+from .parts import StateSpace, effector_impedance, force_distribution, gqd_continuous, zoh
 
 __all__ = ["ParameterisedDeltaModel", "ModalForm", "settling_samples", "workspace_grid_xy", "worst_settling_samples"]
 
@@ -148,7 +148,7 @@ def worst_settling_samples(model, tol: float = 1e-3, spacing_mm: float = 5.0, n_
 
 
 class ParameterisedDeltaModel:
-    """:class:`~.delta.DeltaModel` with its position-independent parts precomputed.
+    """:class:`~.model.DeltaModel` with its position-independent parts precomputed.
 
     Parameters
     ----------
