@@ -13,6 +13,7 @@ import tempfile
 # are small, and on a shared 2-core machine threaded BLAS ran them ~15x slower.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import numpy as np
 import pytest
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -47,6 +48,22 @@ SLICER_GCODE = _unpack_data()  # every file of tests/data/gcode/, uncompressed: 
 def slicer_gcode_files() -> list[pathlib.Path]:
     """The four slicer kinds (``SLICER_KINDS``), sorted by name."""
     return [SLICER_GCODE / name for name in SLICER_KINDS]
+
+
+#: Tolerances in one place: what is compared -> (rtol, atol).  Tests pass the name, so a
+#: comparison says why its numbers may differ, and a tolerance is changed once for all.
+TOLERANCES = {
+    # the same formula evaluated in another order: float64 rounding only
+    "rounding": (1e-12, 1e-13),
+    # one model through two algebraic routes (direct vs parameterised, a symmetry of the machine)
+    "model": (1e-10, 1e-12),
+}
+
+
+def assert_close(actual, desired, kind: str, err_msg: str = "") -> None:
+    """``np.testing.assert_allclose`` with the ``(rtol, atol)`` of ``TOLERANCES[kind]``."""
+    rtol, atol = TOLERANCES[kind]
+    np.testing.assert_allclose(actual, desired, rtol=rtol, atol=atol, err_msg=err_msg)
 
 
 # Long prints kept for the tests that need one (issue 19's solid block); the per-file sweeps skip them.

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy import signal
 
+from conftest import assert_close
 from gcode_fbs.dynamics.delta import (
     DeltaModel,
     DeltaParameters,
@@ -114,7 +115,7 @@ def test_no_end_effector_reduces_to_gqd():
         g = m.joint_frf(xyz, FREQ)
         num, den = gqd_continuous(p)
         gq = np.polyval(num, 2j * np.pi * FREQ) / np.polyval(den, 2j * np.pi * FREQ)
-        np.testing.assert_allclose(g, gq[:, None, None] * np.eye(3), rtol=1e-12, atol=1e-13)
+        assert_close(g, gq[:, None, None] * np.eye(3), "rounding")
         # Discrete: each carriage is the ZOH Gqd (scipy's cont2discrete via DiscreteLTI), no coupling.
         h = m.impulse(xyz, 300)
         hq = m.gqd.impulse(300)
@@ -139,7 +140,7 @@ def test_mirror_symmetry_about_a_line_of_action():
     g = pm.joint_frf(pts, FREQ)
     gm = pm.joint_frf(mirror(pts, 0.0), FREQ)
     swap = [0, 2, 1]  # A <-> A, B <-> C
-    np.testing.assert_allclose(gm, g[:, :, swap][:, :, :, swap], rtol=1e-10, atol=1e-12)
+    assert_close(gm, g[:, :, swap][:, :, :, swap], "model")
 
 
 def test_mirror_symmetry_about_b_line_needs_isotropic_effector():
@@ -151,8 +152,7 @@ def test_mirror_symmetry_about_b_line_needs_isotropic_effector():
     pts = random_positions(20, seed=6)
     swap = [2, 1, 0]  # A <-> C
     pm = DeltaModel(iso).parameterised()
-    np.testing.assert_allclose(pm.joint_frf(mirror(pts, 120.0), FREQ),
-                               pm.joint_frf(pts, FREQ)[:, :, swap][:, :, :, swap], rtol=1e-10, atol=1e-12)
+    assert_close(pm.joint_frf(mirror(pts, 120.0), FREQ), pm.joint_frf(pts, FREQ)[:, :, swap][:, :, :, swap], "model")
     aniso = DeltaModel(dataclasses.replace(DeltaParameters(), delta_mm=com)).parameterised()
     g, gm = aniso.joint_frf(pts, FREQ), aniso.joint_frf(mirror(pts, 120.0), FREQ)
     assert np.max(np.abs(gm - g[:, :, swap][:, :, :, swap])) > 1e-3 * np.max(np.abs(g))
@@ -168,8 +168,7 @@ def test_centred_mass_gives_three_fold_symmetry():
     pts = random_positions(10, seed=7)
     rot = np.array([[-0.5, -math.sqrt(3) / 2, 0.0], [math.sqrt(3) / 2, -0.5, 0.0], [0.0, 0.0, 1.0]])  # +120 deg
     # Rotating the point by +120 deg hands A's role to B, B's to C, C's to A: G(Rp)[s(i), s(j)] = G(p)[i, j].
-    np.testing.assert_allclose(pm.joint_frf(pts @ rot.T, FREQ)[:, :, [1, 2, 0]][:, :, :, [1, 2, 0]],
-                               pm.joint_frf(pts, FREQ), rtol=1e-10, atol=1e-12)
+    assert_close(pm.joint_frf(pts @ rot.T, FREQ)[:, :, [1, 2, 0]][:, :, :, [1, 2, 0]], pm.joint_frf(pts, FREQ), "model")
 
 
 # ---- parameterised == direct ------------------------------------------------------------
