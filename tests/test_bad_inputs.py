@@ -23,17 +23,10 @@ HERE = pathlib.Path(__file__).resolve().parent / "bad_inputs"
 EXPECTED = tomllib.loads((HERE / "EXPECTED.toml").read_text())
 
 
-def _guarded() -> bool:
-    """The corpus' ``xfail`` entries all wait for the pipeline to call safety.guard_chunk."""
-    import gcode_fbs.pipeline
-
-    return "guard_chunk(" in pathlib.Path(gcode_fbs.pipeline.__file__).read_text()
-
-
 def _cases():
     out = []
     for name, exp in sorted(EXPECTED.items()):
-        marks = [pytest.mark.xfail(strict=True, reason=exp["xfail"])] if "xfail" in exp and not _guarded() else []
+        marks = [pytest.mark.xfail(strict=True, reason=exp["xfail"])] if "xfail" in exp else []
         out.append(pytest.param(name, exp, id=name, marks=marks))
     return out
 

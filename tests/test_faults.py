@@ -184,14 +184,6 @@ def test_full_disk_gives_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch)
         assert list(mnt.iterdir()) == []  # the temporary file was removed too
 
 
-def _pipeline_names_write_errors() -> bool:
-    import gcode_fbs.pipeline
-
-    return "cannot write the output" in pathlib.Path(gcode_fbs.pipeline.__file__).read_text()
-
-
-@pytest.mark.xfail(not _pipeline_names_write_errors(), strict=True,
-                   reason="a write error of the output file is a bare OSError: the message does not name the file")
 def test_full_disk_error_names_the_output(tmp_path, monkeypatch):
     from gcode_fbs.gcode import writer as W
 
@@ -247,20 +239,6 @@ def test_missing_destination_folder_gives_a_clear_error(tmp_path):
 # --------------------------------------------------------------------------- the output's mode, --in-place
 
 
-def _writer_sets_mode() -> bool:
-    from gcode_fbs.gcode import writer
-
-    return "chmod" in pathlib.Path(writer.__file__).read_text()
-
-
-def _has_in_place() -> bool:
-    from gcode_fbs.cli import cmd_process
-
-    return any(p.name == "in_place" for p in cmd_process.command.params)
-
-
-@pytest.mark.xfail(not _writer_sets_mode(), strict=True,
-                   reason="AtomicFile keeps mkstemp's 0600 mode: other users (an OctoPrint service) cannot read the output")
 def test_output_gets_the_usual_file_mode(tmp_path):
     src = tmp_path / "in.gcode"
     src.write_text("G28\nG1 X10 F600\n")
@@ -275,7 +253,6 @@ def test_output_gets_the_usual_file_mode(tmp_path):
     assert dst.stat().st_mode & 0o777 == 0o644
 
 
-@pytest.mark.xfail(not _has_in_place(), strict=True, reason="process has no --in-place option yet")
 def test_in_place_replaces_the_input_atomically(tmp_path):
     src = tmp_path / "cube.gcode"
     shutil.copyfile(CUBE, src)

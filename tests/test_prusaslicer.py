@@ -29,11 +29,6 @@ def _gcode_fbs_command() -> str:
     return shlex.quote(exe)
 
 
-def _in_place_available(cmd: str) -> bool:
-    out = subprocess.run(shlex.split(cmd) + ["process", "--help"], capture_output=True, text=True, timeout=60)
-    return "--in-place" in out.stdout
-
-
 def write_cube_stl(path: pathlib.Path, size_mm: float = 20.0) -> None:
     """An ASCII STL of a cube with outward normals (12 triangles)."""
     s = size_mm
@@ -85,10 +80,8 @@ def test_stl_is_a_closed_cube(tmp_path):
     assert set(edges.values()) == {2}
 
 
-def test_prusaslicer_post_process_in_place(tmp_path, request):
+def test_prusaslicer_post_process_in_place(tmp_path):
     cmd = _gcode_fbs_command()
-    if not _in_place_available(cmd):
-        request.applymarker(pytest.mark.xfail(reason="process --in-place not yet wired", strict=False))
     plain, plain_out = _slice(tmp_path, None)
     assert plain.returncode == 0, plain.stderr[-2000:]
     original = plain_out.read_text()

@@ -1,14 +1,8 @@
-"""Safety of the emitted command (issue 8): gcode_fbs.safety, and the real pipeline against it.
-
-Tests marked ``PIPELINE_XFAIL`` check the pipeline's output; they are expected
-to fail (strictly) while ``pipeline.process_file`` does not call
-:func:`gcode_fbs.safety.guard_chunk`, and run as plain tests once it does.
-"""
+"""Safety of the emitted command (issue 8): gcode_fbs.safety, and the real pipeline against it."""
 
 from __future__ import annotations
 
 import dataclasses
-import pathlib
 
 import numpy as np
 import pytest
@@ -21,15 +15,6 @@ from _reliability import readback as _readback
 from _reliability import run_cli
 from conftest import REPO
 
-def pipeline_guards() -> bool:
-    """Whether ``pipeline.process_file`` calls :func:`gcode_fbs.safety.guard_chunk` (feature detection)."""
-    import gcode_fbs.pipeline
-
-    return "guard_chunk(" in pathlib.Path(gcode_fbs.pipeline.__file__).read_text()
-
-
-#: Until the pipeline calls the checks these fail; strict, so a fix without the call cannot hide.
-PIPELINE_XFAIL = pytest.mark.xfail(not pipeline_guards(), strict=True, reason="pipeline does not call safety.guard_chunk yet")
 
 # --------------------------------------------------------------------------- helpers
 
@@ -251,7 +236,6 @@ def test_compensated_output_against_declared_limits(hf_outputs):
         safety.check_firmware_limits(p, t, velocity_mm_s=v, accel_mm_s2=a, segment_lines=lines[1:])
 
 
-@PIPELINE_XFAIL
 def test_compensated_output_within_travel(hf_outputs):
     # Known issue: after G28 at (0, 0) the FBS command dips to Y < 0 (y travel 0..295).
     prof = load_profile("hframe_ender5")
@@ -262,7 +246,6 @@ def test_compensated_output_within_travel(hf_outputs):
 # --------------------------------------------------------------------------- pipeline stops the run
 
 
-@PIPELINE_XFAIL
 def test_pipeline_rejects_move_outside_travel(tmp_path):
     src = tmp_path / "far.gcode"
     src.write_text("G28\nG1 Z5 F600\nG1 X300 Y10 F3000\nG1 X10 Y10\n")
@@ -273,7 +256,6 @@ def test_pipeline_rejects_move_outside_travel(tmp_path):
     assert not dst.exists()
 
 
-@PIPELINE_XFAIL
 def test_pipeline_rejects_delta_out_of_reach(tmp_path):
     src = tmp_path / "far.gcode"
     src.write_text("G28\nG1 Z290 F600\nG1 X100 Y100 F3000\nG1 X10 Y10\n")  # radius 141 > 130
@@ -284,7 +266,6 @@ def test_pipeline_rejects_delta_out_of_reach(tmp_path):
     assert not dst.exists()
 
 
-@PIPELINE_XFAIL
 def test_pipeline_stops_on_correction_above_profile_bound(tmp_path):
     text = (REPO / "profiles" / "cartesian_generic.toml").read_text()
     assert "[safety]" in text
