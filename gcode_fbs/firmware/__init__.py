@@ -89,20 +89,8 @@ def moves_from_events(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, fl
     the start of the first move.  E-only moves (no XYZ motion) are skipped; the
     firmware models plan XYZ only.
     """
-    moves: list[tuple[tuple[float, float, float], float]] = []
-    start = None
-    for ev in events:
-        end = getattr(ev, "end", None)
-        feed = getattr(ev, "feed_mm_s", None)
-        st = getattr(ev, "start", None)
-        if end is None or feed is None or st is None:
-            continue
-        if start is None:
-            start = (float(st[0]), float(st[1]), float(st[2]))
-        if (end[0], end[1], end[2]) == (st[0], st[1], st[2]):
-            continue
-        moves.append(((float(end[0]), float(end[1]), float(end[2])), float(feed)))
-    return moves, (start if start is not None else (0.0, 0.0, 0.0))
+    moves, start, _ = _move_list(events, with_e=False)
+    return moves, start
 
 
 def timed_moves(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, float, float], float, float]], tuple, list[int]]:
@@ -113,7 +101,13 @@ def timed_moves(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, float, f
     XYZ nor E motion are left out), the start of the first move, and each move's
     1-based source line.
     """
-    moves: list[tuple[tuple[float, float, float], float, float]] = []
+    return _move_list(events, with_e=True)
+
+
+def _move_list(events: Iterable[Any], *, with_e: bool) -> tuple[list, tuple, list[int]]:
+    """``(moves, start_mm, lines)`` of the events with an end, a feed and a start: ``(end, feed, de)``
+    per move with ``with_e`` (E-only moves kept), else ``(end, feed)`` (moves without XYZ motion left out)."""
+    moves: list = []
     lines: list[int] = []
     start = None
     for ev in events:
@@ -124,10 +118,11 @@ def timed_moves(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, float, f
             continue
         if start is None:
             start = (float(st[0]), float(st[1]), float(st[2]))
-        de = float(end[3]) - float(st[3]) if len(end) > 3 and len(st) > 3 else 0.0
+        de = float(end[3]) - float(st[3]) if with_e and len(end) > 3 and len(st) > 3 else 0.0
         if (end[0], end[1], end[2]) == (st[0], st[1], st[2]) and de == 0.0:
             continue
-        moves.append(((float(end[0]), float(end[1]), float(end[2])), float(feed), de))
+        xyz = (float(end[0]), float(end[1]), float(end[2]))
+        moves.append((xyz, float(feed), de) if with_e else (xyz, float(feed)))
         lines.append(int(getattr(ev, "line", 0) or 0))
     return moves, (start if start is not None else (0.0, 0.0, 0.0)), lines
 
