@@ -1,6 +1,6 @@
 """Batch conversion speed-up: 20 files with --jobs 2 against --jobs 1.
 
-Copies one real slicer file 20 times into a temporary folder, converts them with
+Copies one real slicer file (default: the repo's tests/data PrusaSlicer cube) 20 times into a temporary folder, converts them with
 ``gcode_fbs.batch.run_batch`` (the code behind ``gcode-fbs process ... --out-dir
 --jobs``) once with one worker and once with two, checks that both runs produced
 identical outputs, and prints the wall times and the speed-up (target about 1.7x
@@ -20,10 +20,9 @@ import sys
 import tempfile
 import time
 
-from gcode_fbs.batch import format_summary, run_batch
+from _data import CUBE, gcode_file
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-DEFAULT_SOURCE = REPO.parent / "shared" / "gcode" / "prusaslicer_cube20_marlin2_m83.gcode"
+from gcode_fbs.batch import format_summary, run_batch
 
 
 def _digest(folder: pathlib.Path) -> dict[str, str]:
@@ -33,11 +32,13 @@ def _digest(folder: pathlib.Path) -> dict[str, str]:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--files", type=int, default=20)
-    ap.add_argument("--source", type=pathlib.Path, default=DEFAULT_SOURCE)
+    ap.add_argument("--source", type=pathlib.Path, default=None,
+                    help=f"G-code file to copy (default: tests/data/gcode/{CUBE})")
     ap.add_argument("--profile", default="cartesian_generic")
     ap.add_argument("--compensation", default="auto")
     ap.add_argument("--jobs", type=int, default=2, help="parallel run's worker count")
     args = ap.parse_args(argv)
+    args.source = args.source or gcode_file(CUBE)
     if not args.source.is_file():
         print(f"no source file {args.source}", file=sys.stderr)
         return 2

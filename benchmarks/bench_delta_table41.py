@@ -19,7 +19,8 @@ by side, with the boundary mismatch of Eq. 4.10 the switching compensation remov
 error of (c)'s frozen window model there (``--switch-corners-only``: just this part).
 
 ``--real-print`` (or ``--real-print-only``) also runs ``process`` on the real delta print
-(``../shared/gcode/prusaslicer_cylinder30_delta_offcentre.gcode``) with ``--compensation lpv``
+(default: the repo's ``tests/data/gcode/prusaslicer_cylinder30_delta_offcentre.gcode``;
+``--real-print-file`` for another) with ``--compensation lpv``
 (with the profile's ``safety.max_correction_mm`` raised to 1 mm: its 0.3 mm is below the
 correction this print needs at 20 m/s^2) and prints the real-time factor (print duration / CPU time, and / wall time).
 
@@ -33,22 +34,22 @@ import dataclasses
 import os
 import pathlib
 import re
-import sys
 import tempfile
 import time
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from _data import gcode_file
 
-from gcode_fbs import compensation as comp_table  # noqa: E402
-from gcode_fbs.dynamics.delta_simulate import simulate_delta  # noqa: E402
-from gcode_fbs.gcode.reader import read_events  # noqa: E402
-from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
-from gcode_fbs.metrics_delta import carriage_acceleration_stats  # noqa: E402
-from gcode_fbs.planning import plan_trajectory  # noqa: E402
-from gcode_fbs.profiles import load_profile  # noqa: E402
+from gcode_fbs import compensation as comp_table
+from gcode_fbs.dynamics.delta_simulate import simulate_delta
+from gcode_fbs.gcode.reader import read_events
+from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
+from gcode_fbs.metrics_delta import carriage_acceleration_stats
+from gcode_fbs.planning import plan_trajectory
+from gcode_fbs.profiles import load_profile
+
+REAL_PRINT = "prusaslicer_cylinder30_delta_offcentre.gcode"
 
 MODES = ("fbs-baseline", "lpv-exact", "lpv-param", "lpv-single", "lpv-switch", "lpv")
 LETTER = {"fbs-baseline": "*", "lpv-exact": "a", "lpv-param": "b", "lpv-single": "c", "lpv-switch": "d", "lpv": "e"}
@@ -92,7 +93,7 @@ def planned(name: str, profile, junction: str, pad_s: float):
     """:func:`thesis_trajectory` of ``sample_gcode/<name>.gcode``, planned once per settings."""
     key = (profile.name, name, junction, pad_s)
     if key not in _PLANNED:
-        _PLANNED[key] = thesis_trajectory(ROOT / "sample_gcode" / f"{name}.gcode", profile, junction, pad_s)
+        _PLANNED[key] = thesis_trajectory(gcode_file(f"{name}.gcode"), profile, junction, pad_s)
     return _PLANNED[key]
 
 
@@ -181,10 +182,10 @@ def report_switch_corners(profile, squares: list[str], junction: str, pad_s: flo
           f"(switch/single RMS {best:.3f} .. {worst:.3f}; {'ok' if better == len(rows) else 'FAIL'})")
 
 
-def real_print(profile_name: str) -> None:
+def real_print(profile_name: str, src: pathlib.Path | None = None) -> None:
     from gcode_fbs.pipeline import process_file  # noqa: PLC0415
 
-    src = ROOT.parent / "shared" / "gcode" / "prusaslicer_cylinder30_delta_offcentre.gcode"
+    src = src or gcode_file(REAL_PRINT)
     if not src.is_file():
         print(f"real print: {src} not found")
         return
@@ -211,6 +212,8 @@ def main() -> None:
     ap.add_argument("--only", default=None, help="comma-separated trajectory names (default all 8)")
     ap.add_argument("--real-print", action="store_true")
     ap.add_argument("--real-print-only", action="store_true")
+    ap.add_argument("--real-print-file", type=pathlib.Path, default=None,
+                    help=f"the delta print for --real-print (default: tests/data/gcode/{REAL_PRINT})")
     ap.add_argument("--switch-corners-only", action="store_true",
                     help="only the runs with a window boundary on each corner of the squares")
     ap.add_argument("--no-switch-corners", action="store_true",
@@ -218,7 +221,7 @@ def main() -> None:
     args = ap.parse_args()
     profile = load_profile(args.profile)
     if args.real_print_only:
-        real_print(args.profile)
+        real_print(args.profile, args.real_print_file)
         return
     names = args.only.split(",") if args.only else TRAJ
     if args.switch_corners_only:
@@ -275,7 +278,7 @@ def main() -> None:
         report_switch_corners(profile, squares, args.junction, args.pad)
     if args.real_print:
         print()
-        real_print(args.profile)
+        real_print(args.profile, args.real_print_file)
 
 
 if __name__ == "__main__":

@@ -28,7 +28,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as the speed targets are stated
 
 import argparse  # noqa: E402
-import importlib.util  # noqa: E402
 import json  # noqa: E402
 import pathlib  # noqa: E402
 import subprocess  # noqa: E402
@@ -37,6 +36,7 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
+from bench_planner import build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
 
 from gcode_fbs import compensation  # noqa: E402
 from gcode_fbs.dynamics.simulate import simulate_plant  # noqa: E402
@@ -46,7 +46,6 @@ from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
 THESIS = {  # Table 2.4, RMS / max µm
     ("none", "baseline"): (127.39, 341.85), ("none", "high"): (180.01, 1374.3),
     ("fbs", "baseline"): (94.02, 257.84), ("fbs", "high"): (117.53, 516.04),
@@ -153,13 +152,9 @@ def speed(profile) -> None:
         dt = time.perf_counter() - t0
         print(f"  compensation only, {mode:12s}: {big.shape[0] * profile.sample_period_s / dt:8.0f} x real time "
               f"({big.shape[0]} samples in {dt:.3f} s)")
-    spec = importlib.util.spec_from_file_location("bench_planner", REPO / "benchmarks" / "bench_planner.py")
-    bp = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bp)
-
     with tempfile.TemporaryDirectory() as tmp:
         src = pathlib.Path(tmp) / "tiled.gcode"
-        copies = bp.build_tiled_print(src)
+        copies = build_tiled_print(src)
         print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process, so its peak RSS is its own):")
         for mode in ("none", "fbs", "fbs-racking"):
             res = subprocess.run([sys.executable, "-c", _CHILD, str(src), str(pathlib.Path(tmp) / "out.gcode"), mode],

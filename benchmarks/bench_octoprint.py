@@ -24,8 +24,9 @@ import sys
 import tempfile
 import time
 
+from _data import CUBE, gcode_file
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
-DEFAULT_SOURCE = REPO.parent / "shared" / "gcode" / "prusaslicer_cube20_marlin2_m83.gcode"
 
 
 def _served():
@@ -37,7 +38,6 @@ def _served():
 
 def _cli(src: pathlib.Path, dst: pathlib.Path, profile: str, mode: str) -> float:
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), *filter(None, [os.environ.get("PYTHONPATH")])])
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "from gcode_fbs.cli import main; main()", "process", str(src), "-o", str(dst),
                     "--profile", profile, "--compensation", mode, "-q"], check=True, env=env)
@@ -46,11 +46,13 @@ def _cli(src: pathlib.Path, dst: pathlib.Path, profile: str, mode: str) -> float
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--source", type=pathlib.Path, default=DEFAULT_SOURCE)
+    ap.add_argument("--source", type=pathlib.Path, default=None,
+                    help=f"G-code file to convert (default: tests/data/gcode/{CUBE})")
     ap.add_argument("--profile", default="cartesian_generic")
     ap.add_argument("--compensation", default="auto")
     ap.add_argument("--rounds", type=int, default=3)
     args = ap.parse_args()
+    args.source = args.source or gcode_file(CUBE)
     served = _served()
     data = args.source.read_bytes()
     with tempfile.TemporaryDirectory(prefix="bench-octoprint-") as tmp:

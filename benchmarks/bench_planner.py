@@ -1,16 +1,18 @@
 """Planner / `process --compensation none` throughput and peak memory.
 
 Prints print-seconds per wall-second (how many times faster than the print runs)
-and peak RSS for: the largest file in ../shared/gcode/, and a ~5-hour print made
-by tiling a shared sample (the copies one after another in the same place, each
-starting again from its first layer; built in a temporary folder, never committed).  Each case runs in its own process so
+and peak RSS for: the largest of the repo's slicer files (tests/data/gcode/; ``--file``
+for another), and a ~5-hour print made by tiling the PrusaSlicer cube (``--tile-source``;
+the copies one after another in the same place, each starting again from its first layer;
+built in a temporary folder, never committed).  Each case runs in its own process so
 that its peak RSS is its own.  Also measures the decimation tolerance against
 segment rate and deviation (the numbers behind the default tolerance).
 
 Usage::
 
     python benchmarks/bench_planner.py            # everything (a few minutes)
-    python benchmarks/bench_planner.py --quick    # the largest shared file only
+    python benchmarks/bench_planner.py --quick    # the largest slicer file only
+    python benchmarks/bench_planner.py --file my_print.gcode --tile-source my_print.gcode
 """
 
 from __future__ import annotations
@@ -22,20 +24,20 @@ import subprocess
 import sys
 import tempfile
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared" / "gcode"
-TILE_SOURCE = SHARED / "prusaslicer_cube20_marlin2_m83.gcode"
+from _data import CUBE, gcode_file, slices
 
 
-def build_tiled_print(dst: pathlib.Path, target_s: float = 5 * 3600.0, copy_s: float = 841.5) -> int:
-    """Write a ~``target_s`` print: copies of the tile source, one after another.
+def build_tiled_print(dst: pathlib.Path, target_s: float = 5 * 3600.0, copy_s: float = 841.5,
+                      source: pathlib.Path | None = None) -> int:
+    """Write a ~``target_s`` print: copies of ``source`` (default the cube; ``copy_s`` its print
+    duration), one after another.
 
     Copies after the first drop their homing lines; each prints again from its first
     layer (the file's Z is absolute), so the machine stays inside its travel: stacking
     the copies with ``G92 Z0`` would climb past the top of the Z axis, which the
     pipeline's travel check refuses.  Returns the number of copies.
     """
-    lines = TILE_SOURCE.read_bytes().splitlines(keepends=True)
+    lines = pathlib.Path(source or gcode_file(CUBE)).read_bytes().splitlines(keepends=True)
     body = [ln for ln in lines if not ln.lstrip().upper().startswith(b"G28")]
     copies = max(1, round(target_s / copy_s))
     with open(dst, "wb") as fh:
@@ -98,11 +100,10 @@ def bench_file(src: pathlib.Path, tmp: pathlib.Path) -> None:
     )
 
 
-def tolerance_table(tmp: pathlib.Path) -> None:
+def tolerance_table(tmp: pathlib.Path, src: pathlib.Path) -> None:
     """Segments per second and deviation against the decimation tolerance (cap 400/s and none)."""
     from gcode_fbs.pipeline import process_file
 
-    src = SHARED / "prusaslicer_cube20_marlin2_m83.gcode"
     print(f"\ndecimation tolerance on {src.name} (cartesian_generic):")
     print("  tol_mm   cap/s   G1/s   max_dev_um")
     for cap in (400.0, 1000.0):
@@ -118,18 +119,23 @@ def main() -> None:
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (wall-clock ratios suffer when it exceeds 1 per core)")
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--file", type=pathlib.Path, default=None,
+                    help="the single file to measure (default: the largest of tests/data's four slicer files)")
+    ap.add_argument("--tile-source", type=pathlib.Path, default=None,
+                    help=f"the file tiled into the ~5-hour print and used for the tolerance table (default: {CUBE})")
     args = ap.parse_args()
-    largest = max(SHARED.glob("*.gcode"), key=lambda p: p.stat().st_size)
+    largest = args.file or max(slices(), key=lambda p: p.stat().st_size)
+    tile = args.tile_source or gcode_file(CUBE)
     with tempfile.TemporaryDirectory() as td:
         tmp = pathlib.Path(td)
         bench_file(largest, tmp)
         if args.quick:
             return
         tiled = tmp / "tiled_5h.gcode"
-        n = build_tiled_print(tiled)
-        print(f"\n(tiled print: {n} copies of {TILE_SOURCE.name})", end="")
+        n = build_tiled_print(tiled, source=tile)
+        print(f"\n(tiled print: {n} copies of {tile.name})", end="")
         bench_file(tiled, tmp)
-        tolerance_table(tmp)
+        tolerance_table(tmp, tile)
 
 
 if __name__ == "__main__":

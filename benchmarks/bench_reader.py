@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Reading throughput of the full reader against the bare ``gcodeparser.parse_gcode_lines``.
 
-For each file (default: every file in ../shared/gcode/ and their
-concatenation) it times, best of ``--repeat`` runs in this process:
+For each file (default: the four slicer files of the repo's tests/data/gcode/
+and their concatenation) it times, best of ``--repeat`` runs in this process:
 
 - ``gcodeparser``: ``parse_gcode_lines`` over the file opened as text, all
   lines consumed (no modal state, no moves: the bare parse);
@@ -24,10 +24,9 @@ import time
 from collections import deque
 
 import gcodeparser
+from _data import slices
 
 from gcode_fbs.gcode.reader import iter_raw_lines, read_events
-
-SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "gcode"
 
 
 def best_time(fn, repeat: int) -> float:
@@ -54,16 +53,13 @@ def raw_lines(path: pathlib.Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("files", nargs="*", type=pathlib.Path, help="G-code files (default: ../shared/gcode/*.gcode)")
+    ap.add_argument("files", nargs="*", type=pathlib.Path, help="G-code files (default: the four slicer files of tests/data/gcode/)")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
-    files = args.files or sorted(SHARED.glob("*.gcode"))
-    if not files:
-        print(f"no G-code files (looked in {SHARED})", file=sys.stderr)
-        return 1
+    files = args.files or slices()
     with tempfile.TemporaryDirectory() as tmp:
         if not args.files:
-            joined = pathlib.Path(tmp) / "all_shared_concatenated.gcode"
+            joined = pathlib.Path(tmp) / "all_four_concatenated.gcode"
             joined.write_bytes(b"".join(p.read_bytes() for p in files))
             files = files + [joined]
         print(f"{'file':48s} {'MB':>6s} {'gcodeparser':>12s} {'reader':>9s} {'raw lines':>10s} {'ratio':>6s}")

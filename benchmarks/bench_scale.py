@@ -1,7 +1,7 @@
 """Scale benchmark (issue 8): peak memory flat with file size, time linear in it.
 
 Builds inputs of increasing size in a temporary folder by tiling a real slicer
-file (the later copies without their G28: one continuous, very long valid
+file (default: the repo's tests/data PrusaSlicer cube) (the later copies without their G28: one continuous, very long valid
 job), runs
 ``gcode-fbs process`` on each in a fresh subprocess and prints, per
 compensation mode and size: wall time, time per MB, the time ratio to the
@@ -12,7 +12,7 @@ Not part of the test suite (it takes minutes).  Examples::
 
     python benchmarks/bench_scale.py                       # none: 10 20 50 100 MB; auto: 1 2 4 MB
     python benchmarks/bench_scale.py --none-mb 2 4 8 --auto-mb 0.5 1 2
-    python benchmarks/bench_scale.py --source ../shared/gcode/slic3r_cylinder30_m82.gcode --profile cartesian_generic
+    python benchmarks/bench_scale.py --source my_print.gcode --profile cartesian_generic
 """
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ import sys
 import tempfile
 import time
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-DEFAULT_SOURCE = REPO.parent / "shared" / "gcode" / "prusaslicer_cube20_marlin2_m83.gcode"
+from _data import CUBE, gcode_file
 
 # Runs the CLI in this process and reports its own peak RSS (kB on Linux) on the last stderr line.
 _RUNNER = r"""
@@ -88,13 +87,15 @@ def run(src: pathlib.Path, profile: str, mode: str) -> tuple[float, float, int, 
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--source", type=pathlib.Path, default=DEFAULT_SOURCE)
+    ap.add_argument("--source", type=pathlib.Path, default=None,
+                    help=f"G-code file to tile (default: tests/data/gcode/{CUBE})")
     ap.add_argument("--profile", default="cartesian_generic")
     ap.add_argument("--none-mb", type=float, nargs="*", default=[10, 20, 50, 100])
     ap.add_argument("--auto-mb", type=float, nargs="*", default=[1, 2, 4])
     ap.add_argument("--zero-moves", type=int, nargs="*", default=[100_000, 1_000_000],
                     help="also: files of this many zero-length moves in a row (all at one instant)")
     args = ap.parse_args(argv)
+    args.source = args.source or gcode_file(CUBE)
     print(f"source: {args.source.name}; profile: {args.profile}")
     print("time ratio: (t / t_prev) / (size / size_prev), on CPU time (wall time on a shared machine varies)")
     print(f"{'mode':6} {'size MB':>8} {'copies':>6} {'wall s':>8} {'CPU s':>8} {'CPU s/MB':>9} {'ratio':>6} {'peak RSS MB':>12} rc")
