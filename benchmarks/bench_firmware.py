@@ -49,8 +49,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcode_fbs import compensation as comp_table  # noqa: E402
-from gcode_fbs.cli.cmd_simulate import (DEFAULT_PAD_S, build_mode, plan_file, rules_lines, run_mode,  # noqa: E402
-                                        simulate, surviving_fraction)
+from gcode_fbs.pipeline import DEFAULT_PAD_S  # noqa: E402
+from gcode_fbs.simulation import build_mode, plan_file, run_mode, simulate, surviving_fraction  # noqa: E402
+from gcode_fbs.simulation.report import rules_lines  # noqa: E402
 from gcode_fbs.errors import GcodeFbsError  # noqa: E402
 from gcode_fbs.firmware_check import execute_timed, firmware_command, timed_profile  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 from click.testing import CliRunner
 
 from gcode_fbs.cli import cli
-from gcode_fbs.cli.cmd_simulate import compare_modes
+from gcode_fbs.simulation import compare_modes
 from gcode_fbs.profiles import load_profile
 
 from conftest import SAMPLE_GCODE

@@ -119,12 +119,7 @@ def simulate_delta(model, kinematics, command_xyz_mm: np.ndarray, *, truncation_
     if conf.shape != cmd.shape:
         raise ValueError("configuration_xyz_mm must have the shape of command_xyz_mm")
     for name, arr in (("command", cmd), ("configuration", conf)):
-        ok = np.asarray(kin.reachable(arr), dtype=bool)
-        if not ok.all():
-            i = int(np.flatnonzero(~ok)[0])
-            x, y, z = arr[i]
-            raise PlanningError(f"delta simulation: {name} sample {i} at X{x:.3f} Y{y:.3f} Z{z:.3f} "
-                                "is outside the reachable workspace")
+        _check_reachable(kin, name, arr)
     N = cmd.shape[0]
     u = kin.to_joints(cmd)
     if N == 0:
@@ -155,22 +150,35 @@ def simulate_delta(model, kinematics, command_xyz_mm: np.ndarray, *, truncation_
             s_e = np.stack([series[lam][k0:k1] for lam in lam_e], axis=1)  # (K, fixed, 3)
             inner = np.einsum("kri,kri->kr", mf.b[:, :fixed], s_e) * mf.weight[:, :fixed]
             y[k0:k1] += np.einsum("kor,kr->ko", mf.c[:, :, :fixed], inner).real
-        # The truncated modes: v[k-n .. k-1] for each k of the block.
-        lo = k0 - n
-        seg = np.concatenate([np.zeros((max(0, -lo), 3)), v[max(0, lo):k1]], axis=0)  # seg[t] = v[lo + t]
-        windows = sliding_window_view(seg, n, axis=0)  # windows[k - k0, i, t] = v[k - n + t, i]
-        rev = np.arange(n - 1, -1, -1)  # window element t holds v[k - j] with j = n - t
-        for c0 in range(0, k1 - k0, chunk):
-            c1 = min(c0 + chunk, k1 - k0)
-            lam = mf.lam[c0:c1, fixed:]  # (K, R)
-            pw = np.empty(lam.shape + (n,), dtype=complex)  # lam^(j-1) at element t = n - j
-            pw[..., 0] = 1.0
-            if n > 1:
-                pw[..., 1:] = lam[..., None]
-                np.cumprod(pw, axis=-1, out=pw)
-            pw = pw[..., rev]
-            wt = windows[c0:c1].transpose(0, 2, 1) - v[k0 + c0:k0 + c1, None, :]  # (K, n, 3): v[k-j] - v[k]
-            s = (pw.real @ wt) + 1j * (pw.imag @ wt)  # (K, R, 3)
-            inner = np.einsum("kri,kri->kr", mf.b[c0:c1, fixed:], s) * mf.weight[c0:c1, fixed:]
-            y[k0 + c0:k0 + c1] += np.einsum("kor,kr->ko", mf.c[c0:c1, :, fixed:], inner).real
+        _add_truncated(y, v, mf, fixed, n, k0, k1, chunk)
     return DeltaSimulation(y, kin.from_joints(y), u, n_used, float(truncation_tol))
+
+
+def _check_reachable(kin, name: str, arr: np.ndarray) -> None:
+    ok = np.asarray(kin.reachable(arr), dtype=bool)
+    if not ok.all():
+        i = int(np.flatnonzero(~ok)[0])
+        x, y, z = arr[i]
+        raise PlanningError(f"delta simulation: {name} sample {i} at X{x:.3f} Y{y:.3f} Z{z:.3f} "
+                            "is outside the reachable workspace")
+
+
+def _add_truncated(y: np.ndarray, v: np.ndarray, mf, fixed: int, n: int, k0: int, k1: int, chunk: int) -> None:
+    """Add to ``y[k0:k1]`` the truncated modes of block ``mf``: ``n`` past samples ``v[k-n .. k-1]`` per ``k``."""
+    lo = k0 - n
+    seg = np.concatenate([np.zeros((max(0, -lo), 3)), v[max(0, lo):k1]], axis=0)  # seg[t] = v[lo + t]
+    windows = sliding_window_view(seg, n, axis=0)  # windows[k - k0, i, t] = v[k - n + t, i]
+    rev = np.arange(n - 1, -1, -1)  # window element t holds v[k - j] with j = n - t
+    for c0 in range(0, k1 - k0, chunk):
+        c1 = min(c0 + chunk, k1 - k0)
+        lam = mf.lam[c0:c1, fixed:]  # (K, R)
+        pw = np.empty(lam.shape + (n,), dtype=complex)  # lam^(j-1) at element t = n - j
+        pw[..., 0] = 1.0
+        if n > 1:
+            pw[..., 1:] = lam[..., None]
+            np.cumprod(pw, axis=-1, out=pw)
+        pw = pw[..., rev]
+        wt = windows[c0:c1].transpose(0, 2, 1) - v[k0 + c0:k0 + c1, None, :]  # (K, n, 3): v[k-j] - v[k]
+        s = (pw.real @ wt) + 1j * (pw.imag @ wt)  # (K, R, 3)
+        inner = np.einsum("kri,kri->kr", mf.b[c0:c1, fixed:], s) * mf.weight[c0:c1, fixed:]
+        y[k0 + c0:k0 + c1] += np.einsum("kor,kr->ko", mf.c[c0:c1, :, fixed:], inner).real

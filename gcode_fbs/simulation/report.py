@@ -1,0 +1,84 @@
+"""The text tables of ``gcode-fbs simulate`` (pure string formatting of the result dicts)."""
+
+from __future__ import annotations
+
+import math
+
+
+def fmt(v: float) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.2f}"
+
+
+def mode_table(results: list[dict], duration_s: float) -> str:
+    head = ("mode", "print RMS", "print max", "all RMS", "all max", "track RMS", "track max", "max corr", "time s", "x real time")
+    rows = [head]
+    for r in results:
+        rows.append((r["mode"], fmt(r["contour_printing_um"]["rms_um"]), fmt(r["contour_printing_um"]["max_um"]),
+                     fmt(r["contour_all_um"]["rms_um"]), fmt(r["contour_all_um"]["max_um"]),
+                     fmt(r["tracking_um"]["rms_um"]), fmt(r["tracking_um"]["max_um"]), fmt(r["max_correction_um"]),
+                     f"{r['compute_s']:.3f}", "-" if r["realtime_factor"] is None else f"{r['realtime_factor']:.0f}"))
+    w = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    lines = [f"errors in um (contour: distance from the file's path; print = extruding samples); motion {duration_s:.2f} s"]
+    for k, row in enumerate(rows):
+        lines.append("  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(row)))
+        if k == 0:
+            lines.append("  ".join("-" * x for x in w))
+    return "\n".join(lines)
+
+
+def carriage_table(results: list[dict]) -> str:
+    lines = ["carriage acceleration, simulated minus desired, RMS / max in mm/s^2 (Tables 4.4-4.7 measure)"]
+    for r in results:
+        stats = r.get("carriage_acceleration") or {}
+        cells = [f"{n} {v['error_rms_mm_s2']:.0f}/{v['error_max_mm_s2']:.0f}" for n, v in stats.items()]
+        lines.append(f"  {r['mode']:<20} " + "   ".join(cells))
+    return "\n".join(lines)
+
+
+def firmware_table(results: list[dict], firmware: str) -> str:
+    lines = [f"through the {firmware} planner model (the timed G-code as a printer runs it), all samples, um:",
+             f"  {'mode':<20} {'ideal max':>10} {'fw RMS':>8} {'fw max':>8} {'survives':>9} {'G1s':>7}"]
+    for r in results:
+        fw = r["firmware_run"]
+        frac = fw.get("surviving_fraction_max")
+        lines.append(f"  {r['mode']:<20} {r['contour_all_um']['max_um']:>10.2f} {fw['contour_all_um']['rms_um']:>8.2f} "
+                     f"{fw['contour_all_um']['max_um']:>8.2f} {'-' if frac is None else f'{frac:.2f}':>9} {fw['segments']:>7}")
+    lines.append(f"the {firmware} per-move rules (a G1 is re-timed when the firmware's time differs from its own):")
+    for r in results:
+        rules = r["firmware_run"].get("rules")
+        if rules:
+            lines.extend("  " + ln for ln in rules_lines(r["mode"], rules))
+    for r in results:
+        lines.extend(cancellation_lines(r["mode"], r["firmware_run"].get("cancellation")))
+    return "\n".join(lines)
+
+
+def cancellation_lines(label: str, check: dict) -> list[str]:
+    """The cancellation check (:func:`gcode_fbs.firmware_check.cancellation_check`) in a few lines of text."""
+    if not check or not check.get("objects"):
+        return []
+    out = [f"{label}: each object cancelled in turn (its moves skipped as the firmware does), the jumps the firmware "
+           f"then plans itself (normal acceleration {check['normal_accel_mm_s2']:g} mm/s^2):"]
+    for o in check["objects"]:
+        flag = "ok" if o["peak_accel_mm_s2"] <= check["normal_accel_mm_s2"] else "ABOVE THE NORMAL LIMITS"
+        out.append(f"  {o['object']}: {o['jumps']} jumps, longest {o['longest_jump_mm']:.1f} mm, at up to "
+                   f"{o['peak_accel_mm_s2']:g} mm/s^2 ({flag}" + (f", line {o['worst_line']})" if o["worst_line"] else ")"))
+    return out
+
+
+def rules_lines(label: str, rules: dict) -> list[str]:
+    """The firmware rule check (:func:`gcode_fbs.firmware_check.rule_report`) in a few lines of text."""
+    tol_ms = rules["retime_tolerance_s"] * 1e3
+    out = [f"{label}: {rules['retimed']} of {rules['g1s']} G1s re-timed by > {tol_ms:g} ms; time planned "
+           f"{rules['planned_total_s']:.2f} s, firmware {rules['firmware_total_s']:.2f} s; "
+           f"{rules['dropped']} dropped, {rules['e_timed']} timed by E ({rules.get('e_timed_moving', 0)} of them with "
+           f"XYZ motion), {rules['extrude_limited']} extrude-limited, "
+           f"{rules.get('refused_count', len(rules['refused']))} refused"]
+    w = rules.get("worst")
+    if w and w["line"] is not None:
+        out.append(f"  worst: line {w['line']} {w['text'] or ''!s}: planned {w['planned_s'] * 1e3:.1f} ms, "
+                   f"firmware {w['firmware_s'] * 1e3:.1f} ms")
+    stop = rules.get("stopped_at")
+    if stop:
+        out.append(f"  the firmware stops at line {stop['line']}: {stop['message'].splitlines()[0]}")
+    return out

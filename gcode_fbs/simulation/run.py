@@ -1,0 +1,229 @@
+"""Simulation as ``gcode-fbs simulate`` runs it: plan a file, compensate it per mode, run the plant, measure.
+
+The plant simulator is :func:`gcode_fbs.dynamics.simulate.simulate_plant`, independent
+of the compensators (the yardstick they are measured with).  Contour error is the
+distance of the simulated nozzle from the file's path (its moves as straight
+segments, arcs as their chords), over the printing (extruding) samples against the
+printing moves, and over all samples against all moves; tracking error is the
+distance from the planned sample at the same instant.
+
+This module is an edge like :mod:`gcode_fbs.pipeline` (it reads the input file); the
+CLI (:mod:`gcode_fbs.cli.cmd_simulate`) only parses options and prints.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .. import compensation as comp_table
+from ..errors import GcodeFbsError
+from ..gcode.model import MoveKind
+from ..metrics import contour_error_mm, summarize_um, tracking_error_mm
+from ..pipeline import DEFAULT_PAD_S
+
+EXTRUDE = int(MoveKind.EXTRUDE)  # compared with int(move.kind) and the planner's int8 kind array
+
+
+#: Reference modes that re-solve or re-evaluate the model per window: accurate but far
+#: slower than real time on whole prints, so ``--compare`` leaves them out (name them
+#: with ``--compensation`` to run them).
+SLOW_MODES = frozenset({"fbs-racking-coupled", "lpv-exact", "lpv-param"})
+
+
+def compare_modes(profile) -> list[str]:
+    """``none``, the profile's best input shaper and the FBS modes it supports (slow references left out)."""
+    from ..shapers import SHAPER_NAMES  # noqa: PLC0415
+    from ..shapers.calibrate import best_shaper_mode  # noqa: PLC0415
+
+    modes = ["none", best_shaper_mode(profile)]
+    modes += [s.name for s in comp_table.TABLE
+              if profile.kind in s.kinds and s.name not in SHAPER_NAMES and s.name != "none" and s.name not in SLOW_MODES]
+    return list(dict.fromkeys(modes))
+
+
+def _segments(moves) -> dict:
+    starts, ends, printing = [], [], []
+    for mv in moves:
+        a, b = mv.start[:3], mv.end[:3]
+        if a == b:
+            continue
+        starts.append(a)
+        ends.append(b)
+        printing.append(int(mv.kind) == EXTRUDE)
+    return {"start": np.array(starts, float).reshape(-1, 3), "end": np.array(ends, float).reshape(-1, 3),
+            "printing": np.array(printing, bool)}
+
+
+def plan_file(profile, input_path, pad_s: float):
+    """Plan ``input_path`` on ``profile`` with ``pad_s`` of rest before and after.
+
+    Returns the trajectory, its positions (N, 3) and the file's path segments
+    (:func:`_segments`: start, end, printing), as ``simulate`` measures against them.
+    """
+    from ..gcode.model import Move  # noqa: PLC0415
+    from ..gcode.reader import read_events  # noqa: PLC0415
+    from ..planning import plan_trajectory  # noqa: PLC0415
+
+    moves = []
+
+    def events():
+        for ev in read_events(input_path, path=str(input_path), home_mm=tuple(profile.home_mm)):
+            if isinstance(ev, Move):
+                moves.append(ev)
+            yield ev
+
+    try:
+        traj = plan_trajectory(events(), profile.limits, junction=profile.junction, sample_period_s=profile.sample_period_s,
+                               pad_start_s=pad_s, pad_end_s=pad_s, initial_position_mm=(*profile.home_mm, 0.0),
+                               keep_pieces=False)
+    except GcodeFbsError as exc:
+        raise exc.located(str(input_path)) from None
+    planned = np.asarray(traj.xyz_mm, float)
+    if planned.shape[0] == 0:
+        raise GcodeFbsError("the file commands no motion", path=str(input_path))
+    return traj, planned, _segments(moves)
+
+
+def options_for(mode: str, options: dict) -> dict:
+    """The options that apply to ``mode``: shaper settings go to the shaper modes only, the rest to the others."""
+    from ..shapers import SHAPER_NAMES  # noqa: PLC0415
+
+    if mode == "none":
+        return {}
+    is_shaper = mode in SHAPER_NAMES
+    return {k: v for k, v in options.items() if k.startswith("shaper") == is_shaper}
+
+
+def build_mode(profile, mode: str, options: dict):
+    """``mode``'s compensator for ``profile``, with the options that apply to it."""
+    return comp_table.build(mode, profile, options_for(mode, options))
+
+
+def run_mode(profile, mode: str, planned: np.ndarray, options: dict, chunk: int = 65536,
+             comp=None) -> tuple[np.ndarray, float]:
+    """Compensate ``planned`` (N, 3) with ``mode`` in streaming chunks; return the command and the compute time (s).
+
+    ``comp``: a fresh compensator from :func:`build_mode` (built here when None); building
+    it is not part of the compute time.
+    """
+    if comp is None:
+        comp = build_mode(profile, mode, options)
+    t0 = time.perf_counter()
+    parts = [comp.push(planned[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
+    parts.append(comp.finish())
+    dt = time.perf_counter() - t0
+    cmd = np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in parts])
+    if cmd.shape != planned.shape:
+        raise GcodeFbsError(f"compensation {mode!r} returned {cmd.shape[0]} samples for {planned.shape[0]}")
+    return cmd, dt
+
+
+def simulate(profile, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    """The independent plant simulation of ``cmd``: nozzle positions (N, 3) and, for a delta, carriage positions."""
+    if profile.kind == "delta":
+        from ..dynamics.delta_simulate import simulate_delta  # noqa: PLC0415
+
+        sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
+        return np.asarray(sim.xyz_mm, float), np.asarray(sim.joints_mm, float)
+    from ..dynamics.simulate import simulate_plant  # noqa: PLC0415
+
+    return simulate_plant(profile, cmd), None
+
+
+def evaluate(profile, planned: np.ndarray, kind: np.ndarray, segs: dict, cmd: np.ndarray) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Simulate ``cmd`` on the profile's plant and measure it.
+
+    Returns the report, the contour error (mm) per sample and the simulated nozzle path.
+    For a delta the report also has the per-carriage acceleration figures (Tables 4.4-4.7).
+    """
+    out, joints = simulate(profile, cmd)
+    if segs["start"].shape[0]:
+        ce_all = contour_error_mm(out, segs["start"], segs["end"])
+    else:
+        ce_all = np.zeros(out.shape[0])
+    pr = segs["printing"]
+    on_print = kind == EXTRUDE
+    ce_print = np.zeros(out.shape[0])
+    if pr.any() and on_print.any():
+        ce_print[on_print] = contour_error_mm(out[on_print], segs["start"][pr], segs["end"][pr])
+    track = tracking_error_mm(out, planned)
+    corr = tracking_error_mm(cmd, planned)
+    rep = {
+        "contour_printing_um": summarize_um(ce_print, on_print).as_dict(),
+        "contour_all_um": summarize_um(ce_all).as_dict(),
+        "tracking_um": summarize_um(track).as_dict(),
+        "max_correction_um": float(corr.max() * 1e3) if corr.size else 0.0,
+    }
+    if joints is not None:
+        from ..metrics_delta import carriage_acceleration_stats  # noqa: PLC0415
+
+        rep["carriage_acceleration"] = carriage_acceleration_stats(
+            joints, profile.kinematics.to_joints(planned), profile.sample_period_s, names=tuple(profile.kinematics.joint_names))
+    return rep, np.where(on_print, ce_print, ce_all), out
+
+
+def firmware_report(profile, input_path, mode: str, options: dict, firmware: str, segs: dict, pad_s: float) -> dict:
+    """Contour error of ``mode``'s timed G-code as executed by ``firmware``'s planner (all samples)."""
+    from ..firmware_check import firmware_command  # noqa: PLC0415
+
+    xyz, info = firmware_command(profile, input_path, mode=mode, firmware=firmware, options=options_for(mode, options),
+                                 rest_before_s=pad_s)
+    out, _ = simulate(profile, xyz)
+    ce = contour_error_mm(out, segs["start"], segs["end"]) if segs["start"].shape[0] else np.zeros(out.shape[0])
+    return {"firmware": firmware, "contour_all_um": summarize_um(ce).as_dict(), **info}
+
+
+def surviving_fraction(none_ideal: float, mode_ideal: float, mode_firmware: float) -> float | None:
+    """Share of the ideal error reduction that survives the firmware (1 = all, 0 = none, < 0 = worse than none)."""
+    gain = none_ideal - mode_ideal
+    if not gain > 0:
+        return None
+    return (none_ideal - mode_firmware) / gain
+
+
+def pad_for(comps) -> float:
+    """The rest before and after the motion: the default, or more if a compensator asks for it."""
+    pad_s = DEFAULT_PAD_S
+    for comp in comps:
+        pad_s = max(pad_s, float(getattr(comp, "pad_s", 0.0) or 0.0))
+    return pad_s
+
+
+def simulate_file(profile, input_path, modes: list[str], options: dict, *, firmware: str | None = None,
+                  keep_curves: bool = False) -> dict:
+    """Plan ``input_path``, compensate it with each of ``modes`` (resolved names), simulate and measure.
+
+    Returns ``{"input", "profile", "samples", "duration_s", "modes": [report per mode]}``
+    (the ``simulate --json`` document) plus, outside that document, ``planned`` (N, 3)
+    and, with ``keep_curves``, ``curves``: mode -> (simulated nozzle (N, 3), contour error (N,) mm).
+    """
+    comps = {m: build_mode(profile, m, options) for m in modes}  # each run once, below
+    pad_s = pad_for(comps.values())
+    traj, planned, segs = plan_file(profile, input_path, pad_s)
+    kind = np.asarray(traj.kind)
+    duration_s = planned.shape[0] * profile.sample_period_s
+    results, curves = [], {}
+    for m in modes:
+        cmd, dt = run_mode(profile, m, planned, options, comp=comps.pop(m))
+        rep, ce, out = evaluate(profile, planned, kind, segs, cmd)
+        rep = {"mode": m, **rep, "compute_s": dt,
+               "realtime_factor": (duration_s / dt) if (m != "none" and dt > 0) else None}
+        if firmware:
+            rep["firmware_run"] = firmware_report(profile, input_path, m, options, firmware, segs, pad_s)
+        results.append(rep)
+        if keep_curves:
+            curves[m] = (out, ce)
+    if firmware:
+        none_rep = next((r for r in results if r["mode"] == "none"), None)
+        if none_rep is None:  # the yardstick: the uncompensated ideal error
+            _, ce_none, _ = evaluate(profile, planned, kind, segs, planned)
+            none_max_um = float(ce_none.max() * 1e3)
+        else:
+            none_max_um = none_rep["contour_all_um"]["max_um"]
+        for r in results:
+            r["firmware_run"]["surviving_fraction_max"] = surviving_fraction(
+                none_max_um, r["contour_all_um"]["max_um"], r["firmware_run"]["contour_all_um"]["max_um"])
+    return {"input": str(input_path), "profile": profile.name, "samples": int(planned.shape[0]),
+            "duration_s": duration_s, "modes": results, "planned": planned, "curves": curves}
