@@ -67,6 +67,7 @@ LAYER_OF = {
     "identify": "analysis",
     "pipeline": "pipeline",  # (its samples writer belongs to output: it moves with the output modules)
     "batch": "pipeline",
+    "simulation": "pipeline",  # simulate: runs process_file() and the plants
     "cli": "interfaces",
     "__main__": "interfaces",
     "octoprint_plugin": "interfaces",
