@@ -10,7 +10,7 @@ firmware alone, at whatever limits are in force on its line.
 
 :func:`cancellation_report` drops each object in turn from a written file (text lines)
 and reports every such jump with the acceleration limit in force there, read from the
-writer's tagged limit lines (:mod:`gcode_fbs.gcode.firmware_lines`).  Pure: takes lines.
+writer's tagged limit lines (:mod:`gcode_fbs.output.firmware_lines`).  Pure: takes lines.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import math
 import re
 from typing import Any, Iterable
 
-from .gcode.firmware_lines import INSERTED_ACCEL_MM_S2, INSERTED_TAG, NORMAL_TAG
+from .output.firmware_lines import INSERTED_ACCEL_MM_S2, INSERTED_TAG, NORMAL_TAG
 
 _MOTION = re.compile(r"^\s*(?:N\d+\s*)?G[0-3](?![0-9.])", re.IGNORECASE)
 _WORD = re.compile(r"([XYZ])\s*(-?[0-9.]+)", re.IGNORECASE)

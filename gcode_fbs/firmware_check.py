@@ -40,7 +40,7 @@ def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
     """The firmware-model settings a profile determines (the one place that builds them).
 
     Marlin: the motor map and steps per mm of the profile's kinematics
-    (:func:`gcode_fbs.steps.profile_motors`): Cartesian motors = axes; an H-frame is
+    (:func:`gcode_fbs.output.steps.profile_motors`): Cartesian motors = axes; an H-frame is
     Marlin's COREXY (|motor| = |x +- y| times steps_per_rad / r); a delta's carriages
     through the profile's inverse kinematics; E from ``steps_per_mm_e``.  Klipper: the
     extruder's nozzle and filament diameters (``[extruder]``; 0.4 / 1.75 mm until
@@ -49,7 +49,7 @@ def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
     """
     fw = firmware.lower()
     if fw == "marlin":
-        from .steps import profile_motors  # noqa: PLC0415
+        from .output.steps import profile_motors  # noqa: PLC0415
 
         kin = profile.kinematics
         _, _, spu, _ = profile_motors(profile, np.zeros((1, 3)), np.zeros(1))
@@ -155,7 +155,7 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     ``info["rules"]`` is the :func:`rule_report` (``line_text(line) -> str`` names the
     worst line's text).
     """
-    from .gcode.writer import INSERTED_VELOCITY_MM_S  # noqa: PLC0415
+    from .output.writer import INSERTED_VELOCITY_MM_S  # noqa: PLC0415
 
     fw = firmware.lower()
     limits = firmware_limits(profile.limits, events, velocity_mm_s=INSERTED_VELOCITY_MM_S)

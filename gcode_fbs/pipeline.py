@@ -11,7 +11,7 @@ planned path inside the travel / a delta's reach, the correction within
 G-code the written segments are checked against the firmware limits the inserted
 lines set; every failure names the source line.
 
-Timed G-code gets the limit lines of :mod:`gcode_fbs.gcode.firmware_lines`, whatever
+Timed G-code gets the limit lines of :mod:`gcode_fbs.output.firmware_lines`, whatever
 the compensation mode (with ``none`` too, each G1's F carries the planned jerk-limited
 timing, which the firmware's own acceleration and minimum-segment-time rules would
 otherwise re-plan): raised before every stretch of timed G1s, the normal limits
@@ -295,7 +295,7 @@ def process_file(
         ``'auto'`` or a name from :func:`gcode_fbs.compensation.names`.
     fmt : {'gcode', 'samples', 'steps'}
         Timed G-code; the sampled trajectory (CSV, or NPZ when ``dst`` ends in ``.npz``);
-        or the motors' step table (:mod:`gcode_fbs.steps`; ``.npz`` is appended if missing).
+        or the motors' step table (:mod:`gcode_fbs.output.steps`; ``.npz`` is appended if missing).
     limits_mode : {'profile', 'gcode', 'min'}
     junction : {'deviation', 'square-corner', 'exact-stop'} or None
         None: the profile's policy.
@@ -305,8 +305,8 @@ def process_file(
         ``pad_s`` (rest before and after the motion), ``tolerance_mm`` and
         ``max_segments_per_s`` (override the profile's writer settings),
         ``arc_tolerance_mm``, ``firmware_lines`` (0: insert no limit lines, see
-        :mod:`gcode_fbs.gcode.firmware_lines`) and ``step_rules`` (0: write segments
-        without the firmware's per-move rules of :mod:`gcode_fbs.gcode.step_rules`).
+        :mod:`gcode_fbs.output.firmware_lines`) and ``step_rules`` (0: write segments
+        without the firmware's per-move rules of :mod:`gcode_fbs.output.step_rules`).
     in_place : bool
         Replace ``src`` with the result (``dst`` must be None or ``src``; G-code only):
         written beside it and renamed over it only when complete, keeping its mode.
@@ -329,9 +329,9 @@ def process_file(
         Every user-facing failure (the output is then not written; the input is never touched).
     """
     from .gcode.reader import read_events  # noqa: PLC0415  (keeps `import gcode_fbs.pipeline` light)
-    from .gcode.firmware_lines import LimitSwitcher, normal_lines  # noqa: PLC0415
-    from .gcode.step_rules import StepRules  # noqa: PLC0415
-    from .gcode.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_notes  # noqa: PLC0415
+    from .output.firmware_lines import LimitSwitcher, normal_lines  # noqa: PLC0415
+    from .output.step_rules import StepRules  # noqa: PLC0415
+    from .output.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_notes  # noqa: PLC0415
     from .safety import guard_chunk  # noqa: PLC0415
 
     t_wall = time.perf_counter()
@@ -425,7 +425,7 @@ def process_file(
             rules=StepRules.from_profile(profile, file_extruder(src_p, profile.extruder)) if step_rules else None,
         )
     elif fmt == "steps":
-        from .steps import StepTableChunkWriter  # noqa: PLC0415
+        from .output.steps import StepTableChunkWriter  # noqa: PLC0415
 
         writer = StepTableChunkWriter(dst_p, profile, extra={"compensation": mode, "source": src_p.name})
         out_path = writer.path if writer.path.suffix.lower() == ".npz" else writer.path.with_name(writer.path.name + ".npz")
@@ -434,7 +434,7 @@ def process_file(
     # With the firmware lines inserted, the written segments must not ask for more than they allow.
     fw_limits = None
     if fmt == "gcode" and insert_fw:
-        from .gcode.writer import INSERTED_ACCEL_MM_S2, INSERTED_VELOCITY_MM_S  # noqa: PLC0415
+        from .output.writer import INSERTED_ACCEL_MM_S2, INSERTED_VELOCITY_MM_S  # noqa: PLC0415
 
         fw_limits = (INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
     align = _Realigner(compensator, None if mode == "none" else (lambda: comp_table.build(mode, profile, dict(comp_options))))

@@ -1,6 +1,6 @@
 """An independent reading of which firmware limits are in force at each line of a timed file."""
 
-from gcode_fbs.gcode.firmware_lines import HEADER_TAG, INSERTED_TAG, NORMAL_TAG, is_limit_line
+from gcode_fbs.output.firmware_lines import HEADER_TAG, INSERTED_TAG, NORMAL_TAG, is_limit_line
 
 
 def limit_states(lines: list[str]) -> list[str]:

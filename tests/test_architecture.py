@@ -51,14 +51,7 @@ LAYER_OF = {
     "shapers": "compensation",
     "compensation": "compensation",
     "safety": "compensation",  # fbs windows read its gain bound
-    "gcode.writer": "output",
-    "gcode._g1format": "output",
-    "gcode.firmware_lines": "output",
-    "gcode.step_rules": "output",
-    "gcode.header": "output",
-    "planning.decimate": "output",
-    "steps": "output",
-    "atomic": "output",
+    "output": "output",  # timed G-code, G1 text, decimation, step rules, step tables, atomic files
     "firmware": "analysis",
     "firmware_check": "analysis",
     "cancellation": "analysis",  # the firmware's object cancellation
@@ -197,8 +190,8 @@ def test_resolution_of_relative_and_lazy_imports():
     assert {"fbs.builders", "shapers.compensators"} <= targets("compensation")  # by name
     lazy = [(t, line) for t, kind, line, _ in EDGES["firmware_check"] if t == "pipeline" and kind == "import"]
     assert lazy, "the import of process_file inside run_through_firmware is missed"
-    assert "" in targets("steps")  # from . import __version__
-    assert layer_of("gcode.reader") == "reading" and layer_of("gcode.writer") == "output"
+    assert "" in targets("output.steps")  # from .. import __version__
+    assert layer_of("gcode.reader") == "reading" and layer_of("output.writer") == "output"
     assert layer_of("fbs.delta.lpv") == "compensation" and layer_of("") == "base"
 
 

@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from gcode_fbs.gcode.firmware_lines import is_inserted
+from gcode_fbs.output.firmware_lines import is_inserted
 
 from conftest import SLICER_GCODE
 

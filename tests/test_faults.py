@@ -1,6 +1,6 @@
 """Faults (issue 8): a killed run, a full disk, a read-only destination never lose the input or leave a partial output.
 
-The writer (gcode_fbs/gcode/writer.py, ``AtomicFile``) writes ``.<name>.<random>.tmp``
+The writer (gcode_fbs/output/writer.py, ``AtomicFile``) writes ``.<name>.<random>.tmp``
 beside the destination and renames it onto the destination only when complete;
 a SIGKILL can leave that temporary file (nothing can remove it then), never a
 partial file under the destination's name.
@@ -168,7 +168,7 @@ def test_full_disk_gives_a_clear_error_and_leaves_no_file(tmp_path, monkeypatch)
     mnt = tmp_path / "small"
     with tmpfs(mnt, "size=64k") as mounted:
         if not mounted:
-            from gcode_fbs.gcode import writer as W
+            from gcode_fbs.output import writer as W
 
             orig = W.AtomicFile.__init__
 
@@ -193,7 +193,7 @@ def _pipeline_names_write_errors() -> bool:
 @pytest.mark.xfail(not _pipeline_names_write_errors(), strict=True,
                    reason="a write error of the output file is a bare OSError: the message does not name the file")
 def test_full_disk_error_names_the_output(tmp_path, monkeypatch):
-    from gcode_fbs.gcode import writer as W
+    from gcode_fbs.output import writer as W
 
     orig = W.AtomicFile.__init__
 
@@ -248,7 +248,7 @@ def test_missing_destination_folder_gives_a_clear_error(tmp_path):
 
 
 def _writer_sets_mode() -> bool:
-    from gcode_fbs.gcode import writer
+    from gcode_fbs.output import writer
 
     return "chmod" in pathlib.Path(writer.__file__).read_text()
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gcode_fbs.gcode._g1format import G1Block
+from gcode_fbs.output._g1format import G1Block
 
 DECIMALS = (4, 4, 4, 5, 3)
 

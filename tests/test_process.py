@@ -13,9 +13,9 @@ from gcode_fbs.cli import cli
 from gcode_fbs.errors import OutputError
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
-from gcode_fbs.gcode.firmware_lines import INSERTED_TAG, NORMAL_TAG, is_inserted, is_limit_line
+from gcode_fbs.output.firmware_lines import INSERTED_TAG, NORMAL_TAG, is_inserted, is_limit_line
 from _limits_state import limit_states
-from gcode_fbs.gcode.step_rules import StepRules
+from gcode_fbs.output.step_rules import StepRules
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.pipeline import process_file
 

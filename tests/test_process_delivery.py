@@ -15,13 +15,13 @@ from click.testing import CliRunner
 from gcode_fbs.cli import main
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
-from gcode_fbs.gcode.firmware_lines import HEADER_TAG, NORMAL_TAG, is_inserted
-from gcode_fbs.gcode.writer import FIRMWARE_LINES, INSERTED_TAG, firmware_lines
+from gcode_fbs.output.firmware_lines import HEADER_TAG, NORMAL_TAG, is_inserted
+from gcode_fbs.output.writer import FIRMWARE_LINES, INSERTED_TAG, firmware_lines
 from gcode_fbs.profiles import load_profile
 from _limits_state import limit_states
 from gcode_fbs.pipeline import already_processed, process_file
 from gcode_fbs.profiles import load_profile
-from gcode_fbs.steps import profile_motors, read_step_table
+from gcode_fbs.output.steps import profile_motors, read_step_table
 
 from conftest import SLICER_GCODE
 
@@ -295,7 +295,7 @@ def test_python_m_gcode_fbs(tmp_path):
 
 
 def test_written_rates_are_checked_against_the_inserted_firmware_limits(tmp_path, monkeypatch):
-    from gcode_fbs.gcode import writer as W
+    from gcode_fbs.output import writer as W
 
     src = tmp_path / "job.gcode"
     src.write_text("G28\nG1 Z1 F600\nG1 X50 Y50 F3000\nG1 X100 Y50 F6000\nG1 X120 Y60 F1200\n")

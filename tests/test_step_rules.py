@@ -1,7 +1,7 @@
 """The firmware's per-move rules on what the writer writes (issue 15, part 0).
 
 Each check reads the written G-code back with its own minimal parser and applies the
-firmware's rule as the firmware source states it, independently of gcode_fbs.gcode.step_rules:
+firmware's rule as the firmware source states it, independently of gcode_fbs.output.step_rules:
 
 - Marlin ``Marlin/src/module/planner.cpp`` ``Planner::_populate_block``: motor steps are the
   differences of ``lround(position * steps_per_mm)`` per axis, COREXY motors ``A = dX + dY``,
@@ -21,7 +21,7 @@ import re
 import numpy as np
 import pytest
 
-from gcode_fbs.gcode.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
+from gcode_fbs.output.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
 from gcode_fbs.machines.cartesian import CartesianKinematics
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile

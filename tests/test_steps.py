@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gcode_fbs.errors import OutputError
-from gcode_fbs.steps import (
+from gcode_fbs.output.steps import (
     StepEncoder,
     header_path,
     joint_trajectory_to_steps,
@@ -205,7 +205,7 @@ def _trajectory_in_workspace(profile, rng, n=4000):
 @pytest.mark.skipif(not _PROFILE_NAMES, reason="gcode_fbs.profiles (shipped profiles) not available yet")
 @pytest.mark.parametrize("name", _PROFILE_NAMES or ["-"])
 def test_round_trip_on_shipped_profile(name, tmp_path):
-    from gcode_fbs.steps import StepTableWriter, profile_motors
+    from gcode_fbs.output.steps import StepTableWriter, profile_motors
 
     profile = _LOAD(name)
     rng = np.random.default_rng(abs(hash(name)) % 2**32)
@@ -230,7 +230,7 @@ def test_round_trip_on_shipped_profile(name, tmp_path):
 def test_chunk_writer_interface(tmp_path):
     from types import SimpleNamespace
 
-    from gcode_fbs.steps import StepTableChunkWriter
+    from gcode_fbs.output.steps import StepTableChunkWriter
 
     profile = _LOAD(_PROFILE_NAMES[0])
     rng = np.random.default_rng(3)

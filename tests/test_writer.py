@@ -11,10 +11,10 @@ import pytest
 from gcode_fbs.errors import OutputError
 from gcode_fbs.gcode.model import ModalState, Move, MoveKind, Passthrough, StateChange, Stop
 from gcode_fbs.gcode.reader import read_events
-from gcode_fbs.gcode.writer import SamplesWriter, TimedGcodeWriter
+from gcode_fbs.output.writer import SamplesWriter, TimedGcodeWriter
 from gcode_fbs.limits import MotionLimits
 from gcode_fbs.planning import Planner
-from gcode_fbs.planning.decimate import decimate, interpolation_error
+from gcode_fbs.output.decimate import decimate, interpolation_error
 
 SEED = 4242
 
@@ -62,7 +62,7 @@ def test_decimation_respects_the_segment_rate_cap():
 
 
 def test_rate_cap_holds_over_every_window():
-    from gcode_fbs.planning.decimate import decimate_rate_capped
+    from gcode_fbs.output.decimate import decimate_rate_capped
 
     rng = np.random.default_rng(SEED + 6)
     smooth = np.cumsum(np.cumsum(rng.normal(0, 2e-5, (6000, 4)), axis=0), axis=0)
@@ -271,7 +271,7 @@ def test_max_deviation_matches_the_exact_error_where_it_matters():
         keep = decimate(pos, tol, base_samples=base)
         e = interpolation_error(pos, keep)
         exact = float(np.sqrt((e**2).sum(1)).max())
-        from gcode_fbs.planning.decimate import max_deviation
+        from gcode_fbs.output.decimate import max_deviation
 
         got = max_deviation(pos, keep, tol)
         assert got >= exact - 1e-15  # never under-reports

@@ -12,7 +12,7 @@ import os
 
 import click
 
-from ..atomic import write_atomically
+from ..output.atomic import write_atomically
 from ..errors import GcodeFbsError
 
 #: Klipper's [resonance_tester] defaults (klippy/extras/resonance_tester.py): x/y, and z

@@ -10,7 +10,7 @@ import click
 import numpy as np
 
 from ..dynamics.frf import FrequencyResponse, model_frf
-from ..atomic import write_atomically
+from ..output.atomic import write_atomically
 from ..profiles import load_profile
 
 MAX_POINTS = 200_000

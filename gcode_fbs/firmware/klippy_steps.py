@@ -122,7 +122,7 @@ def crossing_positions_at(steps: StepperSteps, ticks: np.ndarray) -> np.ndarray:
     """The motion the steps encode, in steps (float): linear in time between half-step crossings.
 
     A step is made where the commanded position crosses a half-step boundary (as
-    Klipper's itersolve and gcode_fbs.steps both do), so the step that brings the
+    Klipper's itersolve and gcode_fbs.output.steps both do), so the step that brings the
     count to ``c`` in direction ``d`` marks the instant the position was ``c - d/2``.
     Between steps the position is interpolated linearly.  Where the steps pause (a gap
     over twice the interval before it, and at both ends) the motion is taken to rest on

@@ -1,1 +1,1 @@
-"""G-code in and out: the lossless reader, the event model, the writers."""
+"""G-code in: the lossless reader, the event model, arcs, object labels; the writers are in :mod:`gcode_fbs.output`."""

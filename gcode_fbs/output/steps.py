@@ -56,9 +56,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from .atomic import write_atomically
-from .errors import OutputError
+from ..errors import OutputError
 
 FORMAT_NAME = "gcode-fbs-step-table"
 FORMAT_VERSION = 1

@@ -1,7 +1,7 @@
 """Writers of the planned (or compensated) trajectory: timed G-code and samples.
 
 ``TimedGcodeWriter`` re-emits the trajectory as G1 segments: the samples are
-decimated (:func:`gcode_fbs.planning.decimate.decimate`) and each kept interval
+decimated (:func:`gcode_fbs.output.decimate.decimate`) and each kept interval
 becomes one G1 whose F makes it, traversed at constant speed, last exactly its
 scheduled time (F is computed from the coordinates as written, after rounding).
 Every non-motion line of the input is written verbatim at the sample where it
@@ -34,7 +34,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from ..errors import OutputError
-from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
+from .decimate import decimate_rate_capped, max_deviation, second_difference
 from ..planning.trajectory import Chunk, ETurn, Reposition
 from ._g1format import G1Block
 from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
@@ -49,7 +49,7 @@ from .firmware_lines import (
     raise_lines,
 )
 from .firmware_lines import INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S
-from .model import ModalState, Passthrough, StateChange
+from ..gcode.model import ModalState, Passthrough, StateChange
 
 MM_PER_INCH = 25.4
 XYZ_DECIMALS = 4  #: mm (0.1 um); one more under G20
@@ -182,7 +182,7 @@ class TimedGcodeWriter:
     limits : LimitSwitcher, optional
         Inserts the raised limits before every stretch of timed G1s and the normal ones
         before every line where the firmware moves by itself and after the last G1
-        (:mod:`gcode_fbs.gcode.firmware_lines`); None: no lines inserted.
+        (:mod:`gcode_fbs.output.firmware_lines`); None: no lines inserted.
     summary_slot : bool
         Reserve a comment line after the header that :meth:`close` fills with the
         trailer (so nothing follows the source's last line: slicers put their
@@ -190,7 +190,7 @@ class TimedGcodeWriter:
     mode : int, optional
         File mode of the output (default: 0666 less the umask).
     rules : StepRules, optional
-        Apply the firmware's per-move rules (:mod:`gcode_fbs.gcode.step_rules`): every
+        Apply the firmware's per-move rules (:mod:`gcode_fbs.output.step_rules`): every
         segment long enough in motor steps to run as timed, E at planned rest written E-only.
     """
 

@@ -1,6 +1,6 @@
 """A file written whole or not at all: through a temporary file beside it, renamed into place.
 
-:class:`~gcode_fbs.gcode.writer.AtomicFile` is the mechanism (the streaming writers use it
+:class:`~gcode_fbs.output.writer.AtomicFile` is the mechanism (the streaming writers use it
 directly); :func:`write_atomically` is the one-call form for outputs produced at once
 (step tables, identified profiles, plots).
 """
@@ -10,8 +10,8 @@ from __future__ import annotations
 import os
 from typing import BinaryIO, Callable
 
-from .errors import OutputError
-from .gcode.writer import AtomicFile
+from ..errors import OutputError
+from .writer import AtomicFile
 
 __all__ = ["write_atomically"]
 
