@@ -12,6 +12,9 @@
 * Tracking error: ``|output - desired|`` per sample.
 
 Distances are in mm; the summary helpers report µm.
+
+* Effort: the peak actuator velocity and acceleration of a sampled trajectory
+  (:func:`peak_effort`, streamed by :class:`PeakEffortTracker`).
 """
 
 from __future__ import annotations
@@ -139,3 +142,73 @@ def summarize_um(err_mm: np.ndarray, mask: np.ndarray | None = None) -> ErrorSum
     if e.size == 0:
         return ErrorSummary(float("nan"), float("nan"), 0)
     return ErrorSummary(float(np.sqrt(np.mean(e**2)) * 1e3), float(e.max() * 1e3), int(e.size))
+
+
+# ---- effort: peak actuator velocity and acceleration ------------------------------------
+
+@dataclass(frozen=True, slots=True)
+class PeakEffort:
+    """Peak |velocity| and |acceleration| of each actuator of a sampled trajectory.
+
+    ``velocity_mm_s[i]`` is the largest ``|q[k+1] - q[k]| / T`` of actuator ``i``,
+    ``accel_mm_s2[i]`` the largest ``|q[k+1] - 2 q[k] + q[k-1]| / T^2`` (the finite
+    differences a stepper driven at the sample rate follows; exact for a piecewise
+    quadratic motion sampled inside a constant-acceleration phase).
+    """
+
+    names: tuple[str, ...]
+    velocity_mm_s: tuple[float, ...]
+    accel_mm_s2: tuple[float, ...]
+
+    @property
+    def max_velocity_mm_s(self) -> float:
+        return max(self.velocity_mm_s, default=0.0)
+
+    @property
+    def max_accel_mm_s2(self) -> float:
+        return max(self.accel_mm_s2, default=0.0)
+
+    def as_dict(self) -> dict:
+        return {"velocity_mm_s": dict(zip(self.names, self.velocity_mm_s)),
+                "accel_mm_s2": dict(zip(self.names, self.accel_mm_s2)),
+                "max_velocity_mm_s": self.max_velocity_mm_s, "max_accel_mm_s2": self.max_accel_mm_s2}
+
+
+class PeakEffortTracker:
+    """:func:`peak_effort` over a trajectory fed in chunks (the last two samples carried across)."""
+
+    def __init__(self, names, sample_period_s: float):
+        self.names = tuple(names)
+        self.dt_s = float(sample_period_s)
+        self._tail = np.zeros((0, len(self.names)))
+        self._vel = np.zeros(len(self.names))
+        self._acc = np.zeros(len(self.names))
+
+    def push(self, q_mm: np.ndarray) -> None:
+        """Add the next samples (n, k) of the actuator positions (mm)."""
+        q = np.asarray(q_mm, float).reshape(-1, len(self.names))
+        if q.shape[0] == 0:
+            return
+        q = np.concatenate([self._tail, q])
+        if q.shape[0] >= 2:
+            d1 = np.diff(q, axis=0)
+            self._vel = np.maximum(self._vel, np.abs(d1).max(axis=0) / self.dt_s)
+            if q.shape[0] >= 3:
+                self._acc = np.maximum(self._acc, np.abs(np.diff(d1, axis=0)).max(axis=0) / self.dt_s**2)
+        self._tail = q[-2:]
+
+    def result(self) -> PeakEffort:
+        return PeakEffort(self.names, tuple(float(v) for v in self._vel), tuple(float(a) for a in self._acc))
+
+
+def peak_effort(q_mm: np.ndarray, sample_period_s: float, names=None) -> PeakEffort:
+    """Peak actuator velocity (mm/s) and acceleration (mm/s^2) of ``q_mm`` (N, k), sampled every ``sample_period_s``.
+
+    ``names``: one per column (default ``q0``, ``q1``, ...).
+    """
+    q = np.asarray(q_mm, float)
+    if q.ndim != 2:
+        raise ValueError(f"q_mm must have shape (N, k), got {q.shape}")
+    tr = PeakEffortTracker(names if names is not None else [f"q{i}" for i in range(q.shape[1])], sample_period_s)
+    tr.push(q)
+    return tr.result()

@@ -40,3 +40,34 @@ def plot_modes(path: str, planned: np.ndarray, sample_period_s: float, curves: d
         raise GcodeFbsError(f"cannot write the plot: {exc}", path=path) from None
     finally:
         plt.close(fig)
+
+
+def plot_mismatch(path: str, sweep: dict) -> None:
+    """Max contour error against the frequency scale, one panel per plant-mode group (damping x1), one line per mode."""
+    try:
+        import matplotlib  # noqa: PLC0415
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt  # noqa: PLC0415
+    except ImportError:
+        raise GcodeFbsError("--plot needs matplotlib: pip install 'gcode-fbs[plot]'") from None
+    groups = sweep["groups"]
+    fig, axes = plt.subplots(len(groups), 1, figsize=(8, 3.2 * len(groups)), squeeze=False)
+    sd = 1.0 if 1.0 in sweep["damping_scales"] else sweep["damping_scales"][0]
+    for ax, g in zip(axes[:, 0], groups):
+        rows = [r for r in sweep["rows"] if r["group"] == g and r["damping_scale"] == sd]
+        f = [r["freq_scale"] for r in rows]
+        for mode in rows[0]["modes"]:
+            ax.plot(f, [r["modes"][mode]["max_um"] for r in rows], marker="o", ms=3, lw=1, label=mode)
+        ax.set_title(f"{'all modes' if g == 'all' else g + ' alone'}, damping x{sd:g}", fontsize=9)
+        ax.set_xlabel("plant frequency / model frequency")
+        ax.set_ylabel("max contour error [um]")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    try:
+        fig.savefig(path, dpi=120)
+    except OSError as exc:
+        raise GcodeFbsError(f"cannot write the plot: {exc}", path=path) from None
+    finally:
+        plt.close(fig)

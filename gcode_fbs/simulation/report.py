@@ -82,3 +82,48 @@ def rules_lines(label: str, rules: dict) -> list[str]:
     if stop:
         out.append(f"  the firmware stops at line {stop['line']}: {stop['message'].splitlines()[0]}")
     return out
+
+
+def _num(v: float) -> str:
+    """A compact figure: 3 significant digits, no exponent below 1e6."""
+    if v is None or (isinstance(v, float) and math.isnan(v)):
+        return "-"
+    return f"{v:.3g}" if abs(v) < 1000 else f"{v:.0f}"
+
+
+def effort_table(results: list[dict]) -> str:
+    """Peak actuator velocity / acceleration per mode: of the command, and of the written G1s as a firmware runs them."""
+    names = list((results[0].get("command_effort") or {}).get("accel_mm_s2", {})) if results else []
+    lines = [f"peak actuator effort (actuators {', '.join(names)}), the largest over them: velocity mm/s, accel mm/s^2"]
+    head = ("mode", "cmd v", "cmd a", "G1 v", "G1 a", "G1s run by")
+    rows = [head]
+    for r in results:
+        c = r.get("command_effort") or {}
+        w = r.get("written_effort") or {}
+        rows.append((r["mode"], _num(c.get("max_velocity_mm_s")), _num(c.get("max_accel_mm_s2")),
+                     _num(w.get("max_velocity_mm_s")), _num(w.get("max_accel_mm_s2")), w.get("firmware", "-")))
+    w_ = [max(len(row[i]) for row in rows) for i in range(len(head))]
+    for row in rows:
+        lines.append("  " + "  ".join(c.ljust(w_[i]) if i in (0, 5) else c.rjust(w_[i]) for i, c in enumerate(row)))
+    return "\n".join(lines)
+
+
+def mismatch_table(sweep: dict) -> str:
+    """The mismatch sweep (:func:`gcode_fbs.simulation.mismatch.sweep`): max / RMS contour error in um per mode."""
+    fs = sweep["freq_scales"]
+    lines = [f"plant mismatch: contour error ({sweep['measured']} samples) max/RMS in um, each mode's command "
+             "computed on the nominal model; columns = frequency scale"]
+    by = {}
+    for row in sweep["rows"]:
+        by.setdefault((row["group"], row["damping_scale"]), {})[row["freq_scale"]] = row["modes"]
+    for (group, sd), cols in by.items():
+        modes = list(next(iter(cols.values())))
+        what = "all modes" if group == "all" else f"{group} alone"
+        head = [f"{what}, damping x{sd:g}"] + [f"x{f:g}" for f in fs]
+        rows = [head]
+        for m in modes:
+            rows.append([m] + [f"{_num(cols[f][m]['max_um'])}/{_num(cols[f][m]['rms_um'])}" for f in fs])
+        w = [max(len(r[i]) for r in rows) for i in range(len(head))]
+        for k, r in enumerate(rows):
+            lines.append("  " + "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)))
+    return "\n".join(lines)

@@ -14,14 +14,16 @@ CLI (:mod:`gcode_fbs.cli.cmd_simulate`) only parses options and prints.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import compensation as comp_table
 from ..errors import GcodeFbsError
 from ..gcode.model import MoveKind
-from ..metrics import contour_error_mm, summarize_um, tracking_error_mm
+from ..metrics import contour_error_mm, peak_effort, summarize_um, tracking_error_mm
 from ..pipeline import DEFAULT_PAD_S
+from .plant import Plant, actuator_positions
 
 EXTRUDE = int(MoveKind.EXTRUDE)  # compared with int(move.kind) and the planner's int8 kind array
 
@@ -120,25 +122,24 @@ def run_mode(profile, mode: str, planned: np.ndarray, options: dict, chunk: int 
     return cmd, dt
 
 
-def simulate(profile, cmd: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-    """The independent plant simulation of ``cmd``: nozzle positions (N, 3) and, for a delta, carriage positions."""
-    if profile.kind == "delta":
-        from ..dynamics.delta_simulate import simulate_delta  # noqa: PLC0415
+def simulate(profile, cmd: np.ndarray, plant=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """The independent plant simulation of ``cmd``: nozzle positions (N, 3) and, for a delta, carriage positions.
 
-        sim = simulate_delta(profile.dynamics, profile.kinematics, cmd)
-        return np.asarray(sim.xyz_mm, float), np.asarray(sim.joints_mm, float)
-    from ..dynamics.simulate import simulate_plant  # noqa: PLC0415
-
-    return simulate_plant(profile, cmd), None
-
-
-def evaluate(profile, planned: np.ndarray, kind: np.ndarray, segs: dict, cmd: np.ndarray) -> tuple[dict, np.ndarray, np.ndarray]:
-    """Simulate ``cmd`` on the profile's plant and measure it.
-
-    Returns the report, the contour error (mm) per sample and the simulated nozzle path.
-    For a delta the report also has the per-carriage acceleration figures (Tables 4.4-4.7).
+    ``plant``: a :class:`~gcode_fbs.simulation.plant.Plant` (default: ``profile``'s own).
     """
-    out, joints = simulate(profile, cmd)
+    if plant is None:
+        plant = Plant(profile, profile.name)
+    return plant.simulate(cmd)
+
+
+def effort(profile, xyz_mm: np.ndarray) -> dict:
+    """Peak actuator velocity and acceleration of a trajectory (:func:`~gcode_fbs.metrics.peak_effort`)."""
+    names, q = actuator_positions(profile, xyz_mm)
+    return peak_effort(q, profile.sample_period_s, names).as_dict()
+
+
+def contour_errors(out: np.ndarray, kind: np.ndarray, segs: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Contour error (mm) of ``out`` over all samples, over the printing samples (0 elsewhere), and the printing mask."""
     if segs["start"].shape[0]:
         ce_all = contour_error_mm(out, segs["start"], segs["end"])
     else:
@@ -148,6 +149,18 @@ def evaluate(profile, planned: np.ndarray, kind: np.ndarray, segs: dict, cmd: np
     ce_print = np.zeros(out.shape[0])
     if pr.any() and on_print.any():
         ce_print[on_print] = contour_error_mm(out[on_print], segs["start"][pr], segs["end"][pr])
+    return ce_all, ce_print, on_print
+
+
+def evaluate(profile, planned: np.ndarray, kind: np.ndarray, segs: dict, cmd: np.ndarray,
+             plant=None) -> tuple[dict, np.ndarray, np.ndarray]:
+    """Simulate ``cmd`` on ``plant`` (default the profile's own) and measure it.
+
+    Returns the report, the contour error (mm) per sample and the simulated nozzle path.
+    For a delta the report also has the per-carriage acceleration figures (Tables 4.4-4.7).
+    """
+    out, joints = simulate(profile, cmd, plant)
+    ce_all, ce_print, on_print = contour_errors(out, kind, segs)
     track = tracking_error_mm(out, planned)
     corr = tracking_error_mm(cmd, planned)
     rep = {
@@ -155,24 +168,44 @@ def evaluate(profile, planned: np.ndarray, kind: np.ndarray, segs: dict, cmd: np
         "contour_all_um": summarize_um(ce_all).as_dict(),
         "tracking_um": summarize_um(track).as_dict(),
         "max_correction_um": float(corr.max() * 1e3) if corr.size else 0.0,
+        "command_effort": effort(profile, cmd),
     }
     if joints is not None:
         from ..metrics_delta import carriage_acceleration_stats  # noqa: PLC0415
 
+        kin = (plant.profile if plant is not None else profile).kinematics
         rep["carriage_acceleration"] = carriage_acceleration_stats(
-            joints, profile.kinematics.to_joints(planned), profile.sample_period_s, names=tuple(profile.kinematics.joint_names))
+            joints, kin.to_joints(planned), profile.sample_period_s, names=tuple(kin.joint_names))
     return rep, np.where(on_print, ce_print, ce_all), out
 
 
-def firmware_report(profile, input_path, mode: str, options: dict, firmware: str, segs: dict, pad_s: float) -> dict:
-    """Contour error of ``mode``'s timed G-code as executed by ``firmware``'s planner (all samples)."""
+def firmware_report(profile, input_path, mode: str, options: dict, firmware: str, segs: dict, pad_s: float,
+                    plant=None) -> dict:
+    """Contour error of ``mode``'s timed G-code as executed by ``firmware``'s planner (all samples).
+
+    ``written_effort``: the peak actuator velocity / acceleration of that execution (the written G1s
+    decoded back into a trajectory by the firmware model).
+    """
     from ..firmware_check import firmware_command  # noqa: PLC0415
 
     xyz, info = firmware_command(profile, input_path, mode=mode, firmware=firmware, options=options_for(mode, options),
                                  rest_before_s=pad_s)
-    out, _ = simulate(profile, xyz)
+    out, _ = simulate(profile, xyz, plant)
     ce = contour_error_mm(out, segs["start"], segs["end"]) if segs["start"].shape[0] else np.zeros(out.shape[0])
-    return {"firmware": firmware, "contour_all_um": summarize_um(ce).as_dict(), **info}
+    return {"firmware": firmware, "contour_all_um": summarize_um(ce).as_dict(), "written_effort": effort(profile, xyz),
+            **info}
+
+
+def written_effort(profile, input_path, mode: str, options: dict, pad_s: float, firmware: str | None = None) -> dict:
+    """Peak actuator velocity / acceleration of ``mode``'s written G1s as ``firmware`` (default the profile's writer's) runs them."""
+    from ..firmware_check import INSERTED_SETTINGS, firmware_command  # noqa: PLC0415
+
+    fw = firmware or str(getattr(profile.writer, "firmware", "marlin")).lower()
+    if fw not in INSERTED_SETTINGS:
+        fw = "marlin"
+    xyz, _ = firmware_command(profile, input_path, mode=mode, firmware=fw, options=options_for(mode, options),
+                              rest_before_s=pad_s)
+    return {"firmware": fw, **effort(profile, xyz)}
 
 
 def surviving_fraction(none_ideal: float, mode_ideal: float, mode_firmware: float) -> float | None:
@@ -191,39 +224,64 @@ def pad_for(comps) -> float:
     return pad_s
 
 
+@dataclass
+class SimulationRun:
+    """What :func:`simulate_file` computed.
+
+    ``report``: the ``simulate --json`` document (``input``, ``profile``, ``plant``, ``samples``,
+    ``duration_s``, ``modes``: one report per mode); ``planned`` (N, 3), ``kind`` (N,) and ``segs``
+    (the file's path) as measured against; ``commands``: mode -> command (N, 3); ``curves``
+    (with ``keep_curves``): mode -> (simulated nozzle (N, 3), contour error (N,) mm).
+    """
+
+    report: dict
+    planned: np.ndarray
+    kind: np.ndarray
+    segs: dict
+    commands: dict = field(default_factory=dict)
+    curves: dict = field(default_factory=dict)
+
+
 def simulate_file(profile, input_path, modes: list[str], options: dict, *, firmware: str | None = None,
-                  keep_curves: bool = False) -> dict:
+                  keep_curves: bool = False, plant=None, written: bool = True) -> SimulationRun:
     """Plan ``input_path``, compensate it with each of ``modes`` (resolved names), simulate and measure.
 
-    Returns ``{"input", "profile", "samples", "duration_s", "modes": [report per mode]}``
-    (the ``simulate --json`` document) plus, outside that document, ``planned`` (N, 3)
-    and, with ``keep_curves``, ``curves``: mode -> (simulated nozzle (N, 3), contour error (N,) mm).
+    ``plant``: where the commands run (:func:`~gcode_fbs.simulation.plant.plant_of`; default
+    ``profile``'s own).  ``written``: also decode each mode's written G1s through a firmware
+    model (``firmware``, else the profile's writer's) for their peak actuator effort.
     """
+    plant = plant if plant is not None else Plant(profile, profile.name)
     comps = {m: build_mode(profile, m, options) for m in modes}  # each run once, below
     pad_s = pad_for(comps.values())
     traj, planned, segs = plan_file(profile, input_path, pad_s)
     kind = np.asarray(traj.kind)
     duration_s = planned.shape[0] * profile.sample_period_s
-    results, curves = [], {}
+    run = SimulationRun({}, planned, kind, segs)
+    results = []
     for m in modes:
         cmd, dt = run_mode(profile, m, planned, options, comp=comps.pop(m))
-        rep, ce, out = evaluate(profile, planned, kind, segs, cmd)
+        rep, ce, out = evaluate(profile, planned, kind, segs, cmd, plant)
         rep = {"mode": m, **rep, "compute_s": dt,
                "realtime_factor": (duration_s / dt) if (m != "none" and dt > 0) else None}
         if firmware:
-            rep["firmware_run"] = firmware_report(profile, input_path, m, options, firmware, segs, pad_s)
+            rep["firmware_run"] = firmware_report(profile, input_path, m, options, firmware, segs, pad_s, plant)
+            rep["written_effort"] = {"firmware": firmware, **rep["firmware_run"]["written_effort"]}
+        elif written:
+            rep["written_effort"] = written_effort(profile, input_path, m, options, pad_s)
         results.append(rep)
+        run.commands[m] = cmd
         if keep_curves:
-            curves[m] = (out, ce)
+            run.curves[m] = (out, ce)
     if firmware:
         none_rep = next((r for r in results if r["mode"] == "none"), None)
         if none_rep is None:  # the yardstick: the uncompensated ideal error
-            _, ce_none, _ = evaluate(profile, planned, kind, segs, planned)
+            _, ce_none, _ = evaluate(profile, planned, kind, segs, planned, plant)
             none_max_um = float(ce_none.max() * 1e3)
         else:
             none_max_um = none_rep["contour_all_um"]["max_um"]
         for r in results:
             r["firmware_run"]["surviving_fraction_max"] = surviving_fraction(
                 none_max_um, r["contour_all_um"]["max_um"], r["firmware_run"]["contour_all_um"]["max_um"])
-    return {"input": str(input_path), "profile": profile.name, "samples": int(planned.shape[0]),
-            "duration_s": duration_s, "modes": results, "planned": planned, "curves": curves}
+    run.report.update({"input": str(input_path), "profile": profile.name, "plant": plant.label,
+                       "samples": int(planned.shape[0]), "duration_s": duration_s, "modes": results})
+    return run

@@ -1,0 +1,96 @@
+"""The machine a command is simulated on, built per run: a profile's plant, possibly another's, possibly scaled.
+
+``simulate`` runs each mode's command on a :class:`Plant`.  By default it is the
+command profile's own model; ``--plant PROFILE`` takes another profile's model (of the
+same machine kind); ``--mismatch`` builds one per grid point with
+:func:`gcode_fbs.dynamics.mismatch.scale_dynamics`.  A plant that varies along the print
+(e.g. a bed-slinger whose moving mass changes) implements the same two members:
+``profile`` (kinematics, sample period, kind: what the measures need) and
+``simulate(command) -> (nozzle (N, 3), joints (N, 3) or None)``.
+
+Actuator coordinates (:func:`actuator_positions`), for the effort figures: the axes of a
+Cartesian machine; an H-frame's two belt motors as belt travel ``A = X + Y``,
+``B = X - Y`` (mm; from the profile's kinematics, ``phi = -(A or B) / r``, Eq. 2.3) and z;
+a delta's carriages (its inverse kinematics).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import numpy as np
+
+from ..dynamics.mismatch import scale_dynamics
+from ..errors import ProfileError
+
+__all__ = ["Plant", "actuator_positions", "plant_of"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Plant:
+    """A linear plant: ``profile``'s kinematics with ``profile.dynamics`` (already scaled if scaled).
+
+    Attributes
+    ----------
+    profile : Profile
+        The profile whose kinematics and dynamics simulate (its ``dynamics`` replaced when scaled).
+    label : str
+        What it is, for reports (``hframe_ender5``, ``hframe_ender5 x*1.10 damping*0.5``).
+    freq_scale, damping_scale : float
+        The scales applied (1: nominal).
+    plant_mode : str or None
+        The plant mode scaled alone (None: all together).
+    """
+
+    profile: Any
+    label: str
+    freq_scale: float = 1.0
+    damping_scale: float = 1.0
+    plant_mode: str | None = None
+
+    def simulate(self, command_xyz_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Nozzle positions (N, 3) for a command (N, 3) and, for a delta, the carriage positions."""
+        prof = self.profile
+        if prof.kind == "delta":
+            from ..dynamics.delta_simulate import simulate_delta  # noqa: PLC0415
+
+            sim = simulate_delta(prof.dynamics, prof.kinematics, command_xyz_mm)
+            return np.asarray(sim.xyz_mm, float), np.asarray(sim.joints_mm, float)
+        from ..dynamics.simulate import simulate_plant  # noqa: PLC0415
+
+        return simulate_plant(prof, command_xyz_mm), None
+
+    def scaled(self, freq_scale: float = 1.0, damping_scale: float = 1.0, plant_mode: str | None = None) -> "Plant":
+        """This plant with plant mode ``plant_mode`` (None: all) scaled (:mod:`gcode_fbs.dynamics.mismatch`)."""
+        try:
+            dyn = scale_dynamics(self.profile.dynamics, freq_scale, damping_scale, plant_mode)
+        except ValueError as exc:
+            raise ProfileError(f"{self.profile.name}: {exc}") from None
+        what = plant_mode or "all"
+        label = f"{self.label} {what} freq*{freq_scale:g} damping*{damping_scale:g}"
+        return Plant(dataclasses.replace(self.profile, dynamics=dyn), label, freq_scale, damping_scale, plant_mode)
+
+
+def plant_of(command_profile, plant_profile=None) -> Plant:
+    """The plant to run ``command_profile``'s commands on: its own, or ``plant_profile``'s (same kind)."""
+    prof = command_profile if plant_profile is None else plant_profile
+    if prof.kind != command_profile.kind:
+        raise ProfileError(f"--plant {prof.name} is a {prof.kind} machine; the commands are for a "
+                           f"{command_profile.kind} machine ({command_profile.name}): choose a {command_profile.kind} profile")
+    if prof.sample_period_s != command_profile.sample_period_s:
+        raise ProfileError(f"--plant {prof.name} samples at {prof.sample_period_s} s, the commands at "
+                           f"{command_profile.sample_period_s} s ({command_profile.name})")
+    return Plant(prof, prof.name)
+
+
+def actuator_positions(profile, xyz_mm: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+    """Actuator names and positions (N, k) in mm for nozzle positions (N, 3) (module doc)."""
+    xyz = np.asarray(xyz_mm, float).reshape(-1, 3)
+    kin = profile.kinematics
+    if profile.kind == "hframe":
+        q = kin.to_joints(xyz)
+        r = float(kin.pulley_radius_mm)
+        return ("A", "B", "z"), np.column_stack([-r * q[:, 0], -r * q[:, 1], q[:, 2]])  # Eq. 2.3: A = x + y, B = x - y
+    names = tuple(getattr(kin, "joint_names", ("x", "y", "z")))
+    return names, np.asarray(kin.to_joints(xyz), float).reshape(-1, 3)
