@@ -1,0 +1,82 @@
+"""Peak actuator effort (metrics.peak_effort) of commands and of the written G1s."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from gcode_fbs.cli import cli
+from gcode_fbs.metrics import PeakEffortTracker, peak_effort
+from gcode_fbs.profiles import load_profile
+from gcode_fbs.simulation import plan_file
+from gcode_fbs.simulation.plant import actuator_positions
+
+from conftest import SAMPLE_GCODE
+
+RECT = SAMPLE_GCODE / "hframe_rectangle_highspeed.gcode"
+
+
+def test_peak_of_a_planned_s_curve_equals_its_limits(tmp_path):
+    """A long jerk-limited move reaches its acceleration and cruise speed: the peaks are those limits."""
+    prof = load_profile("cartesian_generic")
+    src = tmp_path / "move.gcode"
+    src.write_text("G28\nG90\nM204 S2500\nG1 X150 F6000\nG4 P0\nG1 Y150 F3000\n")  # along x, stop, along y
+    _, planned, _ = plan_file(prof, src, 0.25)
+    assert prof.home_mm[1] == 0.0 and prof.home_mm[0] < 100.0
+    pe = peak_effort(planned, prof.sample_period_s, "xyz")
+    assert pe.accel_mm_s2[0] == pytest.approx(2500.0, rel=1e-9)
+    assert pe.accel_mm_s2[1] == pytest.approx(2500.0, rel=1e-9)
+    assert pe.velocity_mm_s[0] == pytest.approx(100.0, rel=1e-9)
+    assert pe.velocity_mm_s[1] == pytest.approx(50.0, rel=1e-9)
+    assert pe.max_accel_mm_s2 == pytest.approx(2500.0, rel=1e-9)
+
+
+def test_hframe_actuators_are_the_belts():
+    prof = load_profile("hframe_ender5")
+    rng = np.random.default_rng(3)
+    xyz = rng.uniform(0, 200, (50, 3))
+    names, q = actuator_positions(prof, xyz)
+    assert names == ("A", "B", "z")
+    np.testing.assert_allclose(q[:, 0], xyz[:, 0] + xyz[:, 1], atol=1e-12)
+    np.testing.assert_allclose(q[:, 1], xyz[:, 0] - xyz[:, 1], atol=1e-12)
+    np.testing.assert_array_equal(q[:, 2], xyz[:, 2])
+
+
+def test_delta_actuators_are_the_carriages():
+    prof = load_profile("delta_mp_pro")
+    xyz = np.array([[0.0, 0.0, 30.0], [50.0, -20.0, 10.0]])
+    names, q = actuator_positions(prof, xyz)
+    assert names == ("A", "B", "C")
+    np.testing.assert_allclose(q, prof.kinematics.to_joints(xyz))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tracker_in_chunks_equals_whole(seed):
+    rng = np.random.default_rng(seed)
+    q = np.cumsum(rng.normal(size=(777, 3)), axis=0)
+    whole = peak_effort(q, 0.001)
+    tr = PeakEffortTracker(["q0", "q1", "q2"], 0.001)
+    cuts = np.sort(rng.integers(0, 777, 6))
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, 777]):
+        tr.push(q[a:b])
+    assert tr.result() == whole
+    d1 = np.abs(np.diff(q, axis=0)).max(axis=0) / 0.001
+    d2 = np.abs(np.diff(q, 2, axis=0)).max(axis=0) / 1e-6
+    np.testing.assert_allclose(whole.velocity_mm_s, d1, rtol=1e-12)
+    np.testing.assert_allclose(whole.accel_mm_s2, d2, rtol=1e-12)
+
+
+def test_simulate_reports_command_and_written_effort():
+    res = CliRunner().invoke(cli, ["simulate", str(RECT), "--profile", "hframe_ender5", "--compensation", "none",
+                                   "--json"], catch_exceptions=False)
+    m = json.loads(res.output)["modes"][0]
+    cmd, g1 = m["command_effort"], m["written_effort"]
+    # the rectangle's sides run along x or y at 150 mm/s: each belt moves at 150 mm/s; the diagonal travel
+    # to the start moves one belt faster (|dx| + |dy| combined)
+    assert cmd["max_velocity_mm_s"] >= 150.0 - 1e-6
+    assert set(cmd["accel_mm_s2"]) == {"A", "B", "z"}
+    # the firmware runs the written G1s at their F: the same cruise speed within a few percent
+    assert g1["firmware"] == "marlin" and g1["max_velocity_mm_s"] == pytest.approx(cmd["max_velocity_mm_s"], rel=0.05)
