@@ -197,6 +197,10 @@ class PeakEffortTracker:
                 self._acc = np.maximum(self._acc, np.abs(np.diff(d1, axis=0)).max(axis=0) / self.dt_s**2)
         self._tail = q[-2:]
 
+    def cut(self) -> None:
+        """Forget the last samples: the next ones do not follow them (the machine moved by other means)."""
+        self._tail = self._tail[:0]
+
     def result(self) -> PeakEffort:
         return PeakEffort(self.names, tuple(float(v) for v in self._vel), tuple(float(a) for a in self._acc))
 
@@ -212,3 +216,48 @@ def peak_effort(q_mm: np.ndarray, sample_period_s: float, names=None) -> PeakEff
     tr = PeakEffortTracker(names if names is not None else [f"q{i}" for i in range(q.shape[1])], sample_period_s)
     tr.push(q)
     return tr.result()
+
+
+def actuator_positions(profile, xyz_mm: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
+    """Actuator names and positions (N, k) in mm for nozzle positions (N, 3).
+
+    ``profile``: anything with ``kind`` and ``kinematics``.  Cartesian: the axes; H-frame:
+    the two belt motors as belt travel ``A = X + Y``, ``B = X - Y`` (from the kinematics'
+    ``phi = -(A or B) / r``, Eq. 2.3) and z; delta: the carriages (inverse kinematics).
+    """
+    xyz = np.asarray(xyz_mm, float).reshape(-1, 3)
+    kin = profile.kinematics
+    if profile.kind == "hframe":
+        q = kin.to_joints(xyz)
+        r = float(kin.pulley_radius_mm)
+        return ("A", "B", "z"), np.column_stack([-r * q[:, 0], -r * q[:, 1], q[:, 2]])
+    names = tuple(getattr(kin, "joint_names", ("x", "y", "z")))
+    return names, np.asarray(kin.to_joints(xyz), float).reshape(-1, 3)
+
+
+class EffortMeter:
+    """Peak actuator effort of a nozzle trajectory streamed in chunks (``process``'s summary).
+
+    ``push(xyz_mm, cuts)``: the next samples (n, 3) and the chunk-local indices where the
+    machine was moved by other means (a G28: no motion between the sample before and the
+    sample at the cut, so no difference is taken across it).
+    """
+
+    def __init__(self, profile, sample_period_s: float):
+        self.profile = profile
+        names, _ = actuator_positions(profile, np.zeros((1, 3)))
+        self.tracker = PeakEffortTracker(names, sample_period_s)
+
+    def push(self, xyz_mm: np.ndarray, cuts=()) -> None:
+        _, q = actuator_positions(self.profile, xyz_mm)
+        lo = 0
+        for c in sorted(int(c) for c in cuts):
+            if 0 < c < q.shape[0]:
+                self.tracker.push(q[lo:c])
+                lo = c
+            if 0 <= c < q.shape[0]:
+                self.tracker.cut()
+        self.tracker.push(q[lo:])
+
+    def result(self) -> PeakEffort:
+        return self.tracker.result()

@@ -321,7 +321,9 @@ def process_file(
         Summary: input, output, profile, compensation, format, limits, junction,
         samples, duration_s, moves, stops, segments, moving_time_s (time the G1s take),
         passthrough_lines, inserted_lines, clamped_samples,
-        max_deviation_mm, warnings (count), warning_messages (first 20), wall_s.
+        max_deviation_mm, warnings (count), warning_messages (first 20), wall_s; the command's
+        peak actuator velocity / acceleration (``command_peak_velocity_mm_s``,
+        ``command_peak_accel_mm_s2``, per actuator in ``command_effort``).
 
     Raises
     ------
@@ -442,9 +444,13 @@ def process_file(
     duration = 0.0
     last_line = 0
     clamped = 0
+    from .metrics import EffortMeter  # noqa: PLC0415
+
+    effort = EffortMeter(profile, profile.sample_period_s)  # the command's peak actuator velocity / accel
 
     def emit(ready: Chunk) -> None:
         nonlocal n_samples, duration, clamped
+        effort.push(ready.xyz_mm, [mk.index - ready.start_index for mk in ready.markers if isinstance(mk.event, Reposition)])
         try:
             clamped += guard_chunk(ready, profile)
         except GcodeFbsError as exc:
@@ -532,6 +538,9 @@ def process_file(
         "max_deviation_mm": getattr(writer, "max_deviation_mm", None),
         "peak_speed_mm_s": getattr(writer, "peak_speed_mm_s", None),
         "peak_accel_mm_s2": getattr(writer, "peak_accel_mm_s2", None),
+        "command_peak_velocity_mm_s": effort.result().max_velocity_mm_s,  # over the actuators (metrics.EffortMeter)
+        "command_peak_accel_mm_s2": effort.result().max_accel_mm_s2,
+        "command_effort": effort.result().as_dict(),
         "tolerance_mm": tol_mm,
         "over_extrusion_segments": getattr(writer, "over_extrusion", None),
         "merged_points": getattr(writer, "merged_points", None),

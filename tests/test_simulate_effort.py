@@ -80,3 +80,36 @@ def test_simulate_reports_command_and_written_effort():
     assert set(cmd["accel_mm_s2"]) == {"A", "B", "z"}
     # the firmware runs the written G1s at their F: the same cruise speed within a few percent
     assert g1["firmware"] == "marlin" and g1["max_velocity_mm_s"] == pytest.approx(cmd["max_velocity_mm_s"], rel=0.05)
+
+
+def test_effort_meter_takes_no_difference_across_a_reposition():
+    from gcode_fbs.metrics import EffortMeter
+
+    prof = load_profile("cartesian_generic")
+    t = np.arange(400) * 0.001
+    a = np.column_stack([10 + 5 * np.sin(2 * np.pi * 3 * t), np.full_like(t, 20.0), np.zeros_like(t)])
+    b = a + [100.0, 50.0, 0.0]  # after a G28-like jump of 100 mm
+    meter = EffortMeter(prof, 0.001)
+    meter.push(np.concatenate([a, b[:150]]), cuts=[400])
+    meter.push(b[150:], cuts=[])
+    ref = peak_effort(a, 0.001, "xyz")
+    got = meter.result()
+    np.testing.assert_allclose(got.velocity_mm_s, ref.velocity_mm_s, rtol=1e-12)
+    np.testing.assert_allclose(got.accel_mm_s2, ref.accel_mm_s2, rtol=1e-12)
+    cut_at_chunk_start = EffortMeter(prof, 0.001)
+    cut_at_chunk_start.push(a)
+    cut_at_chunk_start.push(b, cuts=[0])
+    assert cut_at_chunk_start.result() == got
+
+
+def test_process_summary_has_the_command_peaks(tmp_path):
+    from gcode_fbs.pipeline import process_file
+
+    prof = load_profile("hframe_ender5")
+    s = process_file(RECT, tmp_path / "o.gcode", profile=prof, compensation="none")
+    _, planned, _ = plan_file(prof, RECT, 0.25)
+    names, q = actuator_positions(prof, planned)
+    ref = peak_effort(q, prof.sample_period_s, names)
+    assert s["command_peak_accel_mm_s2"] == pytest.approx(ref.max_accel_mm_s2, rel=1e-9)
+    assert s["command_peak_velocity_mm_s"] == pytest.approx(ref.max_velocity_mm_s, rel=1e-9)
+    assert s["command_effort"]["accel_mm_s2"]["B"] == pytest.approx(10000.0, rel=1e-9)  # the sides: |x| or |y| alone

@@ -8,10 +8,7 @@ same machine kind); ``--mismatch`` builds one per grid point with
 ``profile`` (kinematics, sample period, kind: what the measures need) and
 ``simulate(command) -> (nozzle (N, 3), joints (N, 3) or None)``.
 
-Actuator coordinates (:func:`actuator_positions`), for the effort figures: the axes of a
-Cartesian machine; an H-frame's two belt motors as belt travel ``A = X + Y``,
-``B = X - Y`` (mm; from the profile's kinematics, ``phi = -(A or B) / r``, Eq. 2.3) and z;
-a delta's carriages (its inverse kinematics).
+Actuator coordinates for the effort figures: :func:`gcode_fbs.metrics.actuator_positions`.
 """
 
 from __future__ import annotations
@@ -23,6 +20,7 @@ import numpy as np
 
 from ..dynamics.mismatch import scale_dynamics
 from ..errors import ProfileError
+from ..metrics import actuator_positions  # noqa: F401  (re-exported)
 
 __all__ = ["Plant", "actuator_positions", "plant_of"]
 
@@ -82,15 +80,3 @@ def plant_of(command_profile, plant_profile=None) -> Plant:
         raise ProfileError(f"--plant {prof.name} samples at {prof.sample_period_s} s, the commands at "
                            f"{command_profile.sample_period_s} s ({command_profile.name})")
     return Plant(prof, prof.name)
-
-
-def actuator_positions(profile, xyz_mm: np.ndarray) -> tuple[tuple[str, ...], np.ndarray]:
-    """Actuator names and positions (N, k) in mm for nozzle positions (N, 3) (module doc)."""
-    xyz = np.asarray(xyz_mm, float).reshape(-1, 3)
-    kin = profile.kinematics
-    if profile.kind == "hframe":
-        q = kin.to_joints(xyz)
-        r = float(kin.pulley_radius_mm)
-        return ("A", "B", "z"), np.column_stack([-r * q[:, 0], -r * q[:, 1], q[:, 2]])  # Eq. 2.3: A = x + y, B = x - y
-    names = tuple(getattr(kin, "joint_names", ("x", "y", "z")))
-    return names, np.asarray(kin.to_joints(xyz), float).reshape(-1, 3)

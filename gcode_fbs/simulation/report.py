@@ -105,6 +105,10 @@ def effort_table(results: list[dict]) -> str:
     w_ = [max(len(row[i]) for row in rows) for i in range(len(head))]
     for row in rows:
         lines.append("  " + "  ".join(c.ljust(w_[i]) if i in (0, 5) else c.rjust(w_[i]) for i, c in enumerate(row)))
+    for r in results:
+        err = (r.get("written_effort") or {}).get("error")
+        if err:
+            lines.append(f"  {r['mode']}: no G1s to decode: {err}")
     return "\n".join(lines)
 
 

@@ -21,9 +21,9 @@ import numpy as np
 from .. import compensation as comp_table
 from ..errors import GcodeFbsError
 from ..gcode.model import MoveKind
-from ..metrics import contour_error_mm, peak_effort, summarize_um, tracking_error_mm
+from ..metrics import actuator_positions, contour_error_mm, peak_effort, summarize_um, tracking_error_mm
 from ..pipeline import DEFAULT_PAD_S
-from .plant import Plant, actuator_positions
+from .plant import Plant
 
 EXTRUDE = int(MoveKind.EXTRUDE)  # compared with int(move.kind) and the planner's int8 kind array
 
@@ -197,14 +197,20 @@ def firmware_report(profile, input_path, mode: str, options: dict, firmware: str
 
 
 def written_effort(profile, input_path, mode: str, options: dict, pad_s: float, firmware: str | None = None) -> dict:
-    """Peak actuator velocity / acceleration of ``mode``'s written G1s as ``firmware`` (default the profile's writer's) runs them."""
+    """Peak actuator velocity / acceleration of ``mode``'s written G1s as ``firmware`` (default the profile's writer's) runs them.
+
+    When ``process`` refuses the file, ``{"firmware", "error"}``: the simulation itself still runs.
+    """
     from ..firmware_check import INSERTED_SETTINGS, firmware_command  # noqa: PLC0415
 
     fw = firmware or str(getattr(profile.writer, "firmware", "marlin")).lower()
     if fw not in INSERTED_SETTINGS:
         fw = "marlin"
-    xyz, _ = firmware_command(profile, input_path, mode=mode, firmware=fw, options=options_for(mode, options),
-                              rest_before_s=pad_s)
+    try:
+        xyz, _ = firmware_command(profile, input_path, mode=mode, firmware=fw, options=options_for(mode, options),
+                                  rest_before_s=pad_s)
+    except GcodeFbsError as exc:  # process refuses the file (e.g. a move outside the travel): no G1s to decode
+        return {"firmware": fw, "error": str(exc)}
     return {"firmware": fw, **effort(profile, xyz)}
 
 
