@@ -119,14 +119,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--modes", default=None, help="comma-separated modes (default: every fast mode of the machine)")
     ap.add_argument("--all-shapers", action="store_true", help="every input shaper, not only ZV/MZV/EI/2HUMP_EI")
     ap.add_argument("--delta", action="store_true", help="also the delta sample (slow: coarse grid)")
+    ap.add_argument("--delta-only", action="store_true", help="only the delta sample")
     ap.add_argument("--delta-grid", default="0.9,1.0,1.1", help="frequency scales for the delta (damping x1 only)")
     args = ap.parse_args(argv)
     args.limits = [float(v) for v in args.limit_um.split(",")]
     only = [m.strip() for m in args.modes.split(",")] if args.modes else None
     print("plant mismatch: each mode's command computed once on the nominal model, run on scaled plants")
-    for prof, sample in CASES:
+    for prof, sample in ([] if args.delta_only else CASES):
         run_case(prof, sample, only, args, list(DEFAULT_FREQ_SCALES), _scales(args.fine))
-    if args.delta:
+    if args.delta or args.delta_only:
         grid = _scales(args.delta_grid)
         run_case(*DELTA_CASE, only, args, grid, grid, damping=(1.0,))
     return 0
