@@ -15,7 +15,7 @@ from ..simulation import compare_modes, simulate_file
 from ..simulation.mismatch import DEFAULT_DAMPING_SCALES, DEFAULT_FREQ_SCALES, sweep
 from ..simulation.plant import plant_of
 from ..simulation.plot import plot_mismatch, plot_modes
-from ..simulation.report import carriage_table, effort_table, firmware_table, mismatch_table, mode_table
+from ..simulation.report import carriage_table, effort_table, firmware_table, mismatch_table, mode_table, payload_table
 from ._options import parse_options
 
 
@@ -88,6 +88,8 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
     click.echo(f"{input_path}: profile {profile.name} ({profile.kind}){plant_note}, {run.planned.shape[0]} samples")
     click.echo(mode_table(results, doc["duration_s"]))
     click.echo(effort_table(results))
+    if doc.get("payload"):
+        click.echo(payload_table(results, doc["payload"]))
     if profile.kind == "delta":
         click.echo(carriage_table(results))
     if firmware:

@@ -46,6 +46,9 @@ class Plant:
     freq_scale: float = 1.0
     damping_scale: float = 1.0
     plant_mode: str | None = None
+    #: the mass on the profile's ``[payload]`` axis at each sample (kg): that axis then runs
+    #: the mass-varying plant of :mod:`gcode_fbs.dynamics.payload` (None: the fixed model)
+    payload_kg: np.ndarray | None = dataclasses.field(default=None, compare=False, repr=False)
 
     def simulate(self, command_xyz_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         """Nozzle positions (N, 3) for a command (N, 3) and, for a delta, the carriage positions."""
@@ -55,9 +58,17 @@ class Plant:
 
             sim = simulate_delta(prof.dynamics, prof.kinematics, command_xyz_mm)
             return np.asarray(sim.xyz_mm, float), np.asarray(sim.joints_mm, float)
+        if self.payload_kg is not None and getattr(prof, "payload", None) is not None:
+            from ..dynamics.payload import simulate_payload_plant  # noqa: PLC0415
+
+            return simulate_payload_plant(prof, command_xyz_mm, self.payload_kg), None
         from ..dynamics.simulate import simulate_plant  # noqa: PLC0415
 
         return simulate_plant(prof, command_xyz_mm), None
+
+    def with_payload(self, payload_kg: np.ndarray | None) -> "Plant":
+        """This plant with the ``[payload]`` axis carrying ``payload_kg`` (kg per sample)."""
+        return dataclasses.replace(self, payload_kg=None if payload_kg is None else np.asarray(payload_kg, float))
 
     def scaled(self, freq_scale: float = 1.0, damping_scale: float = 1.0, plant_mode: str | None = None) -> "Plant":
         """This plant with plant mode ``plant_mode`` (None: all) scaled (:mod:`gcode_fbs.dynamics.mismatch`)."""
@@ -67,7 +78,12 @@ class Plant:
             raise ProfileError(f"{self.profile.name}: {exc}") from None
         what = plant_mode or "all"
         label = f"{self.label} {what} freq*{freq_scale:g} damping*{damping_scale:g}"
-        return Plant(dataclasses.replace(self.profile, dynamics=dyn), label, freq_scale, damping_scale, plant_mode)
+        prof = dataclasses.replace(self.profile, dynamics=dyn)
+        pay = getattr(prof, "payload", None)
+        if pay is not None and plant_mode in (None, pay.axis) and pay.modes:  # the empty axis's modes, scaled alike
+            prof = dataclasses.replace(prof, payload=dataclasses.replace(
+                pay, modes=tuple((f * freq_scale, z * damping_scale, g) for f, z, g in pay.modes)))
+        return Plant(prof, label, freq_scale, damping_scale, plant_mode, self.payload_kg)
 
 
 def plant_of(command_profile, plant_profile=None) -> Plant:

@@ -131,3 +131,22 @@ def mismatch_table(sweep: dict) -> str:
         for k, r in enumerate(rows):
             lines.append("  " + "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)))
     return "\n".join(lines)
+
+
+def payload_table(results: list[dict], payload: dict) -> str:
+    """The bed-slinger's early / late printing contour error per mode (``simulate`` with ``[payload]``)."""
+    f0, f1 = payload["freq_hz"]
+    z0, z1 = payload["damping"]
+    pct = f"{payload['tenth'] * 100:g} %"
+    lines = [f"payload on {payload['axis']}: {payload['deposited_kg'] * 1e3:.1f} g deposited on the "
+             f"{payload['empty_mass_kg']:g} kg axis ({payload['filament_diameter_mm']:g} mm filament at "
+             f"{payload['filament_density_g_cm3']:g} g/cm^3): {f0:.2f} Hz, damping {z0:.3f} empty -> {f1:.2f} Hz, "
+             f"{z1:.3f} at the end; the plant follows the mass",
+             f"  printing contour error in the first / last {pct} of the print, um:",
+             f"  {'mode':<20} {'early RMS':>10} {'early max':>10} {'late RMS':>10} {'late max':>10}"]
+    for r in results:
+        e, l = r.get("contour_printing_early_um"), r.get("contour_printing_late_um")
+        if e and l:
+            lines.append(f"  {r['mode']:<20} {fmt(e['rms_um']):>10} {fmt(e['max_um']):>10} {fmt(l['rms_um']):>10} "
+                         f"{fmt(l['max_um']):>10}")
+    return "\n".join(lines)

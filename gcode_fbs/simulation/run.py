@@ -104,16 +104,20 @@ def build_mode(profile, mode: str, options: dict):
 
 
 def run_mode(profile, mode: str, planned: np.ndarray, options: dict, chunk: int = 65536,
-             comp=None) -> tuple[np.ndarray, float]:
+             comp=None, payload_kg: np.ndarray | None = None) -> tuple[np.ndarray, float]:
     """Compensate ``planned`` (N, 3) with ``mode`` in streaming chunks; return the command and the compute time (s).
 
     ``comp``: a fresh compensator from :func:`build_mode` (built here when None); building
-    it is not part of the compute time.
+    it is not part of the compute time.  ``payload_kg`` (N,): the deposited mass, for a
+    compensator that ``takes_payload`` (``fbs-payload``).
     """
     if comp is None:
         comp = build_mode(profile, mode, options)
     t0 = time.perf_counter()
-    parts = [comp.push(planned[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
+    if payload_kg is not None and getattr(comp, "takes_payload", False):
+        parts = [comp.push(planned[i:i + chunk], payload_kg[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
+    else:
+        parts = [comp.push(planned[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
     parts.append(comp.finish())
     dt = time.perf_counter() - t0
     cmd = np.concatenate([np.asarray(p, float).reshape(-1, 3) for p in parts])
@@ -263,12 +267,17 @@ def simulate_file(profile, input_path, modes: list[str], options: dict, *, firmw
     kind = np.asarray(traj.kind)
     duration_s = planned.shape[0] * profile.sample_period_s
     run = SimulationRun({}, planned, kind, segs)
+    payload_kg, pay_doc = payload_schedule(profile, input_path, np.asarray(traj.e_mm), plant)
+    if payload_kg is not None and getattr(plant.profile, "payload", None) is not None:
+        plant = plant.with_payload(payload_kg)  # the bed carries the print: the mass-varying plant
     results = []
     for m in modes:
-        cmd, dt = run_mode(profile, m, planned, options, comp=comps.pop(m))
+        cmd, dt = run_mode(profile, m, planned, options, comp=comps.pop(m), payload_kg=payload_kg)
         rep, ce, out = evaluate(profile, planned, kind, segs, cmd, plant)
         rep = {"mode": m, **rep, "compute_s": dt,
                "realtime_factor": (duration_s / dt) if (m != "none" and dt > 0) else None}
+        if pay_doc is not None:
+            rep.update(early_late_um(ce, kind, pay_doc["tenth"]))
         if firmware:
             rep["firmware_run"] = firmware_report(profile, input_path, m, options, firmware, segs, pad_s, plant)
             rep["written_effort"] = {"firmware": firmware, **rep["firmware_run"]["written_effort"]}
@@ -290,4 +299,44 @@ def simulate_file(profile, input_path, modes: list[str], options: dict, *, firmw
                 none_max_um, r["contour_all_um"]["max_um"], r["firmware_run"]["contour_all_um"]["max_um"])
     run.report.update({"input": str(input_path), "profile": profile.name, "plant": plant.label,
                        "samples": int(planned.shape[0]), "duration_s": duration_s, "modes": results})
+    if pay_doc is not None:
+        run.report["payload"] = pay_doc
     return run
+
+
+def payload_schedule(profile, input_path, e_mm: np.ndarray, plant=None) -> tuple[np.ndarray | None, dict | None]:
+    """The mass the print deposits on the ``[payload]`` axis at each sample (kg), and what the report says of it.
+
+    The filament is the file header's, else the profile's (:func:`gcode_fbs.gcode.filament.file_extruder`;
+    a bad density in the header is an error naming its line).  ``(None, None)`` without ``[payload]``.
+    """
+    pay = getattr(profile, "payload", None)
+    if pay is None or e_mm.size == 0:
+        return None, None
+    from ..deposition import deposited_mass_kg  # noqa: PLC0415
+    from ..gcode.filament import file_extruder  # noqa: PLC0415
+
+    ext = file_extruder(input_path, profile.extruder, strict=True)
+    kg = deposited_mass_kg(e_mm, ext.filament_diameter_mm, ext.filament_density_g_cm3)
+    ppay = getattr(getattr(plant, "profile", profile), "payload", None) or pay
+    f0, z0, _ = ppay.modes[0] if ppay.modes else (float("nan"), float("nan"), 0.0)
+    f1, z1 = ppay.mode_at(f0, z0, float(kg[-1]))
+    return kg, {"axis": pay.axis, "empty_mass_kg": pay.empty_mass_kg, "deposited_kg": float(kg[-1]),
+                "filament_diameter_mm": ext.filament_diameter_mm, "filament_density_g_cm3": ext.filament_density_g_cm3,
+                "freq_hz": [f0, f1], "damping": [z0, z1], "tenth": EARLY_LATE_FRACTION}
+
+
+#: the part of the printing time "early" and "late" in the print cover (first / last tenth)
+EARLY_LATE_FRACTION = 0.1
+
+
+def early_late_um(ce_mm: np.ndarray, kind: np.ndarray, fraction: float = EARLY_LATE_FRACTION) -> dict:
+    """Printing contour error (um) over the first and the last ``fraction`` of the printing time span."""
+    idx = np.flatnonzero(kind == EXTRUDE)
+    if idx.size == 0:
+        return {}
+    span = idx[-1] - idx[0]
+    early = idx[idx <= idx[0] + fraction * span]
+    late = idx[idx >= idx[-1] - fraction * span]
+    return {"contour_printing_early_um": summarize_um(ce_mm[early]).as_dict(),
+            "contour_printing_late_um": summarize_um(ce_mm[late]).as_dict()}
