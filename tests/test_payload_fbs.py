@@ -147,3 +147,49 @@ def test_options_are_checked(prof):
     xyz = _path(5, 6000)
     with pytest.raises(CompensationError, match="raise the option max_payload_kg"):
         _run(comp, xyz, np.full(xyz.shape[0], 0.05))
+
+
+def _heavy_print(tmp_path):
+    """A short print that deposits ~60 g (far more E per mm than a slicer would write) and homes midway."""
+    lines = ["G21", "G90", "M83", "G1 Z0.3 F600", "G1 X60 Y60 F6000"]
+    for k in range(12):
+        for x, y in ((140, 60), (140, 140), (60, 140), (60, 60)):
+            lines.append(f"G1 X{x} Y{y} E90 F6000")
+        lines.append("G1 E-2 F2400")
+        lines.append("G1 E2 F2400")
+        if k == 6:
+            lines += ["G28 X Y", "G1 X60 Y60 F6000"]
+    p = tmp_path / "heavy.gcode"
+    p.write_text("\n".join(lines) + "\n")
+    return p
+
+
+def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
+    """process --format samples with auto (fbs-payload) against the compensator run here on the same plan
+    with the mass from its E; before the G28 the two must agree, and y must differ from fixed-model fbs."""
+    from gcode_fbs.deposition import deposited_mass_kg
+    from gcode_fbs.pipeline import process_file
+    from gcode_fbs.simulation.run import plan_file
+
+    src = _heavy_print(tmp_path)
+    res = process_file(src, tmp_path / "auto.npz", profile=prof, compensation="auto", fmt="samples")
+    assert res["compensation"] == "fbs-payload"
+    process_file(src, tmp_path / "fbs.npz", profile=prof, compensation="fbs", fmt="samples")
+    with np.load(tmp_path / "auto.npz") as z:
+        auto = np.column_stack([z["x_mm"], z["y_mm"], z["e_mm"]])
+    with np.load(tmp_path / "fbs.npz") as z:
+        fbs = np.column_stack([z["x_mm"], z["y_mm"]])
+    comp = compensation.build("fbs-payload", prof)
+    traj, planned, _ = plan_file(prof, src, comp.pad_s)
+    pay = deposited_mass_kg(np.asarray(traj.e_mm))
+    assert pay[-1] == pytest.approx(12 * 4 * 90 * 2.98254952550181e-6, rel=1e-9)  # the retractions deposit nothing
+    # the same plan up to where the pipeline settles before the G28 X Y (a line where the firmware moves)
+    g28 = src.read_text().splitlines().index("G28 X Y") + 1
+    home = int(np.flatnonzero(np.asarray(traj.line) >= g28)[0])
+    np.testing.assert_array_equal(np.asarray(traj.e_mm)[:home], auto[:home, 2])
+    ref = _run(comp, planned[:home], pay[:home])
+    n = home - 2 * comp.settings.window_points  # before the settle and the end fade of the first compensator
+    # (the pre-actuation before the first move from y = 0 is clamped onto the travel by the pipeline)
+    np.testing.assert_allclose(auto[:n, 1], np.maximum(ref[:n, 1], 0.0), rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(auto[:, 0], fbs[:, 0])  # x: the same solve
+    assert np.abs(auto[:, 1] - fbs[:, 1]).max() > 1e-3  # y: ~50 g on the bed is another model

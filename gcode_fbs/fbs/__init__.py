@@ -7,6 +7,8 @@ Which class is which controller (the CLI name is the one name used in code and d
 Thesis controller          CLI name                    Window stream (solve)                        Equations
 =========================  ==========================  ===========================================  ==================
 LTI FBS per axis           ``fbs``                     ``core.lti.LtiFbsStream``                    2.16, B.2-B.3
+LTI FBS, mass-scheduled    ``fbs-payload``             ``payload.stream.ScheduledLtiStream``        B.2-B.3 per level,
+(a bed-slinger's bed)                                  (the other axes ``core.lti.LtiFbsStream``)   Sec. 4.2.2 (c)
 H-frame, decoupled         ``fbs-racking``             ``hframe.racking.DecoupledRackingStream``    2.23, C.4 (x: C.3
                                                        (x: ``hframe.xsolve.FixedLeverXStream``)     at a fixed lever)
 H-frame, coupled           ``fbs-racking-coupled``     ``hframe.racking.CoupledRackingStream``      2.22, C.3
@@ -26,6 +28,8 @@ Layout:
   (:mod:`.core.settings`), the window-stream base that owns the coefficient and
   input buffers, trimming and end padding (:mod:`.core.stream`) and the LTI
   window solve (:mod:`.core.lti`).
+* :mod:`.payload` -- a bed-slinger's bed axis: the LTI window solve on a grid of the
+  deposited mass, the level per window from the mass at its first row (issue 19).
 * :mod:`.hframe` -- the racking solves of the H-frame (Ch. II, App. C).
 * :mod:`.delta` -- the delta's joint-space LPV solves (Ch. IV): window geometry
   and kernels (:mod:`.delta.window`), least-squares / QR / switching solves

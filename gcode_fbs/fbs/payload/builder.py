@@ -66,7 +66,7 @@ class PayloadCompensator(FbsCompensator):
                 raise CompensationError(f"payload_kg has {pay.size} samples for {np.asarray(xyz_mm).reshape(-1, 3).shape[0]}")
             if not np.all(np.isfinite(pay)):
                 raise CompensationError("non-finite deposited mass")
-            self.core.payload_kg = pay
+            self.core.payload_kg = pay if pay.size else None
         return super().push(xyz_mm)
 
     @property

@@ -1,0 +1,196 @@
+"""Bed-slinger payload (issue 19): fbs vs MZV vs fbs-payload early and late in a real print, and the speed.
+
+Error table (``--errors``, default on the PrusaSlicer 50 x 50 x 40 mm solid block of
+tests/data/gcode, ~5 h and 124 g on ``cartesian_generic``): each mode compensates the
+planned print (``fbs-payload`` given the mass deposited at each sample), the command runs
+through the mass-varying plant (:mod:`gcode_fbs.dynamics.payload`), and the printing
+contour error is measured over the first and the last tenth of the printing time.
+Streamed in chunks (a whole-print ``simulate`` of a 5-hour file needs several GB); the
+contour error is computed only on those two tenths (against the path within 1 mm of
+their layers: exact, the errors are microns and the layers 0.2 mm apart).  It also
+runs ``fbs-payload`` with ten times finer mass levels (``freq_step=0.00025``): the
+change is what the plain switch between levels costs.
+
+Speed (``--speed``): ``process`` end to end on the planner benchmark's ~5-hour tiled
+cube print with ``cartesian_generic`` (none / fbs / fbs-payload, each in its own
+process), and the compensation alone on its planned trajectory.
+
+    python benchmarks/bench_payload.py                 # errors on the block (~20 min on a loaded machine)
+    python benchmarks/bench_payload.py --speed --no-errors
+    python benchmarks/bench_payload.py --file my_block.gcode --profile my_bedslinger
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # one core, as the speed targets are stated
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import pathlib  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
+from bench_planner import build_tiled_print  # noqa: E402
+
+from gcode_fbs import compensation  # noqa: E402
+from gcode_fbs.deposition import DepositedMass
+from gcode_fbs.dynamics.payload import PayloadPlantStream
+from gcode_fbs.gcode.filament import file_extruder
+from gcode_fbs.gcode.model import Move, MoveKind
+from gcode_fbs.gcode.reader import read_events
+from gcode_fbs.metrics import contour_error_mm
+from gcode_fbs.planning.trajectory import plan_chunks
+from gcode_fbs.profiles import load_profile
+
+BLOCK = "prusaslicer_block50x50x40_solid_hframe.gcode"
+EXTRUDE = int(MoveKind.EXTRUDE)
+
+
+def _plan(profile, path, pad_s=0.4):
+    moves = []
+
+    def events():
+        for ev in read_events(path, path=str(path), home_mm=tuple(profile.home_mm)):
+            if isinstance(ev, Move) and ev.start[:3] != ev.end[:3]:
+                moves.append(ev)
+            yield ev
+
+    chunks = list(plan_chunks(events(), profile.limits, junction=profile.junction, sample_period_s=profile.sample_period_s,
+                              pad_start_s=pad_s, pad_end_s=pad_s, initial_position_mm=(*profile.home_mm, 0.0)))
+    pr = [mv for mv in moves if int(mv.kind) == EXTRUDE]
+    return chunks, np.array([mv.start[:3] for mv in pr], float), np.array([mv.end[:3] for mv in pr], float)
+
+
+def errors(profile, path, fraction=0.1) -> None:
+    t0 = time.perf_counter()
+    chunks, sa, sb = _plan(profile, path)
+    kind = np.concatenate([c.kind for c in chunks])
+    n = kind.size
+    ext = file_extruder(path, profile.extruder, strict=True)
+    dep = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)
+    pays = [dep.push(c.e_mm) for c in chunks]
+    pay_all = np.concatenate(pays)
+    pl = profile.payload
+    f1, _ = pl.mode_at(pl.modes[0][0], pl.modes[0][1], dep.total_kg)
+    print(f"{path.name} on {profile.name}: {n / 3.6e6:.2f} h ({n} samples, planned in {time.perf_counter() - t0:.0f} s), "
+          f"{dep.total_kg * 1e3:.1f} g deposited: {pl.axis} {pl.modes[0][0]:g} Hz empty -> {f1:.2f} Hz at the end")
+    idx = np.flatnonzero(kind == EXTRUDE)
+    span = idx[-1] - idx[0]
+    parts = {"early": idx[idx <= idx[0] + fraction * span], "late": idx[idx >= idx[-1] - fraction * span]}
+    keep = np.sort(np.concatenate(list(parts.values())))
+    print(f"max / RMS printing contour error (um), first and last {fraction * 100:g} % of the printing time; "
+          "the plant follows the mass")
+    print(f"  {'mode':<30} {'early max':>9} {'early RMS':>9} {'late max':>9} {'late RMS':>9} {'x real time':>11}")
+    for mode, opts in (("fbs", {}), ("mzv", {}), ("fbs-payload", {}), ("fbs-payload", {"freq_step": 0.00025})):
+        comp = compensation.build(mode, profile, opts)
+        takes = getattr(comp, "takes_payload", False)
+        plant = PayloadPlantStream(profile)
+        kept = np.zeros((keep.size, 3))
+        cur = pos = 0
+        tc = 0.0
+
+        def consume(cmd):
+            nonlocal cur, pos
+            k = cmd.shape[0]
+            if k:
+                out = plant.push(cmd, pay_all[cur:cur + k])
+                w = keep[(keep >= cur) & (keep < cur + k)]
+                kept[pos:pos + w.size] = out[w - cur]
+                pos += w.size
+                cur += k
+
+        for c, p in zip(chunks, pays):
+            t1 = time.perf_counter()
+            cmd = comp.push(c.xyz_mm, p) if takes else comp.push(c.xyz_mm)
+            tc += time.perf_counter() - t1
+            consume(cmd)
+        t1 = time.perf_counter()
+        cmd = comp.finish()
+        tc += time.perf_counter() - t1
+        consume(cmd)
+        cells = []
+        for ix in parts.values():
+            pts = kept[np.searchsorted(keep, ix)]
+            z0, z1 = pts[:, 2].min() - 1.0, pts[:, 2].max() + 1.0
+            near = (np.minimum(sa[:, 2], sb[:, 2]) <= z1) & (np.maximum(sa[:, 2], sb[:, 2]) >= z0)
+            ce = contour_error_mm(pts, sa[near], sb[near]) * 1e3
+            cells += [ce.max(), float(np.sqrt(np.mean(ce ** 2)))]
+        label = mode + "".join(f" {k}={v:g}" for k, v in opts.items())
+        print(f"  {label:<30} {cells[0]:9.2f} {cells[1]:9.2f} {cells[2]:9.2f} {cells[3]:9.2f} "
+              f"{n * profile.sample_period_s / tc:11.0f}", flush=True)
+
+
+_CHILD = r"""
+import json, resource, sys, time
+from gcode_fbs.pipeline import process_file
+from gcode_fbs.profiles import load_profile
+src, dst, mode, prof = sys.argv[1:5]
+prof = load_profile(prof)
+t0, c0 = time.perf_counter(), time.process_time()
+s = process_file(src, dst, profile=prof, compensation=mode)
+out = {k: s[k] for k in ("duration_s", "segments", "compensation")}
+out["wall_s"] = time.perf_counter() - t0
+out["cpu_s"] = time.process_time() - c0
+out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+print(json.dumps(out))
+"""
+
+
+def speed(profile) -> None:
+    print(f"\nSpeed on {profile.name} (one core):")
+    with tempfile.TemporaryDirectory() as tmp:
+        src = pathlib.Path(tmp) / "tiled.gcode"
+        copies = build_tiled_print(src)
+        chunks, _, _ = _plan(profile, src)
+        n = sum(len(c) for c in chunks)
+        ext = file_extruder(src, profile.extruder)
+        dep = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)
+        pays = [dep.push(c.e_mm) for c in chunks]
+        for mode in ("fbs", "fbs-payload"):
+            comp = compensation.build(mode, profile, {})
+            takes = getattr(comp, "takes_payload", False)
+            t0 = time.perf_counter()
+            for c, p in zip(chunks, pays):
+                comp.push(c.xyz_mm, p) if takes else comp.push(c.xyz_mm)
+            comp.finish()
+            dt = time.perf_counter() - t0
+            extra = f"; {comp.levels.built} mass levels" if takes else ""
+            print(f"  compensation only, {mode:12s}: {n * profile.sample_period_s / dt:7.0f} x real time "
+                  f"({n / 3.6e6:.2f} h in {dt:.2f} s; {dep.total_kg * 1e3:.0f} g deposited{extra})", flush=True)
+        del chunks
+        print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process):")
+        for mode in ("none", "fbs", "auto"):
+            res = subprocess.run([sys.executable, "-c", _CHILD, str(src), str(pathlib.Path(tmp) / "out.gcode"), mode,
+                                  str(profile.path)], capture_output=True, text=True)
+            if res.returncode:
+                raise SystemExit(res.stderr)
+            r = json.loads(res.stdout.strip().splitlines()[-1])
+            print(f"  process --compensation {mode:5s} ({r['compensation']:11s}): {r['duration_s'] / r['wall_s']:6.0f} x real "
+                  f"time ({r['duration_s'] / r['cpu_s']:6.0f} x per CPU-second; {r['duration_s'] / 3600:.2f} h in "
+                  f"{r['wall_s']:.1f} s; peak RSS {r['peak_rss_mb']:.0f} MB; load {os.getloadavg()[0]:.1f})", flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--file", type=pathlib.Path, default=None, help=f"the print for the error table (default {BLOCK})")
+    ap.add_argument("--profile", default="cartesian_generic", help="a profile with [payload]")
+    ap.add_argument("--no-errors", action="store_true", help="skip the error table")
+    ap.add_argument("--speed", action="store_true", help="also measure throughput on the ~5-hour print")
+    args = ap.parse_args()
+    profile = load_profile(args.profile)
+    if profile.payload is None:
+        raise SystemExit(f"profile {profile.name} has no [payload]")
+    if not args.no_errors:
+        errors(profile, args.file or gcode_file(BLOCK))
+    if args.speed:
+        speed(profile)
+
+
+if __name__ == "__main__":
+    main()
