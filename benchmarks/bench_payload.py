@@ -39,7 +39,7 @@ from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
 from bench_planner import build_tiled_print  # noqa: E402
 
 from gcode_fbs import compensation  # noqa: E402
-from gcode_fbs.deposition import DepositedMass
+from gcode_fbs.planning.deposition import DepositedMass
 from gcode_fbs.dynamics.payload import PayloadPlantStream
 from gcode_fbs.gcode.filament import file_extruder
 from gcode_fbs.gcode.model import Move, MoveKind

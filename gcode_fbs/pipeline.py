@@ -68,7 +68,7 @@ class _Realigner:
 
     def __init__(self, compensator: Any, rebuild: Callable[[], Any] | None = None, deposit: Any = None):
         self.c = compensator
-        #: with ``deposit`` (a :class:`~gcode_fbs.deposition.DepositedMass`), a compensator that
+        #: with ``deposit`` (a :class:`~gcode_fbs.planning.deposition.DepositedMass`), a compensator that
         #: ``takes_payload`` gets the mass deposited at each sample beside the samples
         self.deposit = deposit
         #: with ``rebuild``, a fresh compensator takes over at every Reposition (a G28 in the
@@ -432,7 +432,7 @@ def process_file(
         fw_limits = (INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
     deposit = None
     if getattr(compensator, "takes_payload", False):  # a bed-slinger's schedule: the mass deposited from E
-        from .deposition import DepositedMass  # noqa: PLC0415
+        from .planning.deposition import DepositedMass  # noqa: PLC0415
 
         ext = file_extruder(src_p, profile.extruder, strict=True)
         deposit = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)

@@ -54,7 +54,7 @@ class PayloadCompensator(FbsCompensator):
 
     ``push(xyz_mm (n, 3), payload_kg (n,))``; without ``payload_kg`` the last payload is
     held (nothing deposited before the first).  ``takes_payload`` tells the pipeline to
-    pass it (:mod:`gcode_fbs.deposition` computes it from E).
+    pass it (:mod:`gcode_fbs.planning.deposition` computes it from E).
     """
 
     takes_payload = True
