@@ -71,6 +71,7 @@ class _Realigner:
         #: with ``deposit`` (a :class:`~gcode_fbs.planning.deposition.DepositedMass`), a compensator that
         #: ``takes_payload`` gets the mass deposited at each sample beside the samples
         self.deposit = deposit
+        self.last_payload_kg: np.ndarray | None = None
         #: with ``rebuild``, a fresh compensator takes over at every Reposition (a G28 in the
         #: middle of the file): the machine homes there, so no correction may stream across
         #: the jump of the planned position (the old one finishes first).
@@ -110,6 +111,7 @@ class _Realigner:
         self.n_in += len(ch)
         n = len(ch)
         pay = self.deposit.push(ch.e_mm) if self.deposit is not None else None
+        self.last_payload_kg = pay
         cuts: list[int] = []
         if self.rebuild is not None and ch.markers:
             cuts = sorted({mk.index - ch.start_index for mk in ch.markers
@@ -145,6 +147,18 @@ class _Realigner:
         if self.n_out != self.n_in:
             raise CompensationError(f"the compensator returned {self.n_out} samples for {self.n_in}; they must match")
         return ready
+
+
+def _aligned(align: _Realigner, ch: Chunk, path: str) -> list[Chunk]:
+    """``align.push(ch)``; a compensation error (e.g. a bed's mass past its schedule) names the chunk's first line."""
+    try:
+        return align.push(ch)
+    except GcodeFbsError as exc:
+        k = 0
+        at_kg, pay = getattr(exc, "payload_kg", None), getattr(align, "last_payload_kg", None)
+        if at_kg is not None and pay is not None and pay.size and pay[-1] >= at_kg:
+            k = int(np.argmax(pay >= at_kg))  # the sample where the deposited mass got there
+        raise exc.located(path, int(ch.line[k]) or None) from None
 
 
 def _check_written_rates(writer: Any, chunk: Chunk, limits: tuple[float, float], ts: float, mode: str) -> None:
@@ -477,7 +491,7 @@ def process_file(
             except GcodeFbsError as exc:
                 raise exc.located(str(src_p), getattr(ev, "line", None)) from None
             for ch in chunks:
-                for ready in align.push(ch):
+                for ready in _aligned(align, ch, str(src_p)):
                     emit(ready)
                 if progress:
                     ln = int(ch.line[-1])
@@ -485,7 +499,7 @@ def process_file(
                         last_line = ln
                         progress(last_line, total_lines)
         for ch in planner.finish():
-            for ready in align.push(ch):
+            for ready in _aligned(align, ch, str(src_p)):
                 emit(ready)
         for ready in align.finish():
             emit(ready)

@@ -150,7 +150,7 @@ def test_options_are_checked(prof):
 
 
 def _heavy_print(tmp_path):
-    """A short print that deposits ~60 g (far more E per mm than a slicer would write) and homes midway."""
+    """A short print that deposits 12.9 g in 50 s (far more E per mm than a slicer would write) and homes midway."""
     lines = ["G21", "G90", "M83", "G1 Z0.3 F600", "G1 X60 Y60 F6000"]
     for k in range(12):
         for x, y in ((140, 60), (140, 140), (60, 140), (60, 60)):
@@ -192,4 +192,28 @@ def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     # (the pre-actuation before the first move from y = 0 is clamped onto the travel by the pipeline)
     np.testing.assert_allclose(auto[:n, 1], np.maximum(ref[:n, 1], 0.0), rtol=0, atol=1e-9)
     np.testing.assert_array_equal(auto[:, 0], fbs[:, 0])  # x: the same solve
-    assert np.abs(auto[:, 1] - fbs[:, 1]).max() > 1e-3  # y: ~50 g on the bed is another model
+    assert np.abs(auto[:, 1] - fbs[:, 1]).max() > 1e-3  # y: 13 g on the bed is another model
+
+
+def test_a_mass_past_the_schedule_names_file_and_line(prof, tmp_path, capsys):
+    from _identify_helpers import cli_error
+
+    src = _heavy_print(tmp_path)
+    err = cli_error(["process", str(src), "-o", str(tmp_path / "o.gcode"), "--profile", "cartesian_generic",
+                     "--option", "max_payload_kg=0.005", "-q"], capsys)
+    assert f"{src}:" in err and "raise the option max_payload_kg" in err
+    line = int(err.split(f"{src}:")[1].split(":")[0])
+    # the line being printed when the deposited mass first took the level past 5 g
+    from gcode_fbs.fbs.payload.levels import MassLevels
+    lv = compensation.build("fbs-payload", prof, {"max_payload_kg": 0.005}).levels
+    at_mm = lv.level_start_kg(lv.max_level + 1) / 2.98254952550181e-6
+    text = src.read_text().splitlines()
+    e = high = 0.0
+    expect = None
+    for i, s in enumerate(text, 1):  # relative E: the running maximum of its sum is what was deposited
+        if " E" in s:
+            e += float(s.split(" E")[1].split()[0])
+            high = max(high, e)
+            if high >= at_mm and expect is None:
+                expect = i
+    assert isinstance(lv, MassLevels) and line == expect and not (tmp_path / "o.gcode").exists()

@@ -66,6 +66,10 @@ class MassLevels:
         """Payload (kg) of ``level``: ``m0 ((1 - step)^(-2 k) - 1)``."""
         return float(self.payload.empty_mass_kg * math.expm1(-2.0 * level * self._log_r))
 
+    def level_start_kg(self, level: int) -> float:
+        """The lightest payload (kg) :meth:`level_of` puts on ``level`` (half a step below its frequency)."""
+        return float(max(0.0, self.payload.empty_mass_kg * math.expm1(-2.0 * (level - 0.5) * self._log_r)))
+
     def level_of(self, payload_kg: float | np.ndarray) -> Any:
         """The level nearest to ``payload_kg`` in log-frequency (vectorised)."""
         p = np.maximum(np.asarray(payload_kg, dtype=float), 0.0)
@@ -79,9 +83,11 @@ class MassLevels:
         if s is not None:
             return s
         if level > getattr(self, "max_level", level):
-            raise CompensationError(
+            exc = CompensationError(
                 f"the deposited mass reached {self.payload_of(level) * 1e3:.0f} g on the {self.payload.axis} axis, past "
                 f"the {self.max_payload_kg * 1e3:.0f} g the mass schedule covers: raise the option max_payload_kg")
+            exc.payload_kg = self.level_start_kg(level)  # the pipeline names the line where the print got there
+            raise exc
         plant = self.payload.plant_at(self.payload_of(level), self.dt_s)
         s = self._make(plant, self.settings, self.row0)
         if self.row0 is not None and s.row0 != self.row0:
@@ -91,9 +97,11 @@ class MassLevels:
         # (most of a level's build time) are needed only when it has not
         radius = 0.0 if s.recursion_fir is not None else s.recursion_radius()
         if radius >= STABLE_RADIUS:
-            raise CompensationError(
+            exc = CompensationError(
                 f"FBS window recursion of the {self.payload.axis} axis with {self.payload_of(level) * 1e3:.0f} g on it "
                 f"is unstable (spectral radius {radius:.3g} >= {STABLE_RADIUS}): lengthen window_points or lower update")
+            exc.payload_kg = self.level_start_kg(level)
+            raise exc
         self._solvers[level] = s
         return s
 
