@@ -1,9 +1,9 @@
 """Batch conversion speed-up: 20 files with --jobs 2 against --jobs 1.
 
-Copies one real slicer file (default: the repo's tests/data PrusaSlicer cube) 20 times into a temporary folder, converts them with
-``gcode_fbs.batch.run_batch`` (the code behind ``gcode-fbs process ... --out-dir
---jobs``) once with one worker and once with two, checks that both runs produced
-identical outputs, and prints the wall times and the speed-up (target about 1.7x
+Copies one real slicer file (default: the repo's tests/data PrusaSlicer cube) 20 times
+into a temporary folder, converts them with ``gcode_fbs.batch.run_batch`` (the code
+behind ``gcode-fbs process ... --out-dir --jobs``) once with one worker and once with
+two, checks that both runs produced identical outputs, and prints the wall times and the speed-up (target about 1.7x
 on 2 cores).  The machine should be otherwise idle for a meaningful figure.
 
     python benchmarks/bench_batch.py [--files 20] [--source FILE] [--profile P] [--compensation C]

@@ -53,7 +53,8 @@ def raw_lines(path: pathlib.Path) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("files", nargs="*", type=pathlib.Path, help="G-code files (default: the four slicer files of tests/data/gcode/)")
+    ap.add_argument("files", nargs="*", type=pathlib.Path,
+                    help="G-code files (default: the four slicer files of tests/data/gcode/)")
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args(argv)
     files = args.files or slices()

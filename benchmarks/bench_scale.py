@@ -1,8 +1,8 @@
 """Scale benchmark (issue 8): peak memory flat with file size, time linear in it.
 
 Builds inputs of increasing size in a temporary folder by tiling a real slicer
-file (default: the repo's tests/data PrusaSlicer cube) (the later copies without their G28: one continuous, very long valid
-job), runs
+file (default: the repo's tests/data PrusaSlicer cube; the later copies without
+their G28: one continuous, very long valid job), runs
 ``gcode-fbs process`` on each in a fresh subprocess and prints, per
 compensation mode and size: wall time, time per MB, the time ratio to the
 previous size over the size ratio (linear: <= 1.1, i.e. 2x the file at most
