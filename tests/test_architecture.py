@@ -17,7 +17,8 @@ import sys
 
 import pytest
 
-PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "gcode_fbs"
+REPO = pathlib.Path(__file__).resolve().parents[1]
+PACKAGE = REPO / "gcode_fbs"
 
 #: The layers, bottom first.  machines < dynamics < profiles is one tier of the design split
 #: in three so the old cycle (dynamics -> machines -> profiles -> dynamics) cannot come back.
@@ -239,6 +240,24 @@ def test_no_import_cycles():
     assert not comps, f"import cycles: {comps}"
 
 
+def test_profile_parsing_lives_in_profiles():
+    """Only profiles/ reads profile tables (its schema getters), lazily or not."""
+    users = sorted({name for name, edges in EDGES.items() for t, *_ in edges
+                    if t == "profiles.schema" and not name.startswith("profiles")})
+    assert not users, f"profile tables parsed outside profiles/: {users}"
+
+
+_SHARED = re.compile(r"""\.\./shared|/\s*["']shared["']""")
+
+
+def test_tests_and_benchmarks_stand_alone():
+    """A fresh clone has nothing beside it: no test or benchmark builds a path into ../shared."""
+    bad = [f"{f.relative_to(REPO)}:{n}" for folder in ("tests", "benchmarks") for f in sorted((REPO / folder).rglob("*.py"))
+           if f != pathlib.Path(__file__).resolve()  # (the pattern above)
+           for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1) if _SHARED.search(line)]
+    assert not bad, bad
+
+
 def _closure(start: str) -> set[str]:
     seen, todo = set(), [start]
     while todo:
@@ -315,3 +334,4 @@ def test_core_loads_without_the_edges():
             + "print(' '.join(sorted(m for m in ('click', 'gcodeparser', 'tomllib') if m in sys.modules)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
