@@ -25,7 +25,8 @@ def invoke(*args):
 
 @pytest.fixture(scope="module")
 def rect_json():
-    res = invoke("simulate", str(RECT), "--profile", "hframe_ender5", "--compensation", "none,fbs,fbs-racking", "--json")
+    res = invoke("simulate", str(RECT), "--profile", "hframe_ender5", "--compensation", "none,fbs,fbs-racking", "--json",
+                 "--no-written")
     assert res.exit_code == 0, res.output
     return json.loads(res.output)
 
@@ -62,7 +63,7 @@ def test_none_mode_errors_equal_a_direct_simulation(rect_json):
 
 
 def test_printing_moves_are_measured_separately():
-    res = invoke("simulate", str(PRINT), "--profile", "hframe_ender5", "--compensation", "none", "--json")
+    res = invoke("simulate", str(PRINT), "--profile", "hframe_ender5", "--compensation", "none", "--json", "--no-written")
     assert res.exit_code == 0, res.output
     none = json.loads(res.output)["modes"][0]
     assert 0 < none["contour_printing_um"]["samples"] < none["contour_all_um"]["samples"]
@@ -72,6 +73,7 @@ def test_printing_moves_are_measured_separately():
 def test_text_table_and_compare_modes():
     res = invoke("simulate", str(RECT), "--profile", "hframe_ender5", "--compensation", "auto")
     assert res.exit_code == 0 and "fbs-racking" in res.output and "x real time" in res.output
+    assert "peak actuator effort (actuators A, B, z)" in res.output and "marlin" in res.output
     modes = compare_modes(load_profile("hframe_ender5"))
     # the coupled reference is slow on whole prints: --compare leaves it to --compensation
     assert modes[0] == "none" and {"fbs", "fbs-racking"} <= set(modes) and "fbs-racking-coupled" not in modes
@@ -89,7 +91,7 @@ def test_bad_mode_is_a_one_line_error():
 def test_plot_written_or_clear_message(tmp_path):
     png = tmp_path / "sim.png"
     res = CliRunner().invoke(cli, ["simulate", str(RECT), "--profile", "hframe_ender5", "--compensation", "none,fbs",
-                                   "--plot", str(png)])
+                                   "--plot", str(png), "--no-written"])
     try:
         import matplotlib  # noqa: F401
     except ImportError:
@@ -106,7 +108,8 @@ def test_racking_fbs_on_real_slicer_layers(tmp_path, slicer_gcode):
     cut = next(i for i, ln in enumerate(lines) if ln.startswith(b";LAYER:0")) + 300
     part = tmp_path / "prism_part.gcode"
     part.write_bytes(b"".join(lines[:cut]))
-    res = invoke("simulate", str(part), "--profile", "hframe_ender5", "--compensation", "none,fbs-racking", "--json")
+    res = invoke("simulate", str(part), "--profile", "hframe_ender5", "--compensation", "none,fbs-racking", "--json",
+                 "--no-written")
     assert res.exit_code == 0, res.output
     none, rack = (m["contour_printing_um"] for m in json.loads(res.output)["modes"])
     assert none["samples"] > 1000

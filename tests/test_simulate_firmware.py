@@ -54,6 +54,9 @@ def test_racking_fbs_gain_survives_the_firmware_planner(firmware):
     assert none["firmware_run"]["contour_all_um"]["max_um"] == pytest.approx(none["contour_all_um"]["max_um"], rel=0.05)
     assert fbs["firmware_run"]["surviving_fraction_max"] >= 0.8
     assert fbs["firmware_run"]["segments"] > 0
+    # the written G1s' effort is that firmware run's (no second process run)
+    assert fbs["written_effort"]["firmware"] == firmware
+    assert fbs["written_effort"]["max_accel_mm_s2"] == fbs["firmware_run"]["written_effort"]["max_accel_mm_s2"] > 0
     # The rule check (Marlin planner.cpp _populate_block step rules; Klipper extruder.py check_move): the
     # rectangle does not extrude, so no G1 is re-timed by more than 5 ms and nothing is refused.
     rules = fbs["firmware_run"]["rules"]
