@@ -14,7 +14,7 @@ Actuator coordinates for the effort figures: :func:`gcode_fbs.metrics.actuator_p
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -22,7 +22,19 @@ from ..dynamics.mismatch import scale_dynamics
 from ..errors import ProfileError
 from ..metrics import actuator_positions  # noqa: F401  (re-exported)
 
-__all__ = ["Plant", "actuator_positions", "plant_of"]
+__all__ = ["Plant", "PlantLike", "actuator_positions", "plant_of"]
+
+
+class PlantLike(Protocol):
+    """What ``simulate`` needs of a plant (a plant varying along the print implements this too)."""
+
+    profile: Any
+    label: str
+
+    def simulate(self, command_xyz_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]: ...
+
+    def scaled(self, freq_scale: float = 1.0, damping_scale: float = 1.0,
+               plant_mode: str | None = None) -> "PlantLike": ...
 
 
 @dataclasses.dataclass(frozen=True)
