@@ -215,3 +215,21 @@ def test_mismatch_cli_json_and_text():
     bad = CliRunner().invoke(cli, ["simulate", str(RECT), "--profile", "cartesian_generic", "--mismatch",
                                    "--plant-modes", "racking", "--no-written"])
     assert bad.exit_code != 0 and "unknown plant mode" in str(bad.output) + str(bad.exception)
+
+
+def test_mismatch_plot_written_or_clear_message(tmp_path):
+    from gcode_fbs.errors import GcodeFbsError
+    from gcode_fbs.simulation.plot import plot_mismatch
+
+    rows = [{"group": g, "freq_scale": f, "damping_scale": 1.0, "modes": {"none": {"max_um": 10 + f, "rms_um": 1.0}}}
+            for g in ("all", "x") for f in (0.9, 1.0, 1.1)]
+    doc = {"groups": ["all", "x"], "damping_scales": [1.0], "freq_scales": [0.9, 1.0, 1.1], "rows": rows}
+    png = tmp_path / "mm.png"
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        with pytest.raises(GcodeFbsError, match="matplotlib"):
+            plot_mismatch(str(png), doc)
+    else:
+        plot_mismatch(str(png), doc)
+        assert png.stat().st_size > 1000
