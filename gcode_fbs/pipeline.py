@@ -450,11 +450,11 @@ def process_file(
 
     def emit(ready: Chunk) -> None:
         nonlocal n_samples, duration, clamped
-        effort.push(ready.xyz_mm, [mk.index - ready.start_index for mk in ready.markers if isinstance(mk.event, Reposition)])
         try:
             clamped += guard_chunk(ready, profile)
         except GcodeFbsError as exc:
             raise exc.located(str(src_p)) from None
+        effort.push(ready.xyz_mm, [mk.index - ready.start_index for mk in ready.markers if isinstance(mk.event, Reposition)])
         try:
             writer.write_chunk(ready)
         except OSError as exc:
