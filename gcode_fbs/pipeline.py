@@ -22,32 +22,29 @@ before every line where the firmware moves by itself and after the last move.
 from __future__ import annotations
 
 import collections
+import contextlib
+import dataclasses
 import os
 import pathlib
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
 
-from . import __version__
 from . import compensation as comp_table
+from . import safety
 from .compensation import Identity
-from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError, PlanningError
-from .gcode.header import already_processed, first_header_line
+from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError
+from .gcode.chunk_writer import ChunkWriter, RunTotals, WriterStats
+from .gcode.header import already_processed
 from .gcode.model import FeedOverride, ModalState, Move, ObjectMark, Passthrough, StateChange, Stop
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
-from .safety import FIRMWARE_LIMIT_REL_TOL
 
 FORMATS = ("gcode", "samples", "steps")
 #: Rest added before the first and after the last move, s, unless the compensator
 #: asks for more (attribute ``pad_s``): room to pre-actuate and to settle.
 DEFAULT_PAD_S = 0.25
 CHUNK_SAMPLES = 65536
-
-
-def _peak_accel(lim: Any) -> float:
-    vals = [lim.accel_mm_s2] + [v for v in (lim.travel_accel_mm_s2, lim.retract_accel_mm_s2) if v < float("inf")]
-    return max(vals)
 
 
 def _count_lines(path: pathlib.Path) -> int:
@@ -143,36 +140,12 @@ class _Realigner:
         return ready
 
 
-def _check_written_rates(writer: Any, chunk: Chunk, limits: tuple[float, float], ts: float, mode: str) -> None:
-    """Raise when the G1s written so far need more speed or acceleration than the inserted firmware lines allow.
-
-    The line named is the source line being executed at the planned instant of the
-    offending segment (``Chunk.line``).
-    """
-    v_max, a_max = limits
-    for value, bound, t, what, unit in (
-        (writer.peak_speed_mm_s, v_max, writer.peak_speed_t_s, "a speed", "mm/s"),
-        (writer.peak_accel_mm_s2, a_max, writer.peak_accel_t_s, "an acceleration (per axis)", "mm/s^2"),
-    ):
-        if value > bound * (1.0 + FIRMWARE_LIMIT_REL_TOL):
-            k = int(round(t / ts)) - chunk.start_index
-            line = int(chunk.line[min(max(k, 0), len(chunk) - 1)]) or None
-            err = CompensationError if mode != "none" else PlanningError
-            raise err(
-                f"the timed G-code needs a {what} of {value:.0f} {unit} here, above the {bound:g} {unit} the inserted "
-                "firmware lines allow: lower the speed or acceleration, or check the model",
-                line=line,
-            )
-
-
 def _xyz_offset_changes(prev: Any, ev: Any) -> bool:
     return isinstance(ev, StateChange) and tuple(ev.state.offset_mm[:3]) != tuple(prev.offset_mm[:3])
 
 
 def file_extruder(src: pathlib.Path, default: Any) -> Any:
     """The nozzle and filament the slicer wrote in the file's config block, else ``default`` (the profile's)."""
-    import dataclasses  # noqa: PLC0415
-
     from .gcode.reader import slicer_config  # noqa: PLC0415
 
     try:
@@ -267,6 +240,330 @@ def _refuse_feed_override(events: Any, path: str):
         yield ev
 
 
+
+
+# ---------------------------------------------------------------------------- the job
+@dataclasses.dataclass(frozen=True)
+class Job:
+    """A validated request of :func:`process_file`: the paths, and every setting resolved."""
+
+    src: pathlib.Path
+    dst: pathlib.Path
+    profile: Any
+    #: the compensation's resolved name (never 'auto'), and its builder's options
+    mode: str
+    comp_options: dict
+    fmt: str
+    limits_mode: str
+    #: the junction policy (the profile's unless given)
+    junction: str
+    #: rest before the first and after the last move, s (at least the compensator's ``pad_s``)
+    pad_s: float
+    tolerance_mm: float
+    max_segments_per_s: float
+    arc_tolerance_mm: float
+    firmware_lines: bool
+    step_rules: bool
+    in_place: bool
+    notes: tuple[str, ...]
+    #: the firmware's normal limits (restored wherever it moves by itself)
+    normal: Any
+
+
+def _check_paths(src: Any, dst: Any, *, fmt: str, in_place: bool) -> tuple[pathlib.Path, pathlib.Path]:
+    """The input and output paths (the output is the input with ``in_place``), and the format checked."""
+    src_p = pathlib.Path(src)
+    if in_place:
+        dst = src if dst is None else dst
+    if dst is None:
+        raise OutputError("no output given", path=str(src_p))
+    dst_p = pathlib.Path(dst)
+    if fmt not in FORMATS:
+        raise GcodeFbsError(f"unknown format {fmt!r}; choose from: {', '.join(FORMATS)}")
+    return src_p, dst_p
+
+
+def _check_target(src_p: pathlib.Path, dst_p: pathlib.Path, *, fmt: str, in_place: bool, force: bool) -> None:
+    """Refuse a missing input, an output that would replace it (unless ``in_place``), and a file already processed."""
+    if not src_p.is_file():
+        raise OutputError("no such input file", path=str(src_p))
+    try:
+        same = dst_p.exists() and os.path.samefile(src_p, dst_p)
+    except OSError:
+        same = False
+    same = same or src_p.resolve() == dst_p.resolve()
+    if in_place:
+        if not same:
+            raise OutputError("--in-place writes over the input; do not give another output", path=str(dst_p))
+        if fmt != "gcode":
+            raise OutputError(f"--in-place writes G-code; --format {fmt} needs an output file", path=str(src_p))
+    elif same:
+        raise OutputError("the output would overwrite the input; choose another OUTPUT", path=str(dst_p))
+    if not force and already_processed(src_p):
+        raise GcodeError("this file was already written by gcode-fbs (its header says so); compensating it twice "
+                         "would be wrong: process the original, or pass --force", path=str(src_p), line=1)
+
+
+def validate_job(
+    src: Any, dst: Any, *, profile: Any, compensation: str = "auto", fmt: str = "gcode", limits_mode: str = "min",
+    junction: str | None = None, options: dict | None = None, in_place: bool = False, force: bool = False,
+    notes: list[str] | None = None,
+) -> tuple[Job, Any]:
+    """Check the arguments of :func:`process_file` and resolve them: the :class:`Job` and its first compensator.
+
+    The compensator is built here because its builder validates its options and its
+    ``pad_s`` sets the job's.
+    """
+    src_p, dst_p = _check_paths(src, dst, fmt=fmt, in_place=in_place)
+    if limits_mode not in LIMITS_MODES:
+        raise GcodeFbsError(f"unknown limits mode {limits_mode!r}; choose from: {', '.join(LIMITS_MODES)}")
+    if junction is not None and junction not in POLICIES:
+        raise GcodeFbsError(f"unknown junction policy {junction!r}; choose from: {', '.join(POLICIES)}")
+    _check_target(src_p, dst_p, fmt=fmt, in_place=in_place, force=force)
+    if isinstance(profile, (str, os.PathLike)):
+        from .profiles import load_profile  # noqa: PLC0415
+
+        profile = load_profile(profile)
+    options = dict(options or {})
+    pad_s = float(options.pop("pad_s", DEFAULT_PAD_S))
+    tol_mm = float(options.pop("tolerance_mm", profile.writer.tolerance_mm))
+    seg_rate = float(options.pop("max_segments_per_s", profile.writer.max_segments_per_s))
+    arc_tol = float(options.pop("arc_tolerance_mm", 0.01))
+    insert_fw = bool(options.pop("firmware_lines", True))
+    step_rules = bool(options.pop("step_rules", True))
+    mode = comp_table.resolve(compensation, profile.kind)
+    compensator = comp_table.build(mode, profile, dict(options))
+    pad_s = max(pad_s, float(getattr(compensator, "pad_s", 0.0) or 0.0))
+    job = Job(
+        src=src_p, dst=dst_p, profile=profile, mode=mode, comp_options=dict(options), fmt=fmt, limits_mode=limits_mode,
+        junction=junction or profile.junction, pad_s=pad_s, tolerance_mm=tol_mm, max_segments_per_s=seg_rate,
+        arc_tolerance_mm=arc_tol, firmware_lines=insert_fw, step_rules=step_rules, in_place=in_place,
+        notes=tuple(notes or ()), normal=profile.firmware.resolved(profile.limits),
+    )
+    return job, compensator
+
+
+# ---------------------------------------------------------------------------- the stages
+@dataclasses.dataclass
+class Stages:
+    """The parts of one run, built and connected: events -> planner -> realigner (compensator) -> writer."""
+
+    events: Iterator[Any]
+    planner: Planner
+    align: _Realigner
+    writer: ChunkWriter
+    #: the input's line count (for progress; 0 without a progress callback)
+    total_lines: int
+
+
+def _build_writer(job: Job) -> ChunkWriter:
+    """The writer of the job's format (it creates its temporary output file)."""
+    profile = job.profile
+    if job.fmt == "gcode":
+        from .gcode.step_rules import StepRules  # noqa: PLC0415
+        from .gcode.writer import TimedGcodeWriter  # noqa: PLC0415
+
+        mode_bits = None
+        if job.in_place:
+            try:
+                mode_bits = job.src.stat().st_mode & 0o7777
+            except OSError:
+                mode_bits = None
+        rules = StepRules.from_profile(profile, file_extruder(job.src, profile.extruder)) if job.step_rules else None
+        return TimedGcodeWriter.for_profile(
+            job.dst, profile, compensation=job.mode, limits_mode=job.limits_mode, junction=job.junction,
+            tolerance_mm=job.tolerance_mm, max_segments_per_s=job.max_segments_per_s, normal=job.normal,
+            notes=job.notes, firmware_lines=job.firmware_lines, rules=rules, mode=mode_bits,
+        )
+    if job.fmt == "steps":
+        from .steps import StepTableChunkWriter  # noqa: PLC0415
+
+        return StepTableChunkWriter(job.dst, profile, extra={"compensation": job.mode, "source": job.src.name})
+    from .gcode.samples_writer import SamplesWriter  # noqa: PLC0415
+
+    return SamplesWriter(job.dst)
+
+
+def build_stages(job: Job, compensator: Any, *, count_lines: bool = False) -> Stages:
+    """Connect the reader, the planner, the compensator and the writer for ``job``."""
+    from .gcode.reader import read_events  # noqa: PLC0415  (keeps `import gcode_fbs.pipeline` light)
+
+    profile = job.profile
+    total_lines = _count_lines(job.src) if count_lines else 0
+    planner = Planner(
+        profile.limits,
+        junction=job.junction,
+        limits_mode=job.limits_mode,
+        sample_period_s=profile.sample_period_s,
+        chunk_samples=CHUNK_SAMPLES,
+        pad_start_s=job.pad_s,
+        pad_end_s=job.pad_s,
+        initial_position_mm=(*profile.home_mm, 0.0),
+        reposition_rest_s=0.0 if job.mode == "none" else job.pad_s,
+    )
+    writer = _build_writer(job)
+    rebuild = None if job.mode == "none" else (lambda: comp_table.build(job.mode, profile, dict(job.comp_options)))
+    align = _Realigner(compensator, rebuild)
+    events = read_events(job.src, path=str(job.src), home_mm=tuple(profile.home_mm),
+                         arc_tolerance_mm=job.arc_tolerance_mm, firmware_travel=job.fmt == "gcode")
+    events = _at_boundaries(_refuse_feed_override(events, str(job.src)), 0.0 if job.mode == "none" else job.pad_s,
+                            job.normal)
+    return Stages(events, planner, align, writer, total_lines)
+
+
+# ---------------------------------------------------------------------------- the run
+@contextlib.contextmanager
+def _located(src: pathlib.Path) -> Iterator[None]:
+    """A failure of the core gets the input's path (its line it carries already)."""
+    try:
+        yield
+    except GcodeFbsError as exc:
+        raise exc.located(str(src)) from None
+
+
+@contextlib.contextmanager
+def _writing(dst: pathlib.Path) -> Iterator[None]:
+    """An ``OSError`` while writing becomes an OutputError naming the output."""
+    try:
+        yield
+    except OSError as exc:
+        if isinstance(exc, GcodeFbsError):
+            raise
+        raise OutputError(f"cannot write the output: {exc.strerror or exc}", path=str(dst)) from None
+
+
+class _Sink:
+    """Checks every chunk, writes it, checks what was written; counts what went out."""
+
+    def __init__(self, job: Job, writer: ChunkWriter):
+        self.job = job
+        self.writer = writer
+        self.samples = 0
+        self.duration_s = 0.0
+        self.clamped = 0
+
+    def emit(self, ready: Chunk) -> None:
+        job = self.job
+        with _located(job.src):
+            self.clamped += safety.guard_chunk(ready, job.profile)
+        with _writing(job.dst):
+            self.writer.write_chunk(ready)
+        rates = self.writer.written_rates()  # with the firmware lines inserted: what they allow
+        if rates is not None:
+            with _located(job.src):
+                safety.check_written_rates(rates, ready, sample_period_s=job.profile.sample_period_s,
+                                           compensated=job.mode != "none")
+        self.samples += len(ready)
+        self.duration_s = float(ready.t_s[-1])
+
+
+def _stream(st: Stages, sink: _Sink, progress: Callable[[int, int], None] | None) -> None:
+    """Every event through the planner and the compensator into the sink, in order."""
+    src = str(sink.job.src)
+    last_line = 0
+    for ev in st.events:
+        try:
+            chunks = st.planner.feed(ev)
+        except GcodeFbsError as exc:
+            raise exc.located(src, getattr(ev, "line", None)) from None
+        for ch in chunks:
+            for ready in st.align.push(ch):
+                sink.emit(ready)
+            if progress:
+                ln = int(ch.line[-1])
+                if ln > last_line:
+                    last_line = ln
+                    progress(last_line, st.total_lines)
+    for ch in st.planner.finish():
+        for ready in st.align.push(ch):
+            sink.emit(ready)
+    for ready in st.align.finish():
+        sink.emit(ready)
+    if progress:
+        progress(st.total_lines, st.total_lines)
+
+
+def run_stages(job: Job, st: Stages, progress: Callable[[int, int], None] | None = None) -> tuple[_Sink, pathlib.Path]:
+    """Stream the job, then let the writer write its trailer and commit; on any failure it leaves no file."""
+    sink = _Sink(job, st.writer)
+    try:
+        _stream(st, sink, progress)
+        with _writing(job.dst):
+            out_path = st.writer.finish(RunTotals(sink.duration_s, sink.clamped, st.planner.limits_used))
+    except BaseException:
+        st.writer.abort()
+        raise
+    return sink, out_path
+
+
+# ---------------------------------------------------------------------------- the summary
+@dataclasses.dataclass(frozen=True)
+class ProcessSummary:
+    """What :func:`process_file` did; :meth:`as_dict` is the summary it returns."""
+
+    input: str
+    output: str
+    profile: str
+    compensation: str
+    format: str
+    limits: str
+    junction: str
+    samples: int
+    duration_s: float
+    moves: int
+    stops: int
+    writer: WriterStats
+    clamped_samples: int
+    tolerance_mm: float
+    warning_messages: list[str]
+    #: the number of warnings (``warning_messages`` holds the first 20)
+    warnings: int
+    wall_s: float
+
+    def as_dict(self) -> dict:
+        """The summary's keys in their documented order (the CLI, batch and the OctoPrint plugin read them)."""
+        w = self.writer
+        return {
+            "input": self.input,
+            "output": self.output,
+            "profile": self.profile,
+            "compensation": self.compensation,
+            "format": self.format,
+            "limits": self.limits,
+            "junction": self.junction,
+            "samples": self.samples,
+            "duration_s": self.duration_s,
+            "moves": self.moves,
+            "stops": self.stops,
+            "segments": w.segments,
+            "moving_time_s": w.moving_time_s,
+            "passthrough_lines": w.passthrough_lines,
+            "inserted_lines": w.inserted_lines,
+            "clamped_samples": self.clamped_samples,
+            "max_deviation_mm": w.max_deviation_mm,
+            "peak_speed_mm_s": w.peak_speed_mm_s,
+            "peak_accel_mm_s2": w.peak_accel_mm_s2,
+            "tolerance_mm": self.tolerance_mm,
+            "over_extrusion_segments": w.over_extrusion_segments,
+            "merged_points": w.merged_points,
+            "warnings": self.warnings,
+            "warning_messages": self.warning_messages,
+            "wall_s": self.wall_s,
+        }
+
+
+def summarise(job: Job, st: Stages, sink: _Sink, out_path: pathlib.Path, t_wall: float) -> ProcessSummary:
+    """The run's summary (``t_wall``: ``time.perf_counter()`` at the start)."""
+    warnings = st.planner.warnings
+    return ProcessSummary(
+        input=str(job.src), output=str(out_path), profile=job.profile.name, compensation=job.mode, format=job.fmt,
+        limits=job.limits_mode, junction=job.junction, samples=sink.samples, duration_s=sink.duration_s,
+        moves=st.planner.segments, stops=st.planner.stops, writer=st.writer.stats(), clamped_samples=sink.clamped,
+        tolerance_mm=job.tolerance_mm, warnings=len(warnings),
+        warning_messages=[f"line {w.line}: {w.message}" for w in warnings[:20]], wall_s=time.perf_counter() - t_wall,
+    )
+
+
 def process_file(
     src: str | os.PathLike,
     dst: str | os.PathLike | None,
@@ -318,224 +615,23 @@ def process_file(
     Returns
     -------
     dict
-        Summary: input, output, profile, compensation, format, limits, junction,
-        samples, duration_s, moves, stops, segments, moving_time_s (time the G1s take),
-        passthrough_lines, inserted_lines, clamped_samples,
-        max_deviation_mm, warnings (count), warning_messages (first 20), wall_s.
+        Summary (:meth:`ProcessSummary.as_dict`): input, output, profile, compensation,
+        format, limits, junction, samples, duration_s, moves, stops, segments,
+        moving_time_s (time the G1s take), passthrough_lines, inserted_lines,
+        clamped_samples, max_deviation_mm, peak_speed_mm_s, peak_accel_mm_s2,
+        tolerance_mm, over_extrusion_segments, merged_points, warnings (count),
+        warning_messages (first 20), wall_s; the writer's figures are None for the
+        samples and step formats.
 
     Raises
     ------
     GcodeFbsError
         Every user-facing failure (the output is then not written; the input is never touched).
     """
-    from .gcode.reader import read_events  # noqa: PLC0415  (keeps `import gcode_fbs.pipeline` light)
-    from .gcode.firmware_lines import LimitSwitcher, normal_lines  # noqa: PLC0415
-    from .gcode.step_rules import StepRules  # noqa: PLC0415
-    from .gcode.writer import RATE_WINDOW, SamplesWriter, TimedGcodeWriter, firmware_notes  # noqa: PLC0415
-    from .safety import guard_chunk  # noqa: PLC0415
-
     t_wall = time.perf_counter()
-    src_p = pathlib.Path(src)
-    if in_place:
-        dst = src if dst is None else dst
-    if dst is None:
-        raise OutputError("no output given", path=str(src_p))
-    dst_p = pathlib.Path(dst)
-    if fmt not in FORMATS:
-        raise GcodeFbsError(f"unknown format {fmt!r}; choose from: {', '.join(FORMATS)}")
-    if limits_mode not in LIMITS_MODES:
-        raise GcodeFbsError(f"unknown limits mode {limits_mode!r}; choose from: {', '.join(LIMITS_MODES)}")
-    if junction is not None and junction not in POLICIES:
-        raise GcodeFbsError(f"unknown junction policy {junction!r}; choose from: {', '.join(POLICIES)}")
-    if not src_p.is_file():
-        raise OutputError("no such input file", path=str(src_p))
-    try:
-        same = dst_p.exists() and os.path.samefile(src_p, dst_p)
-    except OSError:
-        same = False
-    same = same or src_p.resolve() == dst_p.resolve()
-    if in_place:
-        if not same:
-            raise OutputError("--in-place writes over the input; do not give another output", path=str(dst_p))
-        if fmt != "gcode":
-            raise OutputError(f"--in-place writes G-code; --format {fmt} needs an output file", path=str(src_p))
-    elif same:
-        raise OutputError("the output would overwrite the input; choose another OUTPUT", path=str(dst_p))
-    if not force and already_processed(src_p):
-        raise GcodeError("this file was already written by gcode-fbs (its header says so); compensating it twice "
-                         "would be wrong: process the original, or pass --force", path=str(src_p), line=1)
-    if isinstance(profile, (str, os.PathLike)):
-        from .profiles import load_profile  # noqa: PLC0415
-
-        profile = load_profile(profile)
-    options = dict(options or {})
-    pad_s = float(options.pop("pad_s", DEFAULT_PAD_S))
-    tol_mm = float(options.pop("tolerance_mm", profile.writer.tolerance_mm))
-    seg_rate = float(options.pop("max_segments_per_s", profile.writer.max_segments_per_s))
-    arc_tol = float(options.pop("arc_tolerance_mm", 0.01))
-    insert_fw = bool(options.pop("firmware_lines", True))
-    step_rules = bool(options.pop("step_rules", True))
-    mode = comp_table.resolve(compensation, profile.kind)
-    comp_options = dict(options)
-    compensator = comp_table.build(mode, profile, dict(comp_options))
-    pad_s = max(pad_s, float(getattr(compensator, "pad_s", 0.0) or 0.0))
-    policy = junction or profile.junction
-    normal = profile.firmware.resolved(profile.limits)
-
-    total_lines = _count_lines(src_p) if progress else 0
-    planner = Planner(
-        profile.limits,
-        junction=policy,
-        limits_mode=limits_mode,
-        sample_period_s=profile.sample_period_s,
-        chunk_samples=CHUNK_SAMPLES,
-        pad_start_s=pad_s,
-        pad_end_s=pad_s,
-        initial_position_mm=(*profile.home_mm, 0.0),
-        reposition_rest_s=0.0 if mode == "none" else pad_s,
-    )
-    lim = profile.limits
-    out_path = dst_p
-    if fmt == "gcode":
-        fw = profile.writer.firmware
-        header = [
-            first_header_line(__version__, 1.0 / profile.sample_period_s),
-            f"profile: {profile.name} ({profile.kind}); compensation: {mode}; limits: {limits_mode}; junction: {policy}",
-            f"sample period: {profile.sample_period_s * 1e3:g} ms; decimation tolerance: {tol_mm:g} mm; "
-            f"at most {seg_rate:g} segments/s over any {RATE_WINDOW} consecutive; each G1's F sets its planned duration",
-            f"planned limits (profile): {lim.velocity_mm_s:g} mm/s, {lim.accel_mm_s2:g} mm/s^2, jerk {lim.jerk_mm_s3:g} mm/s^3",
-        ] + list(notes or []) + [
-            "must hold: " + s for s in firmware_notes(fw, _peak_accel(lim), lim.velocity_mm_s, inserted=insert_fw)
-        ]
-        header.append("normal limits (restored wherever the firmware moves by itself, and at the end): "
-                      + "; ".join(normal_lines(fw, normal)) + ", then the file's own last limit lines")
-        if mode != "none":
-            header.append("a G92 that changes X, Y or Z, a G28, every line where the firmware moves by itself and "
-                          "every object's start and end are executed at rest on the path (the compensation settles "
-                          "before them and restarts after a G28 or a firmware travel)")
-        mode_bits = None
-        if in_place:
-            try:
-                mode_bits = src_p.stat().st_mode & 0o7777
-            except OSError:
-                mode_bits = None
-        writer = TimedGcodeWriter(
-            dst_p, sample_period_s=profile.sample_period_s, tolerance_mm=tol_mm, max_segments_per_s=seg_rate, header=header,
-            limits=LimitSwitcher(fw, normal) if insert_fw else None, summary_slot=True, mode=mode_bits,
-            rules=StepRules.from_profile(profile, file_extruder(src_p, profile.extruder)) if step_rules else None,
-        )
-    elif fmt == "steps":
-        from .steps import StepTableChunkWriter  # noqa: PLC0415
-
-        writer = StepTableChunkWriter(dst_p, profile, extra={"compensation": mode, "source": src_p.name})
-        out_path = writer.path if writer.path.suffix.lower() == ".npz" else writer.path.with_name(writer.path.name + ".npz")
-    else:
-        writer = SamplesWriter(dst_p)
-    # With the firmware lines inserted, the written segments must not ask for more than they allow.
-    fw_limits = None
-    if fmt == "gcode" and insert_fw:
-        from .gcode.writer import INSERTED_ACCEL_MM_S2, INSERTED_VELOCITY_MM_S  # noqa: PLC0415
-
-        fw_limits = (INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
-    align = _Realigner(compensator, None if mode == "none" else (lambda: comp_table.build(mode, profile, dict(comp_options))))
-    n_samples = 0
-    duration = 0.0
-    last_line = 0
-    clamped = 0
-
-    def emit(ready: Chunk) -> None:
-        nonlocal n_samples, duration, clamped
-        try:
-            clamped += guard_chunk(ready, profile)
-        except GcodeFbsError as exc:
-            raise exc.located(str(src_p)) from None
-        try:
-            writer.write_chunk(ready)
-        except OSError as exc:
-            if isinstance(exc, GcodeFbsError):
-                raise
-            raise OutputError(f"cannot write the output: {exc.strerror or exc}", path=str(dst_p)) from None
-        if fw_limits is not None:
-            try:
-                _check_written_rates(writer, ready, fw_limits, profile.sample_period_s, mode)
-            except GcodeFbsError as exc:
-                raise exc.located(str(src_p)) from None
-        n_samples += len(ready)
-        duration = float(ready.t_s[-1])
-
-    events = read_events(src_p, path=str(src_p), home_mm=tuple(profile.home_mm), arc_tolerance_mm=arc_tol,
-                         firmware_travel=fmt == "gcode")
-    events = _at_boundaries(_refuse_feed_override(events, str(src_p)), 0.0 if mode == "none" else pad_s, normal)
-    try:
-        for ev in events:
-            try:
-                chunks = planner.feed(ev)
-            except GcodeFbsError as exc:
-                raise exc.located(str(src_p), getattr(ev, "line", None)) from None
-            for ch in chunks:
-                for ready in align.push(ch):
-                    emit(ready)
-                if progress:
-                    ln = int(ch.line[-1])
-                    if ln > last_line:
-                        last_line = ln
-                        progress(last_line, total_lines)
-        for ch in planner.finish():
-            for ready in align.push(ch):
-                emit(ready)
-        for ready in align.finish():
-            emit(ready)
-        if progress:
-            progress(total_lines, total_lines)
-        trailer = []
-        if fmt == "gcode":
-            trailer = [
-                f"gcode-fbs result: {writer.segments} G1 segments, {writer.moving_time_s:.3f} s of motion, "
-                f"{duration:.3f} s planned, max deviation {writer.max_deviation_mm:.4f} mm",
-                f"highest planned acceleration limit: {max(_peak_accel(x) for x in planner._limit_objs):g} mm/s^2",
-                f"written segments peak at {writer.peak_speed_mm_s:.0f} mm/s and {writer.peak_accel_mm_s2:.0f} mm/s^2 per axis",
-            ]
-            if clamped:
-                trailer.append(f"{clamped} command samples clamped onto the travel")
-            if getattr(writer, "over_extrusion", 0):
-                trailer.append(f"{writer.over_extrusion} segments over Klipper's max_extrude_cross_section "
-                               f"(first at {writer.over_extrusion_t_s:.3f} s)")
-        try:
-            res = writer.close(trailer)
-        except OSError as exc:
-            if isinstance(exc, GcodeFbsError):
-                raise
-            raise OutputError(f"cannot write the output: {exc.strerror or exc}", path=str(dst_p)) from None
-        if fmt == "steps" and res is not None:
-            out_path = pathlib.Path(res)
-    except BaseException:
-        writer.abort()
-        raise
-    warnings = planner.warnings
-    return {
-        "input": str(src_p),
-        "output": str(out_path),
-        "profile": profile.name,
-        "compensation": mode,
-        "format": fmt,
-        "limits": limits_mode,
-        "junction": policy,
-        "samples": n_samples,
-        "duration_s": duration,
-        "moves": planner.segments,
-        "stops": planner.stops,
-        "segments": getattr(writer, "segments", None),
-        "moving_time_s": getattr(writer, "moving_time_s", None),
-        "passthrough_lines": getattr(writer, "passthrough_lines", None),
-        "inserted_lines": getattr(writer, "inserted_lines", None),
-        "clamped_samples": clamped,
-        "max_deviation_mm": getattr(writer, "max_deviation_mm", None),
-        "peak_speed_mm_s": getattr(writer, "peak_speed_mm_s", None),
-        "peak_accel_mm_s2": getattr(writer, "peak_accel_mm_s2", None),
-        "tolerance_mm": tol_mm,
-        "over_extrusion_segments": getattr(writer, "over_extrusion", None),
-        "merged_points": getattr(writer, "merged_points", None),
-        "warnings": len(warnings),
-        "warning_messages": [f"line {w.line}: {w.message}" for w in warnings[:20]],
-        "wall_s": time.perf_counter() - t_wall,
-    }
+    job, compensator = validate_job(src, dst, profile=profile, compensation=compensation, fmt=fmt,
+                                    limits_mode=limits_mode, junction=junction, options=options, in_place=in_place,
+                                    force=force, notes=notes)
+    stages = build_stages(job, compensator, count_lines=bool(progress))
+    sink, out_path = run_stages(job, stages, progress)
+    return summarise(job, stages, sink, out_path, t_wall).as_dict()

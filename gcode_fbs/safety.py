@@ -17,7 +17,9 @@ line it came from, instead of reaching the printer:
   :class:`~gcode_fbs.errors.CompensationError` naming the line.
 - :func:`segment_rates` / :func:`check_firmware_limits` -- the timed G1
   sequence as written asks the firmware for no more speed or acceleration than
-  the header declares it must allow.
+  the header declares it must allow; :func:`check_written_rates` is the streaming
+  form the pipeline runs after every chunk (the writer keeps the peaks of the same
+  two quantities as it writes).
 - :func:`condition_number` / :func:`check_conditioning` -- a filtered-basis
   matrix of an FBS window (Eq. 2.16 / B.3) is well enough conditioned for its
   least-squares solve not to amplify round-off and plant-zero effects.
@@ -46,6 +48,7 @@ __all__ = [
     "check_command",
     "segment_rates",
     "check_firmware_limits",
+    "check_written_rates",
     "declared_limits",
     "condition_number",
     "check_conditioning",
@@ -62,8 +65,7 @@ COMMAND_EPSILON_MM = 1e-6
 #: round-off can already become 0.1 m of B-spline coefficients.
 MAX_CONDITION = 1e8
 #: Relative slack on the firmware speed and acceleration limits for the rounding of the
-#: written coordinates and F (:func:`check_firmware_limits`, and the pipeline's check of
-#: the segments it writes).
+#: written coordinates and F (:func:`check_firmware_limits`, :func:`check_written_rates`).
 FIRMWARE_LIMIT_REL_TOL = 0.02
 
 _AXES = "XYZ"
@@ -319,14 +321,14 @@ def check_firmware_limits(
     """
     vel, acc = segment_rates(points_mm, t_s)
     speed = np.sqrt(np.einsum("ij,ij->i", vel, vel))
-    vmax = velocity_mm_s * (1.0 + rel_tol)
+    vmax = _with_tol(velocity_mm_s, rel_tol)
     if speed.size and (speed > vmax).any():
         i = int(np.argmax(speed > vmax))
         raise PlanningError(
             f"this segment runs at {speed[i]:.1f} mm/s, above the {velocity_mm_s:g} mm/s the header declares",
             line=_line_of(segment_lines, i),
         )
-    amax = accel_mm_s2 * (1.0 + rel_tol)
+    amax = _with_tol(accel_mm_s2, rel_tol)
     if acc.size:
         peak = np.abs(acc).max(axis=1)
         if (peak > amax).any():
@@ -336,6 +338,38 @@ def check_firmware_limits(
                 f"the junction after this segment needs {peak[i]:.0f} mm/s^2 on {_AXES[a]}, "
                 f"above the {accel_mm_s2:g} mm/s^2 the header declares",
                 line=_line_of(segment_lines, i),
+            )
+
+
+def _with_tol(bound: float, rel_tol: float) -> float:
+    return bound * (1.0 + rel_tol)
+
+
+def check_written_rates(
+    rates: Any, chunk: Any, *, sample_period_s: float, compensated: bool, rel_tol: float = FIRMWARE_LIMIT_REL_TOL,
+) -> None:
+    """Raise when the G1s written so far need more speed or acceleration than the inserted firmware lines allow.
+
+    The streaming form of :func:`check_firmware_limits`: ``rates``
+    (:class:`gcode_fbs.gcode.chunk_writer.WrittenRates`) holds the peak segment speed
+    and per-axis junction acceleration of everything written (as :func:`segment_rates`
+    defines them) and the limits.  The line named is the source line executed at the
+    planned instant of the peak (``chunk.line``, the chunk just written); the error is a
+    :class:`~gcode_fbs.errors.CompensationError` when the command is ``compensated``, else a
+    :class:`~gcode_fbs.errors.PlanningError`.
+    """
+    for value, bound, t, what, unit in (
+        (rates.peak_speed_mm_s, rates.velocity_limit_mm_s, rates.peak_speed_t_s, "a speed", "mm/s"),
+        (rates.peak_accel_mm_s2, rates.accel_limit_mm_s2, rates.peak_accel_t_s, "an acceleration (per axis)", "mm/s^2"),
+    ):
+        if value > _with_tol(bound, rel_tol):
+            k = int(round(t / sample_period_s)) - chunk.start_index
+            line = int(chunk.line[min(max(k, 0), len(chunk) - 1)]) or None
+            err = CompensationError if compensated else PlanningError
+            raise err(
+                f"the timed G-code needs a {what} of {value:.0f} {unit} here, above the {bound:g} {unit} the inserted "
+                "firmware lines allow: lower the speed or acceleration, or check the model",
+                line=line,
             )
 
 

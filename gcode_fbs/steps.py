@@ -59,6 +59,7 @@ import numpy as np
 from . import __version__
 from .atomic import write_atomically
 from .errors import OutputError
+from .gcode.chunk_writer import RunTotals, WriterStats
 
 FORMAT_NAME = "gcode-fbs-step-table"
 FORMAT_VERSION = 1
@@ -528,11 +529,12 @@ class StepTableWriter:
 
 
 class StepTableChunkWriter:
-    """The pipeline-facing writer for ``--format steps``: same interface as the samples writer.
+    """The pipeline-facing writer for ``--format steps`` (:class:`gcode_fbs.gcode.chunk_writer.ChunkWriter`).
 
     ``write_chunk(chunk)`` takes a planner/compensator chunk (``t_s``, ``xyz_mm``, ``e_mm``);
     ``close(trailer)`` writes the table (the trailer lines go into the header as
-    ``notes``); ``abort()`` drops everything and leaves no file.
+    ``notes``) and ``finish(totals)`` does so without notes; ``abort()`` drops
+    everything and leaves no file.
     """
 
     def __init__(self, dst: str | os.PathLike, profile: Any, *, extra: Mapping[str, Any] | None = None):
@@ -551,3 +553,14 @@ class StepTableChunkWriter:
 
     def abort(self) -> None:
         self._inner = None  # nothing was written yet: the file only appears in close()
+
+    # -- the ChunkWriter protocol (gcode_fbs.gcode.chunk_writer)
+    def finish(self, totals: RunTotals) -> pathlib.Path:
+        """Write the table (no notes: its header has the sample count and times) and return its path."""
+        return pathlib.Path(self.close())
+
+    def stats(self) -> WriterStats:
+        return WriterStats()
+
+    def written_rates(self) -> None:
+        return None

@@ -1,4 +1,4 @@
-"""Writers of the planned (or compensated) trajectory: timed G-code and samples.
+"""The timed G-code writer of the planned (or compensated) trajectory.
 
 ``TimedGcodeWriter`` re-emits the trajectory as G1 segments: the samples are
 decimated (:func:`gcode_fbs.planning.decimate.decimate`) and each kept interval
@@ -9,8 +9,12 @@ occurred; coordinates are written in the file's modal terms at that point
 (G90/G91, M82/M83, G92 offsets, G20).  Intervals in which nothing moves are not
 written (the firmware's own dwell or wait lines, kept verbatim, take that time).
 
-``SamplesWriter`` writes ``t_s,x_mm,y_mm,z_mm,e_mm`` as CSV, or as ``.npz`` with
-those arrays, streaming either way.
+The writer owns its header (:func:`timed_header`: the settings, what the firmware
+must hold) and its trailer (:meth:`TimedGcodeWriter.trailer`: the run's figures);
+:meth:`TimedGcodeWriter.for_profile` builds both from a profile.  It implements
+:class:`gcode_fbs.gcode.chunk_writer.ChunkWriter`, as the samples writer
+(:mod:`gcode_fbs.gcode.samples_writer`, ``SamplesWriter`` is importable from here
+too) and the step-table writer do.
 
 The timed writer can insert lines after its header (:func:`firmware_lines`: the
 firmware limits and input-shaping settings the timing needs) and repeats them
@@ -19,23 +23,21 @@ itself stays verbatim; each inserted line ends with :data:`INSERTED_TAG`.  Its
 run summary goes into a line reserved in the header, so the source's last line
 stays the file's last (slicers read their configuration block from the end).
 
-All writers write to a temporary file in the destination folder and rename it
-into place on :meth:`close`; :meth:`abort` removes it.
+All writers write to a temporary file in the destination folder
+(:class:`gcode_fbs.atomic.AtomicFile`) and rename it into place on :meth:`close`;
+:meth:`abort` removes it.
 """
-
 from __future__ import annotations
 
-import os
 import pathlib
-import tempfile
-import zipfile
-from typing import Any, BinaryIO
+from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import OutputError
+from .. import __version__
+from ..atomic import AtomicFile
+from ..planning import Chunk, ETurn, Reposition
 from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
-from ..planning.trajectory import Chunk, ETurn, Reposition
 from ._g1format import G1Block
 from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
 from .firmware_lines import (
@@ -46,10 +48,14 @@ from .firmware_lines import (
     RAISE_LINES,
     LimitSwitcher,
     is_limit_line,
+    normal_lines,
     raise_lines,
 )
 from .firmware_lines import INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S
+from .chunk_writer import RunTotals, WriterStats, WrittenRates
+from .header import first_header_line
 from .model import ModalState, Passthrough, StateChange
+from .samples_writer import SamplesWriter  # noqa: F401  (its former home: tests and callers import it from here)
 
 MM_PER_INCH = 25.4
 XYZ_DECIMALS = 4  #: mm (0.1 um); one more under G20
@@ -60,57 +66,6 @@ RATE_WINDOW = 16
 #: Longest a segment lengthened to Marlin's minimum in steps may last (s): slower motion is not averaged
 #: over longer (it would smear a pre-actuation that starts from rest).
 MAX_MERGED_S = 0.025
-
-
-class AtomicFile:
-    """A binary file written beside ``dst`` and renamed onto it when complete."""
-
-    def __init__(self, dst: str | os.PathLike):
-        self.dst = pathlib.Path(dst)
-        folder = self.dst.parent if str(self.dst.parent) else pathlib.Path(".")
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.dst.name}.", suffix=".tmp", dir=folder)
-        except OSError as exc:
-            raise OutputError(f"cannot write in {folder}: {exc.strerror or exc}", path=str(self.dst)) from None
-        self.tmp = pathlib.Path(tmp)
-        # mkstemp creates the file 0600; give the output the mode a newly created file
-        # gets (0666 less the umask); set_mode changes it (--in-place keeps the input's).
-        try:
-            os.fchmod(fd, _usual_mode())
-        except OSError:
-            pass
-        self.fh: BinaryIO = os.fdopen(fd, "wb", buffering=1 << 20)
-
-    def set_mode(self, mode: int) -> None:
-        """Give the output file this mode (permission bits)."""
-        try:
-            os.chmod(self.tmp, mode)
-        except OSError:
-            pass
-
-    def commit(self) -> None:
-        try:
-            self.fh.close()
-            os.replace(self.tmp, self.dst)
-        except OSError as exc:
-            self.abort()
-            raise OutputError(f"cannot write the output: {exc.strerror or exc}", path=str(self.dst)) from None
-
-    def abort(self) -> None:
-        try:
-            self.fh.close()
-        finally:
-            try:
-                self.tmp.unlink()
-            except FileNotFoundError:
-                pass
-
-
-def _usual_mode() -> int:
-    """0666 less the process umask (what ``open(..., 'w')`` would create)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return 0o666 & ~mask
 
 
 #: Kept under their old names: the raised lines are now inserted by a LimitSwitcher.
@@ -159,6 +114,42 @@ def firmware_notes(firmware: str, accel_mm_s2: float, velocity_mm_s: float, *, i
         notes.append("speed override 100 % (M220 S100 is inserted): changing the speed on the printer detunes the "
                      "compensation")
     return notes
+
+
+def peak_accel_mm_s2(limits: Any) -> float:
+    """The highest acceleration a set of motion limits allows (printing, travel or retraction), mm/s^2."""
+    vals = [limits.accel_mm_s2] + [v for v in (limits.travel_accel_mm_s2, limits.retract_accel_mm_s2) if v < float("inf")]
+    return max(vals)
+
+
+def timed_header(
+    profile: Any, *, compensation: str, limits_mode: str, junction: str, tolerance_mm: float,
+    max_segments_per_s: float, normal: Any, notes: Sequence[str] = (), firmware_lines: bool = True,
+) -> list[str]:
+    """The header comment lines (without ``; ``) of a timed G-code file planned with ``profile``.
+
+    ``normal`` are the firmware's normal limits (``profile.firmware.resolved(profile.limits)``),
+    ``notes`` more lines (e.g. the slicer's final output name), ``firmware_lines`` whether
+    the writer inserts the limit lines (the notes then name their values).
+    """
+    lim = profile.limits
+    fw = profile.writer.firmware
+    header = [
+        first_header_line(__version__, 1.0 / profile.sample_period_s),
+        f"profile: {profile.name} ({profile.kind}); compensation: {compensation}; limits: {limits_mode}; junction: {junction}",
+        f"sample period: {profile.sample_period_s * 1e3:g} ms; decimation tolerance: {tolerance_mm:g} mm; "
+        f"at most {max_segments_per_s:g} segments/s over any {RATE_WINDOW} consecutive; each G1's F sets its planned duration",
+        f"planned limits (profile): {lim.velocity_mm_s:g} mm/s, {lim.accel_mm_s2:g} mm/s^2, jerk {lim.jerk_mm_s3:g} mm/s^3",
+    ] + list(notes) + [
+        "must hold: " + s for s in firmware_notes(fw, peak_accel_mm_s2(lim), lim.velocity_mm_s, inserted=firmware_lines)
+    ]
+    header.append("normal limits (restored wherever the firmware moves by itself, and at the end): "
+                  + "; ".join(normal_lines(fw, normal)) + ", then the file's own last limit lines")
+    if compensation != "none":
+        header.append("a G92 that changes X, Y or Z, a G28, every line where the firmware moves by itself and "
+                      "every object's start and end are executed at rest on the path (the compensation settles "
+                      "before them and restarts after a G28 or a firmware travel)")
+    return header
 
 
 class TimedGcodeWriter:
@@ -248,6 +239,22 @@ class TimedGcodeWriter:
         self.record: list[tuple[int, int]] | None = [] if record else None
         self._g0 = 0
         self._first_line = True
+
+    @classmethod
+    def for_profile(
+        cls, dst, profile: Any, *, compensation: str, limits_mode: str, junction: str, tolerance_mm: float,
+        max_segments_per_s: float, normal: Any, notes: Sequence[str] = (), firmware_lines: bool = True,
+        rules: StepRules | None = None, mode: int | None = None,
+    ) -> "TimedGcodeWriter":
+        """The writer ``process_file`` uses: :func:`timed_header`, the limit lines (``firmware_lines``), a summary slot."""
+        header = timed_header(profile, compensation=compensation, limits_mode=limits_mode, junction=junction,
+                              tolerance_mm=tolerance_mm, max_segments_per_s=max_segments_per_s, normal=normal,
+                              notes=notes, firmware_lines=firmware_lines)
+        return cls(
+            dst, sample_period_s=profile.sample_period_s, tolerance_mm=tolerance_mm, max_segments_per_s=max_segments_per_s,
+            header=header, limits=LimitSwitcher(profile.writer.firmware, normal) if firmware_lines else None,
+            summary_slot=True, mode=mode, rules=rules,
+        )
 
     # the modal position written last, in file units (logical coordinates)
     def _logical(self, p: np.ndarray) -> list[float]:
@@ -619,67 +626,44 @@ class TimedGcodeWriter:
     def abort(self) -> None:
         self.out.abort()
 
+    # -- the ChunkWriter protocol (gcode_fbs.gcode.chunk_writer)
+    def trailer(self, totals: RunTotals) -> list[str]:
+        """The run's figures, for the summary line: segments, timing, deviation, peaks, what was clamped or is over."""
+        lines = [
+            f"gcode-fbs result: {self.segments} G1 segments, {self.moving_time_s:.3f} s of motion, "
+            f"{totals.duration_s:.3f} s planned, max deviation {self.max_deviation_mm:.4f} mm",
+            f"highest planned acceleration limit: {max(peak_accel_mm_s2(x) for x in totals.limits_used):g} mm/s^2",
+            f"written segments peak at {self.peak_speed_mm_s:.0f} mm/s and {self.peak_accel_mm_s2:.0f} mm/s^2 per axis",
+        ]
+        if totals.clamped_samples:
+            lines.append(f"{totals.clamped_samples} command samples clamped onto the travel")
+        if self.over_extrusion:
+            lines.append(f"{self.over_extrusion} segments over Klipper's max_extrude_cross_section "
+                         f"(first at {self.over_extrusion_t_s:.3f} s)")
+        return lines
+
+    def finish(self, totals: RunTotals) -> pathlib.Path:
+        """Write :meth:`trailer` and commit (:meth:`close`); the output's path."""
+        self.close(self.trailer(totals))
+        return self.out.dst
+
+    def stats(self) -> WriterStats:
+        return WriterStats(
+            segments=self.segments, moving_time_s=self.moving_time_s, passthrough_lines=self.passthrough_lines,
+            inserted_lines=self.inserted_lines, max_deviation_mm=self.max_deviation_mm,
+            peak_speed_mm_s=self.peak_speed_mm_s, peak_accel_mm_s2=self.peak_accel_mm_s2,
+            over_extrusion_segments=self.over_extrusion, merged_points=self.merged_points,
+        )
+
+    def written_rates(self) -> WrittenRates | None:
+        """The peaks so far against the inserted firmware lines' limits; None without inserted lines."""
+        if self.limits is None:
+            return None
+        return WrittenRates(self.peak_speed_mm_s, self.peak_speed_t_s, self.peak_accel_mm_s2, self.peak_accel_t_s,
+                            INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
+
 
 def _needs_exact_point(ev: Any) -> bool:
     """Must this marker's line run exactly at its planned point (a modal-state change, a reset, an E turn,
     a line where the firmware moves by itself)?  A plain line may run at the next segment end instead."""
     return isinstance(ev, (StateChange, Reposition, ETurn)) or (isinstance(ev, Passthrough) and ev.firmware_moves)
-
-
-class SamplesWriter:
-    """The sampled trajectory as CSV (``t_s,x_mm,y_mm,z_mm,e_mm``) or ``.npz``, streaming."""
-
-    COLUMNS = ("t_s", "x_mm", "y_mm", "z_mm", "e_mm")
-
-    def __init__(self, dst):
-        self.dst = pathlib.Path(dst)
-        self.npz = self.dst.suffix.lower() == ".npz"
-        self.out = AtomicFile(dst)
-        self.n = 0
-        if self.npz:
-            folder = self.dst.parent if str(self.dst.parent) else pathlib.Path(".")
-            self._cols = [tempfile.TemporaryFile(dir=folder) for _ in self.COLUMNS]
-        else:
-            self.out.fh.write((",".join(self.COLUMNS) + "\n").encode())
-
-    def write_chunk(self, chunk: Chunk) -> None:
-        n = len(chunk)
-        if n == 0:
-            return
-        data = np.empty((n, 5))
-        data[:, 0] = chunk.t_s
-        data[:, 1:4] = chunk.xyz_mm
-        data[:, 4] = chunk.e_mm
-        if self.npz:
-            for j, f in enumerate(self._cols):
-                f.write(np.ascontiguousarray(data[:, j], dtype="<f8").tobytes())
-        else:
-            np.savetxt(self.out.fh, data, fmt=["%.3f", "%.5f", "%.5f", "%.5f", "%.5f"], delimiter=",")
-        self.n += n
-
-    def close(self, trailer: list[str] = ()) -> None:
-        if self.npz:
-            try:
-                with zipfile.ZipFile(self.out.fh, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
-                    for name, f in zip(self.COLUMNS, self._cols):
-                        f.seek(0)
-                        with zf.open(name + ".npy", "w", force_zip64=True) as member:
-                            np.lib.format.write_array_header_1_0(
-                                member, {"descr": "<f8", "fortran_order": False, "shape": (self.n,)}
-                            )
-                            while True:
-                                buf = f.read(1 << 22)
-                                if not buf:
-                                    break
-                                member.write(buf)
-                        f.close()
-            except OSError as exc:
-                self.out.abort()
-                raise OutputError(f"cannot write the output: {exc}", path=str(self.dst)) from None
-        self.out.commit()
-
-    def abort(self) -> None:
-        if self.npz:
-            for f in self._cols:
-                f.close()
-        self.out.abort()

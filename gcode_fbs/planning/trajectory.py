@@ -231,6 +231,11 @@ class Planner:
         """The limits in force for the next move."""
         return self._limit_objs[self._cur_lim]
 
+    @property
+    def limits_used(self) -> tuple[MotionLimits, ...]:
+        """Every set of limits put in force so far, each once, in the order first set (the profile's first)."""
+        return tuple(self._limit_objs)
+
     # ------------------------------------------------------------------ events
     def feed(self, event: Any) -> list[Chunk]:
         """Take the next event; return the chunks that became complete."""
