@@ -173,24 +173,40 @@ def run_batch(
         "junction": junction,
         "options": dict(options) if options else None,
     }
-    total = len(pairs)
-    results: list[BatchResult | None] = [None] * total
-    done = 0
-
-    def finish(k: int, res: BatchResult) -> None:
-        nonlocal done
-        results[k] = res
-        done += 1
-        if on_progress is not None:
-            on_progress(res, done, total)
-
-    if jobs == 1 or total <= 1:
+    results = _Results(len(pairs), on_progress)
+    if jobs == 1 or len(pairs) <= 1:
         for k, (src, dst) in enumerate(pairs):
-            finish(k, _convert_one(processor, str(src), str(dst), kwargs))
-        return [r for r in results if r is not None]
+            results.finish(k, _convert_one(processor, str(src), str(dst), kwargs))
+        return results.in_order()
+    broken = _run_pool(pairs, min(jobs, len(pairs)), processor, kwargs, results)
+    _retry_alone(broken, pairs, processor, kwargs, results)
+    return results.in_order()
 
+
+class _Results:
+    """The results by input index, and the progress callback as each arrives."""
+
+    def __init__(self, total: int, on_progress: Callable[[BatchResult, int, int], None] | None):
+        self.total = total
+        self.on_progress = on_progress
+        self.results: list[BatchResult | None] = [None] * total
+        self.done = 0
+
+    def finish(self, k: int, res: BatchResult) -> None:
+        self.results[k] = res
+        self.done += 1
+        if self.on_progress is not None:
+            self.on_progress(res, self.done, self.total)
+
+    def in_order(self) -> list[BatchResult]:
+        return [r for r in self.results if r is not None]
+
+
+def _run_pool(pairs: Sequence[tuple[pathlib.Path, pathlib.Path]], workers: int, processor: str | Callable,
+              kwargs: Mapping[str, Any], results: _Results) -> list[int]:
+    """Convert every pair in a pool of ``workers`` processes; the indices stranded by a worker that died."""
     broken: list[int] = []
-    with cf.ProcessPoolExecutor(max_workers=min(jobs, total)) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers) as pool:
         futures = {
             pool.submit(_convert_one, processor, str(src), str(dst), kwargs): k for k, (src, dst) in enumerate(pairs)
         }
@@ -205,13 +221,18 @@ def run_batch(
                 except Exception as exc:  # noqa: BLE001 - e.g. an unpicklable result
                     src, dst = pairs[k]
                     res = BatchResult(str(src), str(dst), "failed", f"worker failed: {type(exc).__name__}: {exc}")
-                finish(k, res)
+                results.finish(k, res)
         except KeyboardInterrupt:
             for fut in futures:
                 fut.cancel()
             raise
-    # A crashed worker takes its whole pool down; convert the files it stranded one per
-    # fresh process so only the file that crashes fails.
+    return broken
+
+
+def _retry_alone(broken: Sequence[int], pairs: Sequence[tuple[pathlib.Path, pathlib.Path]], processor: str | Callable,
+                 kwargs: Mapping[str, Any], results: _Results) -> None:
+    """A crashed worker takes its whole pool down; convert the files it stranded one per
+    fresh process so only the file that crashes fails."""
     for k in sorted(broken):
         src, dst = pairs[k]
         with cf.ProcessPoolExecutor(max_workers=1) as solo:
@@ -220,8 +241,7 @@ def run_batch(
             except Exception as exc:  # noqa: BLE001
                 reason = "the worker process died" if isinstance(exc, cf.process.BrokenProcessPool) else str(exc)
                 res = BatchResult(str(src), str(dst), "failed", f"worker failed: {reason}")
-        finish(k, res)
-    return [r for r in results if r is not None]
+        results.finish(k, res)
 
 
 def exit_code(results: Sequence[BatchResult]) -> int:

@@ -198,6 +198,99 @@ def junction_speed_sq(
 
 
 
+class _BlockStates:
+    """The per-block state of one run of :meth:`MarlinModel.plan` (arrays indexed by block) and its steps:
+    admitting a block to the buffer, re-planning the waiting blocks, handing one to the stepper."""
+
+    def __init__(self, L: np.ndarray, acc: np.ndarray, v_feed: np.ndarray, junit: np.ndarray,
+                 cfg: MarlinSettings, limits: MotionLimits):
+        K = len(L)
+        self.L, self.acc, self.v_feed, self.junit = L, acc, v_feed, junit
+        self.cfg, self.limits = cfg, limits
+        self.ax_acc = axis_limits(limits, cfg)[1]
+        self.vmin = cfg.min_planner_speed_mm_s
+        self.vmin2 = self.vmin * self.vmin
+        self.nominal = np.zeros(K)
+        self.max_entry2 = np.zeros(K)
+        self.entry2 = np.zeros(K)  # current entry speed^2 (final once frozen)
+        self.t_start = np.zeros(K)
+        self.v_exit = np.zeros(K)
+        self.queued_at_insert = np.zeros(K, np.int64)
+        self.slowed = np.zeros(K, bool)
+
+    def admit(self, b: int, waiting: deque[int], prev_nominal2: float) -> float:
+        """Block ``b`` enters the buffer behind ``waiting``: its nominal speed (SLOWDOWN) and entry limit; its nominal^2."""
+        cfg, L, nominal, max_entry2 = self.cfg, self.L, self.nominal, self.max_entry2
+        moves_queued = len(waiting)
+        self.queued_at_insert[b] = moves_queued
+        seg_t = L[b] / self.v_feed[b]
+        new_t = slowdown_segment_time_s(seg_t, moves_queued, cfg)
+        self.slowed[b] = new_t > seg_t
+        nominal[b] = L[b] / new_t
+        nom2 = nominal[b] ** 2
+        if moves_queued and prev_nominal2 > 0:
+            p = waiting[-1]
+            v2 = junction_speed_sq(
+                self.junit[p], self.junit[b], self.acc[b], L[b], self.limits.junction_deviation_mm, self.ax_acc,
+                small_segments=cfg.small_segments, min_planner_speed_mm_s=self.vmin,
+            )
+            max_entry2[b] = min(v2, nom2, prev_nominal2)
+        else:
+            max_entry2[b] = 0.0  # nothing waiting ahead of it: it starts from rest
+        self.entry2[b] = min(self.vmin2, nom2, max_entry2[b]) if max_entry2[b] > 0 else 0.0
+        return nom2
+
+    def recalc(self, idx: list[int]) -> None:
+        """Re-plan the waiting blocks ``idx`` (oldest first)."""
+        nominal, max_entry2, entry2, acc, L = self.nominal, self.max_entry2, self.entry2, self.acc, self.L
+        # Reverse pass: newest block ends at vmin (at most its nominal speed: _populate_block's
+        # NOMORE(minimum_planner_speed_sqr, sq(nominal_speed))); the first waiting block's entry is
+        # fixed (it equals the exit of the executing block, or rest).
+        nxt2 = min(self.vmin2, nominal[idx[-1]] ** 2)
+        for j in range(len(idx) - 1, 0, -1):
+            b = idx[j]
+            e2 = min(max_entry2[b], nxt2 + 2.0 * acc[b] * L[b])
+            entry2[b] = e2
+            nxt2 = e2
+        # Forward pass: no block may enter faster than the previous one can accelerate to.
+        for j in range(1, len(idx)):
+            p, b = idx[j - 1], idx[j]
+            reach2 = entry2[p] + 2.0 * acc[p] * L[p]
+            if entry2[b] > reach2:
+                entry2[b] = reach2
+
+    def start(self, b: int, now: float, nxt: int) -> float:
+        """The stepper takes block ``b`` at ``now`` (``nxt``: the next waiting block, -1 none): freeze its
+        trapezoid; the instant it ends."""
+        entry2, nominal, acc, L = self.entry2, self.nominal, self.acc, self.L
+        exit2 = entry2[nxt] if nxt >= 0 else min(self.vmin2, nominal[b] ** 2)
+        v0 = math.sqrt(entry2[b])
+        v1 = math.sqrt(exit2)
+        vp = float(peak_speed(L[b], v0, nominal[b], v1, acc[b]))
+        self.t_start[b] = now
+        self.v_exit[b] = v1
+        ta = max(vp - v0, 0.0) / acc[b]
+        td = max(vp - v1, 0.0) / acc[b]
+        d_cr = max(L[b] - (vp + v0) * 0.5 * ta - (vp + v1) * 0.5 * td, 0.0)
+        return now + ta + td + (d_cr / vp if vp > 0 else 0.0)
+
+    def plan(self, blocks: MarlinBlocks) -> Plan:
+        """The executed trapezoids, once every block has run."""
+        info = {
+            "moves_queued": self.queued_at_insert,
+            "slowed": self.slowed,
+            "max_entry_mm_s": np.sqrt(self.max_entry2),
+            "feed_mm_s": self.v_feed,
+            "e_timed": blocks.e_timed,
+            "dropped": blocks.dropped,
+            "motor_steps": blocks.motor_steps,
+        }
+        v_entry = np.sqrt(self.entry2)
+        K = len(self.L)
+        v_peak = peak_speed(self.L, v_entry, self.nominal, self.v_exit, self.acc) if K else np.zeros(0)
+        return Plan(blocks.geometry, self.t_start, v_entry, v_peak, self.v_exit, self.acc, self.nominal, info)
+
+
 class MarlinModel:
     """Marlin's planner as a function of the moves it is fed.
 
@@ -234,22 +327,11 @@ class MarlinModel:
         geom = blocks.geometry
         K = len(geom)
         v_feed, acc = marlin_speed_and_accel(blocks, limits, cfg)
-        ax_acc = axis_limits(limits, cfg)[1]
         # The junction vector: the block's axis-space direction, E included (normalize_junction_vector).
         jnorm = np.linalg.norm(blocks.junction_mm, axis=1)
         junit = blocks.junction_mm / np.where(jnorm > 0, jnorm, 1.0)[:, None]
-        L = geom.length_mm
-        vmin = cfg.min_planner_speed_mm_s
-        vmin2 = vmin * vmin
+        st = _BlockStates(geom.length_mm, acc, v_feed, junit, cfg, limits)
         cap = cfg.block_buffer_size - 1
-
-        nominal = np.zeros(K)
-        max_entry2 = np.zeros(K)
-        entry2 = np.zeros(K)  # current entry speed^2 (final once frozen)
-        t_start = np.zeros(K)
-        v_exit = np.zeros(K)
-        queued_at_insert = np.zeros(K, np.int64)
-        slowed = np.zeros(K, bool)
 
         arrival = np.arange(K) / cfg.max_segments_per_s if math.isfinite(cfg.max_segments_per_s) else np.zeros(K)
         waiting: deque[int] = deque()  # planned, not yet taken by the stepper
@@ -261,38 +343,11 @@ class MarlinModel:
         i = 0
         done = 0
 
-        def recalc() -> None:
-            # Reverse pass: newest block ends at vmin (at most its nominal speed: _populate_block's
-            # NOMORE(minimum_planner_speed_sqr, sq(nominal_speed))); the first waiting block's entry is
-            # fixed (it equals the exit of the executing block, or rest).
-            idx = list(waiting)
-            nxt2 = min(vmin2, nominal[idx[-1]] ** 2)
-            for j in range(len(idx) - 1, 0, -1):
-                b = idx[j]
-                e2 = min(max_entry2[b], nxt2 + 2.0 * acc[b] * L[b])
-                entry2[b] = e2
-                nxt2 = e2
-            # Forward pass: no block may enter faster than the previous one can accelerate to.
-            for j in range(1, len(idx)):
-                p, b = idx[j - 1], idx[j]
-                reach2 = entry2[p] + 2.0 * acc[p] * L[p]
-                if entry2[b] > reach2:
-                    entry2[b] = reach2
-
         def take(now: float) -> None:
             nonlocal busy, busy_end
             b = waiting.popleft()
-            exit2 = entry2[waiting[0]] if waiting else min(vmin2, nominal[b] ** 2)
-            v0 = math.sqrt(entry2[b])
-            v1 = math.sqrt(exit2)
-            vp = float(peak_speed(L[b], v0, nominal[b], v1, acc[b]))
-            t_start[b] = now
-            v_exit[b] = v1
-            ta = max(vp - v0, 0.0) / acc[b]
-            td = max(vp - v1, 0.0) / acc[b]
-            d_cr = max(L[b] - (vp + v0) * 0.5 * ta - (vp + v1) * 0.5 * td, 0.0)
+            busy_end = st.start(b, now, waiting[0] if waiting else -1)
             busy = b
-            busy_end = now + ta + td + (d_cr / vp if vp > 0 else 0.0)
 
         while done < K:
             ring = len(waiting) + (1 if busy >= 0 else 0)
@@ -312,27 +367,10 @@ class MarlinModel:
                 b = i
                 i += 1
                 t_last_insert = now
-                moves_queued = len(waiting)
-                queued_at_insert[b] = moves_queued
-                seg_t = L[b] / v_feed[b]
-                new_t = slowdown_segment_time_s(seg_t, moves_queued, cfg)
-                slowed[b] = new_t > seg_t
-                nominal[b] = L[b] / new_t
-                nom2 = nominal[b] ** 2
-                if moves_queued and prev_nominal2 > 0:
-                    p = waiting[-1]
-                    v2 = junction_speed_sq(
-                        junit[p], junit[b], acc[b], L[b], limits.junction_deviation_mm, ax_acc,
-                        small_segments=cfg.small_segments, min_planner_speed_mm_s=vmin,
-                    )
-                    max_entry2[b] = min(v2, nom2, prev_nominal2)
-                else:
-                    max_entry2[b] = 0.0  # nothing waiting ahead of it: it starts from rest
-                entry2[b] = min(vmin2, nom2, max_entry2[b]) if max_entry2[b] > 0 else 0.0
-                prev_nominal2 = nom2
+                prev_nominal2 = st.admit(b, waiting, prev_nominal2)
                 was_empty = ring == 0
                 waiting.append(b)
-                recalc()
+                st.recalc(list(waiting))
                 if busy < 0:
                     if was_empty:
                         delay_deadline = now + cfg.first_move_delay_s
@@ -343,19 +381,7 @@ class MarlinModel:
             # first-move delay ran out
             delay_deadline = math.inf
             take(now)
-
-        info = {
-            "moves_queued": queued_at_insert,
-            "slowed": slowed,
-            "max_entry_mm_s": np.sqrt(max_entry2),
-            "feed_mm_s": v_feed,
-            "e_timed": blocks.e_timed,
-            "dropped": blocks.dropped,
-            "motor_steps": blocks.motor_steps,
-        }
-        v_entry = np.sqrt(entry2)
-        v_peak = peak_speed(L, v_entry, nominal, v_exit, acc) if K else np.zeros(0)
-        return Plan(geom, t_start, v_entry, v_peak, v_exit, acc, nominal, info)
+        return st.plan(blocks)
 
     def execute(
         self,

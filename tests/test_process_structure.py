@@ -1,0 +1,144 @@
+"""The package's shape (issue 18): no function over 100 lines; the output side imported one way only.
+
+Both are read from the source with ``ast`` (nothing is imported), so they run in
+milliseconds and name the offender.
+"""
+
+from __future__ import annotations
+
+import ast
+import pathlib
+
+import gcode_fbs
+
+PACKAGE = pathlib.Path(gcode_fbs.__file__).parent
+MAX_FUNCTION_LINES = 100
+
+#: Functions over the limit that other work items split; each names its issue.
+#: Remove an entry when its function is split (the test fails on a stale entry too).
+ALLOWED_LONG = {
+    "dynamics/delta_simulate.py:simulate_delta",  # issue 18 item 3 (dynamics side), 101 lines
+    "gcode/step_rules.py:merge_short_segments",  # issue 18 item 3 (step-rule side), 111 lines
+    "gcode/step_rules.py:lengthen_short_segments",  # issue 18 item 3 (step-rule side), 134 lines
+}
+
+#: The modules that will form the output side (timed G-code, samples and step writers, their helpers).
+OUTPUT_MODULES = {
+    "gcode_fbs.gcode.writer",
+    "gcode_fbs.gcode.samples_writer",
+    "gcode_fbs.gcode.chunk_writer",
+    "gcode_fbs.gcode._g1format",
+    "gcode_fbs.gcode.firmware_lines",
+    "gcode_fbs.gcode.step_rules",
+    "gcode_fbs.planning.decimate",
+    "gcode_fbs.steps",
+    "gcode_fbs.atomic",
+}
+#: The reading and planning sides: they must not import the output side (dependencies run
+#: reading -> planning -> compensation -> output).
+LOWER_PREFIXES = ("gcode_fbs.gcode.", "gcode_fbs.planning", "gcode_fbs.errors", "gcode_fbs.limits")
+
+
+def _modules() -> dict[str, tuple[ast.Module, bool]]:
+    """Module name -> (its syntax tree, whether it is a package's ``__init__``)."""
+    out = {}
+    for p in sorted(PACKAGE.rglob("*.py")):
+        parts = list(p.relative_to(PACKAGE.parent).with_suffix("").parts)
+        is_pkg = parts[-1] == "__init__"
+        if is_pkg:
+            parts.pop()
+        out[".".join(parts)] = (ast.parse(p.read_text(encoding="utf-8"), filename=str(p)), is_pkg)
+    return out
+
+
+def function_lengths(tree: ast.Module) -> list[tuple[str, int]]:
+    """(qualified name, lines from ``def`` to its last line) of every function, nested ones included."""
+    found = []
+
+    def walk(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                found.append((prefix + child.name, child.end_lineno - child.lineno + 1))
+                walk(child, prefix + child.name + ".")
+            elif isinstance(child, ast.ClassDef):
+                walk(child, prefix + child.name + ".")
+            else:
+                walk(child, prefix)
+
+    walk(tree, "")
+    return found
+
+
+def test_function_lengths_are_measured_from_def_to_last_line():
+    src = "def a():\n    x = 1\n\n    return x\n\nclass C:\n    def m(self):\n        def inner():\n            pass\n        return inner\n"
+    assert function_lengths(ast.parse(src)) == [("a", 4), ("C.m", 4), ("C.m.inner", 2)]
+
+
+def test_no_function_over_100_lines():
+    long = {}
+    for name, (tree, is_pkg) in _modules().items():
+        path = name.removeprefix("gcode_fbs").lstrip(".").replace(".", "/") + ("/__init__.py" if is_pkg else ".py")
+        for fn, n in function_lengths(tree):
+            if n > MAX_FUNCTION_LINES:
+                long[f"{path.lstrip('/')}:{fn}"] = n
+    over = {k: v for k, v in long.items() if k not in ALLOWED_LONG}
+    assert not over, f"functions over {MAX_FUNCTION_LINES} lines: {over}"
+    stale = ALLOWED_LONG - set(long)
+    assert not stale, f"allowed long functions that are no longer long (drop them from ALLOWED_LONG): {stale}"
+
+
+def _imports(name: str, mods: dict) -> set[str]:
+    """Every gcode_fbs module ``name`` imports, absolute (``from .x import y`` counts ``y`` when it is a module)."""
+    tree, is_pkg = mods[name]
+    pkg = name if is_pkg else name.rsplit(".", 1)[0]
+    got = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            got.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = pkg.split(".")
+                base = base[: len(base) - (node.level - 1)]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            got.add(mod)
+            got.update(f"{mod}.{a.name}" for a in node.names if f"{mod}.{a.name}" in mods)
+    return {m for m in got if m.startswith("gcode_fbs")}
+
+
+def test_reading_and_planning_do_not_import_the_output_side():
+    mods = _modules()
+    bad = {}
+    for name in mods:
+        if name in OUTPUT_MODULES or not name.startswith(LOWER_PREFIXES):
+            continue
+        hit = _imports(name, mods) & OUTPUT_MODULES
+        if hit:
+            bad[name] = sorted(hit)
+    assert not bad, f"reading/planning modules importing the output side: {bad}"
+
+
+def test_atomic_file_imports_no_writer():
+    """atomic.py is the output side's base: the writers import it, never the other way round."""
+    mods = _modules()
+    assert _imports("gcode_fbs.atomic", mods) == {"gcode_fbs.errors"}
+
+
+def test_output_side_imports_planning_only_through_its_public_names():
+    """The writers take the planner's public types (``gcode_fbs.planning``), not its private modules."""
+    mods = _modules()
+    bad = {}
+    for name in OUTPUT_MODULES:
+        hit = {m for m in _imports(name, mods) if m.startswith("gcode_fbs.planning.") and m != "gcode_fbs.planning.decimate"}
+        if hit:
+            bad[name] = sorted(hit)
+    assert not bad, bad
+
+
+def test_the_import_reader_sees_relative_imports():
+    """The checks above would pass vacuously if relative imports were missed."""
+    mods = _modules()
+    got = _imports("gcode_fbs.gcode.writer", mods)
+    assert {"gcode_fbs.atomic", "gcode_fbs.planning", "gcode_fbs.planning.decimate", "gcode_fbs.gcode.firmware_lines"} <= got
+    assert "gcode_fbs.compensation" in _imports("gcode_fbs.pipeline", mods)  # `from . import compensation as ...`
