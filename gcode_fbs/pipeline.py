@@ -11,7 +11,7 @@ planned path inside the travel / a delta's reach, the correction within
 G-code the written segments are checked against the firmware limits the inserted
 lines set; every failure names the source line.
 
-Timed G-code gets the limit lines of :mod:`gcode_fbs.gcode.firmware_lines`, whatever
+Timed G-code gets the limit lines of :mod:`gcode_fbs.output.firmware_lines`, whatever
 the compensation mode (with ``none`` too, each G1's F carries the planned jerk-limited
 timing, which the firmware's own acceleration and minimum-segment-time rules would
 otherwise re-plan): raised before every stretch of timed G1s, the normal limits
@@ -35,7 +35,7 @@ from . import compensation as comp_table
 from . import safety
 from .compensation import Identity
 from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError
-from .gcode.chunk_writer import ChunkWriter, RunTotals, WriterStats
+from .output.chunk_writer import ChunkWriter, RunTotals, WriterStats
 from .gcode.header import already_processed
 from .gcode.model import FeedOverride, ModalState, Move, ObjectMark, Passthrough, StateChange, Stop
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
@@ -360,8 +360,8 @@ def _build_writer(job: Job) -> ChunkWriter:
     """The writer of the job's format (it creates its temporary output file)."""
     profile = job.profile
     if job.fmt == "gcode":
-        from .gcode.step_rules import StepRules  # noqa: PLC0415
-        from .gcode.writer import TimedGcodeWriter  # noqa: PLC0415
+        from .output.step_rules import StepRules  # noqa: PLC0415
+        from .output.writer import TimedGcodeWriter  # noqa: PLC0415
 
         mode_bits = None
         if job.in_place:
@@ -376,10 +376,10 @@ def _build_writer(job: Job) -> ChunkWriter:
             notes=job.notes, firmware_lines=job.firmware_lines, rules=rules, mode=mode_bits,
         )
     if job.fmt == "steps":
-        from .steps import StepTableChunkWriter  # noqa: PLC0415
+        from .output.steps import StepTableChunkWriter  # noqa: PLC0415
 
         return StepTableChunkWriter(job.dst, profile, extra={"compensation": job.mode, "source": job.src.name})
-    from .gcode.samples_writer import SamplesWriter  # noqa: PLC0415
+    from .output.samples_writer import SamplesWriter  # noqa: PLC0415
 
     return SamplesWriter(job.dst)
 
@@ -436,14 +436,19 @@ class _Sink:
     """Checks every chunk, writes it, checks what was written; counts what went out."""
 
     def __init__(self, job: Job, writer: ChunkWriter):
+        from .metrics import EffortMeter  # noqa: PLC0415
+
         self.job = job
         self.writer = writer
+        self.effort = EffortMeter(job.profile, job.profile.sample_period_s)  # the command's peak actuator velocity / accel
         self.samples = 0
         self.duration_s = 0.0
         self.clamped = 0
 
     def emit(self, ready: Chunk) -> None:
         job = self.job
+        self.effort.push(ready.xyz_mm, [mk.index - ready.start_index for mk in ready.markers
+                                        if isinstance(mk.event, Reposition)])
         with _located(job.src):
             self.clamped += safety.guard_chunk(ready, job.profile)
         with _writing(job.dst):
@@ -514,6 +519,8 @@ class ProcessSummary:
     stops: int
     writer: WriterStats
     clamped_samples: int
+    #: the command's peak actuator velocity and acceleration (:class:`gcode_fbs.metrics.PeakEffort`)
+    effort: Any
     tolerance_mm: float
     warning_messages: list[str]
     #: the number of warnings (``warning_messages`` holds the first 20)
@@ -543,6 +550,9 @@ class ProcessSummary:
             "max_deviation_mm": w.max_deviation_mm,
             "peak_speed_mm_s": w.peak_speed_mm_s,
             "peak_accel_mm_s2": w.peak_accel_mm_s2,
+            "command_peak_velocity_mm_s": self.effort.max_velocity_mm_s,  # over the actuators (metrics.EffortMeter)
+            "command_peak_accel_mm_s2": self.effort.max_accel_mm_s2,
+            "command_effort": self.effort.as_dict(),
             "tolerance_mm": self.tolerance_mm,
             "over_extrusion_segments": w.over_extrusion_segments,
             "merged_points": w.merged_points,
@@ -559,6 +569,7 @@ def summarise(job: Job, st: Stages, sink: _Sink, out_path: pathlib.Path, t_wall:
         input=str(job.src), output=str(out_path), profile=job.profile.name, compensation=job.mode, format=job.fmt,
         limits=job.limits_mode, junction=job.junction, samples=sink.samples, duration_s=sink.duration_s,
         moves=st.planner.segments, stops=st.planner.stops, writer=st.writer.stats(), clamped_samples=sink.clamped,
+        effort=sink.effort.result(),
         tolerance_mm=job.tolerance_mm, warnings=len(warnings),
         warning_messages=[f"line {w.line}: {w.message}" for w in warnings[:20]], wall_s=time.perf_counter() - t_wall,
     )
@@ -592,7 +603,7 @@ def process_file(
         ``'auto'`` or a name from :func:`gcode_fbs.compensation.names`.
     fmt : {'gcode', 'samples', 'steps'}
         Timed G-code; the sampled trajectory (CSV, or NPZ when ``dst`` ends in ``.npz``);
-        or the motors' step table (:mod:`gcode_fbs.steps`; ``.npz`` is appended if missing).
+        or the motors' step table (:mod:`gcode_fbs.output.steps`; ``.npz`` is appended if missing).
     limits_mode : {'profile', 'gcode', 'min'}
     junction : {'deviation', 'square-corner', 'exact-stop'} or None
         None: the profile's policy.
@@ -602,8 +613,8 @@ def process_file(
         ``pad_s`` (rest before and after the motion), ``tolerance_mm`` and
         ``max_segments_per_s`` (override the profile's writer settings),
         ``arc_tolerance_mm``, ``firmware_lines`` (0: insert no limit lines, see
-        :mod:`gcode_fbs.gcode.firmware_lines`) and ``step_rules`` (0: write segments
-        without the firmware's per-move rules of :mod:`gcode_fbs.gcode.step_rules`).
+        :mod:`gcode_fbs.output.firmware_lines`) and ``step_rules`` (0: write segments
+        without the firmware's per-move rules of :mod:`gcode_fbs.output.step_rules`).
     in_place : bool
         Replace ``src`` with the result (``dst`` must be None or ``src``; G-code only):
         written beside it and renamed over it only when complete, keeping its mode.
@@ -619,6 +630,8 @@ def process_file(
         format, limits, junction, samples, duration_s, moves, stops, segments,
         moving_time_s (time the G1s take), passthrough_lines, inserted_lines,
         clamped_samples, max_deviation_mm, peak_speed_mm_s, peak_accel_mm_s2,
+        command_peak_velocity_mm_s, command_peak_accel_mm_s2 and command_effort (the
+        command's peak actuator velocity / acceleration, per actuator in the last),
         tolerance_mm, over_extrusion_segments, merged_points, warnings (count),
         warning_messages (first 20), wall_s; the writer's figures are None for the
         samples and step formats.

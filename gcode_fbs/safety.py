@@ -351,7 +351,7 @@ def check_written_rates(
     """Raise when the G1s written so far need more speed or acceleration than the inserted firmware lines allow.
 
     The streaming form of :func:`check_firmware_limits`: ``rates``
-    (:class:`gcode_fbs.gcode.chunk_writer.WrittenRates`) holds the peak segment speed
+    (:class:`gcode_fbs.output.chunk_writer.WrittenRates`) holds the peak segment speed
     and per-axis junction acceleration of everything written (as :func:`segment_rates`
     defines them) and the limits.  The line named is the source line executed at the
     planned instant of the peak (``chunk.line``, the chunk just written); the error is a

@@ -1,7 +1,7 @@
-"""The package's shape (issue 18): no function over 100 lines; the output side imported one way only.
+"""The package's shape (issue 18): no function over 100 lines; the output side's own directions.
 
-Both are read from the source with ``ast`` (nothing is imported), so they run in
-milliseconds and name the offender.
+Read from the source with ``ast`` (nothing is imported), so these run in milliseconds
+and name the offender.  The layer contract as a whole is ``tests/test_architecture.py``.
 """
 
 from __future__ import annotations
@@ -17,26 +17,13 @@ MAX_FUNCTION_LINES = 100
 #: Functions over the limit that other work items split; each names its issue.
 #: Remove an entry when its function is split (the test fails on a stale entry too).
 ALLOWED_LONG = {
-    "dynamics/delta_simulate.py:simulate_delta",  # issue 18 item 3 (dynamics side), 101 lines
-    "gcode/step_rules.py:merge_short_segments",  # issue 18 item 3 (step-rule side), 111 lines
-    "gcode/step_rules.py:lengthen_short_segments",  # issue 18 item 3 (step-rule side), 134 lines
+    "output/step_rules.py:merge_short_segments",  # issue 18 item 3 (step-rule side), 111 lines
+    "output/step_rules.py:lengthen_short_segments",  # issue 18 item 3 (step-rule side), 134 lines
 }
 
-#: The modules that will form the output side (timed G-code, samples and step writers, their helpers).
-OUTPUT_MODULES = {
-    "gcode_fbs.gcode.writer",
-    "gcode_fbs.gcode.samples_writer",
-    "gcode_fbs.gcode.chunk_writer",
-    "gcode_fbs.gcode._g1format",
-    "gcode_fbs.gcode.firmware_lines",
-    "gcode_fbs.gcode.step_rules",
-    "gcode_fbs.planning.decimate",
-    "gcode_fbs.steps",
-    "gcode_fbs.atomic",
-}
-#: The reading and planning sides: they must not import the output side (dependencies run
-#: reading -> planning -> compensation -> output).
-LOWER_PREFIXES = ("gcode_fbs.gcode.", "gcode_fbs.planning", "gcode_fbs.errors", "gcode_fbs.limits")
+#: The output package's modules.
+OUTPUT_MODULES = {n for n in ("gcode_fbs.output." + p.stem for p in (PACKAGE / "output").glob("*.py"))
+                  if not n.endswith("__init__")}
 
 
 def _modules() -> dict[str, tuple[ast.Module, bool]]:
@@ -107,22 +94,11 @@ def _imports(name: str, mods: dict) -> set[str]:
     return {m for m in got if m.startswith("gcode_fbs")}
 
 
-def test_reading_and_planning_do_not_import_the_output_side():
-    mods = _modules()
-    bad = {}
-    for name in mods:
-        if name in OUTPUT_MODULES or not name.startswith(LOWER_PREFIXES):
-            continue
-        hit = _imports(name, mods) & OUTPUT_MODULES
-        if hit:
-            bad[name] = sorted(hit)
-    assert not bad, f"reading/planning modules importing the output side: {bad}"
-
-
 def test_atomic_file_imports_no_writer():
     """atomic.py is the output side's base: the writers import it, never the other way round."""
     mods = _modules()
-    assert _imports("gcode_fbs.atomic", mods) == {"gcode_fbs.errors"}
+    assert _imports("gcode_fbs.output.atomic", mods) == {"gcode_fbs.errors"}
+    assert "gcode_fbs.output.atomic" in _imports("gcode_fbs.output.writer", mods)
 
 
 def test_output_side_imports_planning_only_through_its_public_names():
@@ -130,7 +106,7 @@ def test_output_side_imports_planning_only_through_its_public_names():
     mods = _modules()
     bad = {}
     for name in OUTPUT_MODULES:
-        hit = {m for m in _imports(name, mods) if m.startswith("gcode_fbs.planning.") and m != "gcode_fbs.planning.decimate"}
+        hit = {m for m in _imports(name, mods) if m.startswith("gcode_fbs.planning.")}
         if hit:
             bad[name] = sorted(hit)
     assert not bad, bad
@@ -139,6 +115,8 @@ def test_output_side_imports_planning_only_through_its_public_names():
 def test_the_import_reader_sees_relative_imports():
     """The checks above would pass vacuously if relative imports were missed."""
     mods = _modules()
-    got = _imports("gcode_fbs.gcode.writer", mods)
-    assert {"gcode_fbs.atomic", "gcode_fbs.planning", "gcode_fbs.planning.decimate", "gcode_fbs.gcode.firmware_lines"} <= got
+    got = _imports("gcode_fbs.output.writer", mods)
+    assert {"gcode_fbs.output.atomic", "gcode_fbs.planning", "gcode_fbs.output.decimate",
+            "gcode_fbs.output.firmware_lines", "gcode_fbs.gcode.model"} <= got
+    assert "gcode_fbs.output.chunk_writer" in OUTPUT_MODULES
     assert "gcode_fbs.compensation" in _imports("gcode_fbs.pipeline", mods)  # `from . import compensation as ...`

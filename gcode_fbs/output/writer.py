@@ -1,7 +1,7 @@
 """The timed G-code writer of the planned (or compensated) trajectory.
 
 ``TimedGcodeWriter`` re-emits the trajectory as G1 segments: the samples are
-decimated (:func:`gcode_fbs.planning.decimate.decimate`) and each kept interval
+decimated (:func:`gcode_fbs.output.decimate.decimate`) and each kept interval
 becomes one G1 whose F makes it, traversed at constant speed, last exactly its
 scheduled time (F is computed from the coordinates as written, after rounding).
 Every non-motion line of the input is written verbatim at the sample where it
@@ -12,8 +12,8 @@ written (the firmware's own dwell or wait lines, kept verbatim, take that time).
 The writer owns its header (:func:`timed_header`: the settings, what the firmware
 must hold) and its trailer (:meth:`TimedGcodeWriter.trailer`: the run's figures);
 :meth:`TimedGcodeWriter.for_profile` builds both from a profile.  It implements
-:class:`gcode_fbs.gcode.chunk_writer.ChunkWriter`, as the samples writer
-(:mod:`gcode_fbs.gcode.samples_writer`, ``SamplesWriter`` is importable from here
+:class:`gcode_fbs.output.chunk_writer.ChunkWriter`, as the samples writer
+(:mod:`gcode_fbs.output.samples_writer`, ``SamplesWriter`` is importable from here
 too) and the step-table writer do.
 
 The timed writer can insert lines after its header (:func:`firmware_lines`: the
@@ -24,7 +24,7 @@ run summary goes into a line reserved in the header, so the source's last line
 stays the file's last (slicers read their configuration block from the end).
 
 All writers write to a temporary file in the destination folder
-(:class:`gcode_fbs.atomic.AtomicFile`) and rename it into place on :meth:`close`;
+(:class:`gcode_fbs.output.atomic.AtomicFile`) and rename it into place on :meth:`close`;
 :meth:`abort` removes it.
 """
 from __future__ import annotations
@@ -35,9 +35,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from .. import __version__
-from ..atomic import AtomicFile
 from ..planning import Chunk, ETurn, Reposition
-from ..planning.decimate import decimate_rate_capped, max_deviation, second_difference
+from .atomic import AtomicFile
+from .decimate import decimate_rate_capped, max_deviation, second_difference
 from ._g1format import G1Block
 from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
 from .firmware_lines import (
@@ -52,9 +52,9 @@ from .firmware_lines import (
     raise_lines,
 )
 from .firmware_lines import INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S
+from ..gcode.header import first_header_line
+from ..gcode.model import ModalState, Passthrough, StateChange
 from .chunk_writer import RunTotals, WriterStats, WrittenRates
-from .header import first_header_line
-from .model import ModalState, Passthrough, StateChange
 from .samples_writer import SamplesWriter  # noqa: F401  (its former home: tests and callers import it from here)
 
 MM_PER_INCH = 25.4
@@ -173,7 +173,7 @@ class TimedGcodeWriter:
     limits : LimitSwitcher, optional
         Inserts the raised limits before every stretch of timed G1s and the normal ones
         before every line where the firmware moves by itself and after the last G1
-        (:mod:`gcode_fbs.gcode.firmware_lines`); None: no lines inserted.
+        (:mod:`gcode_fbs.output.firmware_lines`); None: no lines inserted.
     summary_slot : bool
         Reserve a comment line after the header that :meth:`close` fills with the
         trailer (so nothing follows the source's last line: slicers put their
@@ -181,7 +181,7 @@ class TimedGcodeWriter:
     mode : int, optional
         File mode of the output (default: 0666 less the umask).
     rules : StepRules, optional
-        Apply the firmware's per-move rules (:mod:`gcode_fbs.gcode.step_rules`): every
+        Apply the firmware's per-move rules (:mod:`gcode_fbs.output.step_rules`): every
         segment long enough in motor steps to run as timed, E at planned rest written E-only.
     """
 
@@ -626,7 +626,7 @@ class TimedGcodeWriter:
     def abort(self) -> None:
         self.out.abort()
 
-    # -- the ChunkWriter protocol (gcode_fbs.gcode.chunk_writer)
+    # -- the ChunkWriter protocol (gcode_fbs.output.chunk_writer)
     def trailer(self, totals: RunTotals) -> list[str]:
         """The run's figures, for the summary line: segments, timing, deviation, peaks, what was clamped or is over."""
         lines = [

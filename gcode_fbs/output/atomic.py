@@ -12,7 +12,7 @@ import pathlib
 import tempfile
 from typing import BinaryIO, Callable
 
-from .errors import OutputError
+from ..errors import OutputError
 
 __all__ = ["AtomicFile", "write_atomically"]
 

@@ -1,9 +1,9 @@
 """The interface shared by the writers ``process_file`` streams a trajectory into.
 
 Three writers implement :class:`ChunkWriter`: the timed G-code writer
-(:class:`gcode_fbs.gcode.writer.TimedGcodeWriter`), the samples writer
-(:class:`gcode_fbs.gcode.samples_writer.SamplesWriter`) and the step-table writer
-(:class:`gcode_fbs.steps.StepTableChunkWriter`).  The pipeline hands each one the
+(:class:`gcode_fbs.output.writer.TimedGcodeWriter`), the samples writer
+(:class:`gcode_fbs.output.samples_writer.SamplesWriter`) and the step-table writer
+(:class:`gcode_fbs.output.steps.StepTableChunkWriter`).  The pipeline hands each one the
 chunks in order, then :class:`RunTotals` at the end; the writer owns its header and
 trailer text and reports :class:`WriterStats` for the run's summary.
 

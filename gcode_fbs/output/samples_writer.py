@@ -1,7 +1,7 @@
 """The sampled trajectory as CSV (``t_s,x_mm,y_mm,z_mm,e_mm``) or ``.npz`` with those arrays, streaming.
 
 Written to a temporary file in the destination folder and renamed into place on
-:meth:`SamplesWriter.close` (:class:`gcode_fbs.atomic.AtomicFile`); :meth:`abort` removes it.
+:meth:`SamplesWriter.close` (:class:`gcode_fbs.output.atomic.AtomicFile`); :meth:`abort` removes it.
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import zipfile
 
 import numpy as np
 
-from ..atomic import AtomicFile
+from .atomic import AtomicFile
 from ..errors import OutputError
 from ..planning import Chunk
 from .chunk_writer import RunTotals, WriterStats, WrittenRates
@@ -78,7 +78,7 @@ class SamplesWriter:
                 f.close()
         self.out.abort()
 
-    # -- the ChunkWriter protocol (gcode_fbs.gcode.chunk_writer)
+    # -- the ChunkWriter protocol (gcode_fbs.output.chunk_writer)
     def finish(self, totals: RunTotals) -> pathlib.Path:
         """Commit the file (no trailer: the columns are the whole content) and return its path."""
         self.close()

@@ -56,10 +56,10 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__
+from .. import __version__
 from .atomic import write_atomically
-from .errors import OutputError
-from .gcode.chunk_writer import RunTotals, WriterStats
+from ..errors import OutputError
+from .chunk_writer import RunTotals, WriterStats
 
 FORMAT_NAME = "gcode-fbs-step-table"
 FORMAT_VERSION = 1
@@ -529,7 +529,7 @@ class StepTableWriter:
 
 
 class StepTableChunkWriter:
-    """The pipeline-facing writer for ``--format steps`` (:class:`gcode_fbs.gcode.chunk_writer.ChunkWriter`).
+    """The pipeline-facing writer for ``--format steps`` (:class:`gcode_fbs.output.chunk_writer.ChunkWriter`).
 
     ``write_chunk(chunk)`` takes a planner/compensator chunk (``t_s``, ``xyz_mm``, ``e_mm``);
     ``close(trailer)`` writes the table (the trailer lines go into the header as
@@ -554,7 +554,7 @@ class StepTableChunkWriter:
     def abort(self) -> None:
         self._inner = None  # nothing was written yet: the file only appears in close()
 
-    # -- the ChunkWriter protocol (gcode_fbs.gcode.chunk_writer)
+    # -- the ChunkWriter protocol (gcode_fbs.output.chunk_writer)
     def finish(self, totals: RunTotals) -> pathlib.Path:
         """Write the table (no notes: its header has the sample count and times) and return its path."""
         return pathlib.Path(self.close())
