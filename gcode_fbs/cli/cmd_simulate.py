@@ -67,7 +67,7 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
         modes = [m.strip() for m in modes_csv.split(",") if m.strip()]
         if not modes:
             raise click.BadParameter("no mode given", param_hint="--compensation")
-    modes = list(dict.fromkeys(comp_table.resolve(m, profile.kind) for m in modes))
+    modes = list(dict.fromkeys(comp_table.resolve(m, profile.kind, profile) for m in modes))
     plant = plant_of(profile, load_profile(plant_name) if plant_name else None)
     grid = _grid(freq_scales, damping_scales, plant_modes) if mismatch else None
     run = simulate_file(profile, input_path, modes, options, firmware=firmware, plant=plant,
