@@ -5,6 +5,13 @@ plugin) call :func:`process_file`.  Memory stays bounded however long the print:
 events are read lazily, the planner emits chunks of samples, the compensator
 streams, and the writer writes as it goes.
 
+:func:`process_file` is four named stages: :func:`validate_job` (the arguments checked
+and resolved into a :class:`Job`), :func:`build_stages` (reader, the event conditioning
+of :mod:`gcode_fbs.pipeline_stages`, planner, compensator, and a writer of
+:class:`gcode_fbs.output.chunk_writer.ChunkWriter`), :func:`run_stages` (stream, check,
+write, commit) and :func:`summarise` (a :class:`ProcessSummary`, returned as its
+``as_dict()``).
+
 Before a chunk is written, :func:`gcode_fbs.safety.guard_chunk` checks it (the
 planned path inside the travel / a delta's reach, the correction within
 ``safety.max_correction_mm``, the command inside the travel), and with timed
@@ -21,7 +28,6 @@ before every line where the firmware moves by itself and after the last move.
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import dataclasses
 import os
@@ -29,15 +35,12 @@ import pathlib
 import time
 from typing import Any, Callable, Iterator
 
-import numpy as np
-
 from . import compensation as comp_table
 from . import safety
-from .compensation import Identity
-from .errors import CompensationError, GcodeError, GcodeFbsError, OutputError
-from .output.chunk_writer import ChunkWriter, RunTotals, WriterStats
+from .errors import GcodeError, GcodeFbsError, OutputError
 from .gcode.header import already_processed
-from .gcode.model import FeedOverride, ModalState, Move, ObjectMark, Passthrough, StateChange, Stop
+from .output.chunk_writer import ChunkWriter, RunTotals, WriterStats
+from .pipeline_stages import Realigner, at_boundaries, firmware_travel_s, refuse_feed_override  # noqa: F401
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
 
 FORMATS = ("gcode", "samples", "steps")
@@ -60,90 +63,6 @@ def _count_lines(path: pathlib.Path) -> int:
     return n + (last != b"\n")
 
 
-class _Realigner:
-    """Pairs the compensator's delayed output with the chunks it belongs to."""
-
-    def __init__(self, compensator: Any, rebuild: Callable[[], Any] | None = None):
-        self.c = compensator
-        #: with ``rebuild``, a fresh compensator takes over at every Reposition (a G28 in the
-        #: middle of the file): the machine homes there, so no correction may stream across
-        #: the jump of the planned position (the old one finishes first).
-        self.rebuild = rebuild
-        self.n_in_c = 0  # samples pushed into the current compensator
-        self.pending: collections.deque[Chunk] = collections.deque()
-        self.buf: list[np.ndarray] = []
-        self.nbuf = 0
-        self.n_in = 0
-        self.n_out = 0
-
-    def _take(self, out: np.ndarray) -> list[Chunk]:
-        out = np.asarray(out, dtype=float).reshape(-1, 3)
-        if out.shape[0]:
-            self.buf.append(out)
-            self.nbuf += out.shape[0]
-        ready = []
-        while self.pending and self.nbuf >= len(self.pending[0]):
-            ch = self.pending.popleft()
-            cat = np.concatenate(self.buf) if len(self.buf) > 1 else self.buf[0]
-            cmd = cat[: len(ch)]
-            if cmd is not ch.xyz_mm:
-                ch.planned_xyz_mm = ch.xyz_mm
-                ch.xyz_mm = cmd
-            rest = cat[len(ch) :]
-            self.buf = [rest] if rest.shape[0] else []
-            self.nbuf = rest.shape[0]
-            ready.append(ch)
-        return ready
-
-    def push(self, ch: Chunk) -> list[Chunk]:
-        if isinstance(self.c, Identity):  # --compensation none: the plan is the command, nothing to pair
-            self.n_in += len(ch)
-            self.n_out += len(ch)
-            return [ch]
-        self.pending.append(ch)
-        self.n_in += len(ch)
-        n = len(ch)
-        cuts: list[int] = []
-        if self.rebuild is not None and ch.markers:
-            cuts = sorted({mk.index - ch.start_index for mk in ch.markers
-                           if isinstance(mk.event, Reposition) and 0 <= mk.index - ch.start_index < n})
-        if not cuts:
-            out = self.c.push(ch.xyz_mm)
-            self.n_out += len(out)
-            self.n_in_c += n
-            return self._take(out)
-        ready: list[Chunk] = []
-        lo = 0
-        for k in [*cuts, n]:
-            if k > lo:
-                out = self.c.push(ch.xyz_mm[lo:k])
-                self.n_out += len(out)
-                self.n_in_c += k - lo
-                ready += self._take(out)
-            if k < n and self.n_in_c:
-                out = self.c.finish()  # the sample at k is the first at the new position
-                self.n_out += len(out)
-                ready += self._take(out)
-                self.c = self.rebuild()
-                self.n_in_c = 0
-            lo = k
-        return ready
-
-    def finish(self) -> list[Chunk]:
-        if isinstance(self.c, Identity):
-            return []
-        out = self.c.finish()
-        self.n_out += len(out)
-        ready = self._take(out)
-        if self.n_out != self.n_in:
-            raise CompensationError(f"the compensator returned {self.n_out} samples for {self.n_in}; they must match")
-        return ready
-
-
-def _xyz_offset_changes(prev: Any, ev: Any) -> bool:
-    return isinstance(ev, StateChange) and tuple(ev.state.offset_mm[:3]) != tuple(prev.offset_mm[:3])
-
-
 def file_extruder(src: pathlib.Path, default: Any) -> Any:
     """The nozzle and filament the slicer wrote in the file's config block, else ``default`` (the profile's)."""
     from .gcode.reader import slicer_config  # noqa: PLC0415
@@ -161,84 +80,6 @@ def file_extruder(src: pathlib.Path, default: Any) -> Any:
         if 0.05 <= v <= 5.0:
             vals[field] = v
     return dataclasses.replace(default, **vals) if vals else default
-
-
-def firmware_travel_s(distance_mm: float, feed_mm_s: float, normal: Any) -> float:
-    """How long the firmware takes for a travel it plans itself: a trapezoid at its normal limits, from rest to rest."""
-    v = min(feed_mm_s, normal.velocity_mm_s) if feed_mm_s > 0 else normal.velocity_mm_s
-    a = normal.travel_accel_mm_s2
-    if distance_mm <= 0 or v <= 0 or a <= 0:
-        return 0.0
-    if distance_mm >= v * v / a:
-        return distance_mm / v + v / a
-    return 2.0 * (distance_mm / a) ** 0.5
-
-
-def _at_boundaries(events: Any, settle_s: float, normal: Any):
-    """Settle the command on the path wherever the firmware may move by itself, and time its own travels.
-
-    With compensation the command leads and lags the planned path; where the firmware
-    takes over (a line with ``Passthrough.firmware_moves``: homing, parking, pauses,
-    macros, the travel after an object's end), stops the motion itself (a dwell ``G4``,
-    ``M400``, a heating wait: any line with a ``Stop``; Klipper flushes its look-ahead
-    there) or may skip what follows (an object's start and end), the command must be at
-    rest on the path, so a ``Stop`` of ``settle_s`` goes before that line when XYZ moved
-    since the last such rest.  A G92
-    that changes X, Y or Z is bracketed by rests (the firmware sets the new position
-    where its *commanded* position is).  A travel the firmware plans (``Stop('travel')``)
-    gets its duration at the normal limits as its dwell (``normal`` is None: leave it).
-    """
-    state = ModalState()
-    held: Any = None
-    moved = False  # XYZ motion since the last rest on the path
-    for ev in events:
-        t = type(ev)
-        if t is Move:
-            s, e = ev.start, ev.end
-            if not moved and (s[0] != e[0] or s[1] != e[1] or s[2] != e[2]):
-                moved = True
-        elif t is Stop and ev.reason == "travel" and normal is not None:
-            ev = Stop(ev.line, firmware_travel_s(ev.travel_mm, ev.feed_mm_s, normal), "travel", ev.travel_mm,
-                      ev.feed_mm_s)
-        if held is not None:
-            if held.firmware_moves or (ev.line == held.line and (t is Stop and ev.reason != "travel"
-                                                                 or t is ObjectMark and ev.kind in ("start", "end"))):
-                if moved and settle_s > 0:
-                    yield Stop(held.line, settle_s, "sync")
-                moved = False
-                yield held
-                yield ev
-                held = None
-                continue
-            if _xyz_offset_changes(state, ev) and ev.line == held.line and settle_s > 0:
-                yield Stop(held.line, settle_s, "sync")
-                yield held
-                yield ev
-                yield Stop(held.line, settle_s, "sync")
-                state = ev.state
-                held = None
-                moved = False
-                continue
-            yield held
-            held = None
-        if t is Passthrough:
-            held = ev
-            continue
-        if t is StateChange:
-            state = ev.state
-        yield ev
-    if held is not None:
-        yield held
-
-
-def _refuse_feed_override(events: Any, path: str):
-    for ev in events:
-        if type(ev) is FeedOverride and ev.percent != 100:
-            raise GcodeError(f"M220 S{ev.percent:g} scales every feed rate by {ev.percent:g} %, which would change the "
-                             "timing the compensation depends on: remove the line (the output sets M220 S100)",
-                             path=path, line=ev.line)
-        yield ev
-
 
 
 
@@ -350,7 +191,7 @@ class Stages:
 
     events: Iterator[Any]
     planner: Planner
-    align: _Realigner
+    align: Realigner
     writer: ChunkWriter
     #: the input's line count (for progress; 0 without a progress callback)
     total_lines: int
@@ -403,11 +244,11 @@ def build_stages(job: Job, compensator: Any, *, count_lines: bool = False) -> St
     )
     writer = _build_writer(job)
     rebuild = None if job.mode == "none" else (lambda: comp_table.build(job.mode, profile, dict(job.comp_options)))
-    align = _Realigner(compensator, rebuild)
+    align = Realigner(compensator, rebuild)
     events = read_events(job.src, path=str(job.src), home_mm=tuple(profile.home_mm),
                          arc_tolerance_mm=job.arc_tolerance_mm, firmware_travel=job.fmt == "gcode")
-    events = _at_boundaries(_refuse_feed_override(events, str(job.src)), 0.0 if job.mode == "none" else job.pad_s,
-                            job.normal)
+    events = at_boundaries(refuse_feed_override(events, str(job.src)), 0.0 if job.mode == "none" else job.pad_s,
+                           job.normal)
     return Stages(events, planner, align, writer, total_lines)
 
 

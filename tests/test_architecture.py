@@ -59,6 +59,7 @@ LAYER_OF = {
     "metrics_delta": "analysis",
     "identify": "analysis",
     "pipeline": "pipeline",  # (its samples writer belongs to output: it moves with the output modules)
+    "pipeline_stages": "pipeline",  # the event conditioning and the realigner process_file runs
     "batch": "pipeline",
     "simulation": "pipeline",  # simulate: runs process_file() and the plants
     "cli": "interfaces",
