@@ -17,8 +17,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..dynamics.mismatch import plant_modes
+from ..errors import ProfileError
 from ..metrics import summarize_um
-from .run import contour_errors
+from .run import EXTRUDE, contour_errors
 
 __all__ = ["DEFAULT_DAMPING_SCALES", "DEFAULT_FREQ_SCALES", "error_band", "sweep"]
 
@@ -50,7 +51,8 @@ def sweep(plant, commands: dict, kind: np.ndarray, segs: dict, *, freq_scales=DE
     kind, segs
         The planned samples' move kinds and the file's path (:class:`~.run.SimulationRun`).
     groups : list of str, optional
-        ``"all"`` and / or plant mode names (default: ``all`` and every plant mode).
+        ``"all"`` and / or plant mode names (default: ``all`` and every plant mode; the one
+        plant mode alone when there is only one).
 
     Returns
     -------
@@ -59,13 +61,13 @@ def sweep(plant, commands: dict, kind: np.ndarray, segs: dict, *, freq_scales=DE
         "rows": [{"group", "freq_scale", "damping_scale", "modes": {mode: {"rms_um", "max_um"}}}]}``.
     """
     names = plant_modes(plant.profile.dynamics)
-    groups = ["all"] + names if groups is None else list(groups)
+    if groups is None:  # one plant mode (the delta's): "all" would repeat it
+        groups = names if len(names) == 1 else ["all"] + names
+    groups = list(groups)
     for g in groups:
         if g != "all" and g not in names:
-            from ..errors import ProfileError  # noqa: PLC0415
-
             raise ProfileError(f"unknown plant mode {g!r}; {plant.profile.name} has: all, {', '.join(names)}")
-    printing = bool(segs["printing"].any() and _on_print(kind).any())
+    printing = bool(segs["printing"].any() and np.any(np.asarray(kind) == EXTRUDE))
     nominal = None
     rows = []
     for g in groups:
@@ -80,12 +82,6 @@ def sweep(plant, commands: dict, kind: np.ndarray, segs: dict, *, freq_scales=DE
                 rows.append({"group": g, "freq_scale": float(sf), "damping_scale": float(sd), "modes": res})
     return {"measured": "printing" if printing else "all", "freq_scales": [float(f) for f in freq_scales],
             "damping_scales": [float(d) for d in damping_scales], "groups": groups, "rows": rows}
-
-
-def _on_print(kind: np.ndarray) -> np.ndarray:
-    from .run import EXTRUDE  # noqa: PLC0415
-
-    return np.asarray(kind) == EXTRUDE
 
 
 def error_band(freq_scales, errors_um, limit_um: float) -> tuple[float, float] | None:
