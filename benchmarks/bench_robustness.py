@@ -31,7 +31,8 @@ import numpy as np
 from gcode_fbs import compensation
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.shapers import SHAPER_NAMES
-from gcode_fbs.simulation import SLOW_MODES, plan_file, run_mode
+from gcode_fbs.simulation import SLOW_MODES, build_mode, plan_file, run_mode
+from gcode_fbs.simulation.run import pad_for
 from gcode_fbs.simulation.mismatch import DEFAULT_FREQ_SCALES, error_band, sweep
 from gcode_fbs.simulation.plant import Plant
 
@@ -68,11 +69,10 @@ def run_case(profile_name: str, sample: str, modes_arg, args, grid, fine, dampin
     prof = load_profile(profile_name)
     modes = modes_for(prof.kind, args.all_shapers, modes_arg)
     t0 = time.perf_counter()
-    traj, planned, segs = plan_file(prof, SAMPLES / sample, 0.25)
+    comps = {m: build_mode(prof, m, {}) for m in modes}
+    traj, planned, segs = plan_file(prof, SAMPLES / sample, pad_for(comps.values()))  # as simulate plans it
     kind = np.asarray(traj.kind)
-    cmds = {}
-    for m in modes:
-        cmds[m] = run_mode(prof, m, planned, {})[0]
+    cmds = {m: run_mode(prof, m, planned, {}, comp=comps[m])[0] for m in modes}
     plant = Plant(prof, prof.name)
     coarse = sweep(plant, cmds, kind, segs, freq_scales=grid, damping_scales=damping, groups=["all"])
     band_grid = sorted(set(fine) | set(grid))
