@@ -17,7 +17,8 @@ import sys
 
 import pytest
 
-PACKAGE = pathlib.Path(__file__).resolve().parents[1] / "gcode_fbs"
+REPO = pathlib.Path(__file__).resolve().parents[1]
+PACKAGE = REPO / "gcode_fbs"
 
 #: The layers, bottom first.  machines < dynamics < profiles is one tier of the design split
 #: in three so the old cycle (dynamics -> machines -> profiles -> dynamics) cannot come back.
@@ -51,14 +52,7 @@ LAYER_OF = {
     "shapers": "compensation",
     "compensation": "compensation",
     "safety": "compensation",  # fbs windows read its gain bound
-    "gcode.writer": "output",
-    "gcode._g1format": "output",
-    "gcode.firmware_lines": "output",
-    "gcode.step_rules": "output",
-    "gcode.header": "output",
-    "planning.decimate": "output",
-    "steps": "output",
-    "atomic": "output",
+    "output": "output",  # timed G-code, G1 text, decimation, step rules, step tables, atomic files
     "firmware": "analysis",
     "firmware_check": "analysis",
     "cancellation": "analysis",  # the firmware's object cancellation
@@ -197,8 +191,8 @@ def test_resolution_of_relative_and_lazy_imports():
     assert {"fbs.builders", "shapers.compensators"} <= targets("compensation")  # by name
     lazy = [(t, line) for t, kind, line, _ in EDGES["firmware_check"] if t == "pipeline" and kind == "import"]
     assert lazy, "the import of process_file inside run_through_firmware is missed"
-    assert "" in targets("steps")  # from . import __version__
-    assert layer_of("gcode.reader") == "reading" and layer_of("gcode.writer") == "output"
+    assert "" in targets("output.steps")  # from .. import __version__
+    assert layer_of("gcode.reader") == "reading" and layer_of("output.writer") == "output"
     assert layer_of("fbs.delta.lpv") == "compensation" and layer_of("") == "base"
 
 
@@ -244,6 +238,24 @@ def test_no_import_cycles():
         if v not in index:
             visit(v)
     assert not comps, f"import cycles: {comps}"
+
+
+def test_profile_parsing_lives_in_profiles():
+    """Only profiles/ reads profile tables (its schema getters), lazily or not."""
+    users = sorted({name for name, edges in EDGES.items() for t, *_ in edges
+                    if t == "profiles.schema" and not name.startswith("profiles")})
+    assert not users, f"profile tables parsed outside profiles/: {users}"
+
+
+_SHARED = re.compile(r"""\.\./shared|/\s*["']shared["']""")
+
+
+def test_tests_and_benchmarks_stand_alone():
+    """A fresh clone has nothing beside it: no test or benchmark builds a path into ../shared."""
+    bad = [f"{f.relative_to(REPO)}:{n}" for folder in ("tests", "benchmarks") for f in sorted((REPO / folder).rglob("*.py"))
+           if f != pathlib.Path(__file__).resolve()  # (the pattern above)
+           for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1) if _SHARED.search(line)]
+    assert not bad, bad
 
 
 def _closure(start: str) -> set[str]:
@@ -322,3 +334,4 @@ def test_core_loads_without_the_edges():
             + "print(' '.join(sorted(m for m in ('click', 'gcodeparser', 'tomllib') if m in sys.modules)))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
+
