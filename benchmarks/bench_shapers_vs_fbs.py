@@ -10,7 +10,8 @@ each compensation mode's streaming compensator, simulates the plant, and prints:
 - added delay: the least-squares time shift of the command against the plan,
   and the preview the streaming compensator holds back (samples of look-ahead
   before its first output);
-- compute time of the compensator (push + finish, wall clock).
+- compute time of the compensator (push + finish, wall clock);
+- the command's peak actuator velocity and acceleration (the effort it asks of the motors).
 
 Modes: none, the shaper Klipper's calibration would pick for the profile
 (:func:`gcode_fbs.shapers.calibrate.best_shaper_mode`), every other shaper, and
@@ -34,7 +35,7 @@ from gcode_fbs import compensation
 from gcode_fbs.dynamics.simulate import simulate_plant
 from gcode_fbs.errors import GcodeFbsError
 from gcode_fbs.paths import thesis_rectangle
-from gcode_fbs.metrics import contour_error_mm, summarize_um
+from gcode_fbs.metrics import actuator_positions, contour_error_mm, peak_effort, summarize_um
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.shapers.calibrate import best_shaper_mode
 from gcode_fbs.shapers.defs import SHAPER_NAMES
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"profile {profile.name}: high-speed rectangle, {traj.shape[0]} samples at {1 / dt:.0f} Hz; "
           f"best shaper (Klipper calibration rule): {best}")
     head = (f"{'mode':<20} {'RMS um':>9} {'max um':>9} {'cmd corner um':>14} {'delay ms':>9} {'preview':>8} "
-            f"{'compute ms':>11} {'no-rack RMS/max um':>19}")
+            f"{'compute ms':>11} {'no-rack RMS/max um':>19} {'peak v/a':>16}")
     print(head)
     print("-" * len(head))
     rows = {}
@@ -124,13 +125,17 @@ def main(argv: list[str] | None = None) -> int:
         cmd = summarize_um(contour_error_mm(res["command"][:, :2], seg_a, seg_b), mask)
         delay_ms = 1e3 * command_delay_s(res["command"], traj, dt)
         norack = without_racking(profile, res["command"], seg_a, seg_b, mask)
+        names, q = actuator_positions(profile, res["command"])
+        pe = peak_effort(q, dt, names)
         rows[mode] = (err, cmd)
         label = mode + (" *" if mode == best else "")
         delay = f"{delay_ms:.2f}".replace("-0.00", "0.00")
         print(f"{label:<20} {err.rms_um:>9.2f} {err.max_um:>9.2f} {cmd.max_um:>14.1f} {delay:>9} "
-              f"{res['preview_samples']:>8d} {1e3 * res['compute_s']:>11.1f} {norack}")
+              f"{res['preview_samples']:>8d} {1e3 * res['compute_s']:>11.1f} {norack:>19} "
+              f"{pe.max_velocity_mm_s:>6.0f}/{pe.max_accel_mm_s2:<9.0f}")
     print("* = best shaper; delay = least-squares time shift of the command vs the plan; preview = samples held back;")
-    print("no-rack = the same command on the plant without racking (x/y vibration alone)")
+    print("no-rack = the same command on the plant without racking (x/y vibration alone); peak v/a = the command's")
+    print("peak actuator velocity (mm/s) / acceleration (mm/s^2), the largest over the actuators (metrics.peak_effort)")
 
     ok = True
     if best in rows:
