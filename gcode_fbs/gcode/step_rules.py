@@ -59,7 +59,16 @@ class StepRules:
 
     def motor_steps(self, xyz_mm: np.ndarray) -> np.ndarray:
         """(n, 3) motor positions in steps (continuous)."""
-        return np.asarray(self.kinematics.to_joints(xyz_mm), dtype=float) * self.steps_per_unit
+        q = np.asarray(self.kinematics.to_joints(xyz_mm), dtype=float)
+        out = np.empty(q.shape)
+        for c in range(3):  # per column: broadcasting over a last axis of 3 is several times slower
+            np.multiply(q[:, c], self.steps_per_unit[c], out=out[:, c])
+        return out
+
+    def motor_columns(self, xyz_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The motor positions in steps as three contiguous (n,) arrays (the values of :meth:`motor_steps`)."""
+        q = np.asarray(self.kinematics.to_joints(xyz_mm), dtype=float)
+        return tuple(q[:, c] * self.steps_per_unit[c] for c in range(3))
 
     @classmethod
     def from_profile(cls, profile: Any, extruder: Any = None) -> "StepRules":
@@ -294,141 +303,253 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
         before; where no sample before the next hard one reaches the threshold the piece
         joins the segment before (a rest is never joined).  What remains short is left to
         :func:`merge_short_segments` on the written points.
+
+    Notes
+    -----
+    The segments are chosen greedily from the left: from each segment start ``s`` the next
+    end is a function of ``s`` alone (:func:`_successors`, vectorised over the samples the
+    walk can reach), except at the few starts where a corner or a short remainder before a
+    hard sample makes it depend on the segment before.  The walk through the plain
+    successors is found by pointer doubling (numpy); only those few starts are visited in
+    Python, in order.
     """
     thr, thr_e = rules.xyz_threshold, rules.e_threshold
     K = np.asarray(keep, dtype=np.int64)
     if K.size < 2 or rules.min_steps <= 0:
         return K
-    q = rules.motor_steps(xyz_mm)
+    Q = rules.motor_columns(xyz_mm)
     qe = np.asarray(e_mm, dtype=float) * rules.steps_per_mm_e
-    dq = _max_abs_cols(q[K[1:]] - q[K[:-1]])
-    de = np.abs(qe[K[1:]] - qe[K[:-1]])
-    ok = (dq >= thr) | ((dq == 0.0) & ((de >= thr_e) | (de == 0.0)))
+    ok = _meets(Q, qe, K[:-1], K[1:], thr, thr_e)
     if ok.all():
         return K
-    corner_k = _corners(xyz_mm[K], q[K], thr)
-    corner_s = np.zeros(len(xyz_mm), dtype=bool)
-    corner_s[K[corner_k]] = True
+    m = qe.size
+    last = int(K[-1])
+    qk = np.empty((K.size, 3))
+    for c in range(3):
+        qk[:, c] = Q[c][K]
+    corner_k = _corners(np.asarray(xyz_mm)[K], qk, thr)
     hard = np.asarray(hard, dtype=bool).copy()
     hard[K[0]] = hard[K[-1]] = True
     hard_idx = np.flatnonzero(hard)
-    # plain Python lists from here: the loop visits a few samples per short segment, and numpy's
-    # per-call overhead on such small slices was most of the writer's time
-    q0, q1, q2 = (q[:, c].tolist() for c in range(3))
-    ql = qe.tolist()
-    hard_l = hard.tolist()
-    corner_l = corner_s.tolist()
-    hard_list = hard_idx.tolist()
-
-    first = _first_reach(q, qe, thr, thr_e, max_samples) if max_samples else None
-
-    def reach(s: int, h: int) -> tuple[int, float]:
-        """The first sample in (s, h] where the segment from s meets the rule (-1 if none), and the motion there."""
-        if first is not None and h - s <= max_samples:
-            k = s + first[s]
-            if k <= h:
-                return k, max(abs(q0[k] - q0[s]), abs(q1[k] - q1[s]), abs(q2[k] - q2[s]))
-            return -1, max(abs(q0[h] - q0[s]), abs(q1[h] - q1[s]), abs(q2[h] - q2[s]))
-        a0, a1, a2, ae = q0[s], q1[s], q2[s], ql[s]
-        m = 0.0
-        for k in range(s + 1, h + 1):
-            m = max(abs(q0[k] - a0), abs(q1[k] - a1), abs(q2[k] - a2))
-            if m >= thr:
-                return k, m
-            if m == 0.0:
-                e = abs(ql[k] - ae)
-                if e >= thr_e or e == 0.0:
-                    return k, m
-        return -1, m
-
-    Kl = K.tolist()
-    okl = ok.tolist()
-    out = [Kl[0]]
-    s = Kl[0]
-    i = 0  # Kl[i] <= s < Kl[i + 1]
-    n = len(Kl)
-    hp = 0  # hard_list[hp] is the first hard sample after s
-    while i < n - 1:
-        nxt = Kl[i + 1]
-        if s == Kl[i] and okl[i]:
-            out.append(nxt)
-            s = nxt
-            i += 1
-            continue
-        if s != Kl[i]:  # s is a sample between kept points: test the way to the next kept one
-            m = max(abs(q0[nxt] - q0[s]), abs(q1[nxt] - q1[s]), abs(q2[nxt] - q2[s]))
-            e = abs(ql[nxt] - ql[s])
-            if m >= thr or (m == 0.0 and (e >= thr_e or e == 0.0)):
-                out.append(nxt)
-                s = nxt
-                i += 1
-                continue
-        while hard_list[hp] <= s:
-            hp += 1
-        h = hard_list[hp]  # the next hard sample
-        if max_samples and h - s > max_samples:
-            # slow motion (a settling creep, a pre-actuation starting from rest): a segment may not
-            # average it over longer than max_samples; if the minimum is not reached by then, the
-            # decimation's own segment stays (Marlin joins it to the next block, by under min_steps)
-            k, _ = reach(s, s + max_samples)
-            if k < 0:
-                out.append(nxt)
-                s = nxt
-                i += 1
-                continue
-            h = s + max_samples
-        k, m_h = reach(s, h)
-        m_at = k if k >= 0 else h
-        corner_at = next((c for c in range(s + 1, m_at) if corner_l[c]), -1)
-        if corner_at >= 0 and len(out) > 1 and not hard_l[s] and _moves(q, qe, out[-2], s):
-            out[-1] = corner_at  # keep the corner: the short piece joins the segment before
-        elif (k < 0 or k == h) and m_h < thr and len(out) > 1 and not hard_l[s] and _moves(q, qe, out[-2], s):
-            # the short remainder before a hard sample: start the last segment earlier, at the last
-            # sample a full segment before h (the segment before keeps the rest), else join them
-            a = out[-2]
-            r = _rest_from(q, qe, s, h)  # a rest before h ends the motion there
-            back = _max_abs_cols(q[a + 1 : s + 1] - q[r]) >= thr
-            fore = _max_abs_cols(q[a + 1 : s + 1] - q[a]) >= thr
-            both = np.flatnonzero(back & fore)
-            if both.size:
-                out[-1] = a + 1 + int(both[-1])
-                out.append(r)
-            else:
-                out[-1] = r
-            if r != h:
-                out.append(h)
-        else:
-            out.append(m_at)
-        s = out[-1]
-        while i + 1 < n and Kl[i + 1] <= s:
-            i += 1
-    return np.asarray(out, dtype=np.int64)
-
-
-def _first_reach(q: np.ndarray, qe: np.ndarray, thr: float, thr_e: float, window: int) -> list:
-    """For every sample s: the offset (1..window) of the first later sample a segment from s may end at
-    under the rule, or window + 1 (vectorised over the chunk, one pass per offset)."""
-    m = q.shape[0]
-    first = np.full(m, window + 1, dtype=np.int64)
-    todo = np.ones(m, dtype=bool)
-    for j in range(1, window + 1):
-        if j >= m:
+    ctx = _Walk(Q, qe, hard, hard_idx, np.append(K[corner_k], m + 1), thr, thr_e,
+                int(max_samples) if max_samples else m, bool(max_samples))
+    # successors of every sample the walk can reach: the kept points, the hard samples (a remainder
+    # resumes there), every sample from which the way to the next kept point is short, and what those
+    # lead to (samples from which it is long lead to that kept point)
+    onk = np.zeros(last, dtype=bool)
+    onk[K[:-1]] = True
+    nxt = K[1:][np.cumsum(onk) - 1]  # the next kept point after each sample
+    direct = _meets(Q, qe, np.arange(last), nxt, thr, thr_e)
+    direct[K[:-1]] = ok
+    ctx.nxt, ctx.direct = nxt, direct
+    N = np.empty(m, dtype=np.int64)
+    absorb = np.zeros(m, dtype=bool)
+    done = np.zeros(m + 1, dtype=bool)
+    done[last:] = True
+    start = ~direct
+    start[K[:-1]] = True
+    start[hard_idx[hard_idx < last]] = True
+    todo = np.flatnonzero(start)
+    info = {}
+    while todo.size:
+        done[todo] = True
+        nx, xs, aux = ctx.successors(todo)
+        N[todo] = nx
+        absorb[todo] = xs
+        if aux is not None:
+            info.update(aux)
+            capped = [x + ctx.window for x, a in aux.items() if a[3]]  # a capped remainder resumes at x + window
+            nx = np.concatenate((nx, np.asarray(capped, dtype=np.int64))) if capped else nx
+        nx = nx[~done[nx]]
+        if nx.size > 1:
+            nx.sort()
+            nx = nx[np.concatenate(([True], nx[1:] != nx[:-1]))]
+        todo = nx
+    V = np.flatnonzero(done[:m])  # the reachable samples, sorted; last ones terminal
+    comp = np.full(m, -1, dtype=np.int64)
+    comp[V] = np.arange(V.size)
+    nv = V.size
+    term = V >= last
+    A = np.arange(nv)
+    sel = ~term & ~absorb[V]
+    A[sel] = comp[N[V[sel]]]
+    B = np.where(sel, np.arange(nv), -1)  # the point before A's (-1: A is the start itself)
+    levels = [A]
+    while True:
+        A2 = A[A]
+        moved = A2 != A
+        if not moved.any():
             break
-        d = _max_abs_cols(q[j:] - q[:-j])
-        e = np.abs(qe[j:] - qe[:-j])
-        g = (d >= thr) | ((d == 0.0) & ((e >= thr_e) | (e == 0.0)))
-        hit = np.flatnonzero(g & todo[: m - j])
-        first[hit] = j
-        todo[hit] = False
-    return first.tolist()
+        B = np.where(moved, B[A], B)
+        A = A2
+        levels.append(A)
+    # the walk: plain stretches by the doubling, the starts that depend on the segment before in Python
+    seeds = []
+    edits = []  # (sample dropped, samples kept instead), in order
+    rem = []  # (x, h, the point before x) of each short remainder
+    seed, prev = int(K[0]), -1
+    q0, q1, q2 = Q
+    while True:
+        c = int(comp[seed])
+        seeds.append(c)
+        xc = int(A[c])
+        x = int(V[xc])
+        if x >= last:
+            break
+        p = int(V[B[c]]) if xc != c else prev
+        if p < 0 or not (q0[p] != q0[x] or q1[p] != q1[x] or q2[p] != q2[x] or qe[p] != qe[x]):
+            seed, prev = int(N[x]), x  # the segment before is a rest (or there is none): the plain successor
+            continue
+        h, corner_at, _, _ = info[x]
+        if corner_at >= 0:
+            edits.append((x, [corner_at]))  # keep the corner: the short piece joins the segment before
+            seed, prev = corner_at, p
+            continue
+        # the short remainder before a hard sample (resolved below, all at once: the walk resumes at h,
+        # and needs the point before h only where h itself depends on it)
+        edits.append((x, None))
+        rem.append((x, h, p))
+        if A[comp[h]] == comp[h]:
+            new = _remainders(Q, qe, [rem.pop()], thr)[0]
+            edits[-1] = (x, new)
+            prev = new[-2] if len(new) > 1 else p
+        seed = h
+    if rem:
+        it = iter(_remainders(Q, qe, rem, thr))
+        edits = [(x, new if new is not None else next(it)) for x, new in edits]
+    mark = np.zeros(nv, dtype=bool)
+    S = np.asarray(seeds, dtype=np.int64)
+    mark[S] = True
+    for L in levels:
+        mark[L[S]] = True
+        S = np.flatnonzero(mark)
+    out = np.zeros(m, dtype=bool)
+    out[V[mark]] = True
+    for x, new in edits:
+        out[x] = False
+        out[new] = True
+    return np.flatnonzero(out)
 
 
-def _rest_from(q: np.ndarray, qe: np.ndarray, s: int, h: int) -> int:
-    """The first sample in (s, h] from which nothing moves until h (h itself if the last interval moves)."""
-    d = (_max_abs_cols(q[s + 1 : h + 1] - q[h]) > 0.0) | (qe[s + 1 : h + 1] != qe[h])
-    moving = np.flatnonzero(d)  # slice index k is sample s + 1 + k
-    return s + 2 + int(moving[-1]) if moving.size else s + 1
+def _motion(Q: tuple, a: np.ndarray, b) -> np.ndarray:
+    """Largest motion in steps on any motor between samples ``a`` and ``b`` (index arrays)."""
+    q0, q1, q2 = Q
+    d = np.abs(q0[b] - q0[a])
+    np.maximum(d, np.abs(q1[b] - q1[a]), out=d)
+    np.maximum(d, np.abs(q2[b] - q2[a]), out=d)
+    return d
 
 
-def _moves(q: np.ndarray, qe: np.ndarray, a: int, b: int) -> bool:
-    return bool(np.any(q[a] != q[b]) or qe[a] != qe[b])
+def _meets(Q: tuple, qe: np.ndarray, a: np.ndarray, b: np.ndarray, thr: float, thr_e: float) -> np.ndarray:
+    """Does the segment from sample ``a`` to ``b`` meet the rule (enough steps on a motor; or XYZ still and
+    enough E steps, or nothing moving)?"""
+    d = _motion(Q, a, b)
+    e = np.abs(qe[b] - qe[a])
+    return (d >= thr) | ((d == 0.0) & ((e >= thr_e) | (e == 0.0)))
+
+
+class _Walk:
+    """What the successor of a segment start depends on (one chunk)."""
+
+    def __init__(self, Q, qe, hard, hard_idx, corner_idx, thr, thr_e, window, capped):
+        self.Q, self.qe, self.hard = Q, qe, hard
+        self.nxt = self.direct = None  # per sample: the next kept point; is the way there long enough
+        self.hard_idx, self.corner_idx = hard_idx, corner_idx
+        self.thr, self.thr_e, self.window, self.capped = thr, thr_e, window, capped
+
+    def successors(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict | None]:
+        """The next segment end from each start in ``s`` (sorted samples before the last kept one).
+
+        Returns the ends, whether the end may depend on the segment before (a corner or a short
+        remainder, then resolved by the walk), and for those starts ``(h, corner, k, capped)``.
+        """
+        thr, thr_e, W = self.thr, self.thr_e, self.window
+        nxt = self.nxt[s]
+        direct = self.direct[s]
+        xs = np.zeros(s.size, dtype=bool)
+        j = np.flatnonzero(~direct)
+        if j.size == 0:
+            return nxt, xs, None
+        u = s[j]
+        h0 = self.hard_idx[np.searchsorted(self.hard_idx, u, side="right")]  # the next hard sample
+        first = _first_reach(self.Q, self.qe, u, thr, thr_e, W)
+        # slow motion (a settling creep, a pre-actuation starting from rest): a segment may not average
+        # it over longer than the window; if the minimum is not reached by then, the decimation's own
+        # segment stays (Marlin joins it to the next block, by under min_steps)
+        capped = (h0 - u > W) if self.capped else np.zeros(u.size, dtype=bool)
+        noreach = capped & (first > W)
+        h = np.where(capped, u + W, h0)
+        k = u + first
+        reach = k <= h
+        end = np.where(reach, k, h)
+        m_end = _motion(self.Q, u, end)
+        cnext = self.corner_idx[np.searchsorted(self.corner_idx, u, side="right")]
+        corner = cnext < end
+        x = ~noreach & ~self.hard[u] & (corner | ((~reach | (k == h)) & (m_end < thr)))
+        nxt[j] = np.where(noreach, nxt[j], end)
+        xs[j] = x
+        aux = None
+        if x.any():
+            w = np.flatnonzero(x)
+            aux = dict(zip(u[w].tolist(), zip(h[w].tolist(), np.where(corner[w], cnext[w], -1).tolist(),
+                                               k[w].tolist(), capped[w].tolist())))
+        return nxt, xs, aux
+
+
+def _first_reach(Q: tuple, qe: np.ndarray, s: np.ndarray, thr: float, thr_e: float, window: int) -> np.ndarray:
+    """For each start in ``s``: the offset (1..window) of the first later sample a segment from it may end
+    at under the rule, or window + 1 (vectorised: one pass per offset over the starts still looking)."""
+    m = qe.size
+    first = np.full(s.size, window + 1, dtype=np.int64)
+    todo = np.arange(s.size)
+    st = s
+    for j in range(1, window + 1):
+        if st.size == 0:
+            break
+        if st[-1] + j >= m:  # starts too near the end have no sample at this offset
+            inb = st + j < m
+            todo, st = todo[inb], st[inb]
+            if st.size == 0:
+                break
+        g = _meets(Q, qe, st, st + j, thr, thr_e)
+        first[todo[g]] = j
+        g = ~g
+        todo, st = todo[g], st[g]
+    return first
+
+
+def _remainders(Q: tuple, qe: np.ndarray, rem: list, thr: float) -> list:
+    """The points kept instead of each short remainder ``(x, h, p)`` before a hard sample ``h`` (``x`` the
+    remainder's start, ``p`` the point before it), vectorised over the remainders.
+
+    The motion ends at ``r``, the first sample from which nothing moves until ``h``; the last segment
+    starts at the last sample ``y`` in ``(p, x]`` a full segment from both ``p`` and ``r`` (kept: ``y, r``),
+    else the piece joins the segment before (kept: ``r``); ``h`` follows unless it is ``r``.
+    """
+    x, h, p = (np.asarray(c, dtype=np.int64) for c in zip(*rem))
+    q0, q1, q2 = Q
+    # r: after the last sample in (x, h] that differs from h
+    flat, own = _ranges(x + 1, h + 1)
+    hh = h[own]
+    diff = (q0[flat] != q0[hh]) | (q1[flat] != q1[hh]) | (q2[flat] != q2[hh]) | (qe[flat] != qe[hh])
+    last_moving = np.maximum.reduceat(np.where(diff, flat, -1), np.cumsum(h - x) - (h - x))
+    r = np.where(last_moving >= 0, last_moving + 1, x + 1)
+    # y: the last sample in (p, x] at least a segment from both p and r
+    flat, own = _ranges(p + 1, x + 1)
+    ok = (_motion(Q, r[own], flat) >= thr) & (_motion(Q, p[own], flat) >= thr)
+    y = np.maximum.reduceat(np.where(ok, flat, -1), np.cumsum(x - p) - (x - p))
+    out = []
+    for yi, ri, hi in zip(y.tolist(), r.tolist(), h.tolist()):
+        new = [yi, ri] if yi >= 0 else [ri]
+        if ri != hi:
+            new.append(hi)
+        out.append(new)
+    return out
+
+
+def _ranges(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The samples of the ranges ``lo[i]:hi[i]`` (all non-empty) one after another, and the range of each."""
+    n = hi - lo
+    own = np.repeat(np.arange(lo.size), n)
+    flat = np.arange(own.size) - np.repeat(np.cumsum(n) - n, n) + lo[own]
+    return flat, own
