@@ -111,17 +111,22 @@ def hold_xyz_during_e_at_rest(pos: np.ndarray, planned_xyz: np.ndarray, rules: S
     edges = np.diff(np.concatenate(([False], still, [False])).astype(np.int8))
     starts = np.flatnonzero(edges == 1)
     ends = np.flatnonzero(edges == -1)  # exclusive, in interval indices
-    held = 0
-    thr = rules.xyz_threshold
-    for a, b in zip(starts.tolist(), ends.tolist()):
-        anchor = pos[a, :3]
-        if pos[b, 3] <= pos[a, 3]:  # a retraction may ride on real motion: Klipper limits it, does not refuse it
-            q = rules.motor_steps(pos[a : b + 1, :3])
-            if _max_abs_cols(q - q[0]).max() >= thr:
-                continue
-        pos[a + 1 : b + 1, :3] = anchor  # an unretraction always: on XY motion Klipper would refuse it
-        held += 1
-    return held
+    # a retraction may ride on real motion: Klipper limits it, does not refuse it; an unretraction is
+    # held always (on XY motion Klipper would refuse it)
+    held = np.ones(starts.size, dtype=bool)
+    ret = np.flatnonzero(pos[ends, 3] <= pos[starts, 3])
+    if ret.size:
+        a, b = starts[ret], ends[ret]
+        flat, own = _ranges(a, b + 1)
+        q = rules.motor_steps(pos[flat, :3])
+        first = np.cumsum(b + 1 - a) - (b + 1 - a)  # row of each run's start in q
+        d = _max_abs_cols(q - q[first[own]])
+        held[ret] = np.maximum.reduceat(d, first) < rules.xyz_threshold
+    a, b = starts[held], ends[held]
+    if a.size:
+        flat, own = _ranges(a + 1, b + 1)
+        pos[flat, :3] = pos[a[own], :3]
+    return int(a.size)
 
 
 #: A point where the path turns by more than this is a corner the merged segments keep.
@@ -157,10 +162,11 @@ def _rest_edges(dq: np.ndarray, de: np.ndarray) -> np.ndarray:
     return out
 
 
-def _moves_before(i: int, keep: list, q0: list, q1: list, q2: list, qe: list) -> bool:
-    """True when the kept segment ending at ``i`` moves (joining a rest would shift the motion in time)."""
+def _moves_before(i: int, keep, q0, q1, q2, qe, lo: int = 0) -> bool:
+    """True when the kept segment ending at ``i`` moves (joining a rest would shift the motion in time);
+    the search back stops at ``lo``."""
     h = i - 1
-    while h > 0 and not keep[h]:
+    while h > lo and not keep[h]:
         h -= 1
     return q0[h] != q0[i] or q1[h] != q1[i] or q2[h] != q2[i] or qe[h] != qe[i]
 
@@ -220,16 +226,14 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
     short = 0
     b = 0
     nb = bad.size
-    # plain Python floats from here: scalar access to numpy arrays is the slow part of this loop
+    # scalar access from here, only around the short segments (few: the sample-level pass lengthened the rest).
+    # Nothing before the first short segment is looked at (lo): the pass has always worked from there.
     lo = int(bad[0])
-    q0, q1, q2 = (q[lo:, c].tolist() for c in range(3))
-    qe_l = qe[lo:].tolist()
-    hard_l = hard[lo:].tolist()
-    corner_l = corner[lo:].tolist()
-    keep_l = [True] * (n - lo)
-    last = n - 1 - lo
-    bad_l = (bad - lo).tolist()
-    t_l = t_s[lo:].tolist() if (t_s is not None and max_s > 0) else None
+    q0, q1, q2 = q[:, 0], q[:, 1], q[:, 2]
+    qe_l, hard_l, corner_l, keep_l = qe, hard, corner, keep
+    last = n - 1
+    bad_l = bad.tolist()
+    t_l = np.asarray(t_s, dtype=float) if (t_s is not None and max_s > 0) else None
     while b < nb:
         i = bad_l[b]  # kept: the start of a short segment
         j = i + 1
@@ -242,7 +246,7 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
                 e = abs(qe_l[j] - ei)
                 if e >= thr_e or e == 0.0:
                     break
-            if corner_l[j] and i > 0 and not hard_l[i] and not corner_l[i] and _moves_before(i, keep_l, q0, q1, q2, qe_l):
+            if corner_l[j] and i > lo and not hard_l[i] and not corner_l[i] and _moves_before(i, keep_l, q0, q1, q2, qe_l, lo):
                 keep_l[i] = False  # keep the vertex: the short piece before it joins the segment before
                 break
             keep_l[j] = False
@@ -253,13 +257,12 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
             if not (m >= thr or (m == 0.0 and (e >= thr_e or e == 0.0))):
                 # the short remainder before a hard point: join it to the segment before, if that is free,
                 # else hold XYZ there (its sub-threshold motion goes into the next segment)
-                if i > 0 and not hard_l[i] and _moves_before(i, keep_l, q0, q1, q2, qe_l):
+                if i > lo and not hard_l[i] and _moves_before(i, keep_l, q0, q1, q2, qe_l, lo):
                     keep_l[i] = False
                 elif e != 0.0 and (m > 0.0 or e < thr_e):
                     short += 1
         while b < nb and bad_l[b] < j:
             b += 1
-    keep[lo:] = keep_l
     # A short XYZ move left between kept points (before a hard point) with no E: hold XYZ still
     # there instead (a copy: the caller's points are not changed); its sub-threshold motion
     # goes into the next segment.
