@@ -208,7 +208,8 @@ def test_mismatch_cli_json_and_text():
     nominal = {m["mode"]: m["contour_all_um"]["max_um"] for m in doc["modes"]}
     for row in mm["rows"]:
         if row["freq_scale"] == 1.0:
-            assert {m: v["max_um"] for m, v in row["modes"].items()} == nominal
+            # the same plant by another route (on a [payload] profile the mass-varying integration): equal to rounding
+            assert {m: v["max_um"] for m, v in row["modes"].items()} == pytest.approx(nominal, rel=1e-9)
     text = invoke("simulate", str(RECT), "--profile", "cartesian_generic", "--compensation", "zv", "--mismatch",
                   "--freq-scales", "1,1.1", "--damping-scales", "1", "--no-written").output
     assert "plant mismatch" in text and "y alone, damping x1" in text
