@@ -61,6 +61,8 @@ TABLE: tuple[CompensatorSpec, ...] = (
     # Filtered B-splines (Ch. II, App. B/C).
     CompensatorSpec("fbs", frozenset({"cartesian", "hframe"}), "gcode_fbs.fbs.builders:build_fbs", "windowed FBS per axis (on an H-frame: without racking compensation)"),
     CompensatorSpec("fbs-racking", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking", "H-frame FBS with racking compensation, decoupled (Eq. 2.23/C.4)"),
+    CompensatorSpec("fbs-robust", frozenset({"cartesian", "hframe"}), "gcode_fbs.fbs.builders:build_fbs_robust", "fbs solved over the profile's model uncertainty (multi-model least squares; the cartesian default)"),
+    CompensatorSpec("fbs-racking-robust", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking_robust", "fbs-racking solved over the profile's model uncertainty (the H-frame default)"),
     CompensatorSpec("fbs-racking-coupled", frozenset({"hframe"}), "gcode_fbs.fbs.builders:build_fbs_racking_coupled", "H-frame FBS with racking compensation, coupled (Eq. 2.22/C.3; slower)"),
     # Delta LPV FBS (Ch. IV): joint-space windows, Cartesian in and out.
     CompensatorSpec("fbs-baseline", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_fbs_baseline", "delta: LTI FBS with the model frozen at the bed centre (option baseline_at=X,Y,Z)"),

@@ -12,7 +12,8 @@ from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
 from gcode_fbs.profiles import load_profile
 
-AUTO = {"knot_spacing": "auto", "window_points": "auto", "coefficients": "auto", "update": "auto"}
+# the thesis's controllers as published: unbounded effort (the bounded modes: tests/test_effort.py)
+AUTO = {"knot_spacing": "auto", "window_points": "auto", "coefficients": "auto", "update": "auto", "effort": "off"}
 
 
 def run(comp, traj, chunks=5):

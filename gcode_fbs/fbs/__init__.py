@@ -10,6 +10,10 @@ LTI FBS per axis           ``fbs``                     ``core.lti.LtiFbsStream``
 H-frame, decoupled         ``fbs-racking``             ``hframe.racking.DecoupledRackingStream``    2.23, C.4 (x: C.3
                                                        (x: ``hframe.xsolve.FixedLeverXStream``)     at a fixed lever)
 H-frame, coupled           ``fbs-racking-coupled``     ``hframe.racking.CoupledRackingStream``      2.22, C.3
+robust LTI FBS per axis    ``fbs-robust``              ``core.lti.LtiFbsStream`` (stacked models)   B.3 over the
+                                                                                                    uncertainty set
+H-frame, robust            ``fbs-racking-robust``      ``hframe.racking.DecoupledRackingStream``    2.23, C.3-C.4 over
+                                                       (stacked models)                             the uncertainty set
 delta LTI baseline         ``fbs-baseline``            ``delta.lpv.DeltaLpvStream``                 4.2-4.6, App. B
 delta (a) exact LPV        ``lpv-exact``               ``delta.lpv.DeltaLpvStream``                 3.37-3.38, 4.3-4.6
 delta (b) parameterised    ``lpv-param``               ``delta.lpv.DeltaLpvStream``                 Sec. 4.2.2, 4.3-4.6
@@ -17,6 +21,17 @@ delta (c) single point     ``lpv-single``              ``delta.lpv.DeltaLpvStrea
 delta (d) switching        ``lpv-switch``              ``delta.lpv.DeltaLpvStream``                 4.10, 4.14-4.19
 delta (e) QR               ``lpv``                     ``delta.lpv.DeltaLpvStream``                 4.25-4.29
 =========================  ==========================  ===========================================  ==================
+
+Robust and bounded (issue 16): the ``*-robust`` modes solve every window over the
+profile's model uncertainty (``freq_tolerance`` / ``damping_scale`` per mode): the nominal
+model and points of each mode's band stacked into one least-squares problem, still one
+fixed matrix per window (:mod:`.core.robust`); ``auto`` picks them.  The plain names are
+the nominal solves.  Every FBS mode keeps the emitted command within the profile's
+``[actuators]`` limits by construction, a ladder of effort weights per window
+(:mod:`.core.effort`); options ``effort=off`` (unbounded), ``robust=on|off`` (override),
+``robust_weight`` (each band model's weight against the nominal's 1), ``y_reserve``
+(H-frame: the share of a belt's margin x leaves to y), ``effort_axes=on`` (H-frame: bound
+x and y per axis instead of per belt).
 
 Layout:
 

@@ -22,11 +22,12 @@ import numpy as np
 
 from ..errors import CompensationError
 from .compensator import DeltaJointMap, FbsCompensator, IdentityMap
+from .core.cache import solver as cached_solver
 from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
-_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm")
+_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "y_reserve", "effort_axes")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -58,6 +59,36 @@ class _AxesCore:
     def finish(self) -> np.ndarray:
         return self._collect([s.finish() for s in self._streams])
 
+    def limiters(self) -> dict:
+        """The effort limiters of the streams, by axis (empty without effort bounds)."""
+        return {"xyz"[i]: s.effort for i, s in enumerate(self._streams) if getattr(s, "effort", None) is not None}
+
+
+class _BeltAxesCore(_AxesCore):
+    """The H-frame's x and y streams (and z) with belt-motor bounds: the planned y and the x command
+    logged for the bounds (:class:`~.core.effort.BeltBound`) before the streams that read them run."""
+
+    def __init__(self, streams: list[LtiFbsStream], y_log, x_log):
+        super().__init__(streams)
+        self._y_log, self._x_log = y_log, x_log
+
+    def push(self, dev: np.ndarray, xyz: np.ndarray) -> np.ndarray:
+        self._y_log.append(dev[:, 1])
+        parts = []
+        for i, s in enumerate(self._streams):
+            parts.append(s.push(dev[:, i]))
+            if i == 0:
+                self._x_log.append(parts[0])
+        return self._collect(parts)
+
+    def finish(self) -> np.ndarray:
+        parts = []
+        for i, s in enumerate(self._streams):
+            parts.append(s.finish())
+            if i == 0:
+                self._x_log.append(parts[0])
+        return self._collect(parts)
+
 
 class _RackingCore:
     """x and y through a racking stream (decoupled or coupled), optional z through its own LTI stream."""
@@ -85,6 +116,13 @@ class _RackingCore:
 
     def finish(self) -> np.ndarray:
         return self._collect(self.stream.finish(), self._z.finish() if self._z else None)
+
+    def limiters(self) -> dict:
+        """The effort limiters of x, y (and z), by axis (empty without effort bounds)."""
+        out = {k: getattr(getattr(self.stream, a, None), "effort", None) for k, a in (("x", "_xs"), ("y", "_ys"))}
+        if self._z is not None:
+            out["z"] = self._z._streams[0].effort
+        return {k: v for k, v in out.items() if v is not None}
 
 
 # --- LTI and H-frame -----------------------------------------------------------------------------
@@ -149,18 +187,137 @@ def _lti_plants(profile: Any) -> dict[int, Any]:
     raise CompensationError(f"FBS per axis does not apply to a {profile.kind} machine")
 
 
-def build_fbs(profile: Any, options: dict) -> FbsCompensator:
-    """Standard windowed FBS on each modelled axis (``--compensation fbs``)."""
+def _flag(extra: dict, key: str, default: bool) -> bool:
+    v = extra.get(key, default)
+    if isinstance(v, bool):
+        return v
+    text = str(v).strip().lower()
+    if text in ("1", "on", "true", "yes"):
+        return True
+    if text in ("0", "off", "false", "no"):
+        return False
+    raise CompensationError(f"{key} must be on or off, got {v!r}")
+
+
+def _positive(extra: dict, key: str, default: float) -> float:
+    try:
+        v = float(extra.get(key, default))
+    except (TypeError, ValueError):
+        raise CompensationError(f"{key} must be a number, got {extra.get(key)!r}") from None
+    if not (np.isfinite(v) and v >= 0):
+        raise CompensationError(f"{key} must be a finite number >= 0, got {v!r}")
+    return v
+
+
+#: weight of each band-corner model against the nominal one's 1 in the robust solve
+ROBUST_WEIGHT = 0.5
+#: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
+Y_RESERVE = 0.5
+
+
+def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name: str):
+    """Truncated impulses and weights of the robust model set of one axis (nominal first)."""
+    from .core.robust import robust_models  # noqa: PLC0415
+
+    try:
+        models = robust_models(plant, bands)
+        imps = [truncate_impulse(m, settings.impulse_tolerance) for m in models]
+    except ValueError as exc:
+        raise CompensationError(f"{name}: {exc}") from None
+    return imps, [1.0] + [weight] * (len(imps) - 1)
+
+
+def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str) -> LtiWindowSolver:
+    """The multi-model solver of ``plant``'s uncertainty set, with the nominal ``solver``'s geometry."""
+    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name)
+    if len(imps) == 1:
+        return solver
+    return cached_solver(LtiWindowSolver, imps, solver.settings, rcond=rcond, weights=w)
+
+
+def _limiter(solver: LtiWindowSolver, bound, dt_s: float):
+    from .core.effort import LADDER, EffortLimiter  # noqa: PLC0415
+
+    rungs = [cached_solver(LtiWindowSolver, solver.impulses, solver.settings, row0=solver.row0,
+                           weights=solver.weights, effort_weight=lam) for lam in LADDER[1:]]
+    return EffortLimiter([solver] + rungs, bound, dt_s)
+
+
+def _bounds(profile: Any):
+    """The actuator limits (``profile.actuators``, or the defaults from ``[limits]``)."""
+    act = getattr(profile, "actuators", None)
+    if act is None:
+        from ..profiles.actuators import parse_actuators  # noqa: PLC0415
+
+        act = parse_actuators({}, profile.kind, profile.limits)
+    return act
+
+
+def _belt_bounds(profile: Any, reserve_share: float, axes: bool = False):
+    """x and y :class:`~.core.effort.BeltBound` of an H-frame and their logs (planned y, x command)."""
+    from ..profiles.actuators import ACCEL_FACTOR, VELOCITY_FACTOR  # noqa: PLC0415
+    from .core.effort import BeltBound, SampleLog  # noqa: PLC0415
+
+    act = _bounds(profile)
+    (aa, va), (ab, vb) = act.of("a"), act.of("b")
+    pa = min(act.planned_accel_mm_s2[:2])
+    pv = min(act.planned_velocity_mm_s[:2])
+    reserve = (reserve_share * max(0.0, min(aa, ab) - pa), reserve_share * max(0.0, min(va, vb) - pv))
+    y_log, x_log = SampleLog(), SampleLog()
+    dt = profile.sample_period_s
+    if axes:
+        # per Cartesian axis: x and y each within the belts' limits (a belt may then see up to twice them)
+        from .core.effort import AxisBound  # noqa: PLC0415
+
+        return AxisBound(min(aa, ab), min(va, vb)), AxisBound(min(aa, ab), min(va, vb)), y_log, x_log
+    # each axis also within ACCEL_FACTOR / VELOCITY_FACTOR of the path limits (an axis-aligned move's belt)
+    lim = profile.limits
+    cap = (ACCEL_FACTOR * float(lim.accel_mm_s2), VELOCITY_FACTOR * float(lim.velocity_mm_s))
+    xb = BeltBound((aa, ab), (va, vb), y_log, dt, reserve, cap)
+    yb = BeltBound((aa, ab), (va, vb), x_log, dt, axis_cap=cap)
+    return xb, yb, y_log, x_log
+
+
+def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = False) -> FbsCompensator:
+    """Standard windowed FBS on each modelled axis (``--compensation fbs``; ``fbs-robust``: the
+    multi-model solve over the profile's uncertainty set).  Options ``effort`` (on: the actuator
+    bounds by construction, :mod:`.core.effort`), ``robust`` and ``robust_weight``."""
     opts, extra = _split_options(dict(options))
     plants = _lti_plants(profile)
     if not plants:
         raise CompensationError(f"profile {profile.name!r} models no axis dynamics: nothing for FBS to compensate")
     settings = _settings(profile, list(plants.values()), opts)
+    rcond = float(extra.get("rcond", 1e-10))
     settings, solvers = _stable_solvers({"xyz"[i]: p for i, p in plants.items()}, settings,
-                                        float(extra.get("rcond", 1e-10)), _update_given(profile, opts))
+                                        rcond, _update_given(profile, opts))
+    robust = _flag(extra, "robust", robust)
+    effort = _flag(extra, "effort", True)
+    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     axes = tuple(sorted(plants))
-    core = _AxesCore([LtiFbsStream(solvers["xyz"[i]]) for i in axes])
-    return _wrap(core, axes, settings, "fbs", profile)
+    unc = getattr(profile, "uncertainty", {}) or {}
+    if robust:
+        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
+                   for k, sol in solvers.items()}
+    if not effort:
+        core = _AxesCore([LtiFbsStream(solvers["xyz"[i]]) for i in axes])
+        return _wrap(core, axes, settings, mode, profile)
+    from .core.effort import AxisBound  # noqa: PLC0415
+
+    act = _bounds(profile)
+    dt = profile.sample_period_s
+    if profile.kind == "hframe":
+        xb, yb, y_log, x_log = _belt_bounds(profile, _positive(extra, "y_reserve", Y_RESERVE), _flag(extra, "effort_axes", False))
+        bound = {0: xb, 1: yb, 2: AxisBound(*act.of("z"))}
+        streams = [LtiFbsStream(solvers["xyz"[i]], effort=_limiter(solvers["xyz"[i]], bound[i], dt)) for i in axes]
+        return _wrap(_BeltAxesCore(streams, y_log, x_log), axes, settings, mode, profile)
+    streams = [LtiFbsStream(solvers["xyz"[i]], effort=_limiter(solvers["xyz"[i]], AxisBound(*act.of("xyz"[i])), dt))
+               for i in axes]
+    return _wrap(_AxesCore(streams), axes, settings, mode, profile)
+
+
+def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
+    """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS)."""
+    return build_fbs(profile, options, "fbs-robust", robust=True)
 
 
 def _racking_parts(profile: Any, options: dict):
@@ -194,15 +351,67 @@ def _design_lever(extra: dict) -> float | None:
     return v
 
 
-def build_fbs_racking(profile: Any, options: dict) -> FbsCompensator:
-    """Decoupled LPV racking FBS, Eq. (2.23) / (C.4) (``--compensation fbs-racking``)."""
+def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", robust: bool = False) -> FbsCompensator:
+    """Decoupled LPV racking FBS, Eq. (2.23) / (C.4) (``--compensation fbs-racking``; ``fbs-racking-robust``:
+    x and y solved over the profile's uncertainty set).  Options as :func:`build_fbs`'s."""
     from .hframe.racking import DecoupledRackingStream  # noqa: PLC0415
 
     d, settings, solvers, rcond, lever, z_stream, extra = _racking_parts(profile, options)
+    robust = _flag(extra, "robust", robust)
+    effort = _flag(extra, "effort", True)
+    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    unc = getattr(profile, "uncertainty", {}) or {}
+    x_models = None
+    if robust:
+        x_models = _racking_models(d, unc, settings, weight)
+        solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x"),
+                   "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y")}
+    eff = None
+    act = _bounds(profile)
+    dt = profile.sample_period_s
+    if effort:
+        from .core.effort import LADDER, AxisBound  # noqa: PLC0415
+
+        xb, yb, y_log, x_log = _belt_bounds(profile, _positive(extra, "y_reserve", Y_RESERVE), _flag(extra, "effort_axes", False))
+        eff = (LADDER, xb, yb, y_log, x_log, dt)
+        if z_stream is not None:
+            z_stream = LtiFbsStream(z_stream.solver, effort=_limiter(z_stream.solver, AxisBound(*act.of("z")), dt))
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
-                                    design_lever_mm=_design_lever(extra), rcond=rcond)
+                                    design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff)
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
-    return _wrap(_RackingCore(stream, z_stream), axes, settings, "fbs-racking", profile)
+    return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
+
+
+def build_fbs_racking_robust(profile: Any, options: dict) -> FbsCompensator:
+    """``fbs-racking-robust``: :func:`build_fbs_racking` over the uncertainty set (the H-frame default)."""
+    return build_fbs_racking(profile, options, "fbs-racking-robust", robust=True)
+
+
+def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
+    """(x, theta, y) impulses and weights of the fixed-lever x solve's model set: the nominal plant and the
+    band corners of each of the x, y and racking modes alone (:func:`~.core.robust.scale_hframe`)."""
+    from .core.robust import DEFAULT_BAND, band_corners, mode_count, scale_hframe  # noqa: PLC0415
+
+    variants = [d]
+    for key in ("x", "y"):
+        plant = d.gxx if key == "x" else d.gyy
+        n = mode_count(plant)
+        if n == 0:
+            continue
+        bands = list(unc.get(key, ())) or [DEFAULT_BAND]
+        bands = (bands + [bands[-1]] * n)[:n]
+        variants += [scale_hframe(d, **{key: f}) for f in band_corners(bands)]
+    if d.racking_mode is not None or mode_count(d.gxtheta):
+        bands = list(unc.get("racking", ())) or [DEFAULT_BAND]
+        variants += [scale_hframe(d, racking=f[0]) for f in band_corners(bands[:1])]
+    tol = settings.impulse_tolerance
+    try:
+        xs = [truncate_impulse(v.gxx, tol) for v in variants]
+        ts = [truncate_impulse(v.gxtheta, tol) for v in variants]
+        ys = [truncate_impulse(v.gyy, tol) for v in variants]
+    except ValueError as exc:
+        raise CompensationError(f"racking: {exc}") from None
+    return xs, ts, ys, [1.0] + [weight] * (len(variants) - 1)
 
 
 def build_fbs_racking_coupled(profile: Any, options: dict) -> FbsCompensator:

@@ -177,6 +177,15 @@ class FbsCompensator:
             return self._q0 + fade_into_final_rest(v_cmd, planned, end - self._q0, n)
         return fade_into_final_rest(self._q0 + v_cmd, planned, end, n)
 
+    def effort_failures(self) -> list[tuple[str, Any]]:
+        """``(axis, EffortFailure)`` of every window whose command could not meet the actuator bound
+        even at the effort ladder's last rung (:mod:`.core.effort`), in stream order per axis; the
+        failure's ``sample`` counts from this compensator's first sample."""
+        lim = getattr(self.core, "limiters", None)
+        if lim is None:
+            return []
+        return [(axis, f) for axis, e in lim().items() for f in e.failures]
+
     def push(self, xyz_mm: np.ndarray) -> np.ndarray:
         """Take the next planned samples (n, 3); return the command samples that are ready (k, 3)."""
         xyz = planned_samples(xyz_mm, self._done)

@@ -24,6 +24,7 @@ from ..errors import ProfileError
 from ..limits import MotionLimits
 from ..machines.cartesian import CartesianKinematics
 from ..machines.hframe import HFrameKinematics
+from .actuators import parse_actuators
 from .schema import (
     check_keys,
     fail,
@@ -64,7 +65,7 @@ _IN_CHECKOUT = (_REPO_DIR.parent / "pyproject.toml").is_file() and _REPO_DIR.is_
 _DEFAULT_DIR = _REPO_DIR if _IN_CHECKOUT else _WHEEL_DIR
 
 SECTIONS = ("machine", "travel", "limits", "kinematics", "dynamics", "fbs", "writer", "safety", "firmware", "extruder",
-            "payload")
+            "payload", "actuators")
 #: model uncertainty keys: per mode in a ``modes`` list, or for a whole table (racking, delta, a
 #: continuous/discrete model, or a default for the table's modes)
 UNCERTAINTY_KEYS = ("freq_tolerance", "damping_scale")
@@ -240,6 +241,7 @@ def _build(doc: dict, path: pathlib.Path) -> Profile:
         extruder=_extruder(get_table(doc, "extruder", "", default={})),
         uncertainty=_uncertainty(dyn_sec),
         payload=_payload(get_table(doc, "payload", "", default=None), kind, dyn_sec),
+        actuators=parse_actuators(get_table(doc, "actuators", "", default={}), kind, limits),
     )
 
 

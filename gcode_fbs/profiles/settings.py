@@ -254,6 +254,8 @@ class Profile:
     #: of a ``modes`` table, one for the whole table otherwise (the delta: every mode anywhere)
     uncertainty: dict[str, tuple[ModeUncertainty, ...]] = field(default_factory=dict)
     payload: PayloadSettings | None = None
+    #: ``[actuators]``: the command's acceleration / velocity bounds (:mod:`.actuators`; defaults if absent)
+    actuators: Any = None
 
     @property
     def sample_rate_hz(self) -> float:

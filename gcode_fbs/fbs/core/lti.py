@@ -17,13 +17,13 @@ so a window costs two small matrix-vector products.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 import scipy.linalg
 
 from ...safety import check_window_gain
-from .bspline import uniform_basis_matrix, uniform_kernel
+from .bspline import evaluate_uniform, uniform_basis_matrix, uniform_kernel
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
 from .settings import WindowSettings
 from .stream import WindowStream
@@ -67,34 +67,105 @@ def pinv_rows(a: np.ndarray, n_rows: int, rcond: float = 1e-10) -> np.ndarray:
     return (vt[keep].T[:n_rows] / s[keep]) @ u[:, keep].T
 
 
+def effort_matrices(kernel: np.ndarray, settings: WindowSettings, row0: int, n_past: int
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The command's second difference at the window's interior rows, as effort rows of the solve.
+
+    Returns ``(A_C, A_P, D2)``: ``A_C p_C + A_P p_P`` is the second difference of the
+    (unfiltered) spline ``N p`` at rows ``row0 + 1 .. row0 + L_C - 2`` (past columns as
+    :func:`window_matrices`'s, coefficient ``J - 1 - q`` in column ``q``), ``D2 x_C`` that of the
+    desired samples; the rows ``sqrt(lambda) (A p - D2 x_C)`` hold the command's acceleration
+    near the planned one, and a large ``lambda`` gives the plan's own acceleration.
+    In mm per sample squared: at 1 kHz a row of 1e-3 is 1000 mm/s^2, weighed like 1 um of
+    position error at ``lambda = 1``.
+    """
+    L, LC = settings.knot_spacing, settings.window_points
+    rows = row0 + np.arange(LC)
+    cur = np.diff(shifted_columns(kernel, rows, np.arange(settings.coefficients) * L), 2, axis=0)
+    past = np.diff(shifted_columns(kernel, rows, -(np.arange(n_past) + 1) * L), 2, axis=0)
+    d2 = np.zeros((LC - 2, LC))
+    i = np.arange(LC - 2)
+    d2[i, i] = 1.0
+    d2[i, i + 1] = -2.0
+    d2[i, i + 2] = 1.0
+    return cur, past, d2
+
+
 class LtiWindowSolver:
     """The fixed linear window update of an LTI plant: ``p_up = K x_C - M p_P`` (Eq. B.3).
 
     Parameters
     ----------
-    impulse : TruncatedImpulse
-        The plant's truncated impulse response.
+    impulse : TruncatedImpulse or sequence of TruncatedImpulse
+        The plant's truncated impulse response; several: the models of a robust
+        (multi-model) solve, whose windows are stacked into one least-squares problem
+        (still one fixed matrix; the first model is the nominal one).
     settings : WindowSettings
     row0 : int, optional
-        First window row relative to ``J L``; default ``1 + impulse.delay``.
+        First window row relative to ``J L``; default ``1 + min(delay)``.
     rcond : float
         Relative singular-value cut-off of the pseudo-inverse.
+    weights : sequence of float, optional
+        Row weight of each model (default 1 each).
+    effort_weight : float
+        ``lambda`` of the effort rows ``sqrt(lambda) D2 (N p - x_C)`` (:func:`effort_matrices`):
+        the command's acceleration held near the planned one; 0 (default) adds none.
     """
 
-    def __init__(self, impulse: TruncatedImpulse, settings: WindowSettings, row0: int | None = None, rcond: float = 1e-10):
+    def __init__(self, impulse: TruncatedImpulse | Sequence[TruncatedImpulse], settings: WindowSettings,
+                 row0: int | None = None, rcond: float = 1e-10, *, weights: Sequence[float] | None = None,
+                 effort_weight: float = 0.0):
+        impulses = [impulse] if isinstance(impulse, TruncatedImpulse) else list(impulse)
+        if not impulses:
+            raise ValueError("LtiWindowSolver needs at least one model")
+        w = np.ones(len(impulses)) if weights is None else np.asarray(weights, dtype=float)
+        if w.shape != (len(impulses),) or not np.all(w > 0):
+            raise ValueError("weights must be one positive number per model")
         self.settings = settings
-        self.impulse = impulse
+        self.impulses = impulses
+        self.impulse = impulses[0]
+        self.weights = w
+        self.effort_weight = float(effort_weight)
+        self.reference_gain = None  # set with effort rows: the part of `gain` that acts through them
         self.kernel = uniform_kernel(settings.degree, settings.knot_spacing)
-        self.fkernel = filtered_kernel(self.kernel, impulse)
-        self.row0 = 1 + impulse.delay if row0 is None else int(row0)
-        mats = window_matrices(self.fkernel, settings, self.row0)
+        fkernels = [filtered_kernel(self.kernel, i) for i in impulses]
+        self.fkernel = fkernels[0]
+        self.row0 = 1 + min(i.delay for i in impulses) if row0 is None else int(row0)
+        n_past = None if len(impulses) == 1 else max(past_count(f.size, self.row0, settings.knot_spacing)
+                                                     for f in fkernels)
+        all_mats = [window_matrices(f, settings, self.row0, n_past) for f in fkernels]
+        mats = all_mats[0]
         self.matrices = mats
-        self.gain = pinv_rows(mats.current, settings.update, rcond)  # K, (n_up, L_C)
+        if len(impulses) == 1 and w[0] == 1.0 and self.effort_weight == 0.0:
+            self.gain = pinv_rows(mats.current, settings.update, rcond)  # K, (n_up, L_C)
+            past = mats.past
+        else:
+            # stacked rows: every model's window (multi-model LS), then the effort rows
+            LC = settings.window_points
+            a = [wi * m.current for wi, m in zip(w, all_mats)]
+            pm = [wi * m.past for wi, m in zip(w, all_mats)]
+            t = [wi * np.eye(LC) for wi in w]
+            if self.effort_weight > 0.0:
+                ac, ap, d2 = effort_matrices(self.kernel, settings, self.row0, mats.past.shape[1])
+                sq = np.sqrt(self.effort_weight)
+                a.append(sq * ac)
+                pm.append(sq * ap)
+                t.append(sq * d2)
+            k_full = pinv_rows(np.vstack(a), settings.update, rcond)
+            self.gain = k_full @ np.vstack(t)  # K acting on x_C, (n_up, L_C)
+            if self.effort_weight > 0.0:
+                # the effort rows' part alone: a stream whose planned path differs from its target
+                # (the racking y: target = y_d - lever theta) applies it to the planned rows instead
+                n_fit = len(impulses) * LC
+                self.reference_gain = k_full[:, n_fit:] @ np.vstack(t)[n_fit:]
+            past = None
+            self._past_full = k_full @ np.vstack(pm)
         # A plant zero near a knot frequency makes a combination of basis functions
         # nearly invisible at the output and Eq. B.3's solve amplifies it: refuse.
         check_window_gain(self.gain, what="FBS window (Eq. B.3)")
         # past coefficients ordered oldest first, so the update reads p[J - n_P : J] directly
-        self.past_gain = (self.gain @ mats.past)[:, ::-1].copy()  # M, (n_up, n_P)
+        mp = (self.gain @ past) if past is not None else self._past_full
+        self.past_gain = mp[:, ::-1].copy()  # M, (n_up, n_P)
         self.n_past = mats.past.shape[1]
         self.recursion_fir = self._recursion_fir()
         # [R_(K-1)^T; ...; R_0^T]: applied to [u_(w-K+1), ..., u_w] in one product
@@ -166,28 +237,61 @@ class LtiFbsStream(WindowStream):
     output length equals the total input length.  Buffers, counts and padding are
     :class:`~.stream.WindowStream`'s.
 
+    ``effort``: an :class:`~.effort.EffortLimiter` whose first solver is ``solver``; each
+    window whose committed samples break its bound is solved again along its ladder
+    (see :mod:`.effort`).
+
     A solver with several desired signals per sample or further (internal)
-    coefficient sequences overrides :meth:`_window_inputs` and :meth:`_loop_step`
-    and passes ``width`` / ``columns``.
+    coefficient sequences overrides :meth:`_window_inputs`, :meth:`_past_effect` and
+    :meth:`_store` and passes ``width`` / ``columns`` / ``parts``.
     """
 
-    def __init__(self, solver: LtiWindowSolver, width: int = 1, columns: int = 1):
+    #: coefficient sequences a window commits (sequence 0 is the command)
+    parts = 1
+
+    def __init__(self, solver: LtiWindowSolver, width: int = 1, columns: int = 1, effort=None):
         super().__init__(solver.settings, solver.row0, max(solver.n_past, solver.settings.degree), width, columns)
         self.solver = solver
+        self.effort = effort
+        if effort is not None and effort.solvers[0] is not solver:
+            raise ValueError("the effort ladder's first solver must be the stream's")
         fir = solver.recursion_fir
         self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, width * self._nup))
+        self._stack_all = None if (effort is None or fir is None) else self._full_stack()
 
-    def _window_inputs(self, starts: np.ndarray) -> np.ndarray:
-        """``u = K x_C`` of every window starting at the absolute rows ``starts``, (n_win, n_up)."""
-        view = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], self._LC)
-        return view[starts - self._x0] @ self.solver.gain.T
+    def _full_stack(self) -> np.ndarray:
+        """``[R_(K-1)^T; ...; R_0^T]`` with every committed sequence's rows (the effort path stores them all)."""
+        return np.concatenate([r.T for r in self.solver.recursion_fir[::-1]], axis=0).copy()
+
+    def _window_inputs(self, starts: np.ndarray, solver=None) -> np.ndarray:
+        """``u = K x_C`` of every window starting at the absolute rows ``starts``, (n_win, n_up).
+
+        With a reference column (``columns == 2``: target, planned) the effort rows' part of
+        ``K`` acts on the planned rows, the rest on the target."""
+        solver = self.solver if solver is None else solver
+        view = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], self._LC)[starts - self._x0]
+        if self.columns == 1 or solver.reference_gain is None:
+            return view @ solver.gain.T
+        ref = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], self._LC)[starts - self._x0]
+        return view @ (solver.gain - solver.reference_gain).T + ref @ solver.reference_gain.T
+
+    def _past_effect(self, solver, j: int) -> np.ndarray:
+        """``M p_P`` of the window at coefficient ``j`` (Eq. B.3), from the committed coefficients."""
+        n_p = solver.n_past
+        return solver.past_gain @ self._coef_seq(j - n_p, j, 0)
+
+    def _store(self, j0: int, pw: np.ndarray) -> None:
+        """Commit the rows ``pw`` (windows x ``parts * n_up``) from coefficient ``j0`` on."""
+        self._set_coef(j0, pw.ravel(), 0)
 
     def _loop_step(self, u: np.ndarray, j: int) -> None:
         """One window of Eq. B.3 (when the recursion is not unrolled): ``p = u - M p_past``."""
-        n_p = self.solver.n_past
-        self._set_coef(j, u - self.solver.past_gain @ self._coef_seq(j - n_p, j, 0), 0)
+        self._store(j, (u - self._past_effect(self.solver, j))[None])
 
     def _solve(self, n_win: int) -> None:
+        if self.effort is not None:
+            self._solve_bounded(n_win)
+            return
         L, nup = self._L, self._nup
         starts = (self._J + np.arange(n_win) * nup) * L + self.row0
         bx = self._window_inputs(starts)  # K x_C for every window at once
@@ -207,6 +311,128 @@ class LtiFbsStream(WindowStream):
                 self._loop_step(bx[w], j)
                 j += nup
         self._J += n_win * nup
+
+    # -- bounded effort (issue 16) ----------------------------------------------------------
+    def _command(self, q0: int, q1: int) -> np.ndarray:
+        """The spline (sequence 0) at the samples of knot spans ``q0 .. q1 - 1``."""
+        return evaluate_uniform(self._coef_seq(q0 - self._m, q1, 0), self._m, self._L, 0, q1 - q0, self._phase)
+
+    def _violation(self, j0: int, j1: int):
+        """The first sample the coefficients ``j0 .. j1 - 1`` commit that breaks the bound (or None).
+
+        They make final the samples up to ``j1 L - 1``; acceleration and velocity at sample ``i``
+        need sample ``i + 1``: checked ``j0 L - 1 .. j1 L - 2``."""
+        L = self._L
+        q0 = j0 - 2
+        c = self._command(q0, j1)  # samples q0 L .. j1 L - 1
+        i0 = j0 * L - 1
+        return self.effort.violation(c[i0 - 1 - q0 * L:], i0, self._plan(i0, j1 * L - 1))
+
+    #: the input column holding the planned samples (the reference of the effort rows)
+    @property
+    def _plan_column(self) -> int:
+        return 1 if (self.columns == 2 and self.parts == 1) else 0
+
+    def _plan(self, i0: int, i1: int) -> np.ndarray:
+        """The planned samples ``i0 - 1 - W .. i1 + W`` (rest before 0; ``W``: effort.PLAN_WINDOW)."""
+        from .effort import PLAN_WINDOW  # noqa: PLC0415
+
+        idx = np.arange(i0 - 1 - PLAN_WINDOW, i1 + 1 + PLAN_WINDOW) - self._x0
+        col = self._x[:, self._plan_column]
+        if col.size == 0:
+            return np.zeros(idx.size)
+        out = col[np.clip(idx, 0, col.size - 1)]
+        return np.where(idx + self._x0 < 0, 0.0, out)
+
+    def _bounded_window(self, j: int, first: int = 1, record: bool = True) -> tuple[np.ndarray, bool, int]:
+        """Window ``j`` along the ladder (rungs ``first``, ``first + 1``, ...): the first whose samples
+        meet the bound, else the last (recorded if ``record``).  Returns its ``u`` for the nominal
+        recursion (``p + M_0 p_P``), whether it met the bound and the rung used."""
+        eff, L, nup = self.effort, self._L, self._nup
+        start = np.array([j * L + self.row0])
+        ok = False
+        k = first
+        for k in range(first, len(eff.solvers)):
+            sol = eff.solvers[k]
+            p = self._window_inputs(start, sol)[0] - self._past_effect(sol, j)
+            self._store(j, p[None])
+            if self._violation(j, j + nup) is None:
+                ok = True
+                break
+        if not ok and record:
+            q0 = j - 2
+            c = self._command(q0, j + nup)
+            i0 = j * L - 1
+            eff.failures.append(eff.worst(c[i0 - 1 - q0 * L:], i0, self._plan(i0, (j + nup) * L - 1)))
+        eff.rungs[k] = eff.rungs.get(k, 0) + 1
+        stored = np.concatenate([self._coef_seq(j, j + nup, s) for s in range(self.parts)])
+        return stored + self._past_effect(self.solver, j), ok, k
+
+    def _push_u(self, u_eff: np.ndarray) -> None:
+        k_len = self.solver.recursion_fir.shape[0] if self.solver.recursion_fir is not None else 0
+        if k_len > 1:
+            self._u_hist = np.concatenate([self._u_hist, u_eff[None]])[1:]
+
+    def _solve_bounded(self, n_win: int) -> None:
+        L, nup = self._L, self._nup
+        fir = self.solver.recursion_fir
+        top = len(self.effort.solvers) - 1
+        done = 0
+        batch = n_win
+        prev = None  # (j, u_hist before it, rung) of the window solved just before, for one step back
+        while done < n_win:
+            # after a window that broke the bound, solve short batches (its neighbours often do too),
+            # doubling while they pass: the unrolled solve of what follows is redone at every break
+            n = min(n_win - done, batch)
+            batch = 2 * batch
+            j0 = self._J
+            starts = (j0 + np.arange(n) * nup) * L + self.row0
+            bx = self._window_inputs(starts)
+            if fir is not None:
+                k_len = fir.shape[0]
+                u = np.concatenate([self._u_hist, bx])
+                stacked = np.lib.stride_tricks.sliding_window_view(u, (k_len, u.shape[1]))[:, 0].reshape(n, -1)
+                self._store(j0, stacked @ self._stack_all)
+            else:
+                u = None
+                for w in range(n):
+                    self._loop_step(bx[w], j0 + w * nup)
+            bad = self._violation(j0, j0 + n * nup)
+            if bad is None:
+                if u is not None:
+                    self._u_hist = u[u.shape[0] - (k_len - 1):] if k_len > 1 else u[:0]
+                self._J = j0 + n * nup
+                done += n
+                prev = None
+                continue
+            batch = 8
+            keep = (bad[0] + 1 - j0 * L) // (nup * L)  # windows before the first one that breaks it
+            if u is not None:
+                h = self._u_hist.shape[0]
+                if keep >= 1 and k_len > 1:
+                    prev = (j0 + (keep - 1) * nup, u[h + keep - 1 - (k_len - 1):h + keep - 1], 0)
+                elif keep >= 1:
+                    prev = (j0 + (keep - 1) * nup, u[:0], 0)
+                self._u_hist = u[h + keep - (k_len - 1):h + keep] if k_len > 1 else u[:0]
+            elif keep >= 1:
+                prev = None  # the loop path keeps no u history: no step back needed for consistency
+            j = j0 + keep * nup
+            hist_j = self._u_hist
+            u_eff, ok, rung = self._bounded_window(j, record=False)
+            if not ok and prev is not None and prev[0] == j - nup and prev[2] < top:
+                # one step back: the window before at the last rung, then this one again
+                self._u_hist = prev[1]
+                u_prev, _, _ = self._bounded_window(j - nup, first=top, record=False)
+                self._push_u(u_prev)
+                hist_j = self._u_hist
+                u_eff, ok, rung = self._bounded_window(j)
+            elif not ok:
+                self._u_hist = hist_j
+                u_eff, ok, rung = self._bounded_window(j, first=top)
+            self._push_u(u_eff)
+            prev = (j, hist_j, rung)
+            self._J = j + nup
+            done += keep + 1
 
 
 def fbs_full(impulse: TruncatedImpulse | np.ndarray, target: np.ndarray, degree: int, knot_spacing: int,

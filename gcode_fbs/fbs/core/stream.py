@@ -96,7 +96,8 @@ class WindowStream:
 
     def _trim(self) -> None:
         """Drop desired rows and coefficients no later window or output sample needs (memory only)."""
-        keep_from = self._J * self._L + self.row0 - self._x0
+        # the effort check (issue 16) reads the plan from a few samples before J L
+        keep_from = self._J * self._L - 16 - self._x0
         if keep_from > TRIM:
             self._x = self._x[keep_from:]
             self._x0 += keep_from

@@ -39,6 +39,7 @@ from scipy.signal import lfilter
 from ...errors import CompensationError
 from ..core.bspline import normalized_basis_matrix, uniform_kernel
 from ..core.filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
+from ..core.cache import solver as cached_solver
 from ..core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, past_count, window_matrices
 from ..core.settings import WindowSettings
 from ..core.stream import WindowStream
@@ -79,7 +80,8 @@ class DecoupledRackingStream:
     """
 
     def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, theta_ba, pivot_x_mm: float,
-                 lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10):
+                 lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10,
+                 x_models=None, effort=None):
         if lever not in ("command", "desired"):
             raise ValueError(f"lever must be 'command' or 'desired', got {lever!r}")
         self.lever = lever
@@ -87,8 +89,15 @@ class DecoupledRackingStream:
         self._b = np.atleast_1d(np.asarray(theta_ba[0], float))
         self._a = np.atleast_1d(np.asarray(theta_ba[1], float))
         self.design_lever_mm = default_design_lever_mm(pivot_x_mm) if design_lever_mm is None else float(design_lever_mm)
+        # robust: the (x, theta, y) impulses and weights of every model of the x solve (first: nominal)
+        self._x_models = x_models
+        # effort (issue 16): (ladder of effort weights, bound of x given the planned-y log, bound of y
+        # given the x-command log, the two logs, dt); None: unbounded
+        self.effort = effort
         self._xs = self._x_stream(x_solver, y_solver, rcond)
-        self._ys = LtiFbsStream(y_solver)
+        # with effort bounds the y stream reads (target, planned y): its effort rows hold the command's
+        # acceleration near the planned y's, not near the racking-corrected target's
+        self._ys = LtiFbsStream(y_solver, columns=1 if effort is None else 2, effort=self._limiter(y_solver, effort, "y"))
         self._zi = np.zeros(max(self._a.size, self._b.size) - 1)
         self.pivot_x_mm = float(pivot_x_mm)
         self._y_pending = np.zeros(0)  # desired y_dev awaiting the x command of the same samples
@@ -97,21 +106,45 @@ class DecoupledRackingStream:
         self._x_last = 0.0
         self._x_start_minus_pivot: float | None = None
 
+    @staticmethod
+    def _limiter(solver, effort, axis: str, make=None):
+        """The effort ladder of one axis's stream (None without ``effort``)."""
+        if effort is None:
+            return None
+        from ..core.effort import EffortLimiter  # noqa: PLC0415
+
+        ladder, x_bound, y_bound, _, _, dt_s = effort
+        if make is None:
+            def make(lam):
+                return cached_solver(LtiWindowSolver, solver.impulses, solver.settings, row0=solver.row0,
+                                     weights=solver.weights, effort_weight=lam)
+        return EffortLimiter([solver] + [make(lam) for lam in ladder[1:]], x_bound if axis == "x" else y_bound, dt_s)
+
     def _x_stream(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, rcond: float):
         """x by Eq. (C.3) at the design lever if its recursion is stable, else by Eq. (B.3) alone."""
         self.x_solve = "B.3"
         if self.design_lever_mm == 0.0:
-            return LtiFbsStream(x_solver)
-        theta_imp = truncate_impulse((self._b, self._a), x_solver.settings.impulse_tolerance)
+            return LtiFbsStream(x_solver, effort=self._limiter(x_solver, self.effort, "x"))
+        if self._x_models is None:
+            theta_imp = truncate_impulse((self._b, self._a), x_solver.settings.impulse_tolerance)
+            trios, weights = (x_solver.impulse, theta_imp, y_solver.impulse), None
+        else:
+            xs, ts, ys, weights = self._x_models
+            trios = (xs, ts, ys)
         try:
-            sol = FixedLeverXSolver(x_solver.impulse, theta_imp, y_solver.impulse, x_solver.settings,
-                                    self.design_lever_mm, rcond)
+            sol = (FixedLeverXSolver(*trios, x_solver.settings, self.design_lever_mm, rcond) if weights is None else
+                   cached_solver(FixedLeverXSolver, *trios, x_solver.settings, self.design_lever_mm, rcond,
+                                 weights=weights))
         except CompensationError:  # the window gain check refused it: keep the checked Eq. B.3 solver
-            return LtiFbsStream(x_solver)
+            return LtiFbsStream(x_solver, effort=self._limiter(x_solver, self.effort, "x"))
         if sol.recursion_radius() >= STABLE_RADIUS:
-            return LtiFbsStream(x_solver)
+            return LtiFbsStream(x_solver, effort=self._limiter(x_solver, self.effort, "x"))
         self.x_solve = "C.3 at the design lever"
-        return FixedLeverXStream(sol)
+
+        def make(lam):
+            return cached_solver(FixedLeverXSolver, *trios, x_solver.settings, self.design_lever_mm, rcond,
+                                 weights=weights, effort_weight=lam)
+        return FixedLeverXStream(sol, effort=self._limiter(sol, self.effort, "x", make))
 
     @property
     def latency(self) -> int:
@@ -124,12 +157,16 @@ class DecoupledRackingStream:
             # y_d - D Gxθ x_dm (Eq. 2.23); D = diag(x_d - pivot) as in the thesis, or the x command's
             # own lever arm, which the decoupled solve knows exactly once x is committed
             lever = self._lever_pending[:k] if self.lever == "desired" else cx + self._x_start_minus_pivot
-            target = self._y_pending[:k] - lever * theta
+            planned_y = self._y_pending[:k]
+            target = planned_y - lever * theta
             self._y_pending = self._y_pending[k:]
             self._lever_pending = self._lever_pending[k:]
             self._x_out = np.concatenate([self._x_out, cx])
             self._x_last = cx[-1]
-            return self._ys.push(target)
+            if self.effort is None:
+                return self._ys.push(target)
+            self.effort[4].append(cx)  # the x command, for y's belt bound
+            return self._ys.push(np.column_stack([target, planned_y]))
         return np.zeros(0)
 
     def _pop(self, cy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -143,6 +180,8 @@ class DecoupledRackingStream:
             self._x_start_minus_pivot = float(np.asarray(x_abs, float)[0] - x_dev[0]) - self.pivot_x_mm
         self._y_pending = np.concatenate([self._y_pending, np.asarray(y_dev, float)])
         self._lever_pending = np.concatenate([self._lever_pending, np.asarray(x_abs, float) - self.pivot_x_mm])
+        if self.effort is not None:
+            self.effort[3].append(y_dev)  # the planned y, for x's belt bound
         # the x stream reads x (Eq. B.3) or x and y (Eq. C.3 at the design lever): its first `columns`
         cx = self._xs.push(np.column_stack([x_dev, np.asarray(y_dev, float)])[:, :self._xs.columns])
         return self._pop(self._feed_y(cx))
@@ -154,7 +193,10 @@ class DecoupledRackingStream:
         # past the end the x command rests at its final value; the angle still rings down
         n_tail = self._ys.latency + 2 * self._ys.solver.settings.knot_spacing
         theta_tail, _ = lfilter(self._b, self._a, np.full(n_tail, self._x_last), zi=self._zi)
-        cy.append(self._ys.finish(tail=y_final - lever_final * theta_tail))
+        tail = y_final - lever_final * theta_tail
+        if self.effort is not None:
+            tail = np.column_stack([tail, np.full(n_tail, y_final)])
+        cy.append(self._ys.finish(tail=tail))
         return self._pop(np.concatenate(cy))
 
 

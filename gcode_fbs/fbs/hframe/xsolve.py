@@ -26,7 +26,7 @@ import scipy.linalg
 from ...safety import check_window_gain
 from ..core.bspline import uniform_kernel
 from ..core.filtered import TruncatedImpulse, filtered_kernel
-from ..core.lti import LtiFbsStream, past_count, recursion_fir, window_matrices
+from ..core.lti import LtiFbsStream, effort_matrices, past_count, recursion_fir, window_matrices
 from ..core.settings import WindowSettings
 
 
@@ -44,26 +44,44 @@ class FixedLeverXSolver:
         Relative singular-value cut-off of the pseudo-inverse.
     """
 
-    def __init__(self, x_imp: TruncatedImpulse, theta_imp: TruncatedImpulse, y_imp: TruncatedImpulse,
-                 settings: WindowSettings, lever_mm: float, rcond: float = 1e-10):
+    def __init__(self, x_imp, theta_imp, y_imp, settings: WindowSettings, lever_mm: float, rcond: float = 1e-10,
+                 *, weights=None, effort_weight: float = 0.0):
         self.settings = s = settings
         self.lever_mm = float(lever_mm)
+        # one model, or the models of a robust solve: lists of (x, theta, y) impulses stacked (first: nominal)
+        xs, ts, ys = ([i] if isinstance(i, TruncatedImpulse) else list(i) for i in (x_imp, theta_imp, y_imp))
+        if not len(xs) == len(ts) == len(ys):
+            raise ValueError("x, racking and y need one impulse response per model")
+        w = np.ones(len(xs)) if weights is None else np.asarray(weights, float)
         L, LC, nC, nup = s.knot_spacing, s.window_points, s.coefficients, s.update
         kern = uniform_kernel(s.degree, L)
-        fx, ft, fy = (filtered_kernel(kern, i) for i in (x_imp, theta_imp, y_imp))
-        self.row0 = 1 + min(x_imp.delay, theta_imp.delay, y_imp.delay)
-        self.n_past = n_p = max(past_count(f.size, self.row0, L) for f in (fx, ft, fy))
-        mx, mt, my = (window_matrices(f, s, self.row0, n_p) for f in (fx, ft, fy))
+        fks = [[filtered_kernel(kern, i) for i in trio] for trio in zip(xs, ts, ys)]
+        self.row0 = 1 + min(i.delay for i in xs + ts + ys)
+        self.n_past = n_p = max(past_count(f.size, self.row0, L) for trio in fks for f in trio)
         d0 = self.lever_mm
         zc, zp = np.zeros((LC, nC)), np.zeros((LC, n_p))
-        a = np.block([[mx.current, zc], [d0 * mt.current, my.current]])  # Eq. (C.3), D_xd = d0 I
+        blocks, pasts, targets = [], [], []
+        eye = np.eye(2 * LC)
+        for wi, trio in zip(w, fks):
+            mx, mt, my = (window_matrices(f, s, self.row0, n_p) for f in trio)
+            blocks.append(wi * np.block([[mx.current, zc], [d0 * mt.current, my.current]]))  # Eq. (C.3), D_xd = d0 I
+            pasts.append(wi * np.block([[mx.past, zp], [d0 * mt.past, my.past]]))  # N_PC, column q: J - 1 - q
+            targets.append(wi * eye)
+        if effort_weight > 0.0:
+            ac, ap, d2 = effort_matrices(kern, s, self.row0, n_p)
+            sq = np.sqrt(effort_weight)  # on the x command only (the shadow y is internal)
+            blocks.append(sq * np.hstack([ac, np.zeros_like(ac)]))
+            pasts.append(sq * np.hstack([ap, np.zeros_like(ap)]))
+            targets.append(sq * np.hstack([d2, np.zeros_like(d2)]))
+        a = blocks[0] if len(blocks) == 1 else np.vstack(blocks)
         u, sv, vt = scipy.linalg.svd(a, full_matrices=False)
         keep = sv > rcond * sv[0]
         rows = np.r_[0:nup, nC:nC + nup]  # the committed x and (shadow) y coefficients
-        self.gain = (vt[keep][:, rows].T / sv[keep]) @ u[:, keep].T  # K, (2 n_up, 2 L_C)
+        k_full = (vt[keep][:, rows].T / sv[keep]) @ u[:, keep].T
+        single = len(blocks) == 1 and w[0] == 1.0
+        self.gain = k_full if single else k_full @ np.vstack(targets)  # K, (2 n_up, 2 L_C)
         check_window_gain(self.gain, what="FBS racking x window (Eq. C.3, fixed lever)")
-        past = np.block([[mx.past, zp], [d0 * mt.past, my.past]])  # N_PC of both axes, column q: J - 1 - q
-        m_full = self.gain @ past
+        m_full = (self.gain @ pasts[0]) if single else k_full @ np.vstack(pasts)
         # past gains ordered oldest first, as the coefficient arrays are stored
         self.past_gain_x = m_full[:, :n_p][:, ::-1].copy()
         self.past_gain_y = m_full[:, n_p:][:, ::-1].copy()
@@ -104,21 +122,27 @@ class FixedLeverXStream(LtiFbsStream):
     that are final; ``finish()`` holds the last row past the end and returns the
     rest (total output length = total input length).  The coefficient buffer holds
     two sequences: x, and the shadow y that carries the recursion of Eq. (C.3)
-    (read only when the recursion is not unrolled).
+    (read only when the recursion is not unrolled, or by the effort ladder, which
+    stores both).
     """
 
-    def __init__(self, solver: FixedLeverXSolver):
-        super().__init__(solver, width=2, columns=2)
+    parts = 2
 
-    def _window_inputs(self, starts: np.ndarray) -> np.ndarray:
-        LC, k = self._LC, self.solver.gain
+    def __init__(self, solver: FixedLeverXSolver, effort=None):
+        super().__init__(solver, width=2, columns=2, effort=effort)
+
+    def _window_inputs(self, starts: np.ndarray, solver=None) -> np.ndarray:
+        LC = self._LC
+        k = (self.solver if solver is None else solver).gain
         vx = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], LC)[starts - self._x0]
         vy = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], LC)[starts - self._x0]
         return vx @ k[:, :LC].T + vy @ k[:, LC:].T  # K [x_C; y_C] of every window, (n_win, 2 n_up)
 
-    def _loop_step(self, u: np.ndarray, j: int) -> None:
-        # the recursion of Eq. (C.3) through both axes' past coefficients
-        n_p, nup = self.solver.n_past, self._nup
-        p = self.solver._step(u, self._coef_seq(j - n_p, j, 0), self._coef_seq(j - n_p, j, 1))
-        self._set_coef(j, p[:nup], 0)
-        self._set_coef(j, p[nup:], 1)
+    def _past_effect(self, solver, j: int) -> np.ndarray:
+        n_p = solver.n_past
+        return solver.past_gain_x @ self._coef_seq(j - n_p, j, 0) + solver.past_gain_y @ self._coef_seq(j - n_p, j, 1)
+
+    def _store(self, j0: int, pw: np.ndarray) -> None:
+        nup = self._nup
+        self._set_coef(j0, pw[:, :nup].ravel(), 0)
+        self._set_coef(j0, pw[:, nup:].ravel(), 1)

@@ -1,0 +1,48 @@
+"""A small cache of window solvers (their pseudo-inverses are the costly part of building a mode).
+
+The pipeline builds a compensator again after every G28 or firmware travel, and the
+robust and effort-bounded modes hold tens of window matrices: building them once per
+distinct model set keeps that cheap.  Solvers are read-only once built, so streams may
+share them.  Keys are the solver class and its arguments, arrays by content.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+
+from .filtered import TruncatedImpulse
+
+#: solvers kept (least recently used dropped first)
+MAX_ENTRIES = 96
+
+_CACHE: "OrderedDict[tuple, Any]" = OrderedDict()
+
+
+def _key(v: Any) -> Any:
+    if isinstance(v, TruncatedImpulse):
+        return ("imp", hashlib.sha1(np.ascontiguousarray(v.h, dtype=float).tobytes()).hexdigest(), v.delay, v.tolerance)
+    if isinstance(v, np.ndarray):
+        return ("arr", v.shape, hashlib.sha1(np.ascontiguousarray(v, dtype=float).tobytes()).hexdigest())
+    if isinstance(v, (list, tuple)):
+        return tuple(_key(x) for x in v)
+    if isinstance(v, dict):
+        return tuple(sorted((k, _key(x)) for k, x in v.items()))
+    return v
+
+
+def solver(cls: type, *args: Any, **kwargs: Any) -> Any:
+    """``cls(*args, **kwargs)``, or the equal solver built before."""
+    key = (cls.__module__, cls.__qualname__, _key(args), _key(kwargs))
+    hit = _CACHE.get(key)
+    if hit is not None:
+        _CACHE.move_to_end(key)
+        return hit
+    out = cls(*args, **kwargs)
+    _CACHE[key] = out
+    while len(_CACHE) > MAX_ENTRIES:
+        _CACHE.popitem(last=False)
+    return out

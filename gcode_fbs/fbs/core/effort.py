@@ -1,0 +1,196 @@
+"""Bounded actuator effort by construction (issue 16): a ladder of effort weights per window.
+
+The window solve carries effort rows ``sqrt(lambda) D2 (N p - x_C)``
+(:func:`~.lti.effort_matrices`): the command's acceleration held near the planned
+one.  Each ``lambda`` of a short ladder is one more fixed window matrix.  Every window
+is solved first with the ladder's first rung (``lambda = 0``: the plain nominal or
+robust solve, the fast unrolled recursion); if the samples it commits break the
+bound, that window alone is solved again with the next rungs, in order, until one
+meets the bound; if even the last (the plan's own acceleration, nearly) does not,
+the window is recorded as a failure and keeps the last rung's command, the most
+bounded one.  The bound is checked on the committed 1 kHz samples in the stream's
+coordinates (an axis, a carriage), as second and first differences.
+
+Nothing is clipped afterwards: every committed coefficient is a window solution,
+so the compensation of the windows around stays consistent (their recursion
+through the past coefficients sees the coefficients actually committed).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+#: effort weights tried per window, in order (``lambda`` of :func:`~.lti.effort_matrices`; the
+#: first is the unpenalised solve); 1 weighs 1000 mm/s^2 of acceleration change like 1 um of error
+LADDER = (0.0, 1e-4, 1e-3, 1e-2, 0.1, 1.0, 10.0, 1e3, 1e5)
+
+#: samples either side over which the plan's own peak widens the bound (:meth:`EffortLimiter.limits`)
+PLAN_WINDOW = 2
+
+#: relative slack of the check (rounding of the second difference)
+SLACK = 1e-9
+
+
+@dataclass(frozen=True, slots=True)
+class AxisBound:
+    """Symmetric limits of one stream's command: ``|a| <= accel_mm_s2``, ``|v| <= velocity_mm_s``."""
+
+    accel_mm_s2: float
+    velocity_mm_s: float
+
+    def __call__(self, i0: int, i1: int) -> tuple[float, float, float, float]:
+        a, v = self.accel_mm_s2, self.velocity_mm_s
+        return -a, a, -v, v
+
+
+@dataclass(slots=True)
+class EffortFailure:
+    """A window whose committed samples break the bound even at the ladder's last rung."""
+
+    sample: int  #: the stream's sample index of the worst excess (0 = the stream's first sample)
+    value: float  #: the acceleration (mm/s^2) or velocity (mm/s) there
+    limit: float  #: the bound it breaks (signed: the side it breaks)
+    quantity: str  #: "acceleration" or "velocity"
+
+
+@dataclass
+class EffortLimiter:
+    """The ladder of solvers and the bound of one window stream.
+
+    Parameters
+    ----------
+    solvers : list
+        One window solver per rung, ``solvers[0]`` the stream's own (fast path).
+    bound : callable ``(i0, i1) -> (a_lo, a_hi, v_lo, v_hi)``
+        Limits (scalars or arrays over samples ``i0 .. i1 - 1``) in the stream's units.
+    dt_s : float
+    """
+
+    solvers: list
+    bound: Callable
+    dt_s: float
+    failures: list = field(default_factory=list)
+    rungs: dict = field(default_factory=dict)  #: windows solved at each rung > 0
+
+    def limits(self, i0: int, n: int, plan: np.ndarray | None):
+        """The bound at samples ``i0 .. i0 + n - 1``, widened where the plan itself goes past it.
+
+        ``plan``: the planned samples ``i0 - 1 - W .. i0 + n + W`` (``W = PLAN_WINDOW``) or None.
+        A junction the planner takes at speed (junction deviation) changes the velocity within a
+        sample: the plan's own second difference there can exceed any acceleration limit, and no
+        command that follows the plan can avoid it; the bound there is the plan's peak within
+        ``W`` samples (an input shaper, a convex combination of the plan, stays within it)."""
+        a_lo, a_hi, v_lo, v_hi = (np.broadcast_to(np.asarray(v, float), (n,)) for v in self.bound(i0, i0 + n))
+        if plan is None:
+            return a_lo, a_hi, v_lo, v_hi
+        pa = np.abs(plan[2:] - 2.0 * plan[1:-1] + plan[:-2]) / (self.dt_s * self.dt_s)
+        pv = np.abs(plan[2:] - plan[1:-1]) / self.dt_s
+        w = 2 * PLAN_WINDOW + 1
+        pa = np.lib.stride_tricks.sliding_window_view(pa, w).max(axis=1)[:n]
+        pv = np.lib.stride_tricks.sliding_window_view(pv, w).max(axis=1)[:n]
+        return np.minimum(a_lo, -pa), np.maximum(a_hi, pa), np.minimum(v_lo, -pv), np.maximum(v_hi, pv)
+
+    def violation(self, c: np.ndarray, i0: int, plan: np.ndarray | None = None) -> tuple[int, float, float, str] | None:
+        """First sample (absolute) where the command breaks the bound, with its value and limit.
+
+        ``c`` holds the command at samples ``i0 - 1 .. i0 + n``; checked: acceleration and
+        velocity at samples ``i0 .. i0 + n - 1`` (``plan``: see :meth:`limits`).
+        """
+        n = c.size - 2
+        if n <= 0:
+            return None
+        acc = (c[2:] - 2.0 * c[1:-1] + c[:-2]) / (self.dt_s * self.dt_s)
+        vel = (c[2:] - c[1:-1]) / self.dt_s
+        a_lo, a_hi, v_lo, v_hi = self.limits(i0, n, plan)
+        bad_a = (acc > a_hi + SLACK * np.abs(a_hi) + 1e-6) | (acc < a_lo - SLACK * np.abs(a_lo) - 1e-6)
+        bad_v = (vel > v_hi + SLACK * np.abs(v_hi) + 1e-9) | (vel < v_lo - SLACK * np.abs(v_lo) - 1e-9)
+        bad = bad_a | bad_v
+        if not bad.any():
+            return None
+        k = int(np.argmax(bad))
+        if bad_a[k]:
+            lim = np.broadcast_to(a_hi if acc[k] > 0 else a_lo, (n,))[k]
+            return i0 + k, float(acc[k]), float(lim), "acceleration"
+        lim = np.broadcast_to(v_hi if vel[k] > 0 else v_lo, (n,))[k]
+        return i0 + k, float(vel[k]), float(lim), "velocity"
+
+    def worst(self, c: np.ndarray, i0: int, plan: np.ndarray | None = None) -> EffortFailure:
+        """The largest excess over the bound among samples ``i0 .. i0 + n - 1`` (for the report)."""
+        acc = (c[2:] - 2.0 * c[1:-1] + c[:-2]) / (self.dt_s * self.dt_s)
+        vel = (c[2:] - c[1:-1]) / self.dt_s
+        n = acc.size
+        a_lo, a_hi, v_lo, v_hi = self.limits(i0, n, plan)
+        ea = np.maximum(acc - a_hi, a_lo - acc) / np.maximum(np.abs(a_hi), 1e-9)
+        ev = np.maximum(vel - v_hi, v_lo - vel) / np.maximum(np.abs(v_hi), 1e-9)
+        if ea.max() >= ev.max():
+            k = int(np.argmax(ea))
+            return EffortFailure(i0 + k, float(acc[k]), float(a_hi[k] if acc[k] > 0 else a_lo[k]), "acceleration")
+        k = int(np.argmax(ev))
+        return EffortFailure(i0 + k, float(vel[k]), float(v_hi[k] if vel[k] > 0 else v_lo[k]), "velocity")
+
+
+class SampleLog:
+    """A signal's samples by absolute index (0 = the stream's first sample), appended as they come.
+
+    Before sample 0 the signal rests at 0 (deviations from rest); past the last sample
+    known it holds its last value.  Keeps at least the last ``keep`` samples.
+    """
+
+    def __init__(self, keep: int = 1 << 20):
+        self._v = np.zeros(0)
+        self._i0 = 0
+        self._keep = int(keep)
+
+    def append(self, values: np.ndarray) -> None:
+        self._v = np.concatenate([self._v, np.asarray(values, float).ravel()])
+        if self._v.size > 2 * self._keep:
+            cut = self._v.size - self._keep
+            self._v = self._v[cut:]
+            self._i0 += cut
+
+    def values(self, i0: int, i1: int) -> np.ndarray:
+        """Samples ``i0 .. i1 - 1`` (rest before 0, the last value held after the end)."""
+        idx = np.arange(i0, i1) - self._i0
+        if self._v.size == 0:
+            return np.zeros(idx.size)
+        out = self._v[np.clip(idx, 0, self._v.size - 1)]
+        return np.where(np.arange(i0, i1) < 0, 0.0, out)
+
+    def rates(self, i0: int, i1: int, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Second and first differences (mm/s^2, mm/s) at samples ``i0 .. i1 - 1``, as the check takes them."""
+        c = self.values(i0 - 1, i1 + 1)
+        return (c[2:] - 2.0 * c[1:-1] + c[:-2]) / (dt_s * dt_s), (c[2:] - c[1:-1]) / dt_s
+
+
+@dataclass
+class BeltBound:
+    """An H-frame axis's limits from the belt motors ``a = x + y``, ``b = x - y`` and the other axis.
+
+    ``|u + o| <= A_a`` and ``|u - o| <= A_b`` (``u`` this axis, ``o`` the other; the same for
+    velocity) give ``u`` in ``[max(-A_a - o, o - A_b), min(A_a - o, o + A_b)]``.  ``other`` is a
+    :class:`SampleLog` of the other axis: the y stream reads the x command itself (exact);
+    the x stream reads the planned y and keeps ``reserve`` of each limit for y's correction.
+    """
+
+    accel_mm_s2: tuple[float, float]
+    velocity_mm_s: tuple[float, float]
+    other: SampleLog
+    dt_s: float
+    reserve: tuple[float, float] = (0.0, 0.0)  #: (accel, velocity) kept back for the other axis
+    axis_cap: tuple[float, float] = (np.inf, np.inf)  #: (accel, velocity) bound of the axis itself too
+
+    def __call__(self, i0: int, i1: int):
+        oa, ov = self.other.rates(i0, i1, self.dt_s)
+        (aa, ab), (va, vb) = self.accel_mm_s2, self.velocity_mm_s
+        ra, rv = self.reserve
+        aa, ab, va, vb = aa - ra, ab - ra, va - rv, vb - rv
+        ca, cv = self.axis_cap
+        a_lo, a_hi = np.maximum(-aa - oa, oa - ab), np.minimum(aa - oa, oa + ab)
+        v_lo, v_hi = np.maximum(-va - ov, ov - vb), np.minimum(va - ov, ov + vb)
+        # the other axis past its own share leaves an empty interval: then hold this axis at 0 .. its side
+        a_lo, a_hi = np.minimum(np.maximum(a_lo, -ca), 0.0), np.maximum(np.minimum(a_hi, ca), 0.0)
+        v_lo, v_hi = np.minimum(np.maximum(v_lo, -cv), 0.0), np.maximum(np.minimum(v_hi, cv), 0.0)
+        return a_lo, a_hi, v_lo, v_hi
