@@ -81,7 +81,7 @@ TABLE: tuple[CompensatorSpec, ...] = (
 )
 
 #: What ``--compensation auto`` picks for each machine kind: the best mode it supports.
-AUTO: dict[str, str] = {"cartesian": "fbs", "hframe": "fbs-racking", "delta": "lpv"}
+AUTO: dict[str, str] = {"cartesian": "fbs-robust", "hframe": "fbs-racking-robust", "delta": "lpv"}
 
 
 def spec(name: str) -> CompensatorSpec:

@@ -93,8 +93,8 @@ def test_thesis_settings_with_a_window_that_sees_its_coefficients_work(hframe, h
 
 
 def test_auto_modes_and_kinds():
-    assert compensation.resolve("auto", "hframe") == "fbs-racking"
-    assert compensation.resolve("auto", "cartesian") == "fbs"
+    assert compensation.resolve("auto", "hframe") == "fbs-racking-robust"
+    assert compensation.resolve("auto", "cartesian") == "fbs-robust"
     with pytest.raises(CompensationError):
         compensation.resolve("fbs-racking", "cartesian")
 

@@ -361,9 +361,9 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     effort = _flag(extra, "effort", True)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     unc = getattr(profile, "uncertainty", {}) or {}
-    x_models = None
+    x_models = theta_models = None
     if robust:
-        x_models = _racking_models(d, unc, settings, weight)
+        x_models, theta_models = _racking_models(d, unc, settings, weight)
         solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x"),
                    "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y")}
     eff = None
@@ -377,7 +377,8 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
         if z_stream is not None:
             z_stream = LtiFbsStream(z_stream.solver, effort=_limiter(z_stream.solver, AxisBound(*act.of("z")), dt))
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
-                                    design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff)
+                                    design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff,
+                                    theta_models=theta_models)
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
     return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
 
@@ -388,8 +389,9 @@ def build_fbs_racking_robust(profile: Any, options: dict) -> FbsCompensator:
 
 
 def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
-    """(x, theta, y) impulses and weights of the fixed-lever x solve's model set: the nominal plant and the
-    band corners of each of the x, y and racking modes alone (:func:`~.core.robust.scale_hframe`)."""
+    """(x, theta, y) impulses and weights of the fixed-lever x solve's model set -- the nominal plant and the
+    band points of each of the x, y and racking modes alone (:func:`~.core.robust.scale_hframe`) -- and the
+    racking models (``Gxθ`` (b, a), weight) whose weighted mean angle the y solve cancels."""
     from .core.robust import DEFAULT_BAND, band_corners, mode_count, scale_hframe  # noqa: PLC0415
 
     variants = [d]
@@ -411,7 +413,10 @@ def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
         ys = [truncate_impulse(v.gyy, tol) for v in variants]
     except ValueError as exc:
         raise CompensationError(f"racking: {exc}") from None
-    return xs, ts, ys, [1.0] + [weight] * (len(variants) - 1)
+    weights = [1.0] + [weight] * (len(variants) - 1)
+    # the racking y predicts: every distinct Gxθ of the set (x's and the racking mode's points)
+    thetas = [((v.gxtheta.b, v.gxtheta.a), w) for v, w in zip(variants, weights) if v.gxtheta is not d.gxtheta or v is d]
+    return (xs, ts, ys, weights), thetas
 
 
 def build_fbs_racking_coupled(profile: Any, options: dict) -> FbsCompensator:

@@ -88,6 +88,10 @@ def scale_modes(model: DiscreteLTI, factors: Sequence[tuple[float, float]]) -> D
         p[i], p[j] = q, np.conj(q)
     n2, d2 = scipy.signal.invres(r, p, k)
     n2, d2 = np.real_if_close(n2, tol=1e6).real, np.real_if_close(d2, tol=1e6).real
+    # the partial fractions' sum leaves rounding residue in the numerator's leading powers: drop it
+    lead = np.abs(n2) <= 1e-12 * np.abs(n2).max()
+    first = int(np.argmin(lead)) if not lead.all() else n2.size - 1
+    n2 = n2[first:]
     return DiscreteLTI.from_continuous(n2, d2, model.dt_s, delay_s=model.delay_samples * model.dt_s)
 
 

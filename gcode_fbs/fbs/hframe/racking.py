@@ -81,7 +81,7 @@ class DecoupledRackingStream:
 
     def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, theta_ba, pivot_x_mm: float,
                  lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10,
-                 x_models=None, effort=None):
+                 x_models=None, effort=None, theta_models=None):
         if lever not in ("command", "desired"):
             raise ValueError(f"lever must be 'command' or 'desired', got {lever!r}")
         self.lever = lever
@@ -99,6 +99,14 @@ class DecoupledRackingStream:
         # acceleration near the planned y's, not near the racking-corrected target's
         self._ys = LtiFbsStream(y_solver, columns=1 if effort is None else 2, effort=self._limiter(y_solver, effort, "y"))
         self._zi = np.zeros(max(self._a.size, self._b.size) - 1)
+        # robust: the racking angle predicted as the weighted mean over the model set's Gxθ, ((b, a), w)
+        # each (the y solve fits every model's y target at once; with one y plant that is the mean target)
+        self._theta_models = None
+        if theta_models is not None and len(theta_models) > 1:
+            tot = float(sum(w for _, w in theta_models))
+            self._theta_models = [(np.atleast_1d(np.asarray(b, float)), np.atleast_1d(np.asarray(a, float)), w / tot)
+                                  for (b, a), w in theta_models]
+            self._zis = [np.zeros(max(a.size, b.size) - 1) for b, a, _ in self._theta_models]
         self.pivot_x_mm = float(pivot_x_mm)
         self._y_pending = np.zeros(0)  # desired y_dev awaiting the x command of the same samples
         self._lever_pending = np.zeros(0)  # x_d - pivot of the same samples
@@ -150,9 +158,24 @@ class DecoupledRackingStream:
     def latency(self) -> int:
         return self._xs.latency + self._ys.latency
 
+    def _theta(self, cx: np.ndarray, keep: bool = True) -> np.ndarray:
+        """The racking angle ``Gxθ x_dm`` the x command ``cx`` causes (the model set's weighted mean if robust)."""
+        if self._theta_models is None:
+            theta, zi = lfilter(self._b, self._a, cx, zi=self._zi)
+            if keep:
+                self._zi = zi
+            return theta
+        theta = np.zeros(cx.size)
+        for i, (b, a, w) in enumerate(self._theta_models):
+            t, zi = lfilter(b, a, cx, zi=self._zis[i])
+            theta += w * t
+            if keep:
+                self._zis[i] = zi
+        return theta
+
     def _feed_y(self, cx: np.ndarray) -> np.ndarray:
         if cx.size:
-            theta, self._zi = lfilter(self._b, self._a, cx, zi=self._zi)
+            theta = self._theta(cx)
             k = cx.size
             # y_d - D Gxθ x_dm (Eq. 2.23); D = diag(x_d - pivot) as in the thesis, or the x command's
             # own lever arm, which the decoupled solve knows exactly once x is committed
@@ -192,7 +215,7 @@ class DecoupledRackingStream:
         lever_final = self._x_last + (self._x_start_minus_pivot or 0.0)
         # past the end the x command rests at its final value; the angle still rings down
         n_tail = self._ys.latency + 2 * self._ys.solver.settings.knot_spacing
-        theta_tail, _ = lfilter(self._b, self._a, np.full(n_tail, self._x_last), zi=self._zi)
+        theta_tail = self._theta(np.full(n_tail, self._x_last), keep=False)
         tail = y_final - lever_final * theta_tail
         if self.effort is not None:
             tail = np.column_stack([tail, np.full(n_tail, y_final)])
