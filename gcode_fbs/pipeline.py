@@ -78,6 +78,15 @@ class _Realigner:
         self.nbuf = 0
         self.n_in = 0
         self.n_out = 0
+        self.c_start = 0  # absolute index of the current compensator's first sample
+        self._old_failures: list[tuple[int, str, Any]] = []
+
+    def effort_failures(self) -> list[tuple[int, str, Any]]:
+        """``(absolute sample, axis, EffortFailure)`` of the windows whose command could not meet the
+        actuator bounds (issue 16), from every compensator so far."""
+        cur = getattr(self.c, "effort_failures", None)
+        now = [(self.c_start + f.sample, axis, f) for axis, f in cur()] if cur else []
+        return self._old_failures + now
 
     def _take(self, out: np.ndarray) -> list[Chunk]:
         out = np.asarray(out, dtype=float).reshape(-1, 3)
@@ -127,7 +136,9 @@ class _Realigner:
                 out = self.c.finish()  # the sample at k is the first at the new position
                 self.n_out += len(out)
                 ready += self._take(out)
+                self._old_failures = self.effort_failures()
                 self.c = self.rebuild()
+                self.c_start = self.n_in - n + k
                 self.n_in_c = 0
             lo = k
         return ready
@@ -443,8 +454,23 @@ def process_file(
     last_line = 0
     clamped = 0
 
+    effort_notes: list[str] = []
+    effort_seen: set[int] = set()
+
+    def note_effort(ready: Chunk) -> None:
+        # windows whose command could not meet the [actuators] bounds (issue 16): their line and time
+        for i, axis, f in sorted(align.effort_failures(), key=lambda t: t[0]):
+            if id(f) in effort_seen or i >= ready.start_index + len(ready):
+                continue
+            effort_seen.add(id(f))
+            k = min(max(i - ready.start_index, 0), len(ready) - 1)
+            effort_notes.append(f"line {int(ready.line[k])}: t = {float(ready.t_s[k]):.3f} s: {axis} command "
+                                f"{f.quantity} {f.value:.0f} over the actuator bound {f.limit:.0f} "
+                                f"(the window's most bounded command written)")
+
     def emit(ready: Chunk) -> None:
         nonlocal n_samples, duration, clamped
+        note_effort(ready)
         try:
             clamped += guard_chunk(ready, profile)
         except GcodeFbsError as exc:
@@ -537,5 +563,7 @@ def process_file(
         "merged_points": getattr(writer, "merged_points", None),
         "warnings": len(warnings),
         "warning_messages": [f"line {w.line}: {w.message}" for w in warnings[:20]],
+        "effort_failures": len(effort_notes),
+        "effort_messages": effort_notes[:20],
         "wall_s": time.perf_counter() - t_wall,
     }

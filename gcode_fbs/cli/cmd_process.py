@@ -174,6 +174,9 @@ def _one(src, dst, profile_name, compensation, fmt, limits_mode, junction, optio
         click.echo(msg, err=True)
         if summary["warnings"]:
             click.echo(f"{summary['warnings']} warning(s); first: {summary['warning_messages'][0]}", err=True)
+        if summary.get("effort_failures"):
+            click.echo(f"{summary['effort_failures']} window(s) over the actuator bounds; first: "
+                       f"{summary['effort_messages'][0]}", err=True)
     return summary
 
 
