@@ -137,7 +137,7 @@ def _random_gcode(rng, n_moves, xy_lo, xy_hi, feed_range):
 
 
 def _plan(profile, path):
-    from gcode_fbs.cli.cmd_simulate import plan_file  # noqa: PLC0415
+    from gcode_fbs.simulation import plan_file  # noqa: PLC0415
 
     return plan_file(profile, path, 0.5)[1]
 
@@ -150,7 +150,7 @@ def test_bound_holds_on_random_paths_cartesian(tmp_path, seed):
     f.write_text(_random_gcode(rng, 40, 20.0, 200.0, (20.0, 200.0)))
     planned = _plan(prof, f)
     for mode in ("fbs", "fbs-robust"):
-        cmd, comp = run(prof, mode, planned)
+        cmd, comp = run(prof, mode, planned, {"effort": "on"})
         assert comp.effort_failures() == []
         assert cartesian_excess(prof, planned, cmd) <= 1.0 + 1e-6, mode
 
@@ -167,6 +167,15 @@ def test_bound_holds_on_random_paths_hframe(tmp_path, seed):
     excess = hframe_excess(prof, planned, cmd)
     # every sample within the bound, or a window the ladder reported (its best bounded command)
     assert excess <= 1.0 + 1e-6 or fails, excess
+
+
+def test_nominal_names_are_unbounded_unless_told(hframe, high_speed):
+    traj, _ = high_speed
+    a, _ = run(hframe, "fbs-racking", traj)
+    b, comp = run(hframe, "fbs-racking", traj, {"effort": "off"})
+    assert np.array_equal(a, b) and comp.core.limiters() == {}
+    c, comp = run(hframe, "fbs-racking", traj, {"effort": "on"})
+    assert set(comp.core.limiters()) == {"x", "y"} and hframe_excess(hframe, traj, c) <= 1.0 + 1e-6 or comp.effort_failures()
 
 
 def test_unbounded_command_breaks_the_limit_the_bounded_one_keeps(hframe, high_speed):
@@ -186,8 +195,8 @@ def test_loose_bound_changes_nothing():
     base = load_profile("cartesian_generic")
     prof = parse_profile(_profile_text("accel_mm_s2 = 1.0e9\nvelocity_mm_s = 1.0e6\n"), base.path)
     traj, _ = thesis_rectangle(150.0, 3000.0, 1e6)
-    free, _ = run(prof, "fbs", traj, {"effort": "off"})
-    cmd, comp = run(prof, "fbs", traj)
+    free, _ = run(prof, "fbs", traj)  # the nominal names are unbounded unless told (builders.NOMINAL_EFFORT)
+    cmd, comp = run(prof, "fbs", traj, {"effort": "on"})
     assert np.array_equal(cmd, free)
     assert all(not e.rungs for e in comp.core.limiters().values())
 
@@ -199,7 +208,7 @@ def test_tight_bound_is_met_where_the_free_solve_breaks_it():
     traj, _ = thesis_rectangle(150.0, 3000.0, 1e6)
     free, _ = run(prof, "fbs", traj, {"effort": "off"})
     assert cartesian_excess(prof, traj, free) > 1.05
-    cmd, comp = run(prof, "fbs", traj)
+    cmd, comp = run(prof, "fbs", traj, {"effort": "on"})
     fails = comp.effort_failures()
     assert cartesian_excess(prof, traj, cmd) <= 1.0 + 1e-6 or fails
     # the best bounded command still compensates: its error is well below the uncompensated one

@@ -100,7 +100,8 @@ def test_robust_solve_at_zero_uncertainty_equals_the_nominal_one(name, robust, n
     assert all(b.freq_tolerance == 0.0 for bands in prof.uncertainty.values() for b in bands)
     traj, _ = thesis_rectangle(150.0, 1e4, 5e7) if prof.kind == "hframe" else thesis_rectangle(
         150.0, 3000.0, 1e6, corner_mm=(50.0, 50.0))
-    assert np.array_equal(run(prof, robust, traj), run(prof, nominal, traj))
+    for effort in ("on", "off"):
+        assert np.array_equal(run(prof, robust, traj, {"effort": effort}), run(prof, nominal, traj, {"effort": effort}))
 
 
 # --- a plant off by the declared band -------------------------------------------------------------
@@ -109,7 +110,7 @@ def _hframe_off(d, fx=1.0, fy=1.0, fr=1.0, s=1.0):
     return scale_hframe(d, x=[(fx, s)], y=[(fy, s)], racking=(fr, s))
 
 
-#: the robust H-frame solve's stated worst case over the declared band (README / issue 16): 60 um
+#: the robust H-frame solve's stated worst case over the declared band (measured 52 um, issue 16's target 50)
 HFRAME_BAND_MAX_UM = 60.0
 
 

@@ -12,6 +12,8 @@ H-frame, decoupled         ``fbs-racking``             ``hframe.racking.Decouple
 H-frame, coupled           ``fbs-racking-coupled``     ``hframe.racking.CoupledRackingStream``      2.22, C.3
 robust LTI FBS per axis    ``fbs-robust``              ``core.lti.LtiFbsStream`` (stacked models)   B.3 over the
                                                                                                     uncertainty set
+bed-slinger, mass-         ``fbs-payload``             ``payload.stream.ScheduledLtiStream``        B.3 per mass level
+scheduled LTI FBS
 H-frame, robust            ``fbs-racking-robust``      ``hframe.racking.DecoupledRackingStream``    2.23, C.3-C.4 over
                                                        (stacked models)                             the uncertainty set
 delta LTI baseline         ``fbs-baseline``            ``delta.lpv.DeltaLpvStream``                 4.2-4.6, App. B
@@ -26,9 +28,11 @@ Robust and bounded (issue 16): the ``*-robust`` modes solve every window over th
 profile's model uncertainty (``freq_tolerance`` / ``damping_scale`` per mode): the nominal
 model and points of each mode's band stacked into one least-squares problem, still one
 fixed matrix per window (:mod:`.core.robust`); ``auto`` picks them.  The plain names are
-the nominal solves.  Every FBS mode keeps the emitted command within the profile's
+the nominal solves.  The robust modes keep the emitted command within the profile's
 ``[actuators]`` limits by construction, a ladder of effort weights per window
-(:mod:`.core.effort`); options ``effort=off`` (unbounded), ``robust=on|off`` (override),
+(:mod:`.core.effort`); the nominal ``fbs`` / ``fbs-racking`` do with ``effort=on`` (off by
+default: they stay the thesis's controllers, ``builders.NOMINAL_EFFORT``); options
+``effort=on|off``, ``robust=on|off`` (override),
 ``robust_weight`` (each band model's weight against the nominal's 1), ``y_reserve``
 (H-frame: the share of a belt's margin x leaves to y), ``effort_axes=on`` (H-frame: bound
 x and y per axis instead of per belt).

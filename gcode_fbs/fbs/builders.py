@@ -209,6 +209,13 @@ def _positive(extra: dict, key: str, default: float) -> float:
     return v
 
 
+#: whether the nominal solves (``fbs``, ``fbs-racking``) bound the effort unless told (``effort=on|off``).
+#: The robust modes (and so ``auto``) always do by default.  Off: the nominal names stay the thesis's
+#: controllers (their figures, and the references other modes are measured against); on the
+#: high-speed rectangle the nominal racking solve needs y at ~15x its planned acceleration, and
+#: bounded it keeps little of its racking cancellation (270 um max contour error vs 0.74 unbounded).
+NOMINAL_EFFORT = False
+
 #: weight of each band-corner model against the nominal one's 1 in the robust solve
 ROBUST_WEIGHT = 0.5
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
@@ -290,8 +297,8 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     rcond = float(extra.get("rcond", 1e-10))
     settings, solvers = _stable_solvers({"xyz"[i]: p for i, p in plants.items()}, settings,
                                         rcond, _update_given(profile, opts))
+    effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
-    effort = _flag(extra, "effort", True)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     axes = tuple(sorted(plants))
     unc = getattr(profile, "uncertainty", {}) or {}
@@ -357,8 +364,8 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     from .hframe.racking import DecoupledRackingStream  # noqa: PLC0415
 
     d, settings, solvers, rcond, lever, z_stream, extra = _racking_parts(profile, options)
+    effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
-    effort = _flag(extra, "effort", True)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     unc = getattr(profile, "uncertainty", {}) or {}
     x_models = theta_models = None
