@@ -280,9 +280,25 @@ class _Sink:
         self.samples = 0
         self.duration_s = 0.0
         self.clamped = 0
+        self.align: Any = None  # set by run_stages: the source of the effort failures
+        self.effort_notes: list[str] = []
+        self._noted: set[int] = set()
+
+    def note_effort(self, ready: Chunk) -> None:
+        """Windows whose command could not meet the [actuators] bounds (issue 16): their line and time."""
+        fails = self.align.effort_failures() if self.align is not None else []
+        for i, axis, f in sorted(fails, key=lambda t: t[0]):
+            if id(f) in self._noted or i >= ready.start_index + len(ready):
+                continue
+            self._noted.add(id(f))
+            k = min(max(i - ready.start_index, 0), len(ready) - 1)
+            self.effort_notes.append(f"line {int(ready.line[k])}: t = {float(ready.t_s[k]):.3f} s: {axis} command "
+                                     f"{f.quantity} {f.value:.0f} over the actuator bound {f.limit:.0f} "
+                                     f"(the window's most bounded command written)")
 
     def emit(self, ready: Chunk) -> None:
         job = self.job
+        self.note_effort(ready)
         with _located(job.src):
             self.clamped += safety.guard_chunk(ready, job.profile)
         # after the guard: its errors first, and the clamped command is what is written
@@ -328,6 +344,7 @@ def _stream(st: Stages, sink: _Sink, progress: Callable[[int, int], None] | None
 def run_stages(job: Job, st: Stages, progress: Callable[[int, int], None] | None = None) -> tuple[_Sink, pathlib.Path]:
     """Stream the job, then let the writer write its trailer and commit; on any failure it leaves no file."""
     sink = _Sink(job, st.writer)
+    sink.align = st.align
     try:
         _stream(st, sink, progress)
         with _writing(job.dst):
@@ -363,6 +380,8 @@ class ProcessSummary:
     #: the number of warnings (``warning_messages`` holds the first 20)
     warnings: int
     wall_s: float
+    #: windows whose command could not meet the [actuators] bounds (issue 16): line, time, axis, value
+    effort_messages: tuple[str, ...] = ()
 
     def as_dict(self) -> dict:
         """The summary's keys in their documented order (the CLI, batch and the OctoPrint plugin read them)."""
@@ -396,6 +415,8 @@ class ProcessSummary:
             "warnings": self.warnings,
             "warning_messages": self.warning_messages,
             "wall_s": self.wall_s,
+            "effort_failures": len(self.effort_messages),
+            "effort_messages": list(self.effort_messages[:20]),
         }
 
 
@@ -409,6 +430,7 @@ def summarise(job: Job, st: Stages, sink: _Sink, out_path: pathlib.Path, t_wall:
         effort=sink.effort.result(),
         tolerance_mm=job.tolerance_mm, warnings=len(warnings),
         warning_messages=[f"line {w.line}: {w.message}" for w in warnings[:20]], wall_s=time.perf_counter() - t_wall,
+        effort_messages=tuple(sink.effort_notes),
     )
 
 

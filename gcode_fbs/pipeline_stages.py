@@ -41,6 +41,15 @@ class Realigner:
         self.nbuf = 0
         self.n_in = 0
         self.n_out = 0
+        self.c_start = 0  # absolute index of the current compensator's first sample
+        self._old_failures: list[tuple[int, str, Any]] = []
+
+    def effort_failures(self) -> list[tuple[int, str, Any]]:
+        """``(absolute sample, axis, EffortFailure)`` of the windows whose command could not meet the
+        actuator bounds (issue 16), from every compensator so far."""
+        cur = getattr(self.c, "effort_failures", None)
+        now = [(self.c_start + f.sample, axis, f) for axis, f in cur()] if cur else []
+        return self._old_failures + now
 
     def _take(self, out: np.ndarray) -> list[Chunk]:
         out = np.asarray(out, dtype=float).reshape(-1, 3)
@@ -91,7 +100,9 @@ class Realigner:
                 out = self.c.finish()  # the sample at k is the first at the new position
                 self.n_out += len(out)
                 ready += self._take(out)
+                self._old_failures = self.effort_failures()
                 self.c = self.rebuild()
+                self.c_start = self.n_in - n + k
                 self.n_in_c = 0
             lo = k
         return ready

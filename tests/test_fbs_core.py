@@ -216,10 +216,11 @@ def test_package_map_names_every_fbs_mode_and_imports_nothing_numerical():
 
     fbs_modes = [s for s in compensation.TABLE if s.builder.startswith("gcode_fbs.fbs.")]
     assert {s.name for s in fbs_modes} == {"fbs", "fbs-racking", "fbs-racking-coupled", "fbs-baseline", "lpv-exact",
-                                           "lpv-param", "lpv-single", "lpv-switch", "lpv"}
+                                           "lpv-param", "lpv-single", "lpv-switch", "lpv", "fbs-robust",
+                                           "fbs-racking-robust", "fbs-payload"}
     for s in fbs_modes:
         assert f"``{s.name}``" in fbs.__doc__
-        assert s.builder.startswith("gcode_fbs.fbs.builders:build_")
+        assert s.builder.split(":")[1].startswith("build_")
     code = "import sys, gcode_fbs.fbs; print(sorted(m for m in sys.modules if m.startswith('gcode_fbs.fbs.')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"

@@ -40,9 +40,9 @@ def _run(comp, xyz, pay=None, chunk=4096):
 
 def test_auto_picks_it_on_a_profile_with_payload(prof):
     assert compensation.resolve("auto", "cartesian", prof) == "fbs-payload"
-    assert compensation.resolve("auto", "cartesian") == "fbs"
+    assert compensation.resolve("auto", "cartesian") == compensation.AUTO["cartesian"]  # fbs-robust (issue 16)
     plain = dataclasses.replace(prof, payload=None)
-    assert compensation.resolve("auto", "cartesian", plain) == "fbs"
+    assert compensation.resolve("auto", "cartesian", plain) == compensation.AUTO["cartesian"]
     with pytest.raises(CompensationError, match="needs a cartesian profile with a \\[payload\\]"):
         compensation.build("fbs-payload", plain)
     with pytest.raises(CompensationError, match="does not apply to a hframe"):
