@@ -83,7 +83,7 @@ def run_case(profile_name: str, sample: str, modes_arg, args, grid, fine, dampin
     drows = {r["freq_scale"]: r["modes"] for r in dense["rows"]}
     print(f"\n{sample} on {profile_name} ({prof.kind}): contour error ({coarse['measured']} samples) max/RMS um, "
           f"all plant modes' frequencies scaled, damping x1; {len(modes)} modes, "
-          f"{len(coarse['rows']) + len(dense['rows'])} plant runs per mode, {elapsed:.0f} s")
+          f"{len(coarse['rows']) + (0 if dense is coarse else len(dense['rows']))} grid points, {elapsed:.0f} s")
     head = ["mode"] + [f"x{f:g}" for f in grid]
     table = [head]
     for m in modes:
