@@ -235,7 +235,7 @@ def build_stages(job: Job, compensator: Any, *, count_lines: bool = False) -> St
     rebuild = None if job.mode == "none" else (lambda: comp_table.build(job.mode, profile, dict(job.comp_options)))
     deposit = None
     if getattr(compensator, "takes_payload", False):  # a bed-slinger's schedule: the mass deposited from E
-        from .deposition import DepositedMass  # noqa: PLC0415
+        from .planning.deposition import DepositedMass  # noqa: PLC0415
 
         ext = file_extruder(job.src, profile.extruder, strict=True)
         deposit = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)

@@ -28,7 +28,7 @@ class Realigner:
 
     def __init__(self, compensator: Any, rebuild: Callable[[], Any] | None = None, deposit: Any = None):
         self.c = compensator
-        #: with ``deposit`` (a :class:`~gcode_fbs.deposition.DepositedMass`), a compensator that
+        #: with ``deposit`` (a :class:`~gcode_fbs.planning.deposition.DepositedMass`), a compensator that
         #: ``takes_payload`` gets the mass deposited at each sample beside the samples
         self.deposit = deposit
         #: with ``rebuild``, a fresh compensator takes over at every Reposition (a G28 in the
