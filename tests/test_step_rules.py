@@ -235,6 +235,36 @@ def test_hold_during_e_at_rest():
     assert hold_xyz_during_e_at_rest(pos3, planned, rules) == 1 and (pos3[:, 0] == 0.0).all()
 
 
+def test_unretraction_finishes_before_the_pre_actuation():
+    """The command starts the next move inside an unretraction: the feed is compressed before it, not held over it."""
+    rules = _rules()
+    n = 60
+    planned = np.zeros((n, 3))
+    pos = np.zeros((n, 4))
+    s = np.linspace(0.0, 1.0, n)
+    pos[:, 3] = 0.8 * (3 * s**2 - 2 * s**3)  # an unretraction at planned rest, smooth start and end
+    rng = np.random.default_rng(11)
+    pos[1:50, :2] = rng.normal(0.0, 0.0005, size=(49, 2))  # sub-step wobble (0.04 step)
+    pos[50:, 0] = 0.01 * np.arange(1, 11) ** 2  # then the pre-actuation: 0.8 steps and more per sample
+    before = pos.copy()
+    assert hold_xyz_during_e_at_rest(pos, planned, rules) == 1
+    assert pos[-1, 3] == before[-1, 3] and np.all(np.diff(pos[:, 3]) >= 0.0)  # the same feed, still monotone
+    assert (pos[:50, :3] == 0.0).all()  # held through the quiet part ...
+    assert np.array_equal(pos[50:, :3], before[50:, :3])  # ... free from the pre-actuation on
+    assert (pos[49:, 3] == pos[-1, 3]).all()  # the feed is done by then
+    d = np.diff(pos, axis=0)
+    moves_xy = np.hypot(d[:, 0], d[:, 1]) > 0.0
+    assert not np.any(moves_xy & (d[:, 3] != 0.0))  # no segment feeds E while XY moves (Klipper's check)
+    # E at 1.24x its planned speed at most here (59 samples into 49)
+    assert np.abs(np.diff(pos[:, 3])).max() <= np.abs(np.diff(before[:, 3])).max() * 59 / 49 * (1 + 1e-9) + 1e-12
+    # a pre-actuation over more than half of the feed: held as before (the jump stays)
+    pos2 = before.copy()
+    pos2[20:, 0] = 0.001 * np.arange(1, 41) ** 2
+    pos2[:20, :2] = 0.0
+    assert hold_xyz_during_e_at_rest(pos2, planned, rules) == 1
+    assert (pos2[:, :3] == 0.0).all() and np.array_equal(pos2[:, 3], before[:, 3])
+
+
 def test_rules_off_for_klipper_profiles_but_e_hold_stays():
     prof = load_profile("hframe_ender5")
     assert StepRules.from_profile(prof).min_steps == 6

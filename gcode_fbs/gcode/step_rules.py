@@ -97,8 +97,9 @@ def hold_xyz_during_e_at_rest(pos: np.ndarray, planned_xyz: np.ndarray, rules: S
     command's position before it when the command's own motion over the stretch stays under
     the rule's threshold on every motor (under a segment Marlin would execute as timed); the
     deferred motion goes into the first segment after it; an unretraction (E fed) is held
-    however far the command moves (Klipper refuses E fed on a short XY move).  Returns the
-    number of stretches held.
+    however far the command moves (Klipper refuses E fed on a short XY move), but finishes
+    early where the command starts to pre-actuate the next move inside it
+    (:func:`_feed_earlier`).  Returns the number of stretches held.
     """
     n = pos.shape[0]
     if n < 2:
@@ -114,19 +115,61 @@ def hold_xyz_during_e_at_rest(pos: np.ndarray, planned_xyz: np.ndarray, rules: S
     # a retraction may ride on real motion: Klipper limits it, does not refuse it; an unretraction is
     # held always (on XY motion Klipper would refuse it)
     held = np.ones(starts.size, dtype=bool)
-    ret = np.flatnonzero(pos[ends, 3] <= pos[starts, 3])
-    if ret.size:
-        a, b = starts[ret], ends[ret]
+    ret = pos[ends, 3] <= pos[starts, 3]
+    r = np.flatnonzero(ret)
+    if r.size:
+        a, b = starts[r], ends[r]
         flat, own = _ranges(a, b + 1)
         q = rules.motor_steps(pos[flat, :3])
         first = np.cumsum(b + 1 - a) - (b + 1 - a)  # row of each run's start in q
         d = _max_abs_cols(q - q[first[own]])
-        held[ret] = np.maximum.reduceat(d, first) < rules.xyz_threshold
+        held[r] = np.maximum.reduceat(d, first) < rules.xyz_threshold
     a, b = starts[held], ends[held]
+    ends_at = b.copy()  # the last sample held still
+    u = np.flatnonzero(~ret[held])
+    if u.size:
+        ends_at[u] = _feed_earlier(pos, a[u], b[u], rules)
     if a.size:
-        flat, own = _ranges(a + 1, b + 1)
+        flat, own = _ranges(a + 1, ends_at + 1)
         pos[flat, :3] = pos[a[own], :3]
     return int(a.size)
+
+
+#: An unretraction ends earlier, to leave the command free to pre-actuate, by at most this share of it.
+MAX_FEED_SHORTENING = 0.5
+
+
+def _feed_earlier(pos: np.ndarray, a: np.ndarray, b: np.ndarray, rules: StepRules) -> np.ndarray:
+    """Finish each unretraction (samples ``a..b``) before the command starts to pre-actuate the next move.
+
+    The compensated command pre-actuates the move after an unretraction while the plan still
+    rests: held still there, that motion would all go into the first segment after it (a jump
+    of up to the whole pre-actuation).  Where the samples from ``c + 1`` to ``b`` each move a
+    quarter motor step or more and ``c`` does not (``a < c < b``, the feed shortened by at most
+    :data:`MAX_FEED_SHORTENING`), the feed's E profile is compressed into ``a..c`` (the same
+    amount, faster) and the command is free from ``c`` on, with E still: no segment then
+    carries E and XY motion together.  Changes ``pos[:, 3]`` in place; returns the last
+    sample to hold still for each (``b`` where the feed is left as it was).
+    """
+    flat, own = _ranges(a, b + 1)
+    q = rules.motor_steps(pos[flat, :3])
+    first = np.cumsum(b + 1 - a) - (b + 1 - a)
+    step = np.zeros(flat.size)
+    step[1:] = _max_abs_cols(np.diff(q, axis=0))
+    step[first] = 0.0
+    # the pre-actuation: the samples at the end moving a quarter step or more each; c is the one before
+    quiet = step < 0.25
+    c = np.maximum.reduceat(np.where(quiet, flat, a[own]), first)
+    ok = (c > a) & (c < b) & (c - a >= (1.0 - MAX_FEED_SHORTENING) * (b - a))
+    out = b.copy()
+    for k in np.flatnonzero(ok).tolist():  # one per unretraction that pre-actuates (a few per layer)
+        ak, bk, ck = int(a[k]), int(b[k]), int(c[k])
+        e = pos[ak : bk + 1, 3].copy()
+        t = (np.arange(ak, ck + 1) - ak) * ((bk - ak) / (ck - ak))  # the feed's own time, in samples from a
+        pos[ak : ck + 1, 3] = np.interp(t, np.arange(bk - ak + 1, dtype=float), e)
+        pos[ck + 1 : bk + 1, 3] = e[-1]
+        out[k] = ck
+    return out
 
 
 #: A point where the path turns by more than this is a corner the merged segments keep.
