@@ -13,8 +13,9 @@ For each shipped H-frame sample (``sample_gcode/hframe_rectangle_*.gcode``):
 
 Contour error is the distance of the simulated nozzle from the file's path (all
 samples: the rectangles do not extrude).  The surviving fraction of a mode is
-``(E_none_ideal - E_mode_firmware) / (E_none_ideal - E_mode_ideal)`` on the
-maximum contour error (1.0 = everything survives, 0 = nothing, < 0 = worse than none).
+``(E_none_ideal - E_mode_firmware) / (E_none_ideal - E_mode_ideal)`` on the RMS and
+on the maximum contour error (1.0 = everything survives, 0 = nothing, < 0 = worse than
+none; issue 15's target: 0.9 on both).
 
 Defaults are what the inserted lines establish (Marlin M205 B0; Klipper
 MINIMUM_CRUISE_RATIO=0 and the file's SQUARE_CORNER_VELOCITY) and the Marlin model's
@@ -68,8 +69,12 @@ def _peak_rate(plan) -> float:
     return float(k.max() / 0.1)
 
 
+def _rms_max(e: np.ndarray) -> tuple[float, float]:
+    return float(np.sqrt(np.mean(e * e))), float(e.max())
+
+
 def _ideal(profile, src: pathlib.Path, modes: list[str]):
-    """Max contour error (mm) of each mode's ideal command, the path segments and the rest used (s)."""
+    """(RMS, max) contour error (mm) of each mode's ideal command, the path segments and the rest used (s)."""
     comps = {m: build_mode(profile, m, {}) for m in modes}
     pad_s = max([DEFAULT_PAD_S] + [float(getattr(c, "pad_s", 0.0) or 0.0) for c in comps.values()])
     _, planned, segs = plan_file(profile, src, pad_s)
@@ -77,7 +82,7 @@ def _ideal(profile, src: pathlib.Path, modes: list[str]):
     for m in modes:
         cmd, _ = run_mode(profile, m, planned, {}, comp=comps[m])
         out, _ = simulate(profile, cmd)
-        err[m] = float(contour_error_mm(out, segs["start"], segs["end"]).max())
+        err[m] = _rms_max(contour_error_mm(out, segs["start"], segs["end"]))
     return err, segs, pad_s
 
 
@@ -92,7 +97,7 @@ def _firmware_run(profile, src: pathlib.Path, mode: str, firmware: str, segs: di
     out, _ = simulate(profile, xyz)
     info = {"segments": int(summary["segments"]), "stall_s": float(plan.stall_s),
             "slowed": int(np.sum(plan.info.get("slowed", np.zeros(0, bool)))), "peak_rate_per_s": _peak_rate(plan)}
-    return float(contour_error_mm(out, segs["start"], segs["end"]).max()), info
+    return _rms_max(contour_error_mm(out, segs["start"], segs["end"])), info
 
 
 #: (profile, shipped sample) pairs of the rule table: each profile with an extruding sample of its kind.
@@ -165,8 +170,9 @@ def main(argv: list[str] | None = None) -> int:
           f"settings over the inserted ones: {fw_settings}; "
           f"writer tolerance {writer_opts.get('tolerance_mm', profile.writer.tolerance_mm):g} mm, "
           f"cap {writer_opts.get('max_segments_per_s', profile.writer.max_segments_per_s):g} segments/s")
-    print("max contour error, um (ideal = planned trajectory straight into the plant)")
-    head = f"{'sample':<28} {'firmware':<8} {'none ideal':>10} {mode + ' ideal':>18} {'none fw':>9} {mode + ' fw':>15} {'surviving':>9}  notes"
+    print("contour error RMS / max, um (ideal = planned trajectory straight into the plant); surviving RMS / max")
+    head = (f"{'sample':<28} {'firmware':<8} {'none ideal':>13} {mode + ' ideal':>18} {'none fw':>13} {mode + ' fw':>15} "
+            f"{'surviving':>11}  notes")
     print(head)
     print("-" * len(head))
     worst = math.inf
@@ -177,15 +183,16 @@ def main(argv: list[str] | None = None) -> int:
                 run = (segs, pad_s, tmp, writer_opts, fw_settings[fw], args.accel_mm_s2)
                 f_none, _ = _firmware_run(profile, src, "none", fw, *run)
                 f_mode, info = _firmware_run(profile, src, mode, fw, *run)
-                frac = surviving_fraction(ideal["none"], ideal[mode], f_mode)
-                frac = float("nan") if frac is None else frac
-                worst = min(worst, frac)
+                fr = [surviving_fraction(ideal["none"][k], ideal[mode][k], f_mode[k]) for k in (0, 1)]
+                fr = [float("nan") if v is None else v for v in fr]
+                worst = min(worst, *fr)
                 notes = f"{info['segments']} segs (peak {info['peak_rate_per_s']:.0f}/s), stall {info['stall_s']:.2f} s"
                 if info["slowed"]:
                     notes += f", {info['slowed']} slowed"
-                print(f"{src.stem:<28} {fw:<8} {ideal['none'] * 1e3:>10.1f} {ideal[mode] * 1e3:>18.1f} "
-                      f"{f_none * 1e3:>9.1f} {f_mode * 1e3:>15.1f} {frac:>9.2f}  {notes}", flush=True)
-    print(f"worst surviving fraction: {worst:.2f} (target >= 0.80)")
+                um = lambda v: f"{v[0] * 1e3:.1f}/{v[1] * 1e3:.1f}"  # noqa: E731
+                print(f"{src.stem:<28} {fw:<8} {um(ideal['none']):>13} {um(ideal[mode]):>18} "
+                      f"{um(f_none):>13} {um(f_mode):>15} {fr[0]:>5.2f}/{fr[1]:<5.2f}  {notes}", flush=True)
+    print(f"worst surviving fraction: {worst:.2f} (target >= 0.90, RMS and max)")
     rules_table(cases, args.mode, writer_opts)
     return 0
 
