@@ -217,3 +217,14 @@ def test_a_mass_past_the_schedule_names_file_and_line(prof, tmp_path, capsys):
             if high >= at_mm and expect is None:
                 expect = i
     assert isinstance(lv, MassLevels) and line == expect and not (tmp_path / "o.gcode").exists()
+
+
+def test_robust_levels_at_zero_payload_are_fbs_robust_without_effort(prof):
+    """``robust=1``: every level is the multi-model solve over the declared band (issue 16's); nothing
+    deposited, it is fbs-robust's solve (its effort rows off)."""
+    xyz = _path(6, 8000)
+    ref = _run(compensation.build("fbs-robust", prof, {"effort": 0}), xyz)
+    got = _run(compensation.build("fbs-payload", prof, {"robust": 1}), xyz, np.zeros(xyz.shape[0]))
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11)
+    nominal = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]))
+    assert np.abs(nominal - ref).max() > 1e-4  # a different solve

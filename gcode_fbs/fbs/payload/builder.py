@@ -1,6 +1,7 @@
 """``--compensation fbs-payload``: the payload axis mass-scheduled, the other axes as ``fbs``.
 
-Options: the FBS settings and ``rcond`` (as ``fbs``); ``freq_step`` (relative frequency
+Options: the FBS settings, ``rcond``, ``robust`` and ``robust_weight`` (as ``fbs`` / ``fbs-robust``:
+each level solved over the profile's declared uncertainty set); ``freq_step`` (relative frequency
 step between the mass levels, default 0.0025); ``max_payload_kg`` (the heaviest payload
 the schedule covers, default the axis's empty mass: its frequency then down by 1/sqrt(2)).
 The window settings are derived from the empty axis and the other axes, as ``fbs``
@@ -14,14 +15,18 @@ from typing import Any
 import numpy as np
 
 from ...errors import CompensationError
-from ..builders import _lti_plants, _settings, _solver, _split_options, _stable_solvers, _update_given, check_options
+from ..builders import (ROBUST_WEIGHT, _flag, _lti_plants, _positive, _robust_impulses, _robust_solver, _settings,
+                        _solver, _split_options, _stable_solvers, _update_given, check_options)
 from ..compensator import FbsCompensator, IdentityMap
-from ..core.lti import LtiFbsStream
+from ..core.lti import LtiFbsStream, LtiWindowSolver
 from ..core.settings import SETTING_NAMES
 from .levels import FREQ_STEP, MassLevels
 from .stream import ScheduledLtiStream
 
 OPTIONS = ("freq_step", "max_payload_kg")
+#: ``robust`` by default: each level (and each other axis) solved over the profile's declared
+#: uncertainty set, as ``fbs-robust`` solves its fixed models (multi-model LS, :mod:`..core.robust`)
+ROBUST = False
 
 
 class _PayloadCore:
@@ -82,7 +87,7 @@ def build_fbs_payload(profile: Any, options: dict) -> PayloadCompensator:
         raise CompensationError(f"fbs-payload needs a cartesian profile with a [payload] section; "
                                 f"{profile.name!r} has {'none' if pay is None else 'a ' + profile.kind + ' kind'}")
     extra_p = {k: options.pop(k) for k in OPTIONS if k in options}
-    check_options(options, SETTING_NAMES + ("rcond",), "fbs-payload")
+    check_options(options, SETTING_NAMES + ("rcond", "robust", "robust_weight"), "fbs-payload")
     opts, extra = _split_options(options)
     plants = _lti_plants(profile)
     k_axis = "xyz".index(pay.axis)
@@ -99,7 +104,17 @@ def build_fbs_payload(profile: Any, options: dict) -> PayloadCompensator:
     except (TypeError, ValueError):
         raise CompensationError(f"freq_step and max_payload_kg must be numbers, got {extra_p}") from None
 
+    robust = _flag(extra, "robust", ROBUST)
+    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    unc = getattr(profile, "uncertainty", {}) or {}
+    if robust:
+        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
+                   for k, sol in solvers.items()}
+
     def make(plant, s, row0):
+        if robust:  # the level's model and the corners of its declared band (nominal first)
+            imps, w = _robust_impulses(plant, unc.get(pay.axis, ()), s, weight, pay.axis)
+            return LtiWindowSolver(imps, s, row0=row0, rcond=rcond, weights=w)
         sv = _solver(plant, s, rcond, pay.axis)
         return sv if row0 is None or sv.row0 == row0 else type(sv)(sv.impulse, s, row0=row0, rcond=rcond)
 
