@@ -26,7 +26,7 @@ KEYS = [
     "stops", "segments", "moving_time_s", "passthrough_lines", "inserted_lines", "clamped_samples",
     "max_deviation_mm", "peak_speed_mm_s", "peak_accel_mm_s2", "command_peak_velocity_mm_s",
     "command_peak_accel_mm_s2", "command_effort", "tolerance_mm", "over_extrusion_segments",
-    "merged_points", "warnings", "warning_messages", "wall_s",
+    "merged_points", "warnings", "warning_messages", "wall_s", "effort_failures", "effort_messages",
 ]
 WRITER_KEYS = [f.name for f in dataclasses.fields(WriterStats)]
 
@@ -69,8 +69,10 @@ def test_summary_keys_and_writer_figures(job_file, profile, tmp_path):
 def test_summary_as_dict_names_every_field_once():
     w = WriterStats(*range(1, len(WRITER_KEYS) + 1))
     effort = PeakEffort(("A", "B", "z"), (1.0, 3.0, 2.0), (40.0, 10.0, 20.0))
-    own = {f.name: f"v_{f.name}" for f in dataclasses.fields(ProcessSummary) if f.name not in ("writer", "effort")}
-    d = ProcessSummary(writer=w, effort=effort, **own).as_dict()
+    notes = tuple(f"window {k}" for k in range(25))
+    own = {f.name: f"v_{f.name}" for f in dataclasses.fields(ProcessSummary)
+           if f.name not in ("writer", "effort", "effort_messages")}
+    d = ProcessSummary(writer=w, effort=effort, effort_messages=notes, **own).as_dict()
     assert list(d) == KEYS
     for k in WRITER_KEYS:
         assert d[k] == getattr(w, k)
@@ -78,6 +80,7 @@ def test_summary_as_dict_names_every_field_once():
         assert d[k] == v
     assert d["command_peak_velocity_mm_s"] == 3.0 and d["command_peak_accel_mm_s2"] == 40.0
     assert d["command_effort"]["velocity_mm_s"] == {"A": 1.0, "B": 3.0, "z": 2.0}
+    assert d["effort_failures"] == 25 and d["effort_messages"] == list(notes[:20])  # the count, the first 20
 
 
 def test_the_trailer_states_the_run(job_file, profile, tmp_path):
