@@ -54,5 +54,18 @@ class MotionLimits:
         return replace(self, **values).validate()
 
     def stricter(self, other: "MotionLimits") -> "MotionLimits":
-        """Field-wise minimum of two limit sets (the default ``--limits min``)."""
-        return MotionLimits(**{f.name: min(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)})
+        """Field-wise minimum of two limit sets (the default ``--limits min``).
+
+        An unset (``inf``) travel or retraction acceleration means "the print acceleration of
+        that set", so those two compare what each set really allows, not ``inf`` against a value.
+        """
+        vals = {f.name: min(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)}
+        for name in ("travel_accel_mm_s2", "retract_accel_mm_s2"):
+            if math.isfinite(vals[name]):
+                vals[name] = min(_or(getattr(self, name), self.accel_mm_s2), _or(getattr(other, name), other.accel_mm_s2))
+        return MotionLimits(**vals)
+
+
+def _or(value: float, default: float) -> float:
+    """``value`` if it is set (finite), else ``default``."""
+    return value if math.isfinite(value) else default

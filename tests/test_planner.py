@@ -304,3 +304,17 @@ def test_core_imports_no_io_modules():
     code = "import sys, gcode_fbs.planning; bad = [m for m in ('click', 'gcodeparser') if m in sys.modules]; print(bad)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
+
+
+def test_stricter_reads_an_unset_travel_accel_as_the_print_accel():
+    """--limits min: a file's M204 T4500 must not lift travel above a profile whose travel
+    acceleration is unset (inf = its print acceleration, 3000)."""
+    from gcode_fbs.limits import MotionLimits
+
+    prof = MotionLimits(accel_mm_s2=3000.0)
+    filed = MotionLimits(accel_mm_s2=4500.0, travel_accel_mm_s2=4500.0, retract_accel_mm_s2=2000.0)
+    s = prof.stricter(filed)
+    assert s.accel_mm_s2 == 3000.0 and s.travel_accel_mm_s2 == 3000.0 and s.retract_accel_mm_s2 == 2000.0
+    assert filed.stricter(prof) == s  # symmetric
+    both_unset = MotionLimits(accel_mm_s2=2500.0).stricter(prof)
+    assert math.isinf(both_unset.travel_accel_mm_s2) and both_unset.accel_mm_s2 == 2500.0
