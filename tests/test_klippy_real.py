@@ -199,15 +199,18 @@ def results(harness, cfg, hframe, tmp_path_factory):
     return get
 
 
-_TIME = pytest.mark.xfail(strict=True, reason="klippy runs fbs-racking's timed file longer than planned (+2.8 % baseline, "
-                                             "+6.9 % high speed, +16 % print: bench_klippy.py); not yet explained "
-                                             "(Z moves within max_z_accel, the settle rests at G4 lines, klippy 0.12's "
-                                             "max_accel_to_decel are candidates)")
+_TIME = pytest.mark.xfail(strict=True, reason="klippy runs fbs-racking's timed file longer than the command compared "
+                                             "against (bench_klippy.py: +2.8 % baseline, +16.4 % print); on print the "
+                                             "file's own G1s already sum to 51.55 s against that command's 45.52 s step "
+                                             "span (plan_file plans without what process adds), and klippy's 52.98 s is "
+                                             "+2.8 % over the file, as the Klipper model (53.03 s: E-only moves within "
+                                             "the extrude-only limits, Z moves within max_z_accel)")
 _ZACCEL = pytest.mark.xfail(strict=True, reason="klippy re-plans the timed Z segments within max_z_accel "
                                                "(SET_VELOCITY_LIMIT does not lift it): +9 ms per Z move, +0.74 % on print2")
-_SURVIVAL = pytest.mark.xfail(strict=True, reason="the max contour error through klippy's steps: 0.78 of the reduction "
-                                                 "survives on baseline, 0.52 on print (Marlin's 7-step minimum segments "
-                                                 "at the corners: the hframe_ender5 profile is a Marlin profile)")
+_SURVIVAL = pytest.mark.xfail(strict=True, reason="the max contour error through klippy's steps on baseline: 13.1 um "
+                                                 "(0.78 of the 58.6 um reduction survives; RMS 0.88), 1.3 of the H-frame's "
+                                                 "10.3 um motor steps; the Klipper model without steps keeps 0.95 of it, "
+                                                 "and the Klipper file has no minimum segment (bench_klippy.py)")
 CASES = [pytest.param("baseline", "none", id="baseline-none"),
          pytest.param("baseline", "fbs-racking", id="baseline-fbs-racking"),
          pytest.param("highspeed", "none", id="highspeed-none"),
@@ -236,7 +239,7 @@ def test_klippy_takes_the_time_we_planned(results, file_key, mode):
 
 
 @pytest.mark.parametrize("file_key", [pytest.param("baseline", marks=_SURVIVAL), pytest.param("highspeed"),
-                                      pytest.param("print2", marks=_SURVIVAL)])
+                                      pytest.param("print2")])
 def test_compensation_survives_klippy(results, harness, file_key):
     none, fbs = results(file_key, "none"), results(file_key, "fbs-racking")
     assert fbs.errors == []
