@@ -12,7 +12,8 @@ from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
 from gcode_fbs.profiles import load_profile
 
-AUTO = {"knot_spacing": "auto", "window_points": "auto", "coefficients": "auto", "update": "auto"}
+# the thesis's controllers as published: unbounded effort (the bounded modes: tests/test_effort.py)
+AUTO = {"knot_spacing": "auto", "window_points": "auto", "coefficients": "auto", "update": "auto", "effort": "off"}
 
 
 def run(comp, traj, chunks=5):
@@ -92,8 +93,8 @@ def test_thesis_settings_with_a_window_that_sees_its_coefficients_work(hframe, h
 
 
 def test_auto_modes_and_kinds():
-    assert compensation.resolve("auto", "hframe") == "fbs-racking"
-    assert compensation.resolve("auto", "cartesian") == "fbs"
+    assert compensation.resolve("auto", "hframe") == "fbs-racking-robust"
+    assert compensation.resolve("auto", "cartesian") == "fbs-robust"
     with pytest.raises(CompensationError):
         compensation.resolve("fbs-racking", "cartesian")
 

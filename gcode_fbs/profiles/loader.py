@@ -5,8 +5,7 @@ problem raises one :class:`~gcode_fbs.errors.ProfileError` that names the file,
 the line where it can be found, ``section.key``, the value and the allowed range.
 
 Delta profiles delegate their ``[kinematics]`` and ``[dynamics.delta]`` tables to
-``gcode_fbs.machines.delta.parse_kinematics(section, where)`` and
-``gcode_fbs.dynamics.delta.parse_dynamics(section, where, sample_period_s)``.
+:func:`.delta.parse_kinematics` and :func:`.delta.parse_dynamics`.
 """
 
 from __future__ import annotations
@@ -24,6 +23,8 @@ from ..errors import ProfileError
 from ..limits import MotionLimits
 from ..machines.cartesian import CartesianKinematics
 from ..machines.hframe import HFrameKinematics
+from .actuators import parse_actuators
+from .delta import DYNAMICS_KEYS as DELTA_DYNAMICS_KEYS, parse_dynamics, parse_kinematics
 from .schema import (
     check_keys,
     fail,
@@ -64,7 +65,7 @@ _IN_CHECKOUT = (_REPO_DIR.parent / "pyproject.toml").is_file() and _REPO_DIR.is_
 _DEFAULT_DIR = _REPO_DIR if _IN_CHECKOUT else _WHEEL_DIR
 
 SECTIONS = ("machine", "travel", "limits", "kinematics", "dynamics", "fbs", "writer", "safety", "firmware", "extruder",
-            "payload")
+            "payload", "actuators")
 #: model uncertainty keys: per mode in a ``modes`` list, or for a whole table (racking, delta, a
 #: continuous/discrete model, or a default for the table's modes)
 UNCERTAINTY_KEYS = ("freq_tolerance", "damping_scale")
@@ -240,6 +241,7 @@ def _build(doc: dict, path: pathlib.Path) -> Profile:
         extruder=_extruder(get_table(doc, "extruder", "", default={})),
         uncertainty=_uncertainty(dyn_sec),
         payload=_payload(get_table(doc, "payload", "", default=None), kind, dyn_sec),
+        actuators=parse_actuators(get_table(doc, "actuators", "", default={}), kind, limits),
     )
 
 
@@ -368,12 +370,7 @@ def _hframe_dynamics(sec: dict, dt_s: float) -> HFrameDynamics:
 
 
 def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, Any, tuple, tuple]:
-    """Delegate to the delta engineer's parsers; the travel box comes from the kinematics."""
-    try:
-        from ..dynamics.delta import _KEYS as _DELTA_KEYS, parse_dynamics
-        from ..machines.delta import parse_kinematics
-    except ImportError as exc:
-        raise ProfileError(f"delta profiles need the delta model, which is not available: {exc}") from exc
+    """Delegate to the delta parsers (:mod:`.delta`); the travel box comes from the kinematics."""
     if "delta" not in dyn_sec:
         raise fail("dynamics", "delta", "is missing: a delta profile needs [dynamics.delta]")
     section = "kinematics"
@@ -382,7 +379,7 @@ def _delta(doc: dict, kin_sec: dict, dyn_sec: dict, dt_s: float) -> tuple[Any, A
         section = "dynamics.delta"
         delta_sec = get_table(dyn_sec, "delta", "dynamics")
         # the uncertainty keys are the loader's: name them (and typos of them) among the delta's own
-        check_keys(delta_sec, tuple(_DELTA_KEYS) + UNCERTAINTY_KEYS, "dynamics.delta")
+        check_keys(delta_sec, tuple(DELTA_DYNAMICS_KEYS) + UNCERTAINTY_KEYS, "dynamics.delta")
         delta_sec = {k: v for k, v in delta_sec.items() if k not in UNCERTAINTY_KEYS}
         dynamics = parse_dynamics(delta_sec, "dynamics.delta", dt_s, kinematics=kinematics)
     except ProfileError:
@@ -433,7 +430,11 @@ def _payload(sec: dict | None, kind: str, dyn_sec: dict) -> PayloadSettings | No
         raise fail(w, "axis", f"= {axis!r} needs [dynamics.{axis}] as modes (the law scales each mode)")
     mass = get_float(sec, "empty_mass_kg", w, min=0.0, min_inclusive=False, max=1000.0,
                      unit="kg; a mass that is not positive makes the modes unstable")
-    return PayloadSettings(axis, mass, get_str(sec, "law", w, choices=PAYLOAD_LAWS, default="fixed-k-c"))
+    axis_sec = dyn_sec[axis]
+    # the modes as [dynamics.<axis>] gave them (validated there): the law scales them per payload
+    modes = tuple((float(m["freq_hz"]), float(m["damping"]), float(m.get("gain", 1.0))) for m in axis_sec["modes"])
+    return PayloadSettings(axis, mass, get_str(sec, "law", w, choices=PAYLOAD_LAWS, default="fixed-k-c"),
+                           modes=modes, delay_s=float(axis_sec.get("delay_s", 0.0)))
 
 
 def _auto_int(sec: dict, key: str, where: str, *, min: int, max: int, default: Any) -> int | None:
@@ -504,9 +505,11 @@ def _firmware(sec: dict, limits: MotionLimits) -> FirmwareSettings:
 
 def _extruder(sec: dict) -> ExtruderSettings:
     w = "extruder"
-    check_keys(sec, ("nozzle_diameter_mm", "filament_diameter_mm"), w)
+    check_keys(sec, ("nozzle_diameter_mm", "filament_diameter_mm", "filament_density_g_cm3"), w)
     nozzle = get_float(sec, "nozzle_diameter_mm", w, min=0.05, max=5.0, unit="mm", default=0.4)
     filament = get_float(sec, "filament_diameter_mm", w, min=0.5, max=5.0, unit="mm", default=1.75)
     if filament < nozzle:
         raise fail(w, "filament_diameter_mm", f"= {filament:g} is below the nozzle diameter {nozzle:g} mm")
-    return ExtruderSettings(nozzle_diameter_mm=nozzle, filament_diameter_mm=filament)
+    density = get_float(sec, "filament_density_g_cm3", w, min=0.0, min_inclusive=False, max=25.0, unit="g/cm^3",
+                        default=1.24)
+    return ExtruderSettings(nozzle_diameter_mm=nozzle, filament_diameter_mm=filament, filament_density_g_cm3=density)
