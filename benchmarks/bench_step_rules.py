@@ -24,7 +24,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 _CHILD = r"""
 import json, sys, tempfile, time, pathlib
-import gcode_fbs.gcode.writer as W
+import gcode_fbs.output.writer as W
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 src, prof_name, mode, rules = sys.argv[1:5]

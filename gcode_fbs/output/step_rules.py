@@ -396,16 +396,19 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     start[K[:-1]] = True
     start[hard_idx[hard_idx < last]] = True
     todo = np.flatnonzero(start)
-    info = {}
+    info_h = np.empty(m, dtype=np.int64)  # at the starts that depend on the segment before: h and the corner
+    info_c = np.empty(m, dtype=np.int64)
     while todo.size:
         done[todo] = True
         nx, xs, aux = ctx.successors(todo)
         N[todo] = nx
         absorb[todo] = xs
         if aux is not None:
-            info.update(aux)
-            capped = [x + ctx.window for x, a in aux.items() if a[3]]  # a capped remainder resumes at x + window
-            nx = np.concatenate((nx, np.asarray(capped, dtype=np.int64))) if capped else nx
+            xu, h, corner_at, capped = aux
+            info_h[xu] = h
+            info_c[xu] = corner_at
+            if capped.any():  # a capped remainder resumes at x + window
+                nx = np.concatenate((nx, xu[capped] + ctx.window))
         nx = nx[~done[nx]]
         if nx.size > 1:
             nx.sort()
@@ -446,7 +449,7 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
         if p < 0 or not (q0[p] != q0[x] or q1[p] != q1[x] or q2[p] != q2[x] or qe[p] != qe[x]):
             seed, prev = int(N[x]), x  # the segment before is a rest (or there is none): the plain successor
             continue
-        h, corner_at, _, _ = info[x]
+        h, corner_at = int(info_h[x]), int(info_c[x])
         if corner_at >= 0:
             edits.append((x, [corner_at]))  # keep the corner: the short piece joins the segment before
             seed, prev = corner_at, p
@@ -503,11 +506,12 @@ class _Walk:
         self.hard_idx, self.corner_idx = hard_idx, corner_idx
         self.thr, self.thr_e, self.window, self.capped = thr, thr_e, window, capped
 
-    def successors(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict | None]:
+    def successors(self, s: np.ndarray) -> tuple[np.ndarray, np.ndarray, tuple | None]:
         """The next segment end from each start in ``s`` (sorted samples before the last kept one).
 
         Returns the ends, whether the end may depend on the segment before (a corner or a short
-        remainder, then resolved by the walk), and for those starts ``(h, corner, k, capped)``.
+        remainder, then resolved by the walk), and for those starts the arrays ``(start, h, corner
+        or -1, capped)``.
         """
         thr, thr_e, W = self.thr, self.thr_e, self.window
         nxt = self.nxt[s]
@@ -537,8 +541,7 @@ class _Walk:
         aux = None
         if x.any():
             w = np.flatnonzero(x)
-            aux = dict(zip(u[w].tolist(), zip(h[w].tolist(), np.where(corner[w], cnext[w], -1).tolist(),
-                                               k[w].tolist(), capped[w].tolist())))
+            aux = (u[w], h[w], np.where(corner[w], cnext[w], -1), capped[w])
         return nxt, xs, aux
 
 
