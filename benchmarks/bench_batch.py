@@ -20,9 +20,9 @@ import sys
 import tempfile
 import time
 
-from _data import CUBE, gcode_file
-
 from gcode_fbs.batch import format_summary, run_batch
+
+from _data import CUBE, gcode_file
 
 
 def _digest(folder: pathlib.Path) -> dict[str, str]:

@@ -39,8 +39,6 @@ import time
 
 import numpy as np
 
-from _data import gcode_file
-
 from gcode_fbs import compensation as comp_table
 from gcode_fbs.dynamics.delta_simulate import simulate_delta
 from gcode_fbs.gcode.reader import read_events
@@ -48,6 +46,8 @@ from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
 from gcode_fbs.metrics_delta import carriage_acceleration_stats
 from gcode_fbs.planning import plan_trajectory
 from gcode_fbs.profiles import load_profile
+
+from _data import gcode_file
 
 REAL_PRINT = "prusaslicer_cylinder30_delta_offcentre.gcode"
 

@@ -50,15 +50,17 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from gcode_fbs import compensation as comp_table  # noqa: E402
-from gcode_fbs.pipeline import DEFAULT_PAD_S  # noqa: E402
-from gcode_fbs.simulation import build_mode, plan_file, run_mode, simulate, surviving_fraction  # noqa: E402
-from gcode_fbs.simulation.report import rules_lines  # noqa: E402
 from gcode_fbs.errors import GcodeFbsError  # noqa: E402
 from gcode_fbs.firmware_check import execute_timed, firmware_command, timed_profile  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm  # noqa: E402
-from gcode_fbs.pipeline import process_file  # noqa: E402
+from gcode_fbs.pipeline import (
+    DEFAULT_PAD_S,  # noqa: E402
+    process_file,  # noqa: E402
+)
 from gcode_fbs.profiles import load_profile  # noqa: E402
+from gcode_fbs.simulation import build_mode, plan_file, run_mode, simulate, surviving_fraction  # noqa: E402
+from gcode_fbs.simulation.report import rules_lines  # noqa: E402
 
 
 def _peak_rate(plan) -> float:

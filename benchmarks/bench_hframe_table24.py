@@ -36,15 +36,16 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from bench_planner import build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
 
 from gcode_fbs import compensation  # noqa: E402
 from gcode_fbs.dynamics.simulate import simulate_plant  # noqa: E402
 from gcode_fbs.errors import CompensationError  # noqa: E402
 from gcode_fbs.fbs.hframe.racking import racking_full  # noqa: E402
-from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
+from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
+
+from bench_planner import build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
 
 THESIS = {  # Table 2.4, RMS / max µm
     ("none", "baseline"): (127.39, 341.85), ("none", "high"): (180.01, 1374.3),

@@ -42,9 +42,9 @@ import klippy_harness as kh  # noqa: E402
 
 def _floor_um(profile, src, mode):
     """Our own command with each motor rounded to whole steps, through the plant (contour all, um)."""
-    from gcode_fbs.simulation import plan_file, run_mode, simulate  # noqa: PLC0415
     from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
     from gcode_fbs.pipeline import DEFAULT_PAD_S  # noqa: PLC0415
+    from gcode_fbs.simulation import plan_file, run_mode, simulate  # noqa: PLC0415
 
     _, planned, segs = plan_file(profile, src, DEFAULT_PAD_S)
     cmd, _ = run_mode(profile, mode, planned, {})

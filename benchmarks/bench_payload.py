@@ -35,18 +35,19 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
-from bench_planner import build_tiled_print  # noqa: E402
 
 from gcode_fbs import compensation  # noqa: E402
-from gcode_fbs.planning.deposition import DepositedMass
 from gcode_fbs.dynamics.payload import PayloadPlantStream
 from gcode_fbs.gcode.filament import file_extruder
 from gcode_fbs.gcode.model import Move, MoveKind
 from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.metrics import contour_error_mm
+from gcode_fbs.planning.deposition import DepositedMass
 from gcode_fbs.planning.trajectory import plan_chunks
 from gcode_fbs.profiles import load_profile
+
+from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
+from bench_planner import build_tiled_print  # noqa: E402
 
 BLOCK = "prusaslicer_block50x50x40_solid_hframe.gcode"
 EXTRUDE = int(MoveKind.EXTRUDE)
@@ -95,7 +96,7 @@ def errors(profile, path, fraction=0.1) -> None:
         cur = pos = 0
         tc = 0.0
 
-        def consume(cmd):
+        def consume(cmd, plant=plant, kept=kept):
             nonlocal cur, pos
             k = cmd.shape[0]
             if k:

@@ -24,9 +24,10 @@ import time
 from collections import deque
 
 import gcodeparser
-from _data import slices
 
 from gcode_fbs.gcode.reader import iter_raw_lines, read_events
+
+from _data import slices
 
 
 def best_time(fn, repeat: int) -> float:
@@ -67,9 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         worst = 0.0
         for path in files:
             mb = path.stat().st_size / 1e6
-            t_gp = best_time(lambda: bare_parse(path), args.repeat)
-            t_rd = best_time(lambda: full_read(path), args.repeat)
-            t_raw = best_time(lambda: raw_lines(path), args.repeat)
+            t_gp = best_time(lambda p=path: bare_parse(p), args.repeat)
+            t_rd = best_time(lambda p=path: full_read(p), args.repeat)
+            t_raw = best_time(lambda p=path: raw_lines(p), args.repeat)
             ratio = t_rd / t_gp
             worst = max(worst, ratio)
             print(

@@ -32,9 +32,9 @@ from gcode_fbs import compensation
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.shapers import SHAPER_NAMES
 from gcode_fbs.simulation import SLOW_MODES, build_mode, plan_file, run_mode
-from gcode_fbs.simulation.run import pad_for
 from gcode_fbs.simulation.mismatch import DEFAULT_FREQ_SCALES, error_band, sweep
 from gcode_fbs.simulation.plant import Plant
+from gcode_fbs.simulation.run import pad_for
 
 SAMPLES = pathlib.Path(__file__).resolve().parents[1] / "sample_gcode"
 CASES = [  # (profile, sample file)

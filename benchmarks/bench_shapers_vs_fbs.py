@@ -34,8 +34,8 @@ import numpy as np
 from gcode_fbs import compensation
 from gcode_fbs.dynamics.simulate import simulate_plant
 from gcode_fbs.errors import GcodeFbsError
-from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.metrics import actuator_positions, contour_error_mm, peak_effort, summarize_um
+from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.shapers.calibrate import best_shaper_mode
 from gcode_fbs.shapers.defs import SHAPER_NAMES

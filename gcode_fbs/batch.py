@@ -15,8 +15,9 @@ import importlib
 import os
 import pathlib
 import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 from .errors import GcodeFbsError, OutputError
 

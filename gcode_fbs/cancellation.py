@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
 from .output.firmware_lines import INSERTED_ACCEL_MM_S2, INSERTED_TAG, NORMAL_TAG
 

@@ -28,7 +28,7 @@ class GcodeFbsError(Exception):
         self.path = path
         self.line = line
 
-    def located(self, path: str | None = None, line: int | None = None) -> "GcodeFbsError":
+    def located(self, path: str | None = None, line: int | None = None) -> GcodeFbsError:
         """Fill in the location where it is not known yet, and return self."""
         if self.path is None and path is not None:
             self.path = path

@@ -37,7 +37,7 @@ class MotionLimits:
     travel_accel_mm_s2: float = math.inf
     retract_accel_mm_s2: float = math.inf
 
-    def validate(self, where: str = "limits") -> "MotionLimits":
+    def validate(self, where: str = "limits") -> MotionLimits:
         """Raise :class:`ProfileError` naming the field if a value is not > 0."""
         for f in fields(self):
             v = getattr(self, f.name)
@@ -45,7 +45,7 @@ class MotionLimits:
                 raise ProfileError(f"{where}: {f.name} = {v!r} must be a number > 0 (inf for unlimited)")
         return self
 
-    def with_values(self, **values: float) -> "MotionLimits":
+    def with_values(self, **values: float) -> MotionLimits:
         """A copy with some fields replaced (unknown names rejected)."""
         names = {f.name for f in fields(self)}
         unknown = set(values) - names
@@ -53,6 +53,6 @@ class MotionLimits:
             raise ProfileError(f"unknown motion limit(s): {', '.join(sorted(unknown))}")
         return replace(self, **values).validate()
 
-    def stricter(self, other: "MotionLimits") -> "MotionLimits":
+    def stricter(self, other: MotionLimits) -> MotionLimits:
         """Field-wise minimum of two limit sets (the default ``--limits min``)."""
         return MotionLimits(**{f.name: min(getattr(self, f.name), getattr(other, f.name)) for f in fields(self)})

@@ -33,10 +33,10 @@ import dataclasses
 import os
 import pathlib
 import time
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
-from . import compensation as comp_table
-from . import safety
+from . import compensation as comp_table, safety
 from .errors import GcodeError, GcodeFbsError, OutputError
 from .gcode.header import already_processed
 from .output.chunk_writer import ChunkWriter, RunTotals, WriterStats

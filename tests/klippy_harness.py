@@ -300,7 +300,12 @@ class KlippyMotion:
 def klippy_motion(run: KlippyRun, profile, *, pad_s: float = 0.25) -> KlippyMotion:
     """Decode ``run``'s steps into XYZ at the profile's sample period, with ``pad_s`` of rest around."""
     from gcode_fbs.firmware.klippy_steps import (  # noqa: PLC0415
-        corexy_xy_mm, crossing_positions_at, parse_step_commands, sample_times_s, step_counts_at)
+        corexy_xy_mm,
+        crossing_positions_at,
+        parse_step_commands,
+        sample_times_s,
+        step_counts_at,
+    )
 
     steppers = parse_step_commands(run.dump.splitlines())
     by_pin = {s.step_pin: s for s in steppers.values()}
@@ -354,10 +359,10 @@ class Comparison:
 
 def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
     """Write ``mode``'s timed G-code for Klipper, run it through klippy, measure both through the plant."""
-    from gcode_fbs.simulation import evaluate, plan_file, run_mode, simulate  # noqa: PLC0415
     from gcode_fbs.firmware_check import timed_profile  # noqa: PLC0415
     from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
     from gcode_fbs.pipeline import DEFAULT_PAD_S, process_file  # noqa: PLC0415
+    from gcode_fbs.simulation import evaluate, plan_file, run_mode, simulate  # noqa: PLC0415
 
     traj, planned, segs = plan_file(profile, src, DEFAULT_PAD_S)
     cmd, _ = run_mode(profile, mode, planned, {})

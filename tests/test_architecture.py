@@ -336,3 +336,14 @@ def test_core_loads_without_the_edges():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
 
+
+
+def test_ruff_is_clean():
+    """``ruff check`` with pyproject.toml's [tool.ruff] finds nothing in the repository."""
+    try:
+        import ruff  # noqa: F401  (the PyPI package that ships the binary)
+    except ImportError:
+        pytest.skip("ruff is not installed (pip install -e '.[test]' brings it)")
+    res = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise", str(REPO)],
+                         capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]

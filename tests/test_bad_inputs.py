@@ -14,10 +14,11 @@ import tomllib
 import numpy as np
 import pytest
 
-from _reliability import readback, run_cli
 from gcode_fbs.gcode.inspect import summarize
 from gcode_fbs.gcode.model import Passthrough
 from gcode_fbs.gcode.reader import iter_raw_lines, read_events
+
+from _reliability import readback, run_cli
 
 HERE = pathlib.Path(__file__).resolve().parent / "bad_inputs"
 EXPECTED = tomllib.loads((HERE / "EXPECTED.toml").read_text())

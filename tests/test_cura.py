@@ -76,7 +76,7 @@ def test_split_layers_round_trip(cura):
 def test_cli_options_match_the_package(cura):
     from gcode_fbs import compensation
 
-    names = set(getattr(compensation, "names")()) | {"auto"}
+    names = set(compensation.names()) | {"auto"}
     assert set(cura.COMPENSATIONS) <= names
 
 

@@ -16,12 +16,17 @@ from gcode_fbs.fbs.builders import build_delta
 from gcode_fbs.fbs.core.bspline import uniform_kernel
 from gcode_fbs.fbs.delta.settings import derive_delta_settings, window_length_procedure
 from gcode_fbs.fbs.delta.solve import pinv_solve, qr_factor, qr_solve, switching_kkt, switching_operator
-from gcode_fbs.fbs.delta.window import (DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels,
-                                        past_matrix)
+from gcode_fbs.fbs.delta.window import (
+    DeltaWindowSettings,
+    current_matrix,
+    modal_filtered_kernels,
+    mode_kernels,
+    past_matrix,
+)
+from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.metrics import contour_error_mm
 from gcode_fbs.metrics_delta import carriage_acceleration_stats
 from gcode_fbs.planning import plan_trajectory
-from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.safety import check_command
 

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from conftest import assert_close
 from gcode_fbs.dynamics.delta import (
     DeltaModel,
     DeltaParameters,
@@ -23,6 +22,8 @@ from gcode_fbs.dynamics.delta_report import THESIS_POSITIONS_MM, baseline_error,
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.machines.delta import DeltaKinematics
 from gcode_fbs.profiles.delta import parse_dynamics
+
+from conftest import assert_close
 
 MODEL = DeltaModel()
 CENTRE = np.array([0.0, 0.0, 30.0])

@@ -11,12 +11,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import SLICER_GCODE
 from gcode_fbs import compensation
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.profiles.loader import parse_profile
+
+from conftest import SLICER_GCODE
 
 DT = 1e-3
 W = 2  # fbs.core.effort.PLAN_WINDOW: the plan's own peak widens the bound over +-2 samples

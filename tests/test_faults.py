@@ -25,8 +25,6 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 from _reliability import run_cli
 from conftest import SLICER_GCODE
 

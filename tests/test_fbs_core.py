@@ -7,8 +7,14 @@ import pytest
 from scipy.interpolate import BSpline
 from scipy.signal import cont2discrete, lfilter
 
-from gcode_fbs.fbs.core.bspline import (evaluate_uniform, normalized_basis_matrix, open_basis_matrix, open_knots,
-                                   uniform_basis_matrix, uniform_kernel)
+from gcode_fbs.fbs.core.bspline import (
+    evaluate_uniform,
+    normalized_basis_matrix,
+    open_basis_matrix,
+    open_knots,
+    uniform_basis_matrix,
+    uniform_kernel,
+)
 from gcode_fbs.fbs.core.filtered import truncate_impulse
 from gcode_fbs.fbs.core.lti import LtiFbsStream, LtiWindowSolver, WindowSettings, fbs_full
 

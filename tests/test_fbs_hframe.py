@@ -8,8 +8,8 @@ import pytest
 from gcode_fbs import compensation
 from gcode_fbs.dynamics.simulate import simulate_plant
 from gcode_fbs.errors import CompensationError
-from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
+from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.profiles import load_profile
 
 # the thesis's controllers as published: unbounded effort (the bounded modes: tests/test_effort.py)

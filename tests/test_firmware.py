@@ -9,8 +9,7 @@ import pytest
 
 from gcode_fbs.firmware import evaluate_plan, execute, get_model, moves_from_events
 from gcode_fbs.firmware.base import peak_speed
-from gcode_fbs.firmware.klipper import KlipperModel, KlipperSettings
-from gcode_fbs.firmware.klipper import junction_speed_sq as klipper_junction_sq
+from gcode_fbs.firmware.klipper import KlipperModel, KlipperSettings, junction_speed_sq as klipper_junction_sq
 from gcode_fbs.firmware.marlin import MarlinModel, MarlinSettings, slowdown_segment_time_s
 from gcode_fbs.limits import MotionLimits
 

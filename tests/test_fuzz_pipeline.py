@@ -28,16 +28,16 @@ import tempfile
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
 
-from _reliability import readback
 from gcode_fbs.errors import GcodeFbsError
 from gcode_fbs.gcode.inspect import summarize
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import iter_raw_lines, read_events
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
+
+from _reliability import readback
 
 N_NONE = int(os.environ.get("GCODE_FBS_FUZZ_EXAMPLES", "40"))
 N_FBS = max(4, N_NONE // 10)

@@ -10,14 +10,25 @@ import pytest
 from scipy import signal
 
 from gcode_fbs.identify.excitation import (
-    ExcitationError, KlipperSweep, command_segments, duration_s, pulse_segments, sample_command)
+    ExcitationError,
+    KlipperSweep,
+    command_segments,
+    duration_s,
+    pulse_segments,
+    sample_command,
+)
 from gcode_fbs.identify.fit import (
-    FitError, Mode, fit_accuracy, fit_modes, mean_absolute_percentage_accuracy, modal_response)
+    FitError,
+    ModalFit,
+    Mode,
+    fit_accuracy,
+    fit_modes,
+    mean_absolute_percentage_accuracy,
+    modal_response,
+)
 from gcode_fbs.identify.frf import FrfError, check_excitation, estimate_offset, h1_estimate
-from gcode_fbs.identify.racking import racking_acceleration, racking_frf
+from gcode_fbs.identify.racking import RackingFit, racking_acceleration, racking_frf
 from gcode_fbs.identify.toml_out import axis_table, merge_into_profile, racking_table
-from gcode_fbs.identify.fit import ModalFit
-from gcode_fbs.identify.racking import RackingFit
 
 # ----------------------------------------------------------------------------- excitation
 

@@ -13,8 +13,15 @@ import pytest
 
 from gcode_fbs.dynamics.delta import gqd_continuous
 from gcode_fbs.identify.delta import (
-    DeltaIdentificationError, axis_command_frfs, effective_alphas, fit_rational, full_assembly_denominator,
-    identify_carriage, identify_effector_axis, refine_effector)
+    DeltaIdentificationError,
+    axis_command_frfs,
+    effective_alphas,
+    fit_rational,
+    full_assembly_denominator,
+    identify_carriage,
+    identify_effector_axis,
+    refine_effector,
+)
 from gcode_fbs.profiles import load_profile
 
 F_HZ = np.arange(2.0, 200.0, 0.5)

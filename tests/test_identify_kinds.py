@@ -17,6 +17,16 @@ import warnings
 
 import numpy as np
 import pytest
+from _identify_helpers import (
+    LSB_MM_S2,
+    NOISE_MM_S2,
+    cli_error as _error,
+    load_text as _load_text,
+    profile_text,
+    resting_sensor,
+    run_cli,
+    write_recording,
+)
 
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.identify.excitation import KlipperSweep, duration_s
@@ -24,9 +34,6 @@ from gcode_fbs.identify.fit import Mode, fit_modes, modal_response
 from gcode_fbs.identify.recordings import parse_klipper_name
 from gcode_fbs.identify.sweep_end import infer_sweep_end
 from gcode_fbs.identify.synthetic import quantise, simulate_response
-
-from _identify_helpers import LSB_MM_S2, NOISE_MM_S2, cli_error as _error, load_text as _load_text, \
-    profile_text, resting_sensor, run_cli, write_recording
 
 
 def _record(path, sweep, fs, rng, *, modes=None, state_space=None, lead_s=0.37, tail_s=0.6, column="x",
@@ -296,7 +303,7 @@ def delta_files(tmp_path_factory):
                              column=axis, oversample=4, state_space=task_state_space(true, pt, direction)))
     text = _profile_text("delta_mp_pro")
     for key, factor in PERTURBED.items():
-        text = re.sub(rf"^{key} = ([-\d.e+]+)", lambda m: f"{key} = {float(m.group(1)) * factor:g}", text,
+        text = re.sub(rf"^{key} = ([-\d.e+]+)", lambda m, key=key, factor=factor: f"{key} = {float(m.group(1)) * factor:g}", text,
                       flags=re.M)
     text = text.replace("be_n_s_m = [20.4, 40.5, 19.6]", "be_n_s_m = [30.0, 55.0, 19.6]")
     text = text.replace("ke_n_m = [3.31e3, 7.04e3, 1.29e5]", "ke_n_m = [2.5e3, 9.0e3, 1.29e5]")

@@ -15,13 +15,19 @@ import warnings
 
 import numpy as np
 import pytest
+from _identify_helpers import (
+    LSB_MM_S2,
+    NOISE_MM_S2,
+    REPO,
+    cli_error as _error,
+    resting_sensor,
+    run_cli,
+    write_recording,
+)
 
 from gcode_fbs.identify.excitation import KlipperSweep, duration_s
 from gcode_fbs.identify.fit import Mode
 from gcode_fbs.identify.synthetic import GRAVITY_MM_S2, klipper_csv_text, quantise, simulate_response
-
-from _identify_helpers import LSB_MM_S2, NOISE_MM_S2, REPO, cli_error as _error, resting_sensor, run_cli, \
-    write_recording
 
 FS_HZ = 3200.0
 SWEEP = KlipperSweep(min_freq_hz=5.0, max_freq_hz=150.0, accel_per_hz=60.0, hz_per_sec=2.0)
@@ -309,8 +315,8 @@ def _contour_gain_kept(name, ident_path, mode):
     """
     from gcode_fbs import compensation
     from gcode_fbs.dynamics.simulate import simulate_plant
-    from gcode_fbs.paths import thesis_rectangle
     from gcode_fbs.metrics import contour_error_mm, summarize_um
+    from gcode_fbs.paths import thesis_rectangle
     from gcode_fbs.profiles import load_profile
 
     true = load_profile(name)

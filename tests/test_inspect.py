@@ -11,10 +11,11 @@ import sys
 
 import pytest
 
-from conftest import data_gcode_files
 from gcode_fbs.cli import main
 from gcode_fbs.gcode.inspect import detect_slicer, format_summary, summarize
 from gcode_fbs.gcode.reader import read_events
+
+from conftest import data_gcode_files
 
 
 def summary_of(text: str, **kw):

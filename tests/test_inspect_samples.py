@@ -7,10 +7,11 @@ import math
 
 import pytest
 
-from conftest import SAMPLE_GCODE
 from gcode_fbs.gcode.inspect import summarize
 from gcode_fbs.gcode.model import Move, Stop
 from gcode_fbs.gcode.reader import read_events
+
+from conftest import SAMPLE_GCODE
 
 
 def _generator():

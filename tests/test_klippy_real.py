@@ -19,7 +19,13 @@ import numpy as np
 import pytest
 
 from gcode_fbs.firmware.klippy_steps import (
-    StepperSteps, corexy_xy_mm, crossing_positions_at, parse_step_commands, queue_step_ticks, step_counts_at)
+    StepperSteps,
+    corexy_xy_mm,
+    crossing_positions_at,
+    parse_step_commands,
+    queue_step_ticks,
+    step_counts_at,
+)
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 

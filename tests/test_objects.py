@@ -13,13 +13,14 @@ import io
 import re
 
 import pytest
-from conftest import SLICER_GCODE
 
-from _limits_state import limit_states
 from gcode_fbs.errors import GcodeError
 from gcode_fbs.gcode.model import ObjectMark, Passthrough, Stop, Warning_
 from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.pipeline import process_file
+
+from _limits_state import limit_states
+from conftest import SLICER_GCODE
 
 PLATES = {
     "comments": "prusaslicer_plate2_hframe_labels_m600.gcode",

@@ -45,7 +45,7 @@ def octo(tmp_path_factory):
     return {"base": base, "settings": settings, "pm": pm, "fm": fm}
 
 
-import octoprint.printer  # noqa: E402
+import octoprint.printer  # noqa: E402, F811  (the submodule, once the skip above passed)
 
 
 class StoppedPrinter(octoprint.printer.PrinterInterface):

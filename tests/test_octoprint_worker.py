@@ -11,7 +11,6 @@ import pathlib
 import threading
 import time
 
-
 from gcode_fbs.octoprint_plugin.jobs import Cancelled, Job, has_fbs_header, is_tagged_name, result_name
 from gcode_fbs.octoprint_plugin.worker import ConversionWorker
 

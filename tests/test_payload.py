@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import scipy.signal
 
-from gcode_fbs.planning.deposition import DepositedMass, deposited_mass_kg, filament_kg_per_mm
 from gcode_fbs.errors import GcodeError, ProfileError
 from gcode_fbs.gcode.filament import file_extruder, read_header_filament
+from gcode_fbs.planning.deposition import DepositedMass, deposited_mass_kg, filament_kg_per_mm
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.profiles.settings import ExtruderSettings
 

@@ -167,8 +167,8 @@ def _heavy_print(tmp_path):
 def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     """process --format samples with auto (fbs-payload) against the compensator run here on the same plan
     with the mass from its E; before the G28 the two must agree, and y must differ from fixed-model fbs."""
-    from gcode_fbs.planning.deposition import deposited_mass_kg
     from gcode_fbs.pipeline import process_file
+    from gcode_fbs.planning.deposition import deposited_mass_kg
     from gcode_fbs.simulation.run import plan_file
 
     src = _heavy_print(tmp_path)

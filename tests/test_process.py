@@ -13,12 +13,12 @@ from gcode_fbs.cli import cli
 from gcode_fbs.errors import OutputError
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
-from gcode_fbs.output.firmware_lines import INSERTED_TAG, NORMAL_TAG, is_inserted, is_limit_line
-from _limits_state import limit_states
+from gcode_fbs.output.firmware_lines import NORMAL_TAG, is_inserted
 from gcode_fbs.output.step_rules import StepRules
-from gcode_fbs.profiles import load_profile
 from gcode_fbs.pipeline import process_file
+from gcode_fbs.profiles import load_profile
 
+from _limits_state import limit_states
 from conftest import SLICER_GCODE
 
 CUBE = SLICER_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"

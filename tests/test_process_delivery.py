@@ -16,13 +16,12 @@ from gcode_fbs.cli import main
 from gcode_fbs.gcode.model import Move, Passthrough
 from gcode_fbs.gcode.reader import read_events
 from gcode_fbs.output.firmware_lines import HEADER_TAG, NORMAL_TAG, is_inserted
+from gcode_fbs.output.steps import profile_motors, read_step_table
 from gcode_fbs.output.writer import FIRMWARE_LINES, INSERTED_TAG, firmware_lines
-from gcode_fbs.profiles import load_profile
-from _limits_state import limit_states
 from gcode_fbs.pipeline import already_processed, process_file
 from gcode_fbs.profiles import load_profile
-from gcode_fbs.output.steps import profile_motors, read_step_table
 
+from _limits_state import limit_states
 from conftest import SLICER_GCODE
 
 CUBE = SLICER_GCODE / "prusaslicer_cube20_marlin2_m83.gcode"

@@ -11,14 +11,14 @@ import pytest
 
 from gcode_fbs import safety
 from gcode_fbs.errors import CompensationError, PlanningError
-from gcode_fbs.output.chunk_writer import ChunkWriter, RunTotals, WriterStats, WrittenRates
-from gcode_fbs.output.samples_writer import SamplesWriter
-from gcode_fbs.output.writer import TimedGcodeWriter, peak_accel_mm_s2
 from gcode_fbs.limits import MotionLimits
 from gcode_fbs.metrics import PeakEffort
+from gcode_fbs.output.chunk_writer import ChunkWriter, RunTotals, WriterStats, WrittenRates
+from gcode_fbs.output.samples_writer import SamplesWriter
+from gcode_fbs.output.steps import StepTableChunkWriter, read_step_table
+from gcode_fbs.output.writer import TimedGcodeWriter, peak_accel_mm_s2
 from gcode_fbs.pipeline import ProcessSummary, build_stages, process_file, validate_job
 from gcode_fbs.profiles import load_profile
-from gcode_fbs.output.steps import StepTableChunkWriter, read_step_table
 
 #: The summary's keys, in order, as the CLI, batch and the OctoPrint plugin read them.
 KEYS = [

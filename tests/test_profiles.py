@@ -14,8 +14,7 @@ from click.testing import CliRunner
 
 from gcode_fbs.cli import cli, main
 from gcode_fbs.errors import ProfileError
-from gcode_fbs.profiles import FbsSettings, Profile, list_profiles, load_profile
-from gcode_fbs.profiles import schema
+from gcode_fbs.profiles import FbsSettings, Profile, list_profiles, load_profile, schema
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 HFRAME = (REPO / "profiles" / "hframe_ender5.toml").read_text()

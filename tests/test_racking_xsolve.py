@@ -10,13 +10,13 @@ import pytest
 import scipy.linalg
 
 from gcode_fbs import compensation
-from gcode_fbs.errors import CompensationError
 from gcode_fbs.dynamics.simulate import simulate_plant
+from gcode_fbs.errors import CompensationError
 from gcode_fbs.fbs.core.bspline import uniform_kernel
 from gcode_fbs.fbs.core.filtered import filtered_kernel, truncate_impulse
+from gcode_fbs.fbs.core.lti import LtiFbsStream, window_matrices
 from gcode_fbs.fbs.hframe.racking import CoupledRackingStream, DecoupledRackingStream, default_design_lever_mm
 from gcode_fbs.fbs.hframe.xsolve import FixedLeverXSolver, FixedLeverXStream
-from gcode_fbs.fbs.core.lti import LtiFbsStream, window_matrices
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
 from gcode_fbs.paths import thesis_rectangle
 

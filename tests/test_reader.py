@@ -8,7 +8,6 @@ import math
 import gcodeparser
 import pytest
 
-from conftest import data_gcode_files, slicer_gcode_files
 from gcode_fbs.errors import GcodeError
 from gcode_fbs.gcode.model import (
     LimitChange,
@@ -20,6 +19,8 @@ from gcode_fbs.gcode.model import (
     Warning_,
 )
 from gcode_fbs.gcode.reader import DEFAULT_FEED_MM_MIN, detect_flavor, iter_raw_lines, read_events
+
+from conftest import data_gcode_files, slicer_gcode_files
 
 
 def ev(text: str | bytes, **kw):

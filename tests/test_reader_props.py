@@ -5,13 +5,12 @@ from __future__ import annotations
 import io
 
 import pytest
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
+from hypothesis import HealthCheck, given, settings, strategies as st
+from test_reader import check_accounting
 
 from gcode_fbs.errors import GcodeError
 from gcode_fbs.gcode.model import Move, Passthrough, Warning_
 from gcode_fbs.gcode.reader import iter_raw_lines, read_events
-from test_reader import check_accounting
 
 #: The only reasons a text file may be refused (a documented GcodeError naming a line).
 REFUSALS = ("CR-only", "usable coordinate", "not a number a move can go to", "machine coordinates", "extra circles")

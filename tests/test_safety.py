@@ -11,10 +11,8 @@ from gcode_fbs import safety
 from gcode_fbs.errors import CompensationError, PlanningError
 from gcode_fbs.profiles import load_profile
 
-from _reliability import readback as _readback
-from _reliability import run_cli
+from _reliability import readback as _readback, run_cli
 from conftest import REPO
-
 
 # --------------------------------------------------------------------------- helpers
 
@@ -305,9 +303,9 @@ def _smoothing_plant(k: int) -> np.ndarray:
 
 def test_shipped_fbs_windows_are_well_conditioned():
     from gcode_fbs.fbs.core.bspline import uniform_kernel
-    from gcode_fbs.fbs.core.settings import derive_settings
     from gcode_fbs.fbs.core.filtered import filtered_kernel, truncate_impulse
     from gcode_fbs.fbs.core.lti import window_matrices
+    from gcode_fbs.fbs.core.settings import derive_settings
 
     for name in ("cartesian_generic", "hframe_ender5"):
         prof = load_profile(name)

@@ -14,8 +14,7 @@ from gcode_fbs import compensation
 from gcode_fbs.cli import cli
 from gcode_fbs.dynamics.lti import DiscreteLTI
 from gcode_fbs.errors import CompensationError
-from gcode_fbs.shapers import shaper_options_from_cli
-from gcode_fbs.shapers import calibrate as cal
+from gcode_fbs.shapers import calibrate as cal, shaper_options_from_cli
 from gcode_fbs.shapers.compensators import (
     ShaperCompensator,
     build_shaper,

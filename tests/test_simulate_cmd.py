@@ -9,8 +9,8 @@ import pytest
 from click.testing import CliRunner
 
 from gcode_fbs.cli import cli
-from gcode_fbs.simulation import compare_modes
 from gcode_fbs.profiles import load_profile
+from gcode_fbs.simulation import compare_modes
 
 from conftest import SAMPLE_GCODE
 

@@ -8,9 +8,9 @@ import pytest
 from click.testing import CliRunner
 
 from gcode_fbs.cli import cli
-from gcode_fbs.simulation import SLOW_MODES, compare_modes, options_for, surviving_fraction
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.shapers import SHAPER_NAMES
+from gcode_fbs.simulation import SLOW_MODES, compare_modes, options_for, surviving_fraction
 
 from conftest import SAMPLE_GCODE
 

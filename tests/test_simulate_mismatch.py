@@ -175,7 +175,7 @@ def test_zv_residual_follows_its_sensitivity_curve():
         lam = complex(-zeta * w, wd)
         basis = np.exp(-zeta * w * t[start:])[:, None] * np.column_stack([np.cos(wd * t[start:]), np.sin(wd * t[start:])])
 
-        def amplitude(c):
+        def amplitude(c, plant=plant, basis=basis):
             r = plant.simulate(c)[0][start:, 0] - 60.0
             return np.linalg.norm(np.linalg.lstsq(basis, r, rcond=None)[0])
 

@@ -21,8 +21,8 @@ import re
 import numpy as np
 import pytest
 
-from gcode_fbs.output.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
 from gcode_fbs.machines.cartesian import CartesianKinematics
+from gcode_fbs.output.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 
@@ -94,7 +94,7 @@ def marlin_check(moves, motor_map, steps_per_mm, steps_e, min_steps=6):
 def klipper_refusals(moves, nozzle_mm=0.4, filament_mm=1.75):
     ratio = 4 * nozzle_mm ** 2 / (math.pi * filament_mm ** 2 / 4)
     bad = []
-    for n, a, b, feed, text in moves:
+    for n, a, b, _feed, text in moves:
         dxy = math.hypot(b[0] - a[0], b[1] - a[1])
         dist = math.dist(a[:3], b[:3])
         de = b[3] - a[3]
@@ -135,7 +135,7 @@ def test_every_written_g1_runs_as_timed_under_marlin_and_klipper(tmp_path, sampl
     retimed = [(n, p, f, t) for n, p, f, t in checked if abs(f - p) > 0.005]
     # What may remain: slow motion without E that no segment of at most MAX_MERGED_S (0.025 s) reaches the
     # minimum in (a settling creep at rest): Marlin joins it to the next block.  Never a move with E.
-    for n, p, f, t in retimed:
+    for n, _p, f, t in retimed:
         a, b = by_line[n]
         assert abs(b[3] - a[3]) < 1.0 / kin.steps_per_mm_e and f == 0.0, (n, t)  # dropped, no E step in it
         assert max(abs(m) for m in motors([(b[i] - a[i]) * spm[i] for i in range(3)])) < 7.0, (n, t)

@@ -11,10 +11,10 @@ import pytest
 from gcode_fbs.errors import OutputError
 from gcode_fbs.gcode.model import ModalState, Move, MoveKind, Passthrough, StateChange, Stop
 from gcode_fbs.gcode.reader import read_events
-from gcode_fbs.output.writer import SamplesWriter, TimedGcodeWriter
 from gcode_fbs.limits import MotionLimits
-from gcode_fbs.planning import Planner
 from gcode_fbs.output.decimate import decimate, interpolation_error
+from gcode_fbs.output.writer import SamplesWriter, TimedGcodeWriter
+from gcode_fbs.planning import Planner
 
 SEED = 4242
 

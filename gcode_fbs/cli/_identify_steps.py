@@ -12,8 +12,8 @@ import os
 
 import click
 
-from ..output.atomic import write_atomically
 from ..errors import GcodeFbsError
+from ..output.atomic import write_atomically
 
 #: Klipper's [resonance_tester] defaults (klippy/extras/resonance_tester.py): x/y, and z
 KLIPPER_DEFAULTS = {"xy": dict(max_freq_hz=135.0, accel_per_hz=60.0, sweeping_accel_mm_s2=400.0),

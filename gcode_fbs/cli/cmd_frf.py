@@ -34,7 +34,7 @@ def parse_freq(text: str, nyquist_hz: float) -> np.ndarray:
     try:
         start, stop, step = (float(p) for p in parts)
     except ValueError:
-        raise click.BadParameter(f"{text!r}: expected START:STOP:STEP in Hz, e.g. 1:300:0.5", param_hint="--freq")
+        raise click.BadParameter(f"{text!r}: expected START:STOP:STEP in Hz, e.g. 1:300:0.5", param_hint="--freq") from None
     if not (math.isfinite(start) and math.isfinite(stop) and math.isfinite(step)):
         raise click.BadParameter(f"{text!r}: values must be finite", param_hint="--freq")
     if not (0 <= start <= stop <= nyquist_hz):

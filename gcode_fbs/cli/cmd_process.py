@@ -159,7 +159,7 @@ def _one(src, dst, profile_name, compensation, fmt, limits_mode, junction, optio
             notes=_slicer_notes(profile.writer.firmware) if in_place else None,
         )
     except GcodeFbsError as exc:
-        raise exc.located(path=src)
+        raise exc.located(path=src) from None
     finally:
         if bar is not None:
             bar.__exit__(None, None, None)

@@ -141,7 +141,7 @@ class DiscreteLTI:
 
     # ---- constructors -------------------------------------------------------------
     @classmethod
-    def from_discrete(cls, b: Iterable[float], a: Iterable[float], dt_s: float, *, delay_s: float = 0.0) -> "DiscreteLTI":
+    def from_discrete(cls, b: Iterable[float], a: Iterable[float], dt_s: float, *, delay_s: float = 0.0) -> DiscreteLTI:
         """A z-domain model given as coefficients in descending powers of ``z``.
 
         ``b`` shorter than ``a`` is padded on the left (the form of Eq. 2.8).
@@ -155,7 +155,7 @@ class DiscreteLTI:
         return base._delayed(delay_s)._checked()
 
     @classmethod
-    def from_continuous(cls, num: Iterable[float], den: Iterable[float], dt_s: float, *, delay_s: float = 0.0) -> "DiscreteLTI":
+    def from_continuous(cls, num: Iterable[float], den: Iterable[float], dt_s: float, *, delay_s: float = 0.0) -> DiscreteLTI:
         """Zero-order-hold discretisation of ``num(s)/den(s)`` (descending powers of s).
 
         Raises
@@ -184,7 +184,7 @@ class DiscreteLTI:
 
     @classmethod
     def from_modes(cls, modes: Iterable[Mapping[str, float] | tuple[float, float, float]], dt_s: float,
-                   *, delay_s: float = 0.0) -> "DiscreteLTI":
+                   *, delay_s: float = 0.0) -> DiscreteLTI:
         """The sum of second-order modes, discretised with zero-order hold.
 
         ``G(s) = sum_i gain_i w_i^2 / (s^2 + 2 zeta_i w_i s + w_i^2)``, ``w_i = 2 pi freq_hz_i``.
@@ -211,7 +211,7 @@ class DiscreteLTI:
         num, den = modes_to_continuous(triples)
         return cls.from_continuous(num, den, dt_s, delay_s=delay_s)
 
-    def _delayed(self, delay_s: float) -> "DiscreteLTI":
+    def _delayed(self, delay_s: float) -> DiscreteLTI:
         if not (delay_s >= 0 and math.isfinite(delay_s)):
             raise ProfileError(f"delay_s = {delay_s!r} must be >= 0 (s)")
         k = int(round(delay_s / self.dt_s))
@@ -221,7 +221,7 @@ class DiscreteLTI:
         a = np.concatenate([self.a, np.zeros(k)])
         return DiscreteLTI(b, a, self.dt_s, continuous=self.continuous, delay_samples=self.delay_samples + k)
 
-    def _checked(self) -> "DiscreteLTI":
+    def _checked(self) -> DiscreteLTI:
         for p in self.poles():
             if abs(p) >= 1.0 - STABILITY_MARGIN:
                 raise ProfileError(f"unstable model: pole at {_pole_text(p, self.dt_s)} is not inside the unit circle")
@@ -308,14 +308,14 @@ class DiscreteLTI:
         u0 = u[0]
         return self.filter(u - u0)[0] + self.dc_gain() * u0
 
-    def cascade(self, other: "DiscreteLTI") -> "DiscreteLTI":
+    def cascade(self, other: DiscreteLTI) -> DiscreteLTI:
         """The series connection ``self * other`` (same sample period)."""
         if not math.isclose(self.dt_s, other.dt_s, rel_tol=1e-12):
             raise ValueError("cannot cascade models with different sample periods")
         return DiscreteLTI(np.polymul(self.b, other.b), np.polymul(self.a, other.a), self.dt_s,
                            delay_samples=self.delay_samples + other.delay_samples)
 
-    def scaled(self, k: float) -> "DiscreteLTI":
+    def scaled(self, k: float) -> DiscreteLTI:
         """``k * G``."""
         cont = None if self.continuous is None else (self.continuous[0] * k, self.continuous[1])
         return DiscreteLTI(self.b * k, self.a, self.dt_s, continuous=cont, delay_samples=self.delay_samples)

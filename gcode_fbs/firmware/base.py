@@ -18,8 +18,8 @@ Everything here is pure numpy (mm, s).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -196,7 +196,7 @@ class FirmwareRefusal(GcodeFbsError, ValueError):
         What the firmware executed before it stopped (the moves before the refused one).
     """
 
-    def __init__(self, index: int, message: str, plan: "Plan | None" = None, *, line: int | None = None):
+    def __init__(self, index: int, message: str, plan: Plan | None = None, *, line: int | None = None):
         super().__init__(message, line=line)
         self.index = int(index)
         self.plan = plan

@@ -43,14 +43,13 @@ step compression (``max_stepper_error`` ≈ 25 µs), ``min_extrude_temp``.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Iterable, Sequence
 
 import numpy as np
 
 from ..limits import MotionLimits
-from .base import (FirmwareRefusal, Plan, block_speed_and_accel, build_geometry, jd_factor, junction_cos,
-                   sample_plan)
+from .base import FirmwareRefusal, Plan, block_speed_and_accel, build_geometry, jd_factor, junction_cos, sample_plan
 
 #: The acceleration Klipper gives an extrude-only move before the extruder limits it (``Move.__init__``).
 EXTRUDE_ONLY_ACCEL_MM_S2 = 99999999.9

@@ -20,8 +20,8 @@ to the motors' sign and the pulley radius.
 from __future__ import annotations
 
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import numpy as np
 

@@ -11,8 +11,9 @@ Pure numpy; used by :class:`gcode_fbs.firmware.marlin.MarlinModel`.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Iterable, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 

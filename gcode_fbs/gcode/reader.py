@@ -86,17 +86,16 @@ from typing import BinaryIO
 import gcodeparser
 
 from ..errors import GcodeError
-from . import _commands as C
-from . import _lexer as L
-from ._objects import ObjectTracker
+from . import _commands as C, _lexer as L
 from ._motion import _FAST_MOTION, _NONFINITE, DEFAULT_FEED_MM_MIN, MotionMixin
+from ._objects import ObjectTracker
 from ._source import FLAVORS, MAX_LINE_BYTES, _source_name, detect_flavor, iter_raw_lines, slicer_config
 from .model import (
     Event,
     FeedOverride,
     LimitChange,
-    Move,
     ModalState,
+    Move,
     Passthrough,
     StateChange,
     Stop,

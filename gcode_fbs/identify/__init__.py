@@ -12,7 +12,7 @@ alignment), :mod:`.fit` (stable modal fit, Eq. 3.80 accuracy), :mod:`.racking`
 (a bed-slinger's payload law).
 """
 
-from .fit import Mode, ModalFit, fit_modes, mean_absolute_percentage_accuracy, modal_response
+from .fit import ModalFit, Mode, fit_modes, mean_absolute_percentage_accuracy, modal_response
 from .frf import Frf, h1_estimate
 from .recordings import RecordingError
 

@@ -356,7 +356,7 @@ def refine_effector(model, xyz_mm, freq_hz, measured: dict, b_start, k_start):
     def resid(x):
         pred = predict(x)
         parts = []
-        for j, (idx, h) in measured.items():
+        for j, (_idx, h) in measured.items():
             hp = pred[j][1]
             r = (hp - h) / np.maximum(np.abs(h), 1e-300)
             parts.extend((r.real.ravel(), r.imag.ravel()))

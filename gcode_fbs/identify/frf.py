@@ -51,7 +51,7 @@ class Frf:
     input_psd: np.ndarray
     n_segments: int
 
-    def band(self, fmin_hz: float, fmax_hz: float) -> "Frf":
+    def band(self, fmin_hz: float, fmax_hz: float) -> Frf:
         """The points with ``fmin_hz <= f <= fmax_hz``."""
         keep = (self.freq_hz >= fmin_hz) & (self.freq_hz <= fmax_hz)
         return Frf(self.freq_hz[keep], self.h[keep], self.coherence[keep], self.input_psd[keep],

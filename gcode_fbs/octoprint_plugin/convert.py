@@ -12,7 +12,7 @@ import pathlib
 import subprocess
 import sys
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 from .. import compensation as comp_table
 from ..errors import GcodeFbsError

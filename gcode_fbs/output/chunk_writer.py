@@ -13,8 +13,9 @@ Light on purpose (no numpy): the dataclasses only carry numbers between the part
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol, Sequence
+from typing import Any, Protocol
 
 __all__ = ["ChunkWriter", "RunTotals", "WriterStats", "WrittenRates"]
 

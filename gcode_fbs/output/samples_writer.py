@@ -12,9 +12,9 @@ import zipfile
 
 import numpy as np
 
-from .atomic import AtomicFile
 from ..errors import OutputError
 from ..planning import Chunk
+from .atomic import AtomicFile
 from .chunk_writer import RunTotals, WriterStats, WrittenRates
 
 __all__ = ["SamplesWriter"]

@@ -71,7 +71,7 @@ class StepRules:
         return tuple(q[:, c] * self.steps_per_unit[c] for c in range(3))
 
     @classmethod
-    def from_profile(cls, profile: Any, extruder: Any = None) -> "StepRules":
+    def from_profile(cls, profile: Any, extruder: Any = None) -> StepRules:
         """The profile's motors; the minimum segment only for Marlin (Klipper and RepRapFirmware have none).
 
         ``extruder`` (an ``ExtruderSettings``; default the profile's) gives Klipper's extrusion limit.

@@ -51,14 +51,15 @@ import json
 import math
 import os
 import pathlib
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
 from .. import __version__
-from .atomic import write_atomically
 from ..errors import OutputError
+from .atomic import write_atomically
 from .chunk_writer import RunTotals, WriterStats
 
 FORMAT_NAME = "gcode-fbs-step-table"

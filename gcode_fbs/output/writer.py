@@ -30,19 +30,23 @@ All writers write to a temporary file in the destination folder
 from __future__ import annotations
 
 import pathlib
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from .. import __version__
+from ..gcode.header import first_header_line
+from ..gcode.model import ModalState, Passthrough, StateChange
 from ..planning import Chunk, ETurn, Reposition
-from .atomic import AtomicFile
-from .decimate import decimate_rate_capped, max_deviation, second_difference
 from ._g1format import G1Block
-from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
+from .atomic import AtomicFile
+from .chunk_writer import RunTotals, WriterStats, WrittenRates
+from .decimate import decimate_rate_capped, max_deviation, second_difference
 from .firmware_lines import (
     INSERTED_ACCEL_MM_S2,
     INSERTED_TAG,
+    INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S,
     LIMIT_LINE_ANYWHERE,
     NORMAL_TAG,
     RAISE_LINES,
@@ -51,11 +55,8 @@ from .firmware_lines import (
     normal_lines,
     raise_lines,
 )
-from .firmware_lines import INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S
-from ..gcode.header import first_header_line
-from ..gcode.model import ModalState, Passthrough, StateChange
-from .chunk_writer import RunTotals, WriterStats, WrittenRates
 from .samples_writer import SamplesWriter  # noqa: F401  (its former home: tests and callers import it from here)
+from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
 
 MM_PER_INCH = 25.4
 XYZ_DECIMALS = 4  #: mm (0.1 um); one more under G20
@@ -245,7 +246,7 @@ class TimedGcodeWriter:
         cls, dst, profile: Any, *, compensation: str, limits_mode: str, junction: str, tolerance_mm: float,
         max_segments_per_s: float, normal: Any, notes: Sequence[str] = (), firmware_lines: bool = True,
         rules: StepRules | None = None, mode: int | None = None,
-    ) -> "TimedGcodeWriter":
+    ) -> TimedGcodeWriter:
         """The writer ``process_file`` uses: :func:`timed_header`, the limit lines (``firmware_lines``), a summary slot."""
         header = timed_header(profile, compensation=compensation, limits_mode=limits_mode, junction=junction,
                               tolerance_mm=tolerance_mm, max_segments_per_s=max_segments_per_s, normal=normal,
@@ -396,7 +397,6 @@ class TimedGcodeWriter:
         """
         if self.rules is not None and self.rules.min_steps > 0:
             R, T, after = self._apply_step_rule(R, T, after)
-        fh = self.fh
         na = len(after)
         k = 0
         run_start = 0

@@ -5,6 +5,16 @@
 """
 
 from .lookahead import POLICIES
-from .trajectory import LIMITS_MODES, Chunk, ETurn, Marker, Planner, Reposition, Trajectory, plan_chunks, plan_trajectory
+from .trajectory import (
+    LIMITS_MODES,
+    Chunk,
+    ETurn,
+    Marker,
+    Planner,
+    Reposition,
+    Trajectory,
+    plan_chunks,
+    plan_trajectory,
+)
 
 __all__ = ["POLICIES", "LIMITS_MODES", "Chunk", "ETurn", "Marker", "Planner", "Reposition", "Trajectory", "plan_chunks", "plan_trajectory"]

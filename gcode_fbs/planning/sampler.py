@@ -52,12 +52,12 @@ class Pieces:
         return float(self.t0_s[-1] + self.dur_s[-1]) if self.n else 0.0
 
     @staticmethod
-    def concat(parts: list["Pieces"]) -> "Pieces":
+    def concat(parts: list[Pieces]) -> Pieces:
         if len(parts) == 1:
             return parts[0]
         return Pieces(*(np.concatenate([getattr(p, f) for p in parts]) for f in Pieces.__slots__))
 
-    def tail_from(self, t_s: float) -> "Pieces":
+    def tail_from(self, t_s: float) -> Pieces:
         """The pieces that end after ``t_s`` (the rest can be dropped)."""
         keep = np.searchsorted(self.t0_s + self.dur_s, t_s, side="right")
         keep = min(int(keep), self.n - 1)

@@ -150,7 +150,7 @@ def parse_profile(text: str, path: pathlib.Path | str = "<profile>") -> Profile:
     except ProfileError as exc:
         key_path = getattr(exc, "key_path", None)
         line = _find_line(text, key_path) if key_path else None
-        raise exc.located(path=str(path), line=line)
+        raise exc.located(path=str(path), line=line) from None
 
 
 # ---- line lookup (best effort) ------------------------------------------------------
@@ -248,7 +248,7 @@ def _build(doc: dict, path: pathlib.Path) -> Profile:
 def _travel(sec: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     check_keys(sec, ("x_mm", "y_mm", "z_mm"), "travel", required=("x_mm", "y_mm", "z_mm"))
     lims = [get_interval(sec, k, "travel", min=-1e4, max=1e4, unit="mm") for k in ("x_mm", "y_mm", "z_mm")]
-    return tuple(l[0] for l in lims), tuple(l[1] for l in lims)  # type: ignore[return-value]
+    return tuple(iv[0] for iv in lims), tuple(iv[1] for iv in lims)  # type: ignore[return-value]
 
 
 def _limits(sec: dict) -> tuple[MotionLimits, str]:

@@ -169,7 +169,7 @@ class FirmwareSettings:
     min_steps_per_segment: int = 6
     max_extrude_cross_section_mm2: float | None = None
 
-    def resolved(self, planned: Any) -> "FirmwareSettings":
+    def resolved(self, planned: Any) -> FirmwareSettings:
         """A copy with every unset normal limit taken from the planned ``MotionLimits``."""
         accel = self.accel_mm_s2 if self.accel_mm_s2 is not None else planned.accel_mm_s2
         travel = planned.travel_accel_mm_s2 if planned.travel_accel_mm_s2 < float("inf") else accel

@@ -6,8 +6,19 @@ error); ``report``: the text tables; ``plot``: the optional matplotlib figure.
 
 from __future__ import annotations
 
-from .run import (SLOW_MODES, build_mode, compare_modes, evaluate, firmware_report, options_for, plan_file,
-                  run_mode, simulate, simulate_file, surviving_fraction)
+from .run import (
+                  SLOW_MODES,
+                  build_mode,
+                  compare_modes,
+                  evaluate,
+                  firmware_report,
+                  options_for,
+                  plan_file,
+                  run_mode,
+                  simulate,
+                  simulate_file,
+                  surviving_fraction,
+)
 
 __all__ = ["SLOW_MODES", "build_mode", "compare_modes", "evaluate", "firmware_report", "options_for", "plan_file",
            "run_mode", "simulate", "simulate_file", "surviving_fraction"]

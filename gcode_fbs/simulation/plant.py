@@ -34,7 +34,7 @@ class PlantLike(Protocol):
     def simulate(self, command_xyz_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]: ...
 
     def scaled(self, freq_scale: float = 1.0, damping_scale: float = 1.0,
-               plant_mode: str | None = None) -> "PlantLike": ...
+               plant_mode: str | None = None) -> PlantLike: ...
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,11 +78,11 @@ class Plant:
 
         return simulate_plant(prof, command_xyz_mm), None
 
-    def with_payload(self, payload_kg: np.ndarray | None) -> "Plant":
+    def with_payload(self, payload_kg: np.ndarray | None) -> Plant:
         """This plant with the ``[payload]`` axis carrying ``payload_kg`` (kg per sample)."""
         return dataclasses.replace(self, payload_kg=None if payload_kg is None else np.asarray(payload_kg, float))
 
-    def scaled(self, freq_scale: float = 1.0, damping_scale: float = 1.0, plant_mode: str | None = None) -> "Plant":
+    def scaled(self, freq_scale: float = 1.0, damping_scale: float = 1.0, plant_mode: str | None = None) -> Plant:
         """This plant with plant mode ``plant_mode`` (None: all) scaled (:mod:`gcode_fbs.dynamics.mismatch`)."""
         try:
             dyn = scale_dynamics(self.profile.dynamics, freq_scale, damping_scale, plant_mode)

@@ -128,7 +128,7 @@ def mismatch_table(sweep: dict) -> str:
         for m in modes:
             rows.append([m] + [f"{_num(cols[f][m]['max_um'])}/{_num(cols[f][m]['rms_um'])}" for f in fs])
         w = [max(len(r[i]) for r in rows) for i in range(len(head))]
-        for k, r in enumerate(rows):
+        for r in rows:
             lines.append("  " + "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)))
     return "\n".join(lines)
 
@@ -145,8 +145,8 @@ def payload_table(results: list[dict], payload: dict) -> str:
              f"  printing contour error in the first / last {pct} of the print, um:",
              f"  {'mode':<20} {'early RMS':>10} {'early max':>10} {'late RMS':>10} {'late max':>10}"]
     for r in results:
-        e, l = r.get("contour_printing_early_um"), r.get("contour_printing_late_um")
-        if e and l:
-            lines.append(f"  {r['mode']:<20} {fmt(e['rms_um']):>10} {fmt(e['max_um']):>10} {fmt(l['rms_um']):>10} "
-                         f"{fmt(l['max_um']):>10}")
+        e, late = r.get("contour_printing_early_um"), r.get("contour_printing_late_um")
+        if e and late:
+            lines.append(f"  {r['mode']:<20} {fmt(e['rms_um']):>10} {fmt(e['max_um']):>10} {fmt(late['rms_um']):>10} "
+                         f"{fmt(late['max_um']):>10}")
     return "\n".join(lines)

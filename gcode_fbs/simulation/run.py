@@ -313,8 +313,8 @@ def payload_schedule(profile, input_path, e_mm: np.ndarray, plant=None) -> tuple
     pay = getattr(profile, "payload", None)
     if pay is None or e_mm.size == 0:
         return None, None
-    from ..planning.deposition import deposited_mass_kg  # noqa: PLC0415
     from ..gcode.filament import file_extruder  # noqa: PLC0415
+    from ..planning.deposition import deposited_mass_kg  # noqa: PLC0415
 
     ext = file_extruder(input_path, profile.extruder, strict=True)
     kg = deposited_mass_kg(e_mm, ext.filament_diameter_mm, ext.filament_density_g_cm3)

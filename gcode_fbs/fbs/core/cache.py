@@ -19,7 +19,7 @@ from .filtered import TruncatedImpulse
 #: solvers kept (least recently used dropped first)
 MAX_ENTRIES = 96
 
-_CACHE: "OrderedDict[tuple, Any]" = OrderedDict()
+_CACHE: OrderedDict[tuple, Any] = OrderedDict()
 
 
 def _key(v: Any) -> Any:

@@ -18,8 +18,8 @@ through the past coefficients sees the coefficients actually committed).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 

@@ -19,12 +19,14 @@ model is rebuilt from its modal parameters (Eq. 2.5-2.6) around the scaled ``Gxx
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import scipy.signal
 
 from ...dynamics.lti import DiscreteLTI
+
 
 @dataclasses.dataclass(frozen=True)
 class Band:

@@ -20,13 +20,15 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, fields
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
 from ...errors import CompensationError
 from .filtered import settling_samples
+
 
 @dataclass(frozen=True, slots=True)
 class WindowSettings:

@@ -50,8 +50,7 @@ from ..core.bspline import evaluate_uniform
 from ..core.stream import WindowStream
 from .models import direct_impulse_batch, impulse_taps, workspace_grid
 from .solve import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
-from .window import (DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels,
-                           rowwise_filtered_kernels)
+from .window import DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels, rowwise_filtered_kernels
 
 __all__ = ["DeltaLpvStream", "MODES"]
 

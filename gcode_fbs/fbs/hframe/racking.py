@@ -38,8 +38,8 @@ from scipy.signal import lfilter
 
 from ...errors import CompensationError
 from ..core.bspline import normalized_basis_matrix, uniform_kernel
-from ..core.filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
 from ..core.cache import solver as cached_solver
+from ..core.filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
 from ..core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, past_count, window_matrices
 from ..core.settings import WindowSettings
 from ..core.stream import WindowStream

@@ -10,7 +10,8 @@ law's frequency (0.125 % at the default 0.25 % step).
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
