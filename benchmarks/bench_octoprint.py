@@ -1,7 +1,7 @@
 """The OctoPrint plugin against the command line: time and bytes on the same file.
 
 Starts a real OctoPrint (127.0.0.1, a private base folder under tmp, the same
-set-up as ``tests/test_octoprint_served.py``), chooses the profile, then for each
+set-up as ``tests/octoprint_plugin/test_octoprint_served.py``), chooses the profile, then for each
 round uploads the file (under a new name) and runs ``gcode-fbs process`` on it,
 alternating which goes first so both see the same load.  Prints per round the
 plugin's conversion time (the child process, imports included), its time from the
@@ -30,7 +30,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 def _served():
-    spec = importlib.util.spec_from_file_location("served", REPO / "tests" / "test_octoprint_served.py")
+    spec = importlib.util.spec_from_file_location("served", REPO / "tests" / "octoprint_plugin" / "test_octoprint_served.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module

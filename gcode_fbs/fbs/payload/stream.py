@@ -6,7 +6,7 @@ its first row and commits ``p = K_k x_C - M_k p_P`` with that level's fixed matr
 computed with the previous model; they enter the next windows through the new
 ``N_PC`` as they are (a plain switch, as the delta's controller (c) does, Sec. 4.2.2).
 At the default step of 0.25 % in frequency that is measured negligible (see
-``tests/test_payload_fbs.py`` and the README's table) against the thesis's
+``tests/fbs/test_payload_fbs.py`` and the README's table) against the thesis's
 switching compensation (Eq. 4.10, 4.14-4.19), which is therefore not applied here.
 
 Within a run of windows on one level the recursion is applied as :mod:`..core.lti`

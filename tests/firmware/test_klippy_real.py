@@ -27,7 +27,7 @@ from gcode_fbs.firmware.klippy_steps import (
     step_counts_at,
 )
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
 # --- the decoder, without klippy ---------------------------------------------------------

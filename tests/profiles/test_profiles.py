@@ -16,7 +16,7 @@ from gcode_fbs.cli import cli, main
 from gcode_fbs.errors import ProfileError
 from gcode_fbs.profiles import FbsSettings, Profile, list_profiles, load_profile, schema
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 HFRAME = (REPO / "profiles" / "hframe_ender5.toml").read_text()
 CARTESIAN = (REPO / "profiles" / "cartesian_generic.toml").read_text()
 

@@ -13,7 +13,7 @@ from gcode_fbs.machines.delta import DeltaKinematics
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.profiles.loader import parse_profile
 
-PROFILE_PATH = pathlib.Path(__file__).resolve().parents[1] / "profiles" / "delta_mp_pro.toml"
+PROFILE_PATH = pathlib.Path(__file__).resolve().parents[2] / "profiles" / "delta_mp_pro.toml"
 
 
 @pytest.fixture(scope="module")

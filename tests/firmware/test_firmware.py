@@ -16,7 +16,7 @@ from gcode_fbs.limits import MotionLimits
 LIM = MotionLimits(velocity_mm_s=200.0, accel_mm_s2=1000.0, junction_deviation_mm=0.05,
                    square_corner_velocity_mm_s=5.0)
 #: Marlin's step rules off (exact XYZ lengths and directions): the tests here check the planner's
-#: continuous formulas; tests/test_firmware_rules.py checks the step rules themselves.
+#: continuous formulas; tests/firmware/test_firmware_rules.py checks the step rules themselves.
 NO_STEPS = {"min_steps_per_segment": 0}
 
 

@@ -18,7 +18,7 @@ from gcode_fbs.output.steps import (
     write_step_table,
 )
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
 def _random_trajectory(rng, n=3000, joints=3, dt=0.001):

@@ -21,7 +21,7 @@ from gcode_fbs.octoprint_plugin.convert import (
 )
 from gcode_fbs.octoprint_plugin.jobs import Cancelled
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 
 
 def part_gcode(layers: int) -> bytes:

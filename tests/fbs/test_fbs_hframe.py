@@ -12,7 +12,7 @@ from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um
 from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.profiles import load_profile
 
-# the thesis's controllers as published: unbounded effort (the bounded modes: tests/test_effort.py)
+# the thesis's controllers as published: unbounded effort (the bounded modes: tests/fbs/test_effort.py)
 AUTO = {"knot_spacing": "auto", "window_points": "auto", "coefficients": "auto", "update": "auto", "effort": "off"}
 
 

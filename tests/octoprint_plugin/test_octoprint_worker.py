@@ -1,6 +1,6 @@
 """The OctoPrint plugin's worker on its own: queue, never-twice, refusals, progress, failures.
 
-(tests/test_octoprint_plugin.py drives the same worker through OctoPrint's real objects.)
+(tests/octoprint_plugin/test_octoprint_plugin.py drives the same worker through OctoPrint's real objects.)
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import time
 from gcode_fbs.octoprint_plugin.jobs import Cancelled, Job, has_fbs_header, is_tagged_name, result_name
 from gcode_fbs.octoprint_plugin.worker import ConversionWorker
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 SMALL_GCODE = (
     b"; a small test print\nG21\nG90\nM83\nG28\nG1 Z0.3 F600\nG1 X10 Y10 F6000\n"
     b"G1 X30 Y10 E1.0 F1800\nG1 X30 Y30 E1.0\nG1 X10 Y30 E1.0\nG1 X10 Y10 E1.0\nM84\n"

@@ -14,7 +14,7 @@ from gcode_fbs.output.firmware_lines import is_inserted
 
 from conftest import SLICER_GCODE
 
-SCRIPT = pathlib.Path(__file__).resolve().parents[1] / "gcode_fbs" / "integrations" / "cura" / "GcodeFbs.py"
+SCRIPT = pathlib.Path(__file__).resolve().parents[2] / "gcode_fbs" / "integrations" / "cura" / "GcodeFbs.py"
 CLI = f"{shlex.quote(sys.executable)} -c 'from gcode_fbs.cli import main; main()'"
 
 

@@ -26,7 +26,7 @@ from gcode_fbs.output.step_rules import StepRules, hold_xyz_during_e_at_rest, me
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 SAMPLES = REPO / "sample_gcode"
 _WORD = re.compile(r"([XYZEF])(-?[0-9.]+)")
 

@@ -26,7 +26,7 @@ import pytest
 pytest.importorskip("octoprint", reason="OctoPrint is not installed (pip install 'gcode-fbs[octoprint]')")
 requests = pytest.importorskip("requests")
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
+REPO = pathlib.Path(__file__).resolve().parents[2]
 API_KEY = "GCODEFBSTESTKEY0123456789ABCDEF0"
 SALT, PASSWORD = "0123456789abcdef0123456789abcdef", "test-password"
 PROFILE, MODE = "cartesian_generic", "fbs"
