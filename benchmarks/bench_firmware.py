@@ -47,11 +47,9 @@ import tempfile
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
 from gcode_fbs import compensation as comp_table  # noqa: E402
 from gcode_fbs.errors import GcodeFbsError  # noqa: E402
-from gcode_fbs.firmware_check import execute_timed, firmware_command, timed_profile  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm  # noqa: E402
 from gcode_fbs.pipeline import (
@@ -60,6 +58,7 @@ from gcode_fbs.pipeline import (
 )
 from gcode_fbs.profiles import load_profile  # noqa: E402
 from gcode_fbs.simulation import build_mode, plan_file, run_mode, simulate, surviving_fraction  # noqa: E402
+from gcode_fbs.simulation.firmware_check import execute_timed, firmware_command, timed_profile  # noqa: E402
 from gcode_fbs.simulation.report import rules_lines  # noqa: E402
 
 

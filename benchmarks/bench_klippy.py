@@ -34,10 +34,21 @@ import time
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests"))
 
-import klippy_harness as kh  # noqa: E402
+
+def _harness():
+    """tests/klippy_harness.py (installs and runs real klippy), loaded from its file: it is a
+    development tool of the repo, not part of the package."""
+    import importlib.util  # noqa: PLC0415
+
+    spec = importlib.util.spec_from_file_location("klippy_harness", ROOT / "tests" / "klippy_harness.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["klippy_harness"] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+kh = _harness()
 
 
 def _floor_um(profile, src, mode):

@@ -359,10 +359,10 @@ class Comparison:
 
 def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
     """Write ``mode``'s timed G-code for Klipper, run it through klippy, measure both through the plant."""
-    from gcode_fbs.firmware_check import timed_profile  # noqa: PLC0415
     from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
     from gcode_fbs.pipeline import DEFAULT_PAD_S, process_file  # noqa: PLC0415
     from gcode_fbs.simulation import evaluate, plan_file, run_mode, simulate  # noqa: PLC0415
+    from gcode_fbs.simulation.firmware_check import timed_profile  # noqa: PLC0415
 
     traj, planned, segs = plan_file(profile, src, DEFAULT_PAD_S)
     cmd, _ = run_mode(profile, mode, planned, {})

@@ -54,7 +54,6 @@ LAYER_OF = {
     "safety": "compensation",  # fbs windows read its gain bound
     "output": "output",  # timed G-code, G1 text, decimation, step rules, step tables, atomic files
     "firmware": "analysis",
-    "firmware_check": "analysis",
     "cancellation": "analysis",  # the firmware's object cancellation
     "metrics": "analysis",
     "metrics_delta": "analysis",
@@ -71,9 +70,7 @@ LAYER_OF = {
 
 #: Today's violations (importer, imported), in files other issues own.  The list must
 #: shrink: the test fails if an entry here is no longer a violation.
-KNOWN = {
-    ("firmware_check", "pipeline"),  # simulate --firmware plans the file through process_file()
-}
+KNOWN: set[tuple[str, str]] = set()
 
 #: The numerical core: numpy in, numpy out.
 CORE = ("planning", "machines", "dynamics", "fbs", "shapers", "metrics")
@@ -190,7 +187,7 @@ def test_resolution_of_relative_and_lazy_imports():
     assert {"errors", "machines.delta", "dynamics.lti", "dynamics.delta.param",
             "dynamics.delta.parts"} <= targets("dynamics.delta.model")
     assert {"fbs.builders", "shapers.compensators"} <= targets("compensation")  # by name
-    lazy = [(t, line) for t, kind, line, _ in EDGES["firmware_check"] if t == "pipeline" and kind == "import"]
+    lazy = [(t, line) for t, kind, line, _ in EDGES["simulation.firmware_check"] if t == "pipeline" and kind == "import"]
     assert lazy, "the import of process_file inside run_through_firmware is missed"
     assert "" in targets("output.steps")  # from .. import __version__
     assert layer_of("gcode.reader") == "reading" and layer_of("output.writer") == "output"

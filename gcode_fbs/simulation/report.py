@@ -54,7 +54,7 @@ def firmware_table(results: list[dict], firmware: str) -> str:
 
 
 def cancellation_lines(label: str, check: dict) -> list[str]:
-    """The cancellation check (:func:`gcode_fbs.firmware_check.cancellation_check`) in a few lines of text."""
+    """The cancellation check (:func:`gcode_fbs.simulation.firmware_check.cancellation_check`) in a few lines of text."""
     if not check or not check.get("objects"):
         return []
     out = [f"{label}: each object cancelled in turn (its moves skipped as the firmware does), the jumps the firmware "
@@ -67,7 +67,7 @@ def cancellation_lines(label: str, check: dict) -> list[str]:
 
 
 def rules_lines(label: str, rules: dict) -> list[str]:
-    """The firmware rule check (:func:`gcode_fbs.firmware_check.rule_report`) in a few lines of text."""
+    """The firmware rule check (:func:`gcode_fbs.simulation.firmware_check.rule_report`) in a few lines of text."""
     tol_ms = rules["retime_tolerance_s"] * 1e3
     out = [f"{label}: {rules['retimed']} of {rules['g1s']} G1s re-timed by > {tol_ms:g} ms; time planned "
            f"{rules['planned_total_s']:.2f} s, firmware {rules['firmware_total_s']:.2f} s; "

@@ -190,7 +190,7 @@ def firmware_report(profile, input_path, mode: str, options: dict, firmware: str
     ``written_effort``: the peak actuator velocity / acceleration of that execution (the written G1s
     decoded back into a trajectory by the firmware model).
     """
-    from ..firmware_check import firmware_command  # noqa: PLC0415
+    from .firmware_check import firmware_command  # noqa: PLC0415
 
     xyz, info = firmware_command(profile, input_path, mode=mode, firmware=firmware, options=options_for(mode, options),
                                  rest_before_s=pad_s)
@@ -205,7 +205,7 @@ def written_effort(profile, input_path, mode: str, options: dict, pad_s: float, 
 
     When ``process`` refuses the file, ``{"firmware", "error"}``: the simulation itself still runs.
     """
-    from ..firmware_check import INSERTED_SETTINGS, firmware_command  # noqa: PLC0415
+    from .firmware_check import INSERTED_SETTINGS, firmware_command  # noqa: PLC0415
 
     fw = firmware or str(getattr(profile.writer, "firmware", "marlin")).lower()
     if fw not in INSERTED_SETTINGS:

@@ -138,8 +138,8 @@ def test_marlin_e_feed_and_accel_limits():
 
 def test_marlin_settings_from_profiles():
     """The motor maps from the shipped profiles: H-frame = COREXY, delta carriages through the IK."""
-    from gcode_fbs.firmware_check import settings_from_profile
     from gcode_fbs.profiles import load_profile
+    from gcode_fbs.simulation.firmware_check import settings_from_profile
 
     h = settings_from_profile(load_profile("hframe_ender5"), "marlin")
     assert h["kinematics"] == "corexy"
@@ -252,7 +252,7 @@ def test_run_timed_gcode_reports_the_refused_line(tmp_path):
 
 def test_rule_report_counts_retimed_lines():
     """firmware_check.rule_report: a G1 whose firmware time differs from its own by > 5 ms is counted."""
-    from gcode_fbs.firmware_check import rule_report
+    from gcode_fbs.simulation.firmware_check import rule_report
 
     moves = [((10.0, 0.0, 0.0), 100.0, 0.0), ((10.0002, 0.0, 0.0), 0.0125, -0.32), ((20.0, 0.0, 0.0), 100.0, 0.0)]
     lim = LIM.with_values(accel_mm_s2=1e7, accel_x_mm_s2=1e7)

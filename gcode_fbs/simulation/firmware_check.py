@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from .firmware import firmware_limits, run_timed_gcode, timed_moves
+from ..firmware import firmware_limits, run_timed_gcode, timed_moves
 
 #: A G1 counts as re-timed when the firmware's time for it differs from its own by more than this.
 RETIME_TOLERANCE_S = 0.005
@@ -49,7 +49,7 @@ def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
     """
     fw = firmware.lower()
     if fw == "marlin":
-        from .output.steps import profile_motors  # noqa: PLC0415
+        from ..output.steps import profile_motors  # noqa: PLC0415
 
         kin = profile.kinematics
         _, _, spu, _ = profile_motors(profile, np.zeros((1, 3)), np.zeros(1))
@@ -155,7 +155,7 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     ``info["rules"]`` is the :func:`rule_report` (``line_text(line) -> str`` names the
     worst line's text).
     """
-    from .output.writer import INSERTED_VELOCITY_MM_S  # noqa: PLC0415
+    from ..output.writer import INSERTED_VELOCITY_MM_S  # noqa: PLC0415
 
     fw = firmware.lower()
     limits = firmware_limits(profile.limits, events, velocity_mm_s=INSERTED_VELOCITY_MM_S)
@@ -167,7 +167,7 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     moves, start, lines = timed_moves(events)
     refusals = None
     if fw == "klipper":
-        from .firmware.klipper import KlipperSettings, extrusion_refusals  # noqa: PLC0415
+        from ..firmware.klipper import KlipperSettings, extrusion_refusals  # noqa: PLC0415
 
         refusals = extrusion_refusals(moves, limits, KlipperSettings(**cfg), start_mm=start)
     plan.info["rules"] = rule_report(plan, moves, start, lines, refusals=refusals, line_text=line_text)
@@ -192,8 +192,8 @@ def firmware_command(
     and a small dict with the segment count, the firmware's run time, its stall time
     and ``rules``: the :func:`rule_report` of the file (re-timed G1s, refusals).
     """
-    from .gcode.reader import read_events  # noqa: PLC0415
-    from .pipeline import process_file  # noqa: PLC0415
+    from ..gcode.reader import read_events  # noqa: PLC0415
+    from ..pipeline import process_file  # noqa: PLC0415
 
     prof = timed_profile(profile, firmware)
     with tempfile.TemporaryDirectory(prefix="gcode-fbs-fw-") as tmp:
@@ -215,8 +215,8 @@ def cancellation_check(profile: Any, events: list, text: list[bytes]) -> dict:
     Returns ``objects`` (:func:`gcode_fbs.cancellation.cancellation_report`), the file's
     ``normal_accel_mm_s2`` and ``ok``: every jump at no more than the normal limits.
     """
-    from .cancellation import cancellation_report, object_regions  # noqa: PLC0415
-    from .gcode.model import ObjectMark  # noqa: PLC0415
+    from ..cancellation import cancellation_report, object_regions  # noqa: PLC0415
+    from ..gcode.model import ObjectMark  # noqa: PLC0415
 
     normal = profile.firmware.resolved(profile.limits)
     regions = object_regions(ev for ev in events if isinstance(ev, ObjectMark))
