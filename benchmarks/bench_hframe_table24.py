@@ -143,7 +143,7 @@ def speed(profile) -> None:
     print("\nSpeed (one core):")
     traj, _ = thesis_rectangle(150.0, 1e4, 5e7, rest_before_s=0.0, rest_after_s=0.0)
     big = np.tile(traj, (300, 1))
-    for mode in ("fbs", "fbs-racking"):
+    for mode in ("fbs", "fbs-racking", "fbs-racking-robust"):
         comp = compensation.build(mode, profile, {})
         t0 = time.perf_counter()
         for i in range(0, big.shape[0], 65536):
@@ -156,7 +156,7 @@ def speed(profile) -> None:
         src = pathlib.Path(tmp) / "tiled.gcode"
         copies = build_tiled_print(src)
         print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process, so its peak RSS is its own):")
-        for mode in ("none", "fbs", "fbs-racking"):
+        for mode in ("none", "fbs", "fbs-racking", "fbs-racking-robust"):
             res = subprocess.run([sys.executable, "-c", _CHILD, str(src), str(pathlib.Path(tmp) / "out.gcode"), mode],
                                  capture_output=True, text=True)
             if res.returncode:

@@ -229,3 +229,25 @@ def test_bound_holds_on_slicer_files(profile_name, file_name, mode):
     cmd, comp = run(prof, mode, planned, chunk=65536)
     excess = (hframe_excess if prof.kind == "hframe" else cartesian_excess)(prof, planned, cmd)
     assert excess <= 1.0 + 1e-6 or comp.effort_failures(), excess
+
+
+def test_shapers_are_bounded_by_the_plan(tmp_path):
+    """An input shaper's command is a convex combination of the plan (positive impulses summing to 1):
+    its acceleration never exceeds the plan's own peak over the shaper's span, so within the actuator
+    limits wherever the plan is (the profile refuses limits below the planned ones)."""
+    from gcode_fbs.shapers.compensators import build_shaper_mzv  # noqa: PLC0415
+
+    prof = load_profile("cartesian_generic")
+    f = tmp_path / "r.gcode"
+    f.write_text(_random_gcode(np.random.default_rng(7), 40, 20.0, 200.0, (20.0, 200.0)))
+    planned = _plan(prof, f)
+    comp = build_shaper_mzv(prof, {})
+    cmd = np.concatenate([comp.push(planned[i:i + 5000]) for i in range(0, planned.shape[0], 5000)] + [comp.finish()])
+    span = int(np.ceil(0.75 / 40.0 / DT)) + 2  # MZV lasts 3/4 of the lowest period (42.5 Hz) at most
+    for i, ax in enumerate("xy"):
+        a_lim, _ = prof.actuators.of(ax)
+        pa = np.abs(acc(planned[:, i]))
+        pad = np.pad(pa, span)
+        peak_span = np.lib.stride_tricks.sliding_window_view(pad, 2 * span + 1).max(axis=1)
+        assert (np.abs(acc(cmd[:, i])) <= np.maximum(a_lim, peak_span) * (1 + 1e-9)).all()
+        assert np.abs(acc(cmd[:, i])).max() > 0.5 * prof.limits.accel_mm_s2  # the check is not vacuous

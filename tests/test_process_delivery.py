@@ -65,7 +65,7 @@ def test_step_table_reproduces_the_compensated_joint_trajectory(cube_part, tmp_p
     code, _, err = run(["process", str(cube_part), "-o", str(dst), "--profile", profile_name, "--format", "steps", "-q"])
     assert code == 0, err
     table = read_step_table(tmp_path / "steps.npz")
-    assert table.header["compensation"] == ("fbs-racking" if profile_name == "hframe_ender5" else "fbs-payload")
+    assert table.header["compensation"] == ("fbs-racking-robust" if profile_name == "hframe_ender5" else "fbs-payload")
     assert table.header["source"] == cube_part.name
     samples = tmp_path / "s.npz"
     code, _, err = run(["process", str(cube_part), "-o", str(samples), "--profile", profile_name, "--format", "samples", "-q"])

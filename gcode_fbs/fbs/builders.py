@@ -16,6 +16,7 @@ Delta: see :mod:`.delta.settings` (``switch_coefficients``, ``tail_tol``, ``qr_m
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -245,8 +246,8 @@ def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: 
 def _limiter(solver: LtiWindowSolver, bound, dt_s: float):
     from .core.effort import LADDER, EffortLimiter  # noqa: PLC0415
 
-    rungs = [cached_solver(LtiWindowSolver, solver.impulses, solver.settings, row0=solver.row0,
-                           weights=solver.weights, effort_weight=lam) for lam in LADDER[1:]]
+    rungs = [functools.partial(cached_solver, LtiWindowSolver, solver.impulses, solver.settings, row0=solver.row0,
+                               weights=solver.weights, effort_weight=lam) for lam in LADDER[1:]]
     return EffortLimiter([solver] + rungs, bound, dt_s)
 
 

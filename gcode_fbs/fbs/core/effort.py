@@ -34,6 +34,14 @@ PLAN_WINDOW = 2
 SLACK = 1e-9
 
 
+def _window_max(v: np.ndarray, n: int) -> np.ndarray:
+    """``max(v[i .. i + 2 W])`` for ``i < n`` (``W = PLAN_WINDOW``), by shifts (short windows)."""
+    out = v[:n].copy()
+    for k in range(1, 2 * PLAN_WINDOW + 1):
+        np.maximum(out, v[k:k + n], out=out)
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class AxisBound:
     """Symmetric limits of one stream's command: ``|a| <= accel_mm_s2``, ``|v| <= velocity_mm_s``."""
@@ -63,7 +71,8 @@ class EffortLimiter:
     Parameters
     ----------
     solvers : list
-        One window solver per rung, ``solvers[0]`` the stream's own (fast path).
+        One window solver per rung (or a callable that builds it), ``solvers[0]`` the stream's
+        own (fast path).
     bound : callable ``(i0, i1) -> (a_lo, a_hi, v_lo, v_hi)``
         Limits (scalars or arrays over samples ``i0 .. i1 - 1``) in the stream's units.
     dt_s : float
@@ -74,6 +83,14 @@ class EffortLimiter:
     dt_s: float
     failures: list = field(default_factory=list)
     rungs: dict = field(default_factory=dict)  #: windows solved at each rung > 0
+
+    def solver(self, k: int):
+        """Rung ``k``'s solver; a rung given as a callable (no argument) is built when first needed
+        (most windows never leave rung 0, and the robust modes' matrices are costly)."""
+        s = self.solvers[k]
+        if callable(s) and not hasattr(s, "gain"):
+            s = self.solvers[k] = s()
+        return s
 
     def limits(self, i0: int, n: int, plan: np.ndarray | None):
         """The bound at samples ``i0 .. i0 + n - 1``, widened where the plan itself goes past it.
@@ -88,9 +105,7 @@ class EffortLimiter:
             return a_lo, a_hi, v_lo, v_hi
         pa = np.abs(plan[2:] - 2.0 * plan[1:-1] + plan[:-2]) / (self.dt_s * self.dt_s)
         pv = np.abs(plan[2:] - plan[1:-1]) / self.dt_s
-        w = 2 * PLAN_WINDOW + 1
-        pa = np.lib.stride_tricks.sliding_window_view(pa, w).max(axis=1)[:n]
-        pv = np.lib.stride_tricks.sliding_window_view(pv, w).max(axis=1)[:n]
+        pa, pv = _window_max(pa, n), _window_max(pv, n)
         return np.minimum(a_lo, -pa), np.maximum(a_hi, pa), np.minimum(v_lo, -pv), np.maximum(v_hi, pv)
 
     def violation(self, c: np.ndarray, i0: int, plan: np.ndarray | None = None) -> tuple[int, float, float, str] | None:

@@ -67,6 +67,29 @@ def pinv_rows(a: np.ndarray, n_rows: int, rcond: float = 1e-10) -> np.ndarray:
     return (vt[keep].T[:n_rows] / s[keep]) @ u[:, keep].T
 
 
+def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: float) -> tuple[np.ndarray, np.ndarray]:
+    """``pinv([M; E])`` split by its columns, ``(P_M, P_E)``, via the QR of the tall model part ``M``.
+
+    ``M = Q R`` gives ``[M; E] = diag(Q, I) [R; E]``, so ``pinv([M; E]) = pinv([R; E]) diag(Q^T, I)``:
+    one SVD of the small ``[R; E]`` instead of the whole stack (the same singular values, so the
+    same ``rcond`` cut).  ``E`` may be None."""
+    if extra_rows is None:
+        extra_rows = np.zeros((0, model_rows.shape[1]))
+    if model_rows.shape[0] <= 2 * model_rows.shape[1]:
+        a = np.vstack([model_rows, extra_rows])
+        u, sv, vt = scipy.linalg.svd(a, full_matrices=False)
+        keep = sv > rcond * sv[0]
+        p = (vt[keep].T / sv[keep]) @ u[:, keep].T
+        return p[:, :model_rows.shape[0]], p[:, model_rows.shape[0]:]
+    q, r = scipy.linalg.qr(model_rows, mode="economic", check_finite=False)
+    small = np.vstack([r, extra_rows])
+    u, sv, vt = scipy.linalg.svd(small, full_matrices=False)
+    keep = sv > rcond * sv[0]
+    p = (vt[keep].T / sv[keep]) @ u[:, keep].T
+    n = r.shape[0]
+    return p[:, :n] @ q.T, p[:, n:]
+
+
 def effort_matrices(kernel: np.ndarray, settings: WindowSettings, row0: int, n_past: int
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The command's second difference at the window's interior rows, as effort rows of the solve.
@@ -141,25 +164,26 @@ class LtiWindowSolver:
             past = mats.past
         else:
             # stacked rows: every model's window (multi-model LS), then the effort rows
-            LC = settings.window_points
-            a = [wi * m.current for wi, m in zip(w, all_mats)]
-            pm = [wi * m.past for wi, m in zip(w, all_mats)]
-            t = [wi * np.eye(LC) for wi in w]
+            LC, nup = settings.window_points, settings.update
+            a = np.vstack([wi * m.current for wi, m in zip(w, all_mats)])
+            pm = np.vstack([wi * m.past for wi, m in zip(w, all_mats)])
+            extra = None
             if self.effort_weight > 0.0:
                 ac, ap, d2 = effort_matrices(self.kernel, settings, self.row0, mats.past.shape[1])
                 sq = np.sqrt(self.effort_weight)
-                a.append(sq * ac)
-                pm.append(sq * ap)
-                t.append(sq * d2)
-            k_full = pinv_rows(np.vstack(a), settings.update, rcond)
-            self.gain = k_full @ np.vstack(t)  # K acting on x_C, (n_up, L_C)
+                extra = sq * ac
+            k_m, k_e = stacked_pinv(a, extra, rcond)
+            k_m, k_e = k_m[:nup], k_e[:nup]
+            # K acting on x_C (n_up, L_C): each model's rows target x_C itself (weight w_i)
+            self.gain = sum(wi * k_m[:, i * LC:(i + 1) * LC] for i, wi in enumerate(w))
+            past = None
+            self._past_full = k_m @ pm
             if self.effort_weight > 0.0:
                 # the effort rows' part alone: a stream whose planned path differs from its target
                 # (the racking y: target = y_d - lever theta) applies it to the planned rows instead
-                n_fit = len(impulses) * LC
-                self.reference_gain = k_full[:, n_fit:] @ np.vstack(t)[n_fit:]
-            past = None
-            self._past_full = k_full @ np.vstack(pm)
+                self.reference_gain = k_e @ (sq * d2)
+                self.gain = self.gain + self.reference_gain
+                self._past_full = self._past_full + k_e @ (sq * ap)
         # A plant zero near a knot frequency makes a combination of basis functions
         # nearly invisible at the output and Eq. B.3's solve amplifies it: refuse.
         check_window_gain(self.gain, what="FBS window (Eq. B.3)")
@@ -184,6 +208,12 @@ class LtiWindowSolver:
         The committed coefficients feed the next windows through ``N_PC``
         (Eq. B.3); errors in them die out only if this is below 1.
         """
+        cached = getattr(self, "_radius", None)
+        if cached is None:
+            cached = self._radius = self._recursion_radius()
+        return cached
+
+    def _recursion_radius(self) -> float:
         M, n_p, nup = self.past_gain, self.n_past, self.settings.update
         if n_p == 0:
             return 0.0
@@ -269,10 +299,17 @@ class LtiFbsStream(WindowStream):
         With a reference column (``columns == 2``: target, planned) the effort rows' part of
         ``K`` acts on the planned rows, the rest on the target."""
         solver = self.solver if solver is None else solver
-        view = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], self._LC)[starts - self._x0]
+        if starts.size == 1:  # one window (the effort ladder): a plain slice
+            i = int(starts[0]) - self._x0
+            view = self._x[i:i + self._LC, 0][None]
+        else:
+            view = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], self._LC)[starts - self._x0]
         if self.columns == 1 or solver.reference_gain is None:
             return view @ solver.gain.T
-        ref = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], self._LC)[starts - self._x0]
+        if starts.size == 1:
+            ref = self._x[i:i + self._LC, 1][None]
+        else:
+            ref = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], self._LC)[starts - self._x0]
         return view @ (solver.gain - solver.reference_gain).T + ref @ solver.reference_gain.T
 
     def _past_effect(self, solver, j: int) -> np.ndarray:
@@ -353,7 +390,7 @@ class LtiFbsStream(WindowStream):
         ok = False
         k = first
         for k in range(first, len(eff.solvers)):
-            sol = eff.solvers[k]
+            sol = eff.solver(k)
             p = self._window_inputs(start, sol)[0] - self._past_effect(sol, j)
             self._store(j, p[None])
             if self._violation(j, j + nup) is None:

@@ -30,6 +30,7 @@ used for Fig. 2.7.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -126,7 +127,8 @@ class DecoupledRackingStream:
             def make(lam):
                 return cached_solver(LtiWindowSolver, solver.impulses, solver.settings, row0=solver.row0,
                                      weights=solver.weights, effort_weight=lam)
-        return EffortLimiter([solver] + [make(lam) for lam in ladder[1:]], x_bound if axis == "x" else y_bound, dt_s)
+        rungs = [functools.partial(make, lam) for lam in ladder[1:]]  # built when first needed
+        return EffortLimiter([solver] + rungs, x_bound if axis == "x" else y_bound, dt_s)
 
     def _x_stream(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, rcond: float):
         """x by Eq. (C.3) at the design lever if its recursion is stable, else by Eq. (B.3) alone."""

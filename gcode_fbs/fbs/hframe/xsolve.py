@@ -26,7 +26,7 @@ import scipy.linalg
 from ...safety import check_window_gain
 from ..core.bspline import uniform_kernel
 from ..core.filtered import TruncatedImpulse, filtered_kernel
-from ..core.lti import LtiFbsStream, effort_matrices, past_count, recursion_fir, window_matrices
+from ..core.lti import LtiFbsStream, effort_matrices, past_count, recursion_fir, stacked_pinv, window_matrices
 from ..core.settings import WindowSettings
 
 
@@ -60,28 +60,33 @@ class FixedLeverXSolver:
         self.n_past = n_p = max(past_count(f.size, self.row0, L) for trio in fks for f in trio)
         d0 = self.lever_mm
         zc, zp = np.zeros((LC, nC)), np.zeros((LC, n_p))
-        blocks, pasts, targets = [], [], []
-        eye = np.eye(2 * LC)
+        blocks, pasts = [], []
         for wi, trio in zip(w, fks):
             mx, mt, my = (window_matrices(f, s, self.row0, n_p) for f in trio)
             blocks.append(wi * np.block([[mx.current, zc], [d0 * mt.current, my.current]]))  # Eq. (C.3), D_xd = d0 I
             pasts.append(wi * np.block([[mx.past, zp], [d0 * mt.past, my.past]]))  # N_PC, column q: J - 1 - q
-            targets.append(wi * eye)
-        if effort_weight > 0.0:
-            ac, ap, d2 = effort_matrices(kern, s, self.row0, n_p)
-            sq = np.sqrt(effort_weight)  # on the x command only (the shadow y is internal)
-            blocks.append(sq * np.hstack([ac, np.zeros_like(ac)]))
-            pasts.append(sq * np.hstack([ap, np.zeros_like(ap)]))
-            targets.append(sq * np.hstack([d2, np.zeros_like(d2)]))
-        a = blocks[0] if len(blocks) == 1 else np.vstack(blocks)
-        u, sv, vt = scipy.linalg.svd(a, full_matrices=False)
-        keep = sv > rcond * sv[0]
         rows = np.r_[0:nup, nC:nC + nup]  # the committed x and (shadow) y coefficients
-        k_full = (vt[keep][:, rows].T / sv[keep]) @ u[:, keep].T
-        single = len(blocks) == 1 and w[0] == 1.0
-        self.gain = k_full if single else k_full @ np.vstack(targets)  # K, (2 n_up, 2 L_C)
+        single = len(blocks) == 1 and w[0] == 1.0 and effort_weight == 0.0
+        if single:
+            u, sv, vt = scipy.linalg.svd(blocks[0], full_matrices=False)
+            keep = sv > rcond * sv[0]
+            self.gain = (vt[keep][:, rows].T / sv[keep]) @ u[:, keep].T  # K, (2 n_up, 2 L_C)
+            m_full = self.gain @ pasts[0]
+        else:
+            extra = None
+            if effort_weight > 0.0:
+                ac, ap, d2 = effort_matrices(kern, s, self.row0, n_p)
+                sq = np.sqrt(effort_weight)  # on the x command only (the shadow y is internal)
+                extra = sq * np.hstack([ac, np.zeros_like(ac)])
+            k_m, k_e = stacked_pinv(np.vstack(blocks), extra, rcond)
+            k_m, k_e = k_m[rows], k_e[rows]
+            r2 = 2 * LC  # each model's rows target [x_C; y_C] itself (weight w_i)
+            self.gain = sum(wi * k_m[:, i * r2:(i + 1) * r2] for i, wi in enumerate(w))
+            m_full = k_m @ np.vstack(pasts)
+            if effort_weight > 0.0:
+                self.gain = self.gain + np.hstack([k_e @ (sq * d2), np.zeros((rows.size, LC))])
+                m_full = m_full + k_e @ (sq * np.hstack([ap, np.zeros_like(ap)]))
         check_window_gain(self.gain, what="FBS racking x window (Eq. C.3, fixed lever)")
-        m_full = (self.gain @ pasts[0]) if single else k_full @ np.vstack(pasts)
         # past gains ordered oldest first, as the coefficient arrays are stored
         self.past_gain_x = m_full[:, :n_p][:, ::-1].copy()
         self.past_gain_y = m_full[:, n_p:][:, ::-1].copy()
@@ -99,6 +104,12 @@ class FixedLeverXSolver:
 
     def recursion_radius(self) -> float:
         """Spectral radius of the window-to-window recursion of both axes' coefficients."""
+        cached = getattr(self, "_radius", None)
+        if cached is None:
+            cached = self._radius = self._recursion_radius()
+        return cached
+
+    def _recursion_radius(self) -> float:
         nup, n_p = self.settings.update, self.n_past
         if n_p == 0:
             return 0.0
@@ -134,8 +145,12 @@ class FixedLeverXStream(LtiFbsStream):
     def _window_inputs(self, starts: np.ndarray, solver=None) -> np.ndarray:
         LC = self._LC
         k = (self.solver if solver is None else solver).gain
-        vx = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], LC)[starts - self._x0]
-        vy = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], LC)[starts - self._x0]
+        if starts.size == 1:  # one window (the effort ladder): plain slices
+            i = int(starts[0]) - self._x0
+            vx, vy = self._x[i:i + LC, 0][None], self._x[i:i + LC, 1][None]
+        else:
+            vx = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], LC)[starts - self._x0]
+            vy = np.lib.stride_tricks.sliding_window_view(self._x[:, 1], LC)[starts - self._x0]
         return vx @ k[:, :LC].T + vy @ k[:, LC:].T  # K [x_C; y_C] of every window, (n_win, 2 n_up)
 
     def _past_effect(self, solver, j: int) -> np.ndarray:
