@@ -24,7 +24,7 @@ from .planning import Chunk, Reposition
 __all__ = ["Realigner", "aligned", "at_boundaries", "firmware_travel_s", "refuse_feed_override"]
 
 
-def aligned(align: "Realigner", ch: Chunk, path: str) -> list[Chunk]:
+def aligned(align: Realigner, ch: Chunk, path: str) -> list[Chunk]:
     """``align.push(ch)``; a compensation error names the file and the chunk's first line, or for a bed's
     mass past its schedule (an error with ``payload_kg``) the line where the deposited mass got there."""
     try:

@@ -15,8 +15,20 @@ from typing import Any
 import numpy as np
 
 from ...errors import CompensationError
-from ..builders import (ROBUST_WEIGHT, _flag, _lti_plants, _positive, _robust_impulses, _robust_solver, _settings,
-                        _solver, _split_options, _stable_solvers, _update_given, check_options)
+from ..builders import (
+    ROBUST_WEIGHT,
+    _flag,
+    _lti_plants,
+    _positive,
+    _robust_impulses,
+    _robust_solver,
+    _settings,
+    _solver,
+    _split_options,
+    _stable_solvers,
+    _update_given,
+    check_options,
+)
 from ..compensator import FbsCompensator, IdentityMap
 from ..core.lti import LtiFbsStream, LtiWindowSolver
 from ..core.settings import SETTING_NAMES
