@@ -48,12 +48,16 @@ def _choice(value: str, label: str, load: Callable) -> dict:
         profile = load()
     except GcodeFbsError as exc:
         return {"value": value, "label": label, "kind": None, "error": str(exc)}
-    return {"value": value, "label": label, "kind": profile.kind, "machine": profile.name}
+    return {"value": value, "label": label, "kind": profile.kind, "machine": profile.name,
+            "auto": comp_table.resolve("auto", profile.kind, profile)}
 
 
 def mode_choices(kind: str) -> list[dict]:
     """The compensation modes a machine kind supports (``auto`` first, naming what it picks)."""
-    modes = [{"value": "auto", "label": f"auto (best for a {kind} machine: {comp_table.AUTO[kind]})"}]
+    picks = comp_table.AUTO[kind]
+    if kind in comp_table.AUTO_PAYLOAD:  # a bed-slinger profile ([payload]) schedules on the print's mass
+        picks += f"; {comp_table.AUTO_PAYLOAD[kind]} on a profile with [payload]"
+    modes = [{"value": "auto", "label": f"auto (best for a {kind} machine: {picks})"}]
     modes += [{"value": s.name, "label": f"{s.name}: {s.summary}"} for s in comp_table.TABLE if kind in s.kinds]
     return modes
 

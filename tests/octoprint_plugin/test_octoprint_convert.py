@@ -124,3 +124,15 @@ def test_choices_and_validation(tmp_path):
     assert resolve_profile("mine.toml", tmp_path) == str(tmp_path / "mine.toml")
     assert resolve_profile("hframe_ender5", tmp_path) == "hframe_ender5"
     assert validate("mine.toml", "auto", tmp_path) is not None  # a broken user profile is refused
+
+
+def test_auto_label_and_profile_choice_say_what_auto_runs():
+    """A bed-slinger profile's auto is the payload schedule, not the kind's default (the label said the latter)."""
+    cart = mode_choices("cartesian")[0]["label"]
+    assert "fbs-payload on a profile with [payload]" in cart
+    assert "payload" not in mode_choices("hframe")[0]["label"]
+    from gcode_fbs.octoprint_plugin.convert import profile_choices
+
+    by_name = {c["value"]: c for c in profile_choices(None)}
+    assert by_name["cartesian_generic"]["auto"] == "fbs-payload"
+    assert by_name["hframe_ender5"]["auto"] == "fbs-racking-robust"
