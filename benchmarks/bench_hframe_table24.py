@@ -156,7 +156,7 @@ def speed(profile) -> None:
         src = pathlib.Path(tmp) / "tiled.gcode"
         copies = build_tiled_print(src)
         print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process, so its peak RSS is its own):")
-        for mode in ("none", "fbs", "fbs-racking"):
+        for mode in ("none", "fbs", "fbs-racking", "auto"):  # auto: fbs-racking-robust, effort-bounded (issue 16)
             res = subprocess.run([sys.executable, "-c", _CHILD, str(src), str(pathlib.Path(tmp) / "out.gcode"), mode],
                                  capture_output=True, text=True)
             if res.returncode:

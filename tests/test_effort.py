@@ -229,3 +229,16 @@ def test_bound_holds_on_slicer_files(profile_name, file_name, mode):
     cmd, comp = run(prof, mode, planned, chunk=65536)
     excess = (hframe_excess if prof.kind == "hframe" else cartesian_excess)(prof, planned, cmd)
     assert excess <= 1.0 + 1e-6 or comp.effort_failures(), excess
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_sliding_max_equals_the_windowed_maximum(seed):
+    """The plan's peak over a window (the junction allowance) as shifted maxima: the windowed max exactly."""
+    from gcode_fbs.fbs.core.effort import _sliding_max  # noqa: PLC0415
+
+    rng = np.random.default_rng(seed)
+    for n in (5, 6, 37, 2000):
+        a = rng.normal(size=n) * 10.0 ** rng.integers(-3, 4)
+        for w in (1, 3, 5):
+            want = np.array([a[j:j + w].max() for j in range(n - w + 1)])
+            np.testing.assert_array_equal(_sliding_max(a, w), want)

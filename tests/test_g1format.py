@@ -67,3 +67,31 @@ def test_non_finite_values_are_written_as_python_writes_them():
     vals = np.array([[np.nan, 1.0, 2.0, np.inf, 100.0], [1.0, -np.inf, 0.0, 0.0, np.nan]])
     changed = np.array([[True, True, False, True], [True, True, False, False]])
     assert G1Block(vals, changed, DECIMALS).text() == b"G1 Xnan Y1.0000 Einf F100.000\nG1 X1.0000 Y-inf Fnan\n"
+
+
+@pytest.mark.parametrize("decimals", [1, 2, 3, 4, 5])
+@pytest.mark.parametrize("suffix", [b"", b"\n"])
+def test_fraction_table_is_each_number_zero_padded(decimals, suffix):
+    """The numpy-built table holds exactly the strings str(i).zfill(d) would give, then b''."""
+    from gcode_fbs.output import _g1format  # noqa: PLC0415
+
+    tbl = _g1format._fracs(decimals, suffix)
+    assert tbl.shape == (10**decimals + 1,)
+    assert tbl.dtype.itemsize == 1 + decimals + len(suffix)
+    assert tbl[-1] == b""
+    for i in np.random.default_rng(decimals).integers(0, 10**decimals, 400).tolist() + [0, 10**decimals - 1]:
+        assert tbl[i] == b"." + str(i).zfill(decimals).encode() + suffix
+
+
+@pytest.mark.parametrize("n", [1, 256, 257, 5000, 1 << 17])
+def test_head_table_is_label_sign_integer(n):
+    from gcode_fbs.output import _g1format  # noqa: PLC0415
+
+    _g1format._head_tables.pop(" Q", None)
+    tbl = _g1format._heads(" Q", n)
+    size = (tbl.shape[0] - 1) // 2
+    assert size >= min(n, 1 << 17) and size in (256, 512, 8192, 1 << 17)
+    assert tbl[-1] == b""
+    for i in np.random.default_rng(n).integers(0, size, 300).tolist() + [0, size - 1]:
+        assert tbl[i] == f" Q{i}".encode() and tbl[size + i] == f" Q-{i}".encode()
+    _g1format._head_tables.pop(" Q", None)

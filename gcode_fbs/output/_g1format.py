@@ -34,8 +34,9 @@ def _heads(label: str, n: int) -> np.ndarray:
     tbl = _head_tables.get(label)
     if tbl is None or (tbl.shape[0] - 1) // 2 < n:
         size = min(1 << max(8, int(n - 1).bit_length()), _INT_TABLE_MAX)
-        digits = [str(i) for i in range(size)]
-        tbl = np.array([(label + d).encode() for d in digits] + [(label + "-" + d).encode() for d in digits] + [b""])
+        digits = np.arange(size).astype(f"S{len(str(size - 1))}")  # str(i), as bytes (numpy, not a Python loop)
+        tbl = np.concatenate([np.char.add(label.encode(), digits), np.char.add((label + "-").encode(), digits),
+                              np.array([b""])]).astype(f"S{len(label) + 1 + len(str(size - 1))}")
         _head_tables[label] = tbl
     return tbl
 
@@ -44,8 +45,18 @@ def _fracs(decimals: int, suffix: bytes) -> np.ndarray:
     """b'.000' .. b'.999' (``decimals`` digits) each followed by ``suffix``, then b''."""
     key = (decimals, suffix)
     tbl = _frac_tables.get(key)
-    if tbl is None:
+    if tbl is None and decimals < 1:
         tbl = np.array([b"." + str(i).zfill(decimals).encode() + suffix for i in range(10**decimals)] + [b""])
+    elif tbl is None:  # the same strings built as a byte matrix: 10**decimals of them, a Python loop was slow
+        i = np.arange(10**decimals)
+        width = 1 + decimals + len(suffix)
+        buf = np.zeros((i.size + 1, width), np.uint8)  # the last row: b'' (all padding)
+        buf[:-1, 0] = ord(".")
+        for j in range(decimals):
+            buf[:-1, 1 + j] = (i // 10 ** (decimals - 1 - j)) % 10 + ord("0")
+        if suffix:
+            buf[:-1, 1 + decimals:] = np.frombuffer(suffix, np.uint8)
+        tbl = buf.view(f"S{width}").ravel()
         _frac_tables[key] = tbl
     return tbl
 

@@ -34,6 +34,18 @@ PLAN_WINDOW = 2
 SLACK = 1e-9
 
 
+def _sliding_max(a: np.ndarray, w: int) -> np.ndarray:
+    """``sliding_window_view(a, w).max(axis=1)`` as ``w`` shifted maxima (the same values; the strided
+    reduction over a short axis was the larger part of a bounded window's check)."""
+    m = a.shape[0] - w + 1
+    if m <= 0:
+        return a[:0]
+    out = a[:m].copy()
+    for k in range(1, w):
+        np.maximum(out, a[k:k + m], out=out)
+    return out
+
+
 @dataclass(frozen=True, slots=True)
 class AxisBound:
     """Symmetric limits of one stream's command: ``|a| <= accel_mm_s2``, ``|v| <= velocity_mm_s``."""
@@ -89,8 +101,8 @@ class EffortLimiter:
         pa = np.abs(plan[2:] - 2.0 * plan[1:-1] + plan[:-2]) / (self.dt_s * self.dt_s)
         pv = np.abs(plan[2:] - plan[1:-1]) / self.dt_s
         w = 2 * PLAN_WINDOW + 1
-        pa = np.lib.stride_tricks.sliding_window_view(pa, w).max(axis=1)[:n]
-        pv = np.lib.stride_tricks.sliding_window_view(pv, w).max(axis=1)[:n]
+        pa = _sliding_max(pa, w)[:n]
+        pv = _sliding_max(pv, w)[:n]
         return np.minimum(a_lo, -pa), np.maximum(a_hi, pa), np.minimum(v_lo, -pv), np.maximum(v_hi, pv)
 
     def violation(self, c: np.ndarray, i0: int, plan: np.ndarray | None = None) -> tuple[int, float, float, str] | None:
