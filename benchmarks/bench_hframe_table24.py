@@ -36,15 +36,16 @@ import tempfile  # noqa: E402
 import time  # noqa: E402
 
 import numpy as np  # noqa: E402
-from bench_planner import build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
 
 from gcode_fbs import compensation  # noqa: E402
 from gcode_fbs.dynamics.simulate import simulate_plant  # noqa: E402
 from gcode_fbs.errors import CompensationError  # noqa: E402
 from gcode_fbs.fbs.hframe.racking import racking_full  # noqa: E402
-from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um  # noqa: E402
+from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
+
+from bench_planner import build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
 
 THESIS = {  # Table 2.4, RMS / max µm
     ("none", "baseline"): (127.39, 341.85), ("none", "high"): (180.01, 1374.3),
@@ -143,7 +144,7 @@ def speed(profile) -> None:
     print("\nSpeed (one core):")
     traj, _ = thesis_rectangle(150.0, 1e4, 5e7, rest_before_s=0.0, rest_after_s=0.0)
     big = np.tile(traj, (300, 1))
-    for mode in ("fbs", "fbs-racking"):
+    for mode in ("fbs", "fbs-racking", "fbs-racking-robust"):
         comp = compensation.build(mode, profile, {})
         t0 = time.perf_counter()
         for i in range(0, big.shape[0], 65536):
@@ -156,7 +157,7 @@ def speed(profile) -> None:
         src = pathlib.Path(tmp) / "tiled.gcode"
         copies = build_tiled_print(src)
         print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process, so its peak RSS is its own):")
-        for mode in ("none", "fbs", "fbs-racking", "auto"):  # auto: fbs-racking-robust, effort-bounded (issue 16)
+        for mode in ("none", "fbs", "fbs-racking", "fbs-racking-robust"):
             res = subprocess.run([sys.executable, "-c", _CHILD, str(src), str(pathlib.Path(tmp) / "out.gcode"), mode],
                                  capture_output=True, text=True)
             if res.returncode:

@@ -11,16 +11,30 @@
 from __future__ import annotations
 
 import collections
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
 from .compensation import Identity
-from .errors import CompensationError, GcodeError
+from .errors import CompensationError, GcodeError, GcodeFbsError
 from .gcode.model import FeedOverride, ModalState, Move, ObjectMark, Passthrough, StateChange, Stop
 from .planning import Chunk, Reposition
 
-__all__ = ["Realigner", "at_boundaries", "firmware_travel_s", "refuse_feed_override"]
+__all__ = ["Realigner", "aligned", "at_boundaries", "firmware_travel_s", "refuse_feed_override"]
+
+
+def aligned(align: Realigner, ch: Chunk, path: str) -> list[Chunk]:
+    """``align.push(ch)``; a compensation error names the file and the chunk's first line, or for a bed's
+    mass past its schedule (an error with ``payload_kg``) the line where the deposited mass got there."""
+    try:
+        return align.push(ch)
+    except GcodeFbsError as exc:
+        k = 0
+        at_kg, pay = getattr(exc, "payload_kg", None), align.last_payload_kg
+        if at_kg is not None and pay is not None and pay.size and pay[-1] >= at_kg:
+            k = int(np.argmax(pay >= at_kg))
+        raise exc.located(path, int(ch.line[k]) or None) from None
 
 
 class Realigner:
@@ -31,6 +45,7 @@ class Realigner:
         #: with ``deposit`` (a :class:`~gcode_fbs.planning.deposition.DepositedMass`), a compensator that
         #: ``takes_payload`` gets the mass deposited at each sample beside the samples
         self.deposit = deposit
+        self.last_payload_kg: np.ndarray | None = None  # the deposited mass of the last chunk pushed
         #: with ``rebuild``, a fresh compensator takes over at every Reposition (a G28 in the
         #: middle of the file): the machine homes there, so no correction may stream across
         #: the jump of the planned position (the old one finishes first).
@@ -79,6 +94,7 @@ class Realigner:
         self.n_in += len(ch)
         n = len(ch)
         pay = self.deposit.push(ch.e_mm) if self.deposit is not None else None
+        self.last_payload_kg = pay
         cuts: list[int] = []
         if self.rebuild is not None and ch.markers:
             cuts = sorted({mk.index - ch.start_index for mk in ch.markers

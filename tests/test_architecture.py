@@ -54,7 +54,6 @@ LAYER_OF = {
     "safety": "compensation",  # fbs windows read its gain bound
     "output": "output",  # timed G-code, G1 text, decimation, step rules, step tables, atomic files
     "firmware": "analysis",
-    "firmware_check": "analysis",
     "cancellation": "analysis",  # the firmware's object cancellation
     "metrics": "analysis",
     "metrics_delta": "analysis",
@@ -71,9 +70,7 @@ LAYER_OF = {
 
 #: Today's violations (importer, imported), in files other issues own.  The list must
 #: shrink: the test fails if an entry here is no longer a violation.
-KNOWN = {
-    ("firmware_check", "pipeline"),  # simulate --firmware plans the file through process_file()
-}
+KNOWN: set[tuple[str, str]] = set()
 
 #: The numerical core: numpy in, numpy out.
 CORE = ("planning", "machines", "dynamics", "fbs", "shapers", "metrics")
@@ -190,7 +187,7 @@ def test_resolution_of_relative_and_lazy_imports():
     assert {"errors", "machines.delta", "dynamics.lti", "dynamics.delta.param",
             "dynamics.delta.parts"} <= targets("dynamics.delta.model")
     assert {"fbs.builders", "shapers.compensators"} <= targets("compensation")  # by name
-    lazy = [(t, line) for t, kind, line, _ in EDGES["firmware_check"] if t == "pipeline" and kind == "import"]
+    lazy = [(t, line) for t, kind, line, _ in EDGES["simulation.firmware_check"] if t == "pipeline" and kind == "import"]
     assert lazy, "the import of process_file inside run_through_firmware is missed"
     assert "" in targets("output.steps")  # from .. import __version__
     assert layer_of("gcode.reader") == "reading" and layer_of("output.writer") == "output"
@@ -336,3 +333,14 @@ def test_core_loads_without_the_edges():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == ""
 
+
+
+def test_ruff_is_clean():
+    """``ruff check`` with pyproject.toml's [tool.ruff] finds nothing in the repository."""
+    try:
+        import ruff  # noqa: F401  (the PyPI package that ships the binary)
+    except ImportError:
+        pytest.skip("ruff is not installed (pip install -e '.[test]' brings it)")
+    res = subprocess.run([sys.executable, "-m", "ruff", "check", "--no-cache", "--output-format", "concise", str(REPO)],
+                         capture_output=True, text=True, cwd=REPO)
+    assert res.returncode == 0, res.stdout[-4000:] + res.stderr[-2000:]

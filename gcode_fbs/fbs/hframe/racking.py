@@ -30,6 +30,7 @@ used for Fig. 2.7.
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
@@ -38,8 +39,8 @@ from scipy.signal import lfilter
 
 from ...errors import CompensationError
 from ..core.bspline import normalized_basis_matrix, uniform_kernel
-from ..core.filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
 from ..core.cache import solver as cached_solver
+from ..core.filtered import TruncatedImpulse, filtered_kernel, shifted_columns, truncate_impulse
 from ..core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, past_count, window_matrices
 from ..core.settings import WindowSettings
 from ..core.stream import WindowStream
@@ -126,7 +127,8 @@ class DecoupledRackingStream:
             def make(lam):
                 return cached_solver(LtiWindowSolver, solver.impulses, solver.settings, row0=solver.row0,
                                      weights=solver.weights, effort_weight=lam)
-        return EffortLimiter([solver] + [make(lam) for lam in ladder[1:]], x_bound if axis == "x" else y_bound, dt_s)
+        rungs = [functools.partial(make, lam) for lam in ladder[1:]]  # built when first needed
+        return EffortLimiter([solver] + rungs, x_bound if axis == "x" else y_bound, dt_s)
 
     def _x_stream(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, rcond: float):
         """x by Eq. (C.3) at the design lever if its recursion is stable, else by Eq. (B.3) alone."""
