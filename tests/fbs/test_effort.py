@@ -252,3 +252,16 @@ def test_shapers_are_bounded_by_the_plan(tmp_path):
         peak_span = np.lib.stride_tricks.sliding_window_view(pad, 2 * span + 1).max(axis=1)
         assert (np.abs(acc(cmd[:, i])) <= np.maximum(a_lim, peak_span) * (1 + 1e-9)).all()
         assert np.abs(acc(cmd[:, i])).max() > 0.5 * prof.limits.accel_mm_s2  # the check is not vacuous
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_window_max_equals_the_windowed_maximum(seed):
+    """The plan's peak over 2 W + 1 samples (the junction allowance) by shifts: the windowed max exactly."""
+    from gcode_fbs.fbs.core.effort import PLAN_WINDOW, _window_max  # noqa: PLC0415
+
+    rng = np.random.default_rng(seed)
+    w = 2 * PLAN_WINDOW + 1
+    for n in (1, 2, 37, 2000):
+        v = rng.normal(size=n + w - 1) * 10.0 ** rng.integers(-3, 4)
+        want = np.array([v[j:j + w].max() for j in range(n)])
+        np.testing.assert_array_equal(_window_max(v, n), want)
