@@ -16,10 +16,7 @@ MAX_FUNCTION_LINES = 100
 
 #: Functions over the limit that other work items split; each names its issue.
 #: Remove an entry when its function is split (the test fails on a stale entry too).
-ALLOWED_LONG = {
-    "output/step_rules.py:merge_short_segments",  # issue 18 item 3 (step-rule side), 111 lines
-    "output/step_rules.py:lengthen_short_segments",  # issue 18 item 3 (step-rule side), 134 lines
-}
+ALLOWED_LONG: set[str] = set()
 
 #: The output package's modules.
 OUTPUT_MODULES = {n for n in ("gcode_fbs.output." + p.stem for p in (PACKAGE / "output").glob("*.py"))

@@ -259,24 +259,40 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
     if bad.size == 0:
         return keep, 0, points
     corner = _corners(points[:, :3], q, thr)
+    hard = _merge_hard(hard, dq, de)
+    t_l = np.asarray(t_s, dtype=float) if (t_s is not None and max_s > 0) else None
+    short = _greedy_merge(keep, bad, q, qe, hard, corner, thr, thr_e, t_l, max_s)
+    return keep, short, _hold_still_short(points, keep, q, qe, thr, t_s, max_s)
+
+
+def _merge_hard(hard: np.ndarray, dq: np.ndarray, de: np.ndarray) -> np.ndarray:
+    """The points the merge keeps whatever: the given ones, the edges of rests, and the ends of
+    every E-only stretch (XYZ exactly still, E moving: written E-only, never merged into the
+    XYZ motion around it)."""
     hard = hard | _rest_edges(dq, de)
-    # An E-only stretch (XYZ exactly still, E moving) keeps its ends: it is written E-only,
-    # never merged into the XYZ motion around it.
     e_only = (dq == 0.0) & (de != 0.0)
     if e_only.any():
         edge = np.flatnonzero(np.diff(e_only.astype(np.int8)) != 0) + 1
         hard[edge] = True
+    return hard
+
+
+def _greedy_merge(keep_l: np.ndarray, bad: np.ndarray, q: np.ndarray, qe_l: np.ndarray, hard_l: np.ndarray,
+                  corner_l: np.ndarray, thr: float, thr_e: float, t_l: np.ndarray | None, max_s: float) -> int:
+    """The greedy walk of :func:`merge_short_segments` from each short segment's start (``bad``):
+    clears ``keep_l`` in place and returns the count of segments still short.
+
+    Scalar access, only around the short segments (few: the sample-level pass lengthened the
+    rest).  Nothing before the first short segment is looked at (lo): the pass has always
+    worked from there.
+    """
     short = 0
     b = 0
     nb = bad.size
-    # scalar access from here, only around the short segments (few: the sample-level pass lengthened the rest).
-    # Nothing before the first short segment is looked at (lo): the pass has always worked from there.
     lo = int(bad[0])
     q0, q1, q2 = q[:, 0], q[:, 1], q[:, 2]
-    qe_l, hard_l, corner_l, keep_l = qe, hard, corner, keep
-    last = n - 1
+    last = q.shape[0] - 1
     bad_l = bad.tolist()
-    t_l = np.asarray(t_s, dtype=float) if (t_s is not None and max_s > 0) else None
     while b < nb:
         i = bad_l[b]  # kept: the start of a short segment
         j = i + 1
@@ -306,9 +322,14 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
                     short += 1
         while b < nb and bad_l[b] < j:
             b += 1
-    # A short XYZ move left between kept points (before a hard point) with no E: hold XYZ still
-    # there instead (a copy: the caller's points are not changed); its sub-threshold motion
-    # goes into the next segment.
+    return short
+
+
+def _hold_still_short(points: np.ndarray, keep: np.ndarray, q: np.ndarray, qe: np.ndarray, thr: float,
+                      t_s: np.ndarray | None, max_s: float) -> np.ndarray:
+    """A short XYZ move left between kept points (before a hard point) with no E: XYZ held still
+    there instead (in a copy: the caller's points are not changed); its sub-threshold motion
+    goes into the next segment."""
     idx = np.flatnonzero(keep)
     qk = q[idx]
     dk = _max_abs_cols(np.diff(qk, axis=0))
@@ -321,7 +342,7 @@ def merge_short_segments(points: np.ndarray, hard: np.ndarray, rules: StepRules,
         points = points.copy()
         for k in still_short.tolist():
             points[idx[k + 1], :3] = points[idx[k], :3]
-    return keep, short, points
+    return points
 
 
 def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarray, hard: np.ndarray,
@@ -388,6 +409,17 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     direct = _meets(Q, qe, np.arange(last), nxt, thr, thr_e)
     direct[K[:-1]] = ok
     ctx.nxt, ctx.direct = nxt, direct
+    V, N, absorb, info_h, info_c = _reach_all(ctx, K, hard_idx, direct, ok, m, last)
+    comp, A, B, levels = _double(V, N, absorb, m, last)
+    seeds, edits = _walk(ctx, K, V, N, comp, A, B, info_h, info_c, last)
+    return _kept(V, comp, A.size, seeds, levels, edits, m)
+
+
+def _reach_all(ctx: _Walk, K: np.ndarray, hard_idx: np.ndarray, direct: np.ndarray, ok: np.ndarray, m: int,
+               last: int) -> tuple:
+    """The successor of every sample the walk of :func:`lengthen_short_segments` can reach:
+    ``(V, N, absorb, info_h, info_c)``: the reachable samples (sorted), each one's next segment
+    end, whether it is absorbed, and at the starts that depend on the segment before, h and the corner."""
     N = np.empty(m, dtype=np.int64)
     absorb = np.zeros(m, dtype=bool)
     done = np.zeros(m + 1, dtype=bool)
@@ -415,6 +447,12 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
             nx = nx[np.concatenate(([True], nx[1:] != nx[:-1]))]
         todo = nx
     V = np.flatnonzero(done[:m])  # the reachable samples, sorted; last ones terminal
+    return V, N, absorb, info_h, info_c
+
+
+def _double(V: np.ndarray, N: np.ndarray, absorb: np.ndarray, m: int, last: int) -> tuple:
+    """Pointer doubling over the plain successors: ``(comp, A, B, levels)``, where ``A`` is where
+    each reachable sample's plain stretch ends and ``B`` the point before that (-1: itself)."""
     comp = np.full(m, -1, dtype=np.int64)
     comp[V] = np.arange(V.size)
     nv = V.size
@@ -432,7 +470,15 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
         B = np.where(moved, B[A], B)
         A = A2
         levels.append(A)
-    # the walk: plain stretches by the doubling, the starts that depend on the segment before in Python
+    return comp, A, B, levels
+
+
+def _walk(ctx: _Walk, K: np.ndarray, V: np.ndarray, N: np.ndarray, comp: np.ndarray, A: np.ndarray,
+          B: np.ndarray, info_h: np.ndarray, info_c: np.ndarray, last: int) -> tuple[list, list]:
+    """The walk: plain stretches by the doubling, the starts that depend on the segment before in
+    Python.  Returns the seeds (in the doubling's numbering) and the edits ``(sample dropped,
+    samples kept instead)``, in order."""
+    Q, qe, thr = ctx.Q, ctx.qe, ctx.thr
     seeds = []
     edits = []  # (sample dropped, samples kept instead), in order
     rem = []  # (x, h, the point before x) of each short remainder
@@ -466,6 +512,11 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     if rem:
         it = iter(_remainders(Q, qe, rem, thr))
         edits = [(x, new if new is not None else next(it)) for x, new in edits]
+    return seeds, edits
+
+
+def _kept(V: np.ndarray, comp: np.ndarray, nv: int, seeds: list, levels: list, edits: list, m: int) -> np.ndarray:
+    """The kept sample indices: every point the seeds' plain stretches pass through, then the edits."""
     mark = np.zeros(nv, dtype=bool)
     S = np.asarray(seeds, dtype=np.int64)
     mark[S] = True
