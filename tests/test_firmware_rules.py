@@ -391,3 +391,59 @@ def test_klipper_move_times_match_a_per_move_computation(seed):
     np.testing.assert_allclose(p.geometry.length_mm, d, rtol=1e-9)
     np.testing.assert_allclose(p.nominal_mm_s, v, rtol=1e-12)
     np.testing.assert_allclose(p.duration_s, d / v, rtol=1e-6, atol=1e-6)
+
+
+# ------------------------------------------------------------------ Marlin: G4 (gcode/G4.cpp)
+
+
+def test_marlin_g4_waits_for_the_queue_to_empty_then_the_dwell():
+    """Marlin ``gcode/G4.cpp``: ``planner.synchronize()`` then ``dwell(P ms)``; the move after it is
+    planned from an empty buffer, so the move before ends at rest and the next starts from rest."""
+    moves = [((10.0, 0.0, 0.0), 50.0), ((20.0, 0.0, 0.0), 50.0), ((30.0, 0.0, 0.0), 50.0)]
+    model = MarlinModel(MarlinSettings(max_segments_per_s=math.inf, slowdown=False))  # all 3 queued at t = 0
+    plain = model.plan(moves, LIM)
+    dw = model.plan(moves, LIM, dwells=[(2, 0.25)])
+    # without the G4 the blocks run through at speed; with it the second ends at rest, the third starts there
+    assert plain.v_exit_mm_s[1] == pytest.approx(50.0)
+    assert dw.v_exit_mm_s[1] == pytest.approx(0.05) and dw.v_entry_mm_s[2] == 0.0
+    t_end1 = dw.t_start_s[1] + dw.duration_s[1]
+    # the third line reaches the planner when the dwell ends: an empty buffer, the first-move delay (100 ms)
+    assert dw.t_start_s[2] == pytest.approx(t_end1 + 0.25 + 0.1, abs=1e-12)
+    # a lone 10 mm block at 50 mm/s, a = 1000: 0.05 s up, 7.5 mm cruise, 0.05 s down (to 0.05 mm/s)
+    assert dw.duration_s[2] == pytest.approx(0.05 + 7.5 / 50.0 + 0.05, abs=1e-4)
+    assert dw.info["dwell_s"] == pytest.approx(0.25)
+
+
+def test_marlin_g4_after_the_last_move_and_several_in_a_row_add_up():
+    """Consecutive G4s each wait (the queue is already empty for the second); one after the last move
+    lengthens the run."""
+    moves = [((10.0, 0.0, 0.0), 50.0), ((20.0, 0.0, 0.0), 50.0)]
+    model = MarlinModel(MarlinSettings(**FREE))
+    a = model.plan(moves, LIM, dwells=[(1, 0.1), (1, 0.05), (2, 0.2)])
+    b = model.plan(moves, LIM, dwells=[(1, 0.15)])
+    assert a.t_start_s[1] == pytest.approx(b.t_start_s[1], abs=1e-12)
+    assert a.t_end_s == pytest.approx(b.t_end_s + 0.2, abs=1e-12)
+
+
+def test_marlin_g4_behind_a_dropped_move_keeps_its_distance():
+    """A move Marlin drops (under MIN_STEPS_PER_SEGMENT, planner.cpp) before a G4 joins the block after the
+    dwell: no position is lost, and the dwell still waits for the queue."""
+    moves = [((10.0, 0.0, 0.0), 50.0), ((10.02, 0.0, 0.0), 1.0), ((20.0, 0.0, 0.0), 50.0)]  # 0.02 mm = 1.6 steps
+    plan = MarlinModel(MarlinSettings(**FREE)).plan(moves, LIM, dwells=[(2, 0.02)])
+    assert plan.info["dropped"].tolist() == [1] and len(plan.geometry) == 2
+    np.testing.assert_allclose(plan.geometry.start_mm[1], (10.0, 0.0, 0.0))
+    assert plan.geometry.length_mm[1] == pytest.approx(10.0)
+    assert plan.t_start_s[1] == pytest.approx(plan.t_start_s[0] + plan.duration_s[0] + 0.02, abs=1e-12)
+
+
+def test_run_timed_gcode_executes_g4_lines_on_marlin():
+    """A file's ``G4 P<ms>`` / ``G4 S<s>`` reach the Marlin model through run_timed_gcode (S wins, as in Marlin)."""
+    from gcode_fbs.firmware import timed_dwells
+    from gcode_fbs.gcode.reader import read_events
+
+    text = b"G21\nG90\nG1 X10 F3000\nG4 P250\nG1 X20\nG4 S0.5 P9\n"
+    events = list(read_events(io.BytesIO(text)))
+    assert timed_dwells(events) == [(1, 0.25), (2, 0.5)]
+    _, _, plain = run_timed_gcode([e for e in events if getattr(e, "reason", None) != "dwell"], "marlin", LIM, **FREE)
+    _, _, plan = run_timed_gcode(events, "marlin", LIM, **FREE)
+    assert plan.t_end_s > plain.t_end_s + 0.75 - 1e-9  # both dwells, plus the stop at the first

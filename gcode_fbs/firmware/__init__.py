@@ -37,6 +37,7 @@ __all__ = [
     "get_model",
     "moves_from_events",
     "plan_moves",
+    "timed_dwells",
     "timed_moves",
     "sample_plan",
 ]
@@ -104,13 +105,25 @@ def timed_moves(events: Iterable[Any]) -> tuple[list[tuple[tuple[float, float, f
     return _move_list(events, with_e=True)
 
 
-def _move_list(events: Iterable[Any], *, with_e: bool) -> tuple[list, tuple, list[int]]:
+def timed_dwells(events: Iterable[Any]) -> list[tuple[int, float]]:
+    """The dwells (``G4``: ``Stop`` events with ``reason == "dwell"``) of a timed file's events, as
+    ``(m, dwell_s)``: ``m`` the number of :func:`timed_moves` moves before it (what ``MarlinModel.plan`` takes)."""
+    dwells: list[tuple[int, float]] = []
+    _move_list(events, with_e=True, dwells=dwells)
+    return dwells
+
+
+def _move_list(events: Iterable[Any], *, with_e: bool, dwells: list | None = None) -> tuple[list, tuple, list[int]]:
     """``(moves, start_mm, lines)`` of the events with an end, a feed and a start: ``(end, feed, de)``
-    per move with ``with_e`` (E-only moves kept), else ``(end, feed)`` (moves without XYZ motion left out)."""
+    per move with ``with_e`` (E-only moves kept), else ``(end, feed)`` (moves without XYZ motion left out).
+    With ``dwells`` (a list), each dwell's ``(moves before it, dwell_s)`` is appended to it."""
     moves: list = []
     lines: list[int] = []
     start = None
     for ev in events:
+        if dwells is not None and getattr(ev, "reason", None) == "dwell":
+            dwells.append((len(moves), float(getattr(ev, "dwell_s", 0.0) or 0.0)))
+            continue
         end = getattr(ev, "end", None)
         feed = getattr(ev, "feed_mm_s", None)
         st = getattr(ev, "start", None)
@@ -128,15 +141,18 @@ def _move_list(events: Iterable[Any], *, with_e: bool) -> tuple[list, tuple, lis
 
 
 def plan_moves(firmware: str, moves: Sequence, limits: MotionLimits, *, start_mm: Sequence[float] = (0.0, 0.0, 0.0),
-               **settings: Any) -> tuple[Plan, FirmwareRefusal | None]:
+               dwells: Sequence[tuple[int, float]] = (), **settings: Any) -> tuple[Plan, FirmwareRefusal | None]:
     """Plan ``moves`` with a firmware model; a refusal stops the run there.
 
     Returns ``(plan, refusal)``: on a refusal, the plan of what the firmware executed
     before it stopped (empty if it refused the first move) and the refusal; else the
-    whole plan and None.
+    whole plan and None.  ``dwells`` (``G4``: ``(moves before it, s)``) are executed by the Marlin
+    model (Klipper's is not given them: the writer writes no G4 for Klipper).
     """
     model = get_model(firmware, **settings)
     try:
+        if dwells and isinstance(model, MarlinModel):
+            return model.plan(moves, limits, start_mm=start_mm, dwells=dwells), None
         return model.plan(moves, limits, start_mm=start_mm), None
     except FirmwareRefusal as ref:
         before = ref.plan if ref.plan is not None else model.plan([], limits, start_mm=start_mm)
@@ -195,10 +211,13 @@ def run_timed_gcode(
     then starts settled), and the firmware's plan (``plan.stall_s``,
     ``plan.info['slowed']`` for Marlin, ...).  If the firmware refuses a move, the
     run stops there: ``plan.info['refused']`` is ``{"index", "line", "message"}``
-    (the trajectory then holds still at the last executed point).
+    (the trajectory then holds still at the last executed point).  The file's ``G4`` lines are
+    executed by the Marlin model (:meth:`MarlinModel.plan`'s ``dwells``).
     """
+    events = list(events)
     moves, start, lines = timed_moves(events)
-    plan, refusal = plan_moves(firmware, moves, limits, start_mm=start, **settings)
+    dwells = timed_dwells(events)
+    plan, refusal = plan_moves(firmware, moves, limits, start_mm=start, dwells=dwells, **settings)
     plan.info["moves"] = len(moves)
     plan.info["lines"] = lines
     if refusal is not None:

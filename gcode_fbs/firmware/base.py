@@ -243,10 +243,11 @@ class Plan:
 
     @property
     def t_end_s(self) -> float:
-        """When the last block ends (0 for an empty plan)."""
+        """When the last block ends (0 for an empty plan), plus any dwell after it (``info["dwell_after_s"]``)."""
+        after = float(self.info.get("dwell_after_s", 0.0)) if isinstance(self.info, dict) else 0.0
         if len(self.geometry) == 0:
-            return 0.0
-        return float(self.t_start_s[-1] + self.duration_s[-1])
+            return after
+        return float(self.t_start_s[-1] + self.duration_s[-1]) + after
 
     @property
     def stall_s(self) -> float:

@@ -40,6 +40,12 @@ trapezoids, ``S_CURVE_ACCELERATION`` and ``CLASSIC_JERK`` off, ``JD_HANDLE_SMALL
   axis-space (XYZE, motor-space on COREXY) direction, as Marlin's
   ``normalize_junction_vector``.
 
+- ``G4 P<ms>`` / ``S<s>`` (``gcode/G4.cpp``): ``planner.synchronize()`` (every block queued
+  before it runs to its end) and then ``dwell()`` waits the time; no later line reaches the
+  planner before the wait is over, and the block after it starts from an empty buffer (so
+  from rest, after the first-move delay or 3 blocks).  :meth:`MarlinModel.plan` takes the
+  dwells as ``(index of the move after it, seconds)``.
+
 Not modelled: step-rate quantisation of the trapezoid, LIN_ADVANCE, feed-rate
 overrides, the stepper's maximum step frequency, delta segmentation
 (``DELTA_SEGMENTS_PER_SECOND``), float32 arithmetic, G92 (E is accumulated from 0).
@@ -310,6 +316,7 @@ class MarlinModel:
         limits: MotionLimits,
         *,
         start_mm: Sequence[float] = (0.0, 0.0, 0.0),
+        dwells: Sequence[tuple[int, float]] = (),
     ) -> Plan:
         """Simulate the buffer, planner and stepper hand-over; return the executed trapezoids.
 
@@ -321,6 +328,9 @@ class MarlinModel:
             (M201), ``junction_deviation_mm`` (M205 J).
         start_mm : 3 floats
             Where the machine is before the first move.
+        dwells : sequence of (int, float)
+            ``G4`` lines: ``(m, dwell_s)`` for a dwell between moves ``m - 1`` and ``m`` (``m`` may be
+            ``len(moves)``: after the last).  Marlin's ``G4`` waits for the queue to empty, then the time.
         """
         cfg = self.settings
         blocks = marlin_blocks(moves, cfg, start_mm)
@@ -342,6 +352,19 @@ class MarlinModel:
         prev_nominal2 = 0.0
         i = 0
         done = 0
+        # G4: the dwell time each block waits behind (the dwells between its source move and the block before's)
+        gate_s = np.zeros(K)
+        dwell_after_s = 0.0
+        if len(dwells):
+            dm = np.asarray([int(m) for m, _ in dwells], np.int64)
+            ds = np.asarray([max(float(d), 0.0) for _, d in dwells], float)
+            src = np.asarray(geom.source, np.int64)
+            # dwell j sits before block b when source[b-1] < m_j <= source[b] (blocks after dropped moves included)
+            b_of = np.searchsorted(src, dm, side="left")
+            np.add.at(gate_s, b_of[b_of < K], ds[b_of < K])
+            dwell_after_s = float(ds[b_of >= K].sum())
+        gate_open = -math.inf  # the instant the pending dwell ends (inf: it has not started)
+        gated = False
 
         def take(now: float) -> None:
             nonlocal busy, busy_end
@@ -351,7 +374,14 @@ class MarlinModel:
 
         while done < K:
             ring = len(waiting) + (1 if busy >= 0 else 0)
-            t_ins = max(arrival[i], t_last_insert) if (i < K and ring < cap) else math.inf
+            if i < K and gate_s[i] > 0 and not gated:
+                if ring == 0:  # planner.synchronize() is over: dwell() starts now
+                    gate_open = max(t_last_insert, busy_end if busy_end > -math.inf else 0.0, arrival[i] if i == 0 else 0.0)
+                    gate_open += gate_s[i]
+                    gated = True
+                else:
+                    gate_open = math.inf
+            t_ins = max(arrival[i], t_last_insert, gate_open) if (i < K and ring < cap) else math.inf
             t_done = busy_end if busy >= 0 else math.inf
             t_delay = delay_deadline if (busy < 0 and waiting) else math.inf
             now = min(t_ins, t_done, t_delay)
@@ -366,6 +396,8 @@ class MarlinModel:
             if t_ins <= now:
                 b = i
                 i += 1
+                gated = False
+                gate_open = -math.inf
                 t_last_insert = now
                 prev_nominal2 = st.admit(b, waiting, prev_nominal2)
                 was_empty = ring == 0
@@ -381,7 +413,10 @@ class MarlinModel:
             # first-move delay ran out
             delay_deadline = math.inf
             take(now)
-        return st.plan(blocks)
+        plan = st.plan(blocks)
+        plan.info["dwell_s"] = float(sum(max(float(d), 0.0) for _, d in dwells))
+        plan.info["dwell_after_s"] = dwell_after_s
+        return plan
 
     def execute(
         self,
