@@ -117,7 +117,8 @@ def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals:
         "retimed": int(retimed.sum()),
         "retime_tolerance_s": tolerance_s,
         "worst": worst,
-        "planned_total_s": float(own.sum()),
+        "planned_total_s": float(own.sum()) + float(info.get("dwell_s", 0.0)),  # the G1s' times and the G4s'
+        "dwell_s": float(info.get("dwell_s", 0.0)),
         "firmware_total_s": float(plan.t_end_s),
         "firmware_moving_s": float(dur.sum()),
         "dropped": int(np.size(info.get("dropped", ()))),

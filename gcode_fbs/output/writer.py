@@ -198,6 +198,10 @@ class TimedGcodeWriter:
         self.merged_points = 0
         self.short_segments = 0
         self.e_only_holds = 0
+        #: G4 lines written for G1s Marlin would drop, their total time, the rounding carried to the next
+        self.dwells = 0
+        self.dwell_time_s = 0.0
+        self._dwell_carry_s = 0.0
         #: segments Klipper's check_move would refuse as over-extrusion, and the planned instant of the first
         self.over_extrusion = 0
         self.over_extrusion_t_s: float | None = None
@@ -493,6 +497,17 @@ class TimedGcodeWriter:
             d[:, c] = np.round(d[:, c], decs[c])
             vals[:, c] = firm[:, c] if absolute[c] else d[:, c]
         changed = d != 0.0
+        unit = MM_PER_INCH if st.inches else 1.0
+        dwells = None
+        if self.rules is not None and self.rules.min_steps > 0:
+            fw = self._marlin_drops(firm, w, off, unit, changed, decs)
+            if fw is not None:  # Marlin drops some: no G1 for them, their time becomes a G4, their motion joins the next
+                written, d, dropped, last_written = fw
+                changed = (d != 0.0) & written[:, None]
+                for c in range(4):
+                    if not absolute[c]:
+                        vals[:, c] = d[:, c]
+                dwells = self._dwell_texts(dropped, np.diff(t_s))
         if self._first_line and st.absolute_xyz and changed.any():
             # The firmware's position before our first move may not be the one we plan from
             # (synthetic input, a start script that homes): state every axis once.
@@ -507,16 +522,109 @@ class TimedGcodeWriter:
                 self.over_extrusion += int(np.count_nonzero(over))
         dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
         dur = np.diff(t_s)
-        self._track_rates(d[:, :3] * (MM_PER_INCH if st.inches else 1.0), dur, t_s)
+        self._track_rates(d[:, :3] * unit, dur, t_s)
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
         out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS), live=live)
-        self._written = firm[-1].tolist()
+        if dwells is not None:
+            out = _WithDwells(out, *dwells)
+            self._written = last_written  # a dropped row's motion is not written yet
+        else:
+            self._written = firm[-1].tolist()
         if self.record is not None:
             self.record.extend(zip(t_s[:-1][live].tolist(), t_s[1:][live].tolist()))
         self.segments += int(np.count_nonzero(live))
         self.moving_time_s += float(dur[live].sum())
         return out
+
+    def _marlin_drops(self, firm: np.ndarray, w: np.ndarray, off: np.ndarray, unit: float,
+                      changed: np.ndarray, decs: tuple) -> tuple | None:
+        """The G1s Marlin would drop, or None when there are none.
+
+        Marlin ``planner.cpp`` (``_buffer_steps`` / ``_populate_block``): a block under
+        ``MIN_STEPS_PER_SEGMENT`` steps on every motor and E from the planner's position is "queued
+        and done" without moving, and that position stays where the last executed block ended.
+        ``firm`` (n, 4) are the positions the G1s write (file units, logical), ``w`` the last one
+        written (which Marlin executed).  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
+        coordinates (:meth:`StepRules.motor_steps`; for an H-bot Marlin rounds X and Y, not the motors:
+        the counts may differ by one at a boundary).  Returns ``(written (n,) bool, d (n, 4) each
+        row's move from the last written position, dropped rows, the last written position)``: a
+        dropped row gets no G1, its motion joins the next row written; a row with enough E steps but
+        too few on every motor (Marlin would time it by E, ``millimeters = |E|``) is written E-only and
+        its XYZ motion is left to the next.
+        """
+        rules = self.rules
+        n = firm.shape[0]
+        pts = np.vstack([w[None, :], firm])
+        Q = np.rint(rules.motor_steps(pts[:, :3] * unit + off[:3]))
+        QE = np.rint(pts[:, 3] * unit * rules.steps_per_mm_e)
+        ms = rules.min_steps
+        dq = np.abs(np.diff(Q, axis=0))
+        de = np.abs(np.diff(QE))
+        live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
+        cand = live & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
+        if not cand.any():
+            return None
+        written = live.copy()
+        first = int(np.argmax(cand))  # before it every row is written, and moves from the row before
+        ref = first
+        while ref > 0 and not live[ref - 1]:
+            ref -= 1
+        Ql, QEl, P = Q.tolist(), QE.tolist(), pts.tolist()
+        pq, pe, wref = Ql[ref], QEl[ref], list(P[ref])
+        dropped: list[int] = []
+        d = np.diff(pts, axis=0)
+        for k in range(first, n):  # sequential: a dropped row leaves the planner's position behind
+            r = k + 1
+            p = P[r]
+            if p == wref:  # the position written already: no line
+                written[k] = False
+                d[k] = 0.0
+                continue
+            q = Ql[r]
+            m = max(abs(q[0] - pq[0]), abs(q[1] - pq[1]), abs(q[2] - pq[2]))
+            if max(m, abs(QEl[r] - pe)) < ms:
+                written[k] = False
+                d[k] = 0.0
+                dropped.append(k)
+                continue
+            written[k] = True
+            if m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
+                # too few XYZ steps for Marlin (it would time the move by E): written E-only, the XYZ
+                # motion left to the next row that moves enough
+                d[k] = (0.0, 0.0, 0.0, p[3] - wref[3])
+                wref[3] = p[3]
+                pe = QEl[r]
+                continue
+            d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
+            pq, pe, wref = q, QEl[r], list(p)
+        if not dropped:
+            return None
+        for c in range(4):
+            d[:, c] = np.round(d[:, c], decs[c])
+        return written, d, dropped, wref
+
+    def _dwell_texts(self, rows: list, dur: np.ndarray) -> tuple[list[int], list[bytes]]:
+        """``G4 P<ms>`` for each stretch of consecutive dropped rows (``dur``: each row's duration), at its first
+        row: Marlin ``gcode/G4.cpp`` waits for the queue to empty, then the time, which the dropped G1s would
+        have lost.  The rounding to whole milliseconds is carried to the next."""
+        at: list[int] = []
+        texts: list[bytes] = []
+        k = 0
+        while k < len(rows):
+            j = k
+            while j + 1 < len(rows) and rows[j + 1] == rows[j] + 1:
+                j += 1
+            t = float(dur[rows[k] : rows[j] + 1].sum()) + self._dwell_carry_s
+            ms = int(round(t * 1000.0))
+            self._dwell_carry_s = t - ms / 1000.0
+            if ms > 0:
+                at.append(rows[k])
+                texts.append(b"G4 P%d\n" % ms)
+                self.dwells += 1
+                self.dwell_time_s += ms / 1000.0
+            k = j + 1
+        return at, texts
 
     def _track_rates(self, d_mm: np.ndarray, dur: np.ndarray, t_s: np.ndarray) -> None:
         """Peak speed of the written segments and peak per-axis acceleration between them.
@@ -661,6 +769,31 @@ class TimedGcodeWriter:
             return None
         return WrittenRates(self.peak_speed_mm_s, self.peak_speed_t_s, self.peak_accel_mm_s2, self.peak_accel_t_s,
                             INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
+
+
+class _WithDwells:
+    """A :class:`G1Block` with ``G4`` lines spliced in: ``texts[i]`` before the line of row ``at[i]`` (a row
+    without a G1 of its own)."""
+
+    __slots__ = ("block", "at", "texts")
+
+    def __init__(self, block: G1Block, at: list[int], texts: list[bytes]) -> None:
+        self.block, self.at, self.texts = block, at, texts
+
+    def __len__(self) -> int:
+        return len(self.block)
+
+    def text(self, a: int = 0, b: int | None = None) -> bytes:
+        end = len(self.block) if b is None else b
+        parts = []
+        done = a
+        for r, t in zip(self.at, self.texts):
+            if a <= r < end:
+                parts.append(self.block.text(done, r))
+                parts.append(t)
+                done = r
+        parts.append(self.block.text(done, end))
+        return b"".join(parts)
 
 
 def _needs_exact_point(ev: Any) -> bool:
