@@ -269,3 +269,104 @@ def test_rules_off_for_klipper_profiles_but_e_hold_stays():
     prof = load_profile("hframe_ender5")
     assert StepRules.from_profile(prof).min_steps == 6
     assert prof.writer.firmware == "marlin"
+
+
+# --------------------------------------------------------------------------- G1s Marlin drops become G4 (issue 15)
+
+
+def _writer(tmp_path, min_steps=6):
+    from gcode_fbs.output.writer import TimedGcodeWriter
+
+    w = TimedGcodeWriter(tmp_path / "w.gcode", sample_period_s=0.001, tolerance_mm=0.001, max_segments_per_s=600.0,
+                         header=[], rules=_rules(min_steps))
+    w._written = [0.0, 0.0, 0.0, 0.0]
+    return w
+
+
+def _creep_rows():
+    """A 10 mm move in 0.1 s, 20 rows creeping 0.001 mm (0.08 steps) each in 10 ms, a retraction, a 10 mm move."""
+    rows = [[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0]]
+    t = [0.0, 0.1]
+    for k in range(1, 21):
+        rows.append([10.0 + 0.001 * k, 0.0, 0.0, 0.0])
+        t.append(0.1 + 0.01 * k)
+    rows.append([10.02, 0.0, 0.0, -1.0])  # 93 E steps: Marlin executes it; 1.6 X steps: it would time it by E
+    t.append(0.33)
+    rows.append([20.0, 0.0, 0.0, -1.0])
+    t.append(0.43)
+    return np.asarray(rows), np.asarray(t)
+
+
+def test_g1s_marlin_drops_become_one_g4_and_their_motion_joins_the_next_move(tmp_path):
+    """planner.cpp drops a block under MIN_STEPS_PER_SEGMENT on every motor and E without moving; gcode/G4.cpp waits.
+    The creep's 20 G1s (1.6 steps in all) become ``G4 P200``; the retraction is written E-only (XYZ too few
+    steps: Marlin would time it by E); the creep's 0.02 mm joins the last move, so its end is where the
+    command is (no position lost), and its F is the 10 mm from the last written point over its own 0.1 s."""
+    w = _writer(tmp_path)
+    rows, t = _creep_rows()
+    text = w._lines(rows, t).text().decode()
+    w.abort()
+    assert text.splitlines() == [
+        "G1 X10.0000 Y0.0000 Z0.0000 F6000.000",
+        "G4 P200",
+        "G1 E-1.00000 F2000.000",
+        "G1 X20.0000 F6000.000",
+    ]
+    assert w.dwells == 1 and w.dwell_time_s == pytest.approx(0.2)
+    assert w._written == pytest.approx([20.0, 0.0, 0.0, -1.0])
+    # the G1 times and the G4 add up to the rows' time
+    g1_s = 10.0 / 100.0 + 1.0 / (2000.0 / 60.0) + 10.0 / 100.0
+    assert g1_s + 0.2 == pytest.approx(t[-1], abs=1e-9)
+
+
+def test_without_the_minimum_nothing_becomes_a_dwell(tmp_path):
+    """min_steps 0 (Klipper, RepRapFirmware: no such rule): every row that changes is a G1, no G4."""
+    w = _writer(tmp_path, min_steps=0)
+    rows, t = _creep_rows()
+    text = w._lines(rows, t).text().decode()
+    w.abort()
+    assert "G4" not in text and len(text.splitlines()) == 23 and w.dwells == 0
+
+
+def test_a_dropped_stretch_at_the_end_of_a_block_joins_the_next_block(tmp_path):
+    """The creep ends a block: the G4 is written there, and the position the file has written stays where the
+    last G1 went, so the next block's first G1 carries the creep (and states every axis it moved)."""
+    w = _writer(tmp_path)
+    rows, t = _creep_rows()
+    a = w._lines(rows[:22], t[:22]).text().decode()
+    assert a.splitlines()[-1] == "G4 P200" and w._written == pytest.approx([10.0, 0.0, 0.0, 0.0])
+    b = w._lines(np.vstack([rows[21:22], [[10.02, 0.5, 0.0, 0.0]]]), np.array([0.3, 0.4])).text().decode()
+    w.abort()
+    assert b.splitlines() == ["G1 X10.0200 Y0.5000 F300.240"]  # hypot(0.02, 0.5) mm in 0.1 s
+
+
+@pytest.mark.parametrize("sample", ["hframe_rectangle_highspeed.gcode", "hframe_rectangle_print.gcode"])
+def test_marlin_runs_the_compensated_rectangles_in_their_planned_time(tmp_path, sample):
+    """Through the Marlin model (planner.cpp's step rules, gcode/G4.cpp): no written G1 dropped or re-timed by
+    more than 5 ms, and the run within 0.5 % of the file's time (its G1s' own times and its G4s) once the
+    Z moves' own excess is taken out (Marlin accelerates Z at its M201 Z, which the writer does not raise:
+    3.5 ms per layer change on the print rectangle, 0.3 s in all; within 1 % with it).  Without the G4s the
+    settle creeps at the corners would be lost: their time is more than 5 % of the print rectangle's."""
+    from gcode_fbs.firmware import timed_moves
+    from gcode_fbs.firmware_check import execute_timed, own_times_s, timed_profile
+    from gcode_fbs.gcode.reader import read_events
+
+    prof = timed_profile(load_profile("hframe_ender5"), "marlin")
+    out = tmp_path / "out.gcode"
+    process_file(SAMPLES / sample, out, profile=prof, compensation="fbs-racking")
+    events = list(read_events(out, path=str(out), home_mm=tuple(prof.home_mm)))
+    _, plan = execute_timed(prof, events, "marlin", rest_before_s=0.0)
+    rules = plan.info["rules"]
+    assert rules["dropped"] == 0 and rules["retimed"] == 0
+    g4_s = sum(int(m) for m in re.findall(r"^G4 P(\d+)$", out.read_text(), flags=re.M)) / 1000.0
+    assert g4_s == pytest.approx(rules["dwell_s"], abs=1e-9)
+    moves, start, _ = timed_moves(events)
+    own = own_times_s(moves, start)
+    planned_s = float(own.sum()) + g4_s
+    src = np.asarray(plan.geometry.source)
+    z_moves = plan.geometry.unit[:, 2] != 0.0
+    z_excess_s = float((plan.duration_s - own[src])[z_moves].sum())
+    assert plan.t_end_s - z_excess_s == pytest.approx(planned_s, rel=0.005)
+    assert plan.t_end_s == pytest.approx(planned_s, rel=0.01)
+    if sample == "hframe_rectangle_print.gcode":
+        assert g4_s > 0.05 * planned_s

@@ -544,8 +544,10 @@ class TimedGcodeWriter:
         Marlin ``planner.cpp`` (``_buffer_steps`` / ``_populate_block``): a block under
         ``MIN_STEPS_PER_SEGMENT`` steps on every motor and E from the planner's position is "queued
         and done" without moving, and that position stays where the last executed block ended.
-        ``firm`` (n, 4) are the positions the G1s write (file units, logical), ``w`` the last one
-        written (which Marlin executed).  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
+        Only rows without an E step are dropped here (the creep of a settling command; a sub-step E
+        goes with the motion into the next G1); a move with E steps under the minimum stays a G1, as
+        before (an E turn of a wipe keeps its point).  ``firm`` (n, 4) are the positions the G1s write (file units,
+        logical), ``w`` the last one written.  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
         coordinates (:meth:`StepRules.motor_steps`; for an H-bot Marlin rounds X and Y, not the motors:
         the counts may differ by one at a boundary).  Returns ``(written (n,) bool, d (n, 4) each
         row's move from the last written position, dropped rows, the last written position)``: a
@@ -562,7 +564,7 @@ class TimedGcodeWriter:
         dq = np.abs(np.diff(Q, axis=0))
         de = np.abs(np.diff(QE))
         live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
-        cand = live & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
+        cand = live & (de == 0.0) & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
         if not cand.any():
             return None
         written = live.copy()
@@ -573,6 +575,7 @@ class TimedGcodeWriter:
         Ql, QEl, P = Q.tolist(), QE.tolist(), pts.tolist()
         pq, pe, wref = Ql[ref], QEl[ref], list(P[ref])
         dropped: list[int] = []
+        carried = False  # a dropped row's motion is not written yet
         d = np.diff(pts, axis=0)
         for k in range(first, n):  # sequential: a dropped row leaves the planner's position behind
             r = k + 1
@@ -583,13 +586,18 @@ class TimedGcodeWriter:
                 continue
             q = Ql[r]
             m = max(abs(q[0] - pq[0]), abs(q[1] - pq[1]), abs(q[2] - pq[2]))
-            if max(m, abs(QEl[r] - pe)) < ms:
-                written[k] = False
-                d[k] = 0.0
-                dropped.append(k)
-                continue
             written[k] = True
-            if m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
+            if max(m, abs(QEl[r] - pe)) < ms:
+                if QEl[r] == pe:  # not an E step either: no G1, its time a G4
+                    written[k] = False
+                    d[k] = 0.0
+                    dropped.append(k)
+                    carried = True
+                else:  # with E steps: written as before (Marlin drops it too, and joins it to the next block)
+                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
+                    wref = list(p)
+                continue
+            if carried and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
                 # too few XYZ steps for Marlin (it would time the move by E): written E-only, the XYZ
                 # motion left to the next row that moves enough
                 d[k] = (0.0, 0.0, 0.0, p[3] - wref[3])
@@ -598,6 +606,7 @@ class TimedGcodeWriter:
                 continue
             d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
             pq, pe, wref = q, QEl[r], list(p)
+            carried = False
         if not dropped:
             return None
         for c in range(4):
