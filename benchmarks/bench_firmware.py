@@ -31,8 +31,9 @@ A second table is the firmwares' per-move rule check (``firmware_check.rule_repo
 what ``simulate --firmware`` prints): for each shipped profile and a shipped sample of
 its kind (extruding ones, so E rules apply), and for each firmware, how many timed
 G1s the firmware re-times by more than 5 ms (Marlin's MIN_STEPS_PER_SEGMENT rules,
-E limits; Klipper's extrude-only limits), the worst one, the total time planned vs
-executed and the moves Klipper refuses.  ``--rules-samples hframe_ender5=cube.gcode``
+E limits; Klipper's extrude-only limits), the worst one, the total time planned (the G1s'
+own times and the G4s the writer puts where Marlin would drop a G1) vs executed and the
+moves Klipper refuses.  ``--rules-samples hframe_ender5=cube.gcode``
 adds files (a real slicer file, for instance).
 """
 
@@ -111,7 +112,11 @@ def rules_table(cases: list[tuple[str, pathlib.Path]], mode: str, writer_opts: d
     print("firmware per-move rules (timed G-code of `process --compensation " + mode + "`):")
     for prof_name, src in cases:
         profile = load_profile(prof_name)
-        m = comp_table.resolve(mode, profile.kind)
+        try:
+            m = comp_table.resolve(mode, profile.kind)
+        except GcodeFbsError as exc:  # e.g. fbs-racking on a Cartesian profile
+            print(f"  {src.name} on {prof_name}: {exc}", flush=True)
+            continue
         for fw in ("marlin", "klipper"):
             try:
                 _, info = firmware_command(profile, src, mode=m, firmware=fw, options=dict(writer_opts))
