@@ -204,6 +204,20 @@ def junction_speed_sq(
 
 
 
+def _dwell_gates(dwells: Sequence[tuple[int, float]], source: np.ndarray, K: int) -> tuple[np.ndarray, float]:
+    """The G4 time each of the ``K`` blocks waits behind (dwells between its source move and the block
+    before's, added up), and the dwell time after the last block."""
+    gate_s = np.zeros(K)
+    if not len(dwells):
+        return gate_s, 0.0
+    dm = np.asarray([int(m) for m, _ in dwells], np.int64)
+    ds = np.asarray([max(float(d), 0.0) for _, d in dwells], float)
+    # dwell j sits before block b when source[b-1] < m_j <= source[b] (blocks after dropped moves included)
+    b_of = np.searchsorted(np.asarray(source, np.int64), dm, side="left")
+    np.add.at(gate_s, b_of[b_of < K], ds[b_of < K])
+    return gate_s, float(ds[b_of >= K].sum())
+
+
 class _BlockStates:
     """The per-block state of one run of :meth:`MarlinModel.plan` (arrays indexed by block) and its steps:
     admitting a block to the buffer, re-planning the waiting blocks, handing one to the stepper."""
@@ -352,17 +366,7 @@ class MarlinModel:
         prev_nominal2 = 0.0
         i = 0
         done = 0
-        # G4: the dwell time each block waits behind (the dwells between its source move and the block before's)
-        gate_s = np.zeros(K)
-        dwell_after_s = 0.0
-        if len(dwells):
-            dm = np.asarray([int(m) for m, _ in dwells], np.int64)
-            ds = np.asarray([max(float(d), 0.0) for _, d in dwells], float)
-            src = np.asarray(geom.source, np.int64)
-            # dwell j sits before block b when source[b-1] < m_j <= source[b] (blocks after dropped moves included)
-            b_of = np.searchsorted(src, dm, side="left")
-            np.add.at(gate_s, b_of[b_of < K], ds[b_of < K])
-            dwell_after_s = float(ds[b_of >= K].sum())
+        gate_s, dwell_after_s = _dwell_gates(dwells, geom.source, K)
         gate_open = -math.inf  # the instant the pending dwell ends (inf: it has not started)
         gated = False
 

@@ -8,6 +8,9 @@ Every non-motion line of the input is written verbatim at the sample where it
 occurred; coordinates are written in the file's modal terms at that point
 (G90/G91, M82/M83, G92 offsets, G20).  Intervals in which nothing moves are not
 written (the firmware's own dwell or wait lines, kept verbatim, take that time).
+For Marlin, a G1 it would drop (under ``MIN_STEPS_PER_SEGMENT`` steps on every motor,
+no E step: the creep of a settling command) is written as ``G4 P<ms>`` of its time
+instead, and its motion joins the next G1 (:meth:`TimedGcodeWriter._marlin_drops`).
 
 The writer owns its header (:func:`timed_header`: the settings, what the firmware
 must hold) and its trailer (:meth:`TimedGcodeWriter.trailer`: the run's figures);
@@ -410,7 +413,11 @@ class TimedGcodeWriter:
             while r < na and not isinstance(after[r][1], (StateChange, Reposition)):
                 r += 1
             run_end = after[r][0] if r < na else last
-            lines = self._lines(R[run_start : run_end + 1], T[run_start : run_end + 1])
+            # a line's position is exact in the file: the G1 ending there is never turned into a G4
+            at_lines = [idx - run_start - 1 for idx, _, _ in after[k:r] if idx > run_start]
+            if r < na and run_end > run_start:  # a state change or a reposition follows the run
+                at_lines.append(run_end - run_start - 1)
+            lines = self._lines(R[run_start : run_end + 1], T[run_start : run_end + 1], keep_rows=at_lines)
             done = 0
             for idx, ev, p in after[k:r]:
                 upto = idx - run_start
@@ -469,7 +476,7 @@ class TimedGcodeWriter:
         """Lines the writer inserted (raised and normal limits, the header's M220)."""
         return 0 if self.limits is None else self.limits.inserted
 
-    def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> G1Block:
+    def _lines(self, rows: np.ndarray, t_s: np.ndarray, keep_rows: Sequence[int] = ()) -> G1Block:
         """The G1s from ``rows[0]`` (already reached) through ``rows[-1]`` at the times ``t_s``.
 
         One line of the block per interval (none where nothing moves); updates the
@@ -500,7 +507,7 @@ class TimedGcodeWriter:
         unit = MM_PER_INCH if st.inches else 1.0
         dwells = None
         if self.rules is not None and self.rules.min_steps > 0:
-            fw = self._marlin_drops(firm, w, off, unit, changed, decs)
+            fw = self._marlin_drops(firm, w, off, unit, changed, decs, keep_rows)
             if fw is not None:  # Marlin drops some: no G1 for them, their time becomes a G4, their motion joins the next
                 written, d, dropped, last_written = fw
                 changed = (d != 0.0) & written[:, None]
@@ -538,7 +545,7 @@ class TimedGcodeWriter:
         return out
 
     def _marlin_drops(self, firm: np.ndarray, w: np.ndarray, off: np.ndarray, unit: float,
-                      changed: np.ndarray, decs: tuple) -> tuple | None:
+                      changed: np.ndarray, decs: tuple, keep_rows: Sequence[int] = ()) -> tuple | None:
         """The G1s Marlin would drop, or None when there are none.
 
         Marlin ``planner.cpp`` (``_buffer_steps`` / ``_populate_block``): a block under
@@ -549,7 +556,8 @@ class TimedGcodeWriter:
         before (an E turn of a wipe keeps its point).  ``firm`` (n, 4) are the positions the G1s write (file units,
         logical), ``w`` the last one written.  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
         coordinates (:meth:`StepRules.motor_steps`; for an H-bot Marlin rounds X and Y, not the motors:
-        the counts may differ by one at a boundary).  Returns ``(written (n,) bool, d (n, 4) each
+        the counts may differ by one at a boundary).  The rows ``keep_rows`` (a line follows them) are
+        written as G1s whatever their steps, so the position at the line is the planned one.  Returns ``(written (n,) bool, d (n, 4) each
         row's move from the last written position, dropped rows, the last written position)``: a
         dropped row gets no G1, its motion joins the next row written; a row with enough E steps but
         too few on every motor (Marlin would time it by E, ``millimeters = |E|``) is written E-only and
@@ -565,8 +573,11 @@ class TimedGcodeWriter:
         de = np.abs(np.diff(QE))
         live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
         cand = live & (de == 0.0) & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
+        if len(keep_rows):
+            cand[np.asarray(keep_rows, dtype=np.int64)] = False
         if not cand.any():
             return None
+        keep_set = set(keep_rows)
         written = live.copy()
         first = int(np.argmax(cand))  # before it every row is written, and moves from the row before
         ref = first
@@ -588,16 +599,18 @@ class TimedGcodeWriter:
             m = max(abs(q[0] - pq[0]), abs(q[1] - pq[1]), abs(q[2] - pq[2]))
             written[k] = True
             if max(m, abs(QEl[r] - pe)) < ms:
-                if QEl[r] == pe:  # not an E step either: no G1, its time a G4
+                if QEl[r] == pe and k not in keep_set:  # not an E step either: no G1, its time a G4
                     written[k] = False
                     d[k] = 0.0
                     dropped.append(k)
                     carried = True
-                else:  # with E steps: written as before (Marlin drops it too, and joins it to the next block)
+                else:  # with E steps (or a line after it): written as before (Marlin drops it too, and joins it
+                    # to the next block)
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
                     wref = list(p)
+                    carried = False
                 continue
-            if carried and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
+            if carried and k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
                 # too few XYZ steps for Marlin (it would time the move by E): written E-only, the XYZ
                 # motion left to the next row that moves enough
                 d[k] = (0.0, 0.0, 0.0, p[3] - wref[3])
