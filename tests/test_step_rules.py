@@ -370,3 +370,14 @@ def test_marlin_runs_the_compensated_rectangles_in_their_planned_time(tmp_path, 
     assert plan.t_end_s == pytest.approx(planned_s, rel=0.01)
     if sample == "hframe_rectangle_print.gcode":
         assert g4_s > 0.05 * planned_s
+
+
+def test_where_a_line_must_run_at_its_point_the_g1_stays_and_the_g4_keeps_its_time(tmp_path):
+    """A row a G92 / an object's end follows (keep_rows) is written as a G1 even under the minimum, so the file's
+    position at that line is the planned one; Marlin drops that G1, so its 10 ms go into the G4 as well."""
+    w = _writer(tmp_path)
+    rows, t = _creep_rows()
+    text = w._lines(rows[:22], t[:22], keep_rows=[20]).text().decode()
+    w.abort()
+    assert text.splitlines() == ["G1 X10.0000 Y0.0000 Z0.0000 F6000.000", "G4 P200", "G1 X10.0200 F120.000"]
+    assert w._written == pytest.approx([10.02, 0.0, 0.0, 0.0])

@@ -413,8 +413,8 @@ class TimedGcodeWriter:
             while r < na and not isinstance(after[r][1], (StateChange, Reposition)):
                 r += 1
             run_end = after[r][0] if r < na else last
-            # a line's position is exact in the file: the G1 ending there is never turned into a G4
-            at_lines = [idx - run_start - 1 for idx, _, _ in after[k:r] if idx > run_start]
+            # where a line must run at its exact point, the G1 ending there stays (with a G4 if Marlin drops it)
+            at_lines = [idx - run_start - 1 for idx, ev, _ in after[k:r] if idx > run_start and _needs_exact_point(ev)]
             if r < na and run_end > run_start:  # a state change or a reposition follows the run
                 at_lines.append(run_end - run_start - 1)
             lines = self._lines(R[run_start : run_end + 1], T[run_start : run_end + 1], keep_rows=at_lines)
@@ -556,8 +556,9 @@ class TimedGcodeWriter:
         before (an E turn of a wipe keeps its point).  ``firm`` (n, 4) are the positions the G1s write (file units,
         logical), ``w`` the last one written.  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
         coordinates (:meth:`StepRules.motor_steps`; for an H-bot Marlin rounds X and Y, not the motors:
-        the counts may differ by one at a boundary).  The rows ``keep_rows`` (a line follows them) are
-        written as G1s whatever their steps, so the position at the line is the planned one.  Returns ``(written (n,) bool, d (n, 4) each
+        the counts may differ by one at a boundary).  The rows ``keep_rows`` (a line that must run at its
+        exact point follows them) stay G1s whatever their steps, so the position at the line is the
+        planned one; one Marlin drops gets a G4 of its time too (listed in the dropped rows).  Returns ``(written (n,) bool, d (n, 4) each
         row's move from the last written position, dropped rows, the last written position)``: a
         dropped row gets no G1, its motion joins the next row written; a row with enough E steps but
         too few on every motor (Marlin would time it by E, ``millimeters = |E|``) is written E-only and
@@ -604,6 +605,11 @@ class TimedGcodeWriter:
                     d[k] = 0.0
                     dropped.append(k)
                     carried = True
+                elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time
+                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], 0.0)
+                    wref = list(p)
+                    dropped.append(k)
+                    carried = False
                 else:  # with E steps (or a line after it): written as before (Marlin drops it too, and joins it
                     # to the next block)
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
