@@ -33,14 +33,14 @@ import dataclasses
 import os
 import pathlib
 import time
-from typing import Any, Callable, Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
-from . import compensation as comp_table
-from . import safety
+from . import compensation as comp_table, safety
 from .errors import GcodeError, GcodeFbsError, OutputError
 from .gcode.header import already_processed
 from .output.chunk_writer import ChunkWriter, RunTotals, WriterStats
-from .pipeline_stages import Realigner, at_boundaries, firmware_travel_s, refuse_feed_override  # noqa: F401
+from .pipeline_stages import Realigner, aligned, at_boundaries, firmware_travel_s, refuse_feed_override  # noqa: F401
 from .planning import LIMITS_MODES, POLICIES, Chunk, Planner, Reposition
 
 FORMATS = ("gcode", "samples", "steps")
@@ -325,7 +325,7 @@ def _stream(st: Stages, sink: _Sink, progress: Callable[[int, int], None] | None
         except GcodeFbsError as exc:
             raise exc.located(src, getattr(ev, "line", None)) from None
         for ch in chunks:
-            for ready in st.align.push(ch):
+            for ready in aligned(st.align, ch, src):
                 sink.emit(ready)
             if progress:
                 ln = int(ch.line[-1])
@@ -333,7 +333,7 @@ def _stream(st: Stages, sink: _Sink, progress: Callable[[int, int], None] | None
                     last_line = ln
                     progress(last_line, st.total_lines)
     for ch in st.planner.finish():
-        for ready in st.align.push(ch):
+        for ready in aligned(st.align, ch, src):
             sink.emit(ready)
     for ready in st.align.finish():
         sink.emit(ready)

@@ -190,7 +190,7 @@ def firmware_report(profile, input_path, mode: str, options: dict, firmware: str
     ``written_effort``: the peak actuator velocity / acceleration of that execution (the written G1s
     decoded back into a trajectory by the firmware model).
     """
-    from ..firmware_check import firmware_command  # noqa: PLC0415
+    from .firmware_check import firmware_command  # noqa: PLC0415
 
     xyz, info = firmware_command(profile, input_path, mode=mode, firmware=firmware, options=options_for(mode, options),
                                  rest_before_s=pad_s)
@@ -205,7 +205,7 @@ def written_effort(profile, input_path, mode: str, options: dict, pad_s: float, 
 
     When ``process`` refuses the file, ``{"firmware", "error"}``: the simulation itself still runs.
     """
-    from ..firmware_check import INSERTED_SETTINGS, firmware_command  # noqa: PLC0415
+    from .firmware_check import INSERTED_SETTINGS, firmware_command  # noqa: PLC0415
 
     fw = firmware or str(getattr(profile.writer, "firmware", "marlin")).lower()
     if fw not in INSERTED_SETTINGS:
@@ -313,8 +313,8 @@ def payload_schedule(profile, input_path, e_mm: np.ndarray, plant=None) -> tuple
     pay = getattr(profile, "payload", None)
     if pay is None or e_mm.size == 0:
         return None, None
-    from ..planning.deposition import deposited_mass_kg  # noqa: PLC0415
     from ..gcode.filament import file_extruder  # noqa: PLC0415
+    from ..planning.deposition import deposited_mass_kg  # noqa: PLC0415
 
     ext = file_extruder(input_path, profile.extruder, strict=True)
     kg = deposited_mass_kg(e_mm, ext.filament_diameter_mm, ext.filament_density_g_cm3)
