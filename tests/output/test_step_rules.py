@@ -348,8 +348,8 @@ def test_marlin_runs_the_compensated_rectangles_in_their_planned_time(tmp_path, 
     3.5 ms per layer change on the print rectangle, 0.3 s in all; within 1 % with it).  Without the G4s the
     settle creeps at the corners would be lost: their time is more than 5 % of the print rectangle's."""
     from gcode_fbs.firmware import timed_moves
-    from gcode_fbs.firmware_check import execute_timed, own_times_s, timed_profile
     from gcode_fbs.gcode.reader import read_events
+    from gcode_fbs.simulation.firmware_check import execute_timed, own_times_s, timed_profile
 
     prof = timed_profile(load_profile("hframe_ender5"), "marlin")
     out = tmp_path / "out.gcode"
