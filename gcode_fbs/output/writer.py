@@ -8,6 +8,9 @@ Every non-motion line of the input is written verbatim at the sample where it
 occurred; coordinates are written in the file's modal terms at that point
 (G90/G91, M82/M83, G92 offsets, G20).  Intervals in which nothing moves are not
 written (the firmware's own dwell or wait lines, kept verbatim, take that time).
+For Marlin, a G1 it would drop (under ``MIN_STEPS_PER_SEGMENT`` steps on every motor,
+no E step: the creep of a settling command) is written as ``G4 P<ms>`` of its time
+instead, and its motion joins the next G1 (:meth:`TimedGcodeWriter._marlin_drops`).
 
 The writer owns its header (:func:`timed_header`: the settings, what the firmware
 must hold) and its trailer (:meth:`TimedGcodeWriter.trailer`: the run's figures);
@@ -199,6 +202,10 @@ class TimedGcodeWriter:
         self.merged_points = 0
         self.short_segments = 0
         self.e_only_holds = 0
+        #: G4 lines written for G1s Marlin would drop, their total time, the rounding carried to the next
+        self.dwells = 0
+        self.dwell_time_s = 0.0
+        self._dwell_carry_s = 0.0
         #: segments Klipper's check_move would refuse as over-extrusion, and the planned instant of the first
         self.over_extrusion = 0
         self.over_extrusion_t_s: float | None = None
@@ -406,7 +413,11 @@ class TimedGcodeWriter:
             while r < na and not isinstance(after[r][1], (StateChange, Reposition)):
                 r += 1
             run_end = after[r][0] if r < na else last
-            lines = self._lines(R[run_start : run_end + 1], T[run_start : run_end + 1])
+            # where a line must run at its exact point, the G1 ending there stays (with a G4 if Marlin drops it)
+            at_lines = [idx - run_start - 1 for idx, ev, _ in after[k:r] if idx > run_start and _needs_exact_point(ev)]
+            if r < na and run_end > run_start:  # a state change or a reposition follows the run
+                at_lines.append(run_end - run_start - 1)
+            lines = self._lines(R[run_start : run_end + 1], T[run_start : run_end + 1], keep_rows=at_lines)
             done = 0
             for idx, ev, p in after[k:r]:
                 upto = idx - run_start
@@ -465,7 +476,7 @@ class TimedGcodeWriter:
         """Lines the writer inserted (raised and normal limits, the header's M220)."""
         return 0 if self.limits is None else self.limits.inserted
 
-    def _lines(self, rows: np.ndarray, t_s: np.ndarray) -> G1Block:
+    def _lines(self, rows: np.ndarray, t_s: np.ndarray, keep_rows: Sequence[int] = ()) -> G1Block:
         """The G1s from ``rows[0]`` (already reached) through ``rows[-1]`` at the times ``t_s``.
 
         One line of the block per interval (none where nothing moves); updates the
@@ -493,6 +504,17 @@ class TimedGcodeWriter:
             d[:, c] = np.round(d[:, c], decs[c])
             vals[:, c] = firm[:, c] if absolute[c] else d[:, c]
         changed = d != 0.0
+        unit = MM_PER_INCH if st.inches else 1.0
+        dwells = None
+        if self.rules is not None and self.rules.min_steps > 0:
+            fw = self._marlin_drops(firm, w, off, unit, changed, decs, keep_rows)
+            if fw is not None:  # Marlin drops some: no G1 for them, their time becomes a G4, their motion joins the next
+                written, d, dropped, last_written = fw
+                changed = (d != 0.0) & written[:, None]
+                for c in range(4):
+                    if not absolute[c]:
+                        vals[:, c] = d[:, c]
+                dwells = self._dwell_texts(dropped, np.diff(t_s))
         if self._first_line and st.absolute_xyz and changed.any():
             # The firmware's position before our first move may not be the one we plan from
             # (synthetic input, a start script that homes): state every axis once.
@@ -507,16 +529,130 @@ class TimedGcodeWriter:
                 self.over_extrusion += int(np.count_nonzero(over))
         dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
         dur = np.diff(t_s)
-        self._track_rates(d[:, :3] * (MM_PER_INCH if st.inches else 1.0), dur, t_s)
+        self._track_rates(d[:, :3] * unit, dur, t_s)
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
         out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS), live=live)
-        self._written = firm[-1].tolist()
+        if dwells is not None:
+            out = _WithDwells(out, *dwells)
+            self._written = last_written  # a dropped row's motion is not written yet
+        else:
+            self._written = firm[-1].tolist()
         if self.record is not None:
             self.record.extend(zip(t_s[:-1][live].tolist(), t_s[1:][live].tolist()))
         self.segments += int(np.count_nonzero(live))
         self.moving_time_s += float(dur[live].sum())
         return out
+
+    def _marlin_drops(self, firm: np.ndarray, w: np.ndarray, off: np.ndarray, unit: float,
+                      changed: np.ndarray, decs: tuple, keep_rows: Sequence[int] = ()) -> tuple | None:
+        """The G1s Marlin would drop, or None when there are none.
+
+        Marlin ``planner.cpp`` (``_buffer_steps`` / ``_populate_block``): a block under
+        ``MIN_STEPS_PER_SEGMENT`` steps on every motor and E from the planner's position is "queued
+        and done" without moving, and that position stays where the last executed block ended.
+        Only rows without an E step are dropped here (the creep of a settling command; a sub-step E
+        goes with the motion into the next G1); a move with E steps under the minimum stays a G1, as
+        before (an E turn of a wipe keeps its point).  ``firm`` (n, 4) are the positions the G1s write (file units,
+        logical), ``w`` the last one written.  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
+        coordinates (:meth:`StepRules.motor_steps`; for an H-bot Marlin rounds X and Y, not the motors:
+        the counts may differ by one at a boundary).  The rows ``keep_rows`` (a line that must run at its
+        exact point follows them) stay G1s whatever their steps, so the position at the line is the
+        planned one; one Marlin drops gets a G4 of its time too (listed in the dropped rows).  Returns ``(written (n,) bool, d (n, 4) each
+        row's move from the last written position, dropped rows, the last written position)``: a
+        dropped row gets no G1, its motion joins the next row written; a row with enough E steps but
+        too few on every motor (Marlin would time it by E, ``millimeters = |E|``) is written E-only and
+        its XYZ motion is left to the next.
+        """
+        rules = self.rules
+        n = firm.shape[0]
+        pts = np.vstack([w[None, :], firm])
+        Q = np.rint(rules.motor_steps(pts[:, :3] * unit + off[:3]))
+        QE = np.rint(pts[:, 3] * unit * rules.steps_per_mm_e)
+        ms = rules.min_steps
+        dq = np.abs(np.diff(Q, axis=0))
+        de = np.abs(np.diff(QE))
+        live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
+        cand = live & (de == 0.0) & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
+        if len(keep_rows):
+            cand[np.asarray(keep_rows, dtype=np.int64)] = False
+        if not cand.any():
+            return None
+        keep_set = set(keep_rows)
+        written = live.copy()
+        first = int(np.argmax(cand))  # before it every row is written, and moves from the row before
+        ref = first
+        while ref > 0 and not live[ref - 1]:
+            ref -= 1
+        Ql, QEl, P = Q.tolist(), QE.tolist(), pts.tolist()
+        pq, pe, wref = Ql[ref], QEl[ref], list(P[ref])
+        dropped: list[int] = []
+        carried = False  # a dropped row's motion is not written yet
+        d = np.diff(pts, axis=0)
+        for k in range(first, n):  # sequential: a dropped row leaves the planner's position behind
+            r = k + 1
+            p = P[r]
+            if p == wref:  # the position written already: no line
+                written[k] = False
+                d[k] = 0.0
+                continue
+            q = Ql[r]
+            m = max(abs(q[0] - pq[0]), abs(q[1] - pq[1]), abs(q[2] - pq[2]))
+            written[k] = True
+            if max(m, abs(QEl[r] - pe)) < ms:
+                if QEl[r] == pe and k not in keep_set:  # not an E step either: no G1, its time a G4
+                    written[k] = False
+                    d[k] = 0.0
+                    dropped.append(k)
+                    carried = True
+                elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time
+                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], 0.0)
+                    wref = list(p)
+                    dropped.append(k)
+                    carried = False
+                else:  # with E steps (or a line after it): written as before (Marlin drops it too, and joins it
+                    # to the next block)
+                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
+                    wref = list(p)
+                    carried = False
+                continue
+            if carried and k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
+                # too few XYZ steps for Marlin (it would time the move by E): written E-only, the XYZ
+                # motion left to the next row that moves enough
+                d[k] = (0.0, 0.0, 0.0, p[3] - wref[3])
+                wref[3] = p[3]
+                pe = QEl[r]
+                continue
+            d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
+            pq, pe, wref = q, QEl[r], list(p)
+            carried = False
+        if not dropped:
+            return None
+        for c in range(4):
+            d[:, c] = np.round(d[:, c], decs[c])
+        return written, d, dropped, wref
+
+    def _dwell_texts(self, rows: list, dur: np.ndarray) -> tuple[list[int], list[bytes]]:
+        """``G4 P<ms>`` for each stretch of consecutive dropped rows (``dur``: each row's duration), at its first
+        row: Marlin ``gcode/G4.cpp`` waits for the queue to empty, then the time, which the dropped G1s would
+        have lost.  The rounding to whole milliseconds is carried to the next."""
+        at: list[int] = []
+        texts: list[bytes] = []
+        k = 0
+        while k < len(rows):
+            j = k
+            while j + 1 < len(rows) and rows[j + 1] == rows[j] + 1:
+                j += 1
+            t = float(dur[rows[k] : rows[j] + 1].sum()) + self._dwell_carry_s
+            ms = int(round(t * 1000.0))
+            self._dwell_carry_s = t - ms / 1000.0
+            if ms > 0:
+                at.append(rows[k])
+                texts.append(b"G4 P%d\n" % ms)
+                self.dwells += 1
+                self.dwell_time_s += ms / 1000.0
+            k = j + 1
+        return at, texts
 
     def _track_rates(self, d_mm: np.ndarray, dur: np.ndarray, t_s: np.ndarray) -> None:
         """Peak speed of the written segments and peak per-axis acceleration between them.
@@ -661,6 +797,31 @@ class TimedGcodeWriter:
             return None
         return WrittenRates(self.peak_speed_mm_s, self.peak_speed_t_s, self.peak_accel_mm_s2, self.peak_accel_t_s,
                             INSERTED_VELOCITY_MM_S, INSERTED_ACCEL_MM_S2)
+
+
+class _WithDwells:
+    """A :class:`G1Block` with ``G4`` lines spliced in: ``texts[i]`` before the line of row ``at[i]`` (a row
+    without a G1 of its own)."""
+
+    __slots__ = ("block", "at", "texts")
+
+    def __init__(self, block: G1Block, at: list[int], texts: list[bytes]) -> None:
+        self.block, self.at, self.texts = block, at, texts
+
+    def __len__(self) -> int:
+        return len(self.block)
+
+    def text(self, a: int = 0, b: int | None = None) -> bytes:
+        end = len(self.block) if b is None else b
+        parts = []
+        done = a
+        for r, t in zip(self.at, self.texts):
+            if a <= r < end:
+                parts.append(self.block.text(done, r))
+                parts.append(t)
+                done = r
+        parts.append(self.block.text(done, end))
+        return b"".join(parts)
 
 
 def _needs_exact_point(ev: Any) -> bool:
