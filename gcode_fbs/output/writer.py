@@ -327,6 +327,7 @@ class TimedGcodeWriter:
         self._last = pos[-1].copy()
         self._last_resid = np.zeros(3) if resid is None else resid[-1].copy()
         self._last_kind = kind[-1]
+        self._last_t_s = (g0 + m - 1) * ts
 
     def _emit(self, pos: np.ndarray, resid: np.ndarray | None, keep: np.ndarray, markers: list, g0: int, first: bool) -> None:
         rows = np.take(pos, keep, axis=0)  # a row gather by fancy index is ~7x slower
@@ -780,8 +781,22 @@ class TimedGcodeWriter:
 
     def finish(self, totals: RunTotals) -> pathlib.Path:
         """Write :meth:`trailer` and commit (:meth:`close`); the output's path."""
+        self._flush_carried()
         self.close(self.trailer(totals))
         return self.out.dst
+
+    def _flush_carried(self) -> None:
+        """The motion of creeps Marlin would drop is carried into the next G1 that moves enough
+        (:meth:`_marlin_drops`); at the end of the file there is none, so one last G1 goes to the
+        planned end (sub-step: Marlin drops it without moving, but its position is the file's, so a
+        G92, the end G-code and the firmware's own position see the planned end)."""
+        if self._last is None or self._written is None or self.rules is None or self.rules.min_steps <= 0:
+            return
+        rows = np.vstack([self._last, self._last])
+        t_s = np.array([self._last_t_s, self._last_t_s + self.ts])
+        lines = self._lines(rows, t_s, keep_rows=[0])
+        if len(lines):
+            self._write_g1(lines.text(0))
 
     def stats(self) -> WriterStats:
         return WriterStats(

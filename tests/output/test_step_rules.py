@@ -357,10 +357,11 @@ def test_marlin_runs_the_compensated_rectangles_in_their_planned_time(tmp_path, 
     events = list(read_events(out, path=str(out), home_mm=tuple(prof.home_mm)))
     _, plan = execute_timed(prof, events, "marlin", rest_before_s=0.0)
     rules = plan.info["rules"]
-    assert rules["dropped"] == 0 and rules["retimed"] == 0
+    moves, start, _ = timed_moves(events)
+    # dropped: at most the file's last G1, the sub-step carry to the planned end (no time: a G4 has it)
+    assert set(np.asarray(plan.info["dropped"]).tolist()) <= {len(moves) - 1} and rules["retimed"] == 0
     g4_s = sum(int(m) for m in re.findall(r"^G4 P(\d+)$", out.read_text(), flags=re.M)) / 1000.0
     assert g4_s == pytest.approx(rules["dwell_s"], abs=1e-9)
-    moves, start, _ = timed_moves(events)
     own = own_times_s(moves, start)
     planned_s = float(own.sum()) + g4_s
     src = np.asarray(plan.geometry.source)
