@@ -17,6 +17,7 @@ import numpy as np
 from ...errors import CompensationError
 from ..builders import (
     ROBUST_WEIGHT,
+    _AxesCore,
     _flag,
     _lti_plants,
     _positive,
@@ -41,29 +42,18 @@ OPTIONS = ("freq_step", "max_payload_kg")
 ROBUST = False
 
 
-class _PayloadCore:
+class _PayloadCore(_AxesCore):
     """Independent axes; the payload axis's stream also takes the payload per sample."""
 
     def __init__(self, streams: list, scheduled: int):
-        self._streams = streams
+        super().__init__(streams)
         self._k = scheduled  # column of the scheduled stream
-        self._ready = [np.zeros(0) for _ in streams]
         self.payload_kg: np.ndarray | None = None  # set by PayloadCompensator.push for the next push
-
-    def _collect(self, parts: list[np.ndarray]) -> np.ndarray:
-        self._ready = [np.concatenate([r, v]) for r, v in zip(self._ready, parts)]
-        k = min(v.size for v in self._ready)
-        out = np.column_stack([r[:k] for r in self._ready])
-        self._ready = [r[k:] for r in self._ready]
-        return out
 
     def push(self, dev: np.ndarray, xyz: np.ndarray) -> np.ndarray:
         pay, self.payload_kg = self.payload_kg, None
         return self._collect([s.push(dev[:, i], pay) if i == self._k else s.push(dev[:, i])
                               for i, s in enumerate(self._streams)])
-
-    def finish(self) -> np.ndarray:
-        return self._collect([s.finish() for s in self._streams])
 
 
 class PayloadCompensator(FbsCompensator):
