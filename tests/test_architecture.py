@@ -245,13 +245,15 @@ def test_profile_parsing_lives_in_profiles():
     assert not users, f"profile tables parsed outside profiles/: {users}"
 
 
-_SHARED = re.compile(r"""\.\./shared|/\s*["']shared["']""")
+#: The reading folder beside the clone, by name (spelled in pieces so that this file, which holds
+#: the pattern, does not itself read as a path into it).
+_BESIDE = "sha" + "red"
+_SHARED = re.compile(r"\.\./" + _BESIDE + r"""|/\s*["']""" + _BESIDE + r"""["']""")
 
 
 def test_tests_and_benchmarks_stand_alone():
-    """A fresh clone has nothing beside it: no test or benchmark builds a path into ../shared."""
+    """A fresh clone has nothing beside it: no test or benchmark builds a path into the reading folder beside it."""
     bad = [f"{f.relative_to(REPO)}:{n}" for folder in ("tests", "benchmarks") for f in sorted((REPO / folder).rglob("*.py"))
-           if f != pathlib.Path(__file__).resolve()  # (the pattern above)
            for n, line in enumerate(f.read_text(encoding="utf-8").splitlines(), 1) if _SHARED.search(line)]
     assert not bad, bad
 
