@@ -229,7 +229,7 @@ class TimedGcodeWriter:
         self._after_g1 = self.fh.tell()  # file offset right after the last G1 written
         self.state = ModalState()
         self._last: np.ndarray | None = None  # last sample (machine xyz e) of the previous chunk
-        self._last_index = -1
+        self._last_index = -1  # global sample index of that sample
         self._written: list[float] | None = None  # last written position, file units, logical
         self.segments = 0
         self.moving_time_s = 0.0
@@ -327,7 +327,7 @@ class TimedGcodeWriter:
         self._last = pos[-1].copy()
         self._last_resid = np.zeros(3) if resid is None else resid[-1].copy()
         self._last_kind = kind[-1]
-        self._last_t_s = (g0 + m - 1) * ts
+        self._last_index = g0 + m - 1
 
     def _emit(self, pos: np.ndarray, resid: np.ndarray | None, keep: np.ndarray, markers: list, g0: int, first: bool) -> None:
         rows = np.take(pos, keep, axis=0)  # a row gather by fancy index is ~7x slower
@@ -793,7 +793,7 @@ class TimedGcodeWriter:
         if self._last is None or self._written is None or self.rules is None or self.rules.min_steps <= 0:
             return
         rows = np.vstack([self._last, self._last])
-        t_s = np.array([self._last_t_s, self._last_t_s + self.ts])
+        t_s = np.array([self._last_index, self._last_index + 1]) * self.ts
         lines = self._lines(rows, t_s, keep_rows=[0])
         if len(lines):
             self._write_g1(lines.text(0))
