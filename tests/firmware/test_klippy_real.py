@@ -244,8 +244,14 @@ def test_klippy_takes_the_time_we_planned(results, file_key, mode):
     assert c.klippy_motion_s == pytest.approx(c.our_motion_s, rel=0.005)
 
 
+_BIMODAL = pytest.mark.xfail(strict=False, reason="print2 through klippy is bimodal: RMS survival 0.92 / max 0.91 alone "
+                                                  "and in one full CI run, 0.8905 (to the digit, twice) in two other full "
+                                                  "runs on an idle machine; the cause (klippy's host-clock flush or an "
+                                                  "order effect in the suite) is not found yet (issue 15)")
+
+
 @pytest.mark.parametrize("file_key", [pytest.param("baseline", marks=_SURVIVAL), pytest.param("highspeed"),
-                                      pytest.param("print2")])
+                                      pytest.param("print2", marks=_BIMODAL)])
 def test_compensation_survives_klippy(results, harness, file_key):
     none, fbs = results(file_key, "none"), results(file_key, "fbs-racking")
     assert fbs.errors == []
