@@ -135,6 +135,44 @@ def hold_xyz_during_e_at_rest(pos: np.ndarray, planned_xyz: np.ndarray, rules: S
     return int(a.size)
 
 
+#: A settle: the command stays within this many motor steps over :data:`SETTLE_WINDOW_S` or longer.
+SETTLE_STEPS = 0.25
+SETTLE_WINDOW_S = 0.02
+
+
+def settle_edges(xyz_mm: np.ndarray, e_mm: np.ndarray, rules: StepRules, window: int) -> np.ndarray:
+    """The first and last samples of each settle: a stretch in which the command creeps (every motor
+    within :data:`SETTLE_STEPS` over any ``window`` samples of it, E still), as at a stop.
+
+    Marlin drops the creep's G1s (under its minimum in steps); a segment end kept where the settle
+    starts makes the approach end there, so the dwell written for the dropped G1s happens at the point
+    the command settles at and the creep's few steps are not joined to the motion after it (across a
+    corner: a cut).  Returns (m,) bool.
+    """
+    m = xyz_mm.shape[0]
+    out = np.zeros(m, dtype=bool)
+    if window < 1 or m <= window:
+        return out
+    Q = rules.motor_columns(xyz_mm)
+    quiet = np.ones(m - window, dtype=bool)
+    e = np.asarray(e_mm, dtype=float)
+    for q, tol in ((Q[0], SETTLE_STEPS), (Q[1], SETTLE_STEPS), (Q[2], SETTLE_STEPS), (e, 0.0)):
+        v = np.lib.stride_tricks.sliding_window_view(q, window + 1)
+        quiet &= (v.max(axis=1) - v.min(axis=1)) <= tol
+    if not quiet.any():
+        return out
+    cover = np.zeros(m + 1, dtype=np.int64)  # samples inside some quiet window: k .. k + window
+    k = np.flatnonzero(quiet)
+    np.add.at(cover, k, 1)
+    np.add.at(cover, k + window + 1, -1)
+    inside = np.cumsum(cover[:m]) > 0
+    edge = np.diff(inside.astype(np.int8))
+    out[np.flatnonzero(edge == 1) + 1] = True  # a settle's first sample
+    out[np.flatnonzero(edge == -1)] = True  # and its last
+    out[0] = out[-1] = False
+    return out
+
+
 #: An unretraction ends earlier, to leave the command free to pre-actuate, by at most this share of it.
 MAX_FEED_SHORTENING = 0.5
 

@@ -59,7 +59,14 @@ from .firmware_lines import (
     raise_lines,
 )
 from .samples_writer import SamplesWriter  # noqa: F401  (its former home: tests and callers import it from here)
-from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
+from .step_rules import (
+    SETTLE_WINDOW_S,
+    StepRules,
+    hold_xyz_during_e_at_rest,
+    lengthen_short_segments,
+    merge_short_segments,
+    settle_edges,
+)
 
 MM_PER_INCH = 25.4
 XYZ_DECIMALS = 4  #: mm (0.1 um); one more under G20
@@ -320,6 +327,7 @@ class TimedGcodeWriter:
             e_only = xyz_still & (d[:, 3] != 0.0)
             rest = xyz_still & (d[:, 3] == 0.0)
             hard[1:-1] |= (e_only[1:] != e_only[:-1]) | (rest[1:] != rest[:-1])  # E-only stretches, rests keep their ends
+            hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)))  # a settle too
             keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
                                            max_samples=int(round(MAX_MERGED_S / ts)))
         self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos[:, :3], keep, self.tol, curvature=curv))

@@ -22,7 +22,13 @@ import numpy as np
 import pytest
 
 from gcode_fbs.machines.cartesian import CartesianKinematics
-from gcode_fbs.output.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
+from gcode_fbs.output.step_rules import (
+    SETTLE_STEPS,
+    StepRules,
+    hold_xyz_during_e_at_rest,
+    merge_short_segments,
+    settle_edges,
+)
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 
@@ -212,6 +218,63 @@ def test_merge_keeps_the_ends_of_an_e_only_stretch_and_a_corner():
     assert k[j - 1, 3] == pytest.approx(1.0)  # the whole unretraction before the first y move
     e_steps = np.abs(np.diff(k[i:j, 3])) * 93.0
     assert (e_steps >= 6.0).all()
+
+
+def _settle_brute(q_steps, e, window):
+    """The settles by their definition, one window at a time: (first, last) sample of each."""
+    m = q_steps.shape[0]
+    inside = np.zeros(m, dtype=bool)
+    for k in range(m - window):
+        w = q_steps[k : k + window + 1]
+        if (w.max(axis=0) - w.min(axis=0)).max() <= SETTLE_STEPS and np.ptp(e[k : k + window + 1]) == 0.0:
+            inside[k : k + window + 1] = True
+    runs, k = [], 0
+    while k < m:
+        if inside[k]:
+            j = k
+            while j + 1 < m and inside[j + 1]:
+                j += 1
+            runs.append((k, j))
+            k = j + 1
+        else:
+            k += 1
+    return runs
+
+
+def test_settle_edges_mark_where_a_creep_starts_and_ends():
+    """An approach decelerating to x = 10 mm, 150 samples creeping within +-0.1 steps, then a move in y:
+    the edges are the first and last samples of the settle, as a window-by-window check finds them, the
+    creep lies inside it, and with E moving through the creep there is none."""
+    rules = _rules()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        n_in, n_rest, n_out = 120, 150, 80
+        u = np.linspace(0.0, 1.0, n_in)
+        approach = 10.0 * (1.0 - (1.0 - u) ** 2)
+        xyz = np.zeros((n_in + n_rest + n_out, 3))
+        xyz[:n_in, 0] = approach
+        xyz[n_in:, 0] = 10.0
+        xyz[n_in : n_in + n_rest, 0] += rng.uniform(-0.1, 0.1, n_rest) / 80.0
+        xyz[n_in + n_rest :, 1] = 5.0 * np.linspace(0.0, 1.0, n_out + 1)[1:] ** 2
+        e = np.zeros(xyz.shape[0])
+        window = int(rng.integers(10, 40))
+        edges = settle_edges(xyz, e, rules, window)
+        runs = _settle_brute(xyz * 80.0, e, window)
+        assert len(runs) >= 1
+        expected = np.zeros(xyz.shape[0], dtype=bool)
+        for a, b in runs:
+            expected[[a, b]] = True
+        expected[0] = expected[-1] = False
+        assert np.array_equal(edges, expected)
+        a, b = max(runs, key=lambda r: r[1] - r[0])
+        assert a <= n_in and b >= n_in + n_rest - 1  # the creep is inside the settle
+        e_moving = e.copy()
+        e_moving[n_in : n_in + n_rest] = np.linspace(0.0, 1.0, n_rest)
+        e_moving[n_in + n_rest :] = 1.0
+        assert not settle_edges(xyz, e_moving, rules, window)[n_in + 5 : n_in + n_rest - 5].any()
+    # a move that never stays within the tolerance over a window: no settle
+    line = np.column_stack([np.linspace(0.0, 10.0, 300), np.zeros(300), np.zeros(300)])
+    assert not settle_edges(line, np.zeros(300), rules, 20).any()
 
 
 def test_hold_during_e_at_rest():
