@@ -582,7 +582,10 @@ class TimedGcodeWriter:
         dq = np.abs(np.diff(Q, axis=0))
         de = np.abs(np.diff(QE))
         live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
-        cand = live & (de == 0.0) & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
+        dq_max = np.maximum(np.maximum(dq[:, 0], dq[:, 1]), dq[:, 2])
+        cand = live & (de == 0.0) & (np.maximum(dq_max, de) < ms)
+        xyz_moves = changed[:, 0] | changed[:, 1] | changed[:, 2]
+        cand |= xyz_moves & (dq_max < ms) & (de >= ms)  # Marlin would time it by E
         if len(keep_rows):
             cand[np.asarray(keep_rows, dtype=np.int64)] = False
         if not cand.any():
@@ -596,6 +599,7 @@ class TimedGcodeWriter:
         Ql, QEl, P = Q.tolist(), QE.tolist(), pts.tolist()
         pq, pe, wref = Ql[ref], QEl[ref], list(P[ref])
         dropped: list[int] = []
+        e_only = 0  # rows written E-only
         carried = False  # a dropped row's motion is not written yet
         d = np.diff(pts, axis=0)
         for k in range(first, n):  # sequential: a dropped row leaves the planner's position behind
@@ -625,17 +629,19 @@ class TimedGcodeWriter:
                     wref = list(p)
                     carried = False
                 continue
-            if carried and k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
-                # too few XYZ steps for Marlin (it would time the move by E): written E-only, the XYZ
-                # motion left to the next row that moves enough
+            if k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
+                # too few XYZ steps for Marlin, enough E steps: it would time the move by E (its F, set for the
+                # XYZ length, then feeds the E: a sub-step creep during an unretraction took seconds): written
+                # E-only, the XYZ motion left to the next row that moves enough
                 d[k] = (0.0, 0.0, 0.0, p[3] - wref[3])
                 wref[3] = p[3]
                 pe = QEl[r]
+                e_only += 1
                 continue
             d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
             pq, pe, wref = q, QEl[r], list(p)
             carried = False
-        if not dropped:
+        if not dropped and not e_only:
             return None
         for c in range(4):
             d[:, c] = np.round(d[:, c], decs[c])

@@ -382,6 +382,27 @@ def test_g1s_marlin_drops_become_one_g4_and_their_motion_joins_the_next_move(tmp
     assert g1_s + 0.2 == pytest.approx(t[-1], abs=1e-9)
 
 
+def test_a_retraction_on_a_creep_too_small_for_marlin_is_written_e_only(tmp_path):
+    """A retraction (E -1 mm: 93 steps) on a creep of 0.0001 mm in X (0.008 steps), with no dropped row before
+    it: Marlin would time that G1 by E (``millimeters = |E|``) at the F set for 0.1 um, 0.3 mm/min: 200 s
+    instead of 20 ms.  It is written E-only, at the F of its own time, and the X creep joins the next move;
+    planner.cpp's rule (``marlin_check``) then times every G1 as planned."""
+    w = _writer(tmp_path)
+    rows = np.array([[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0], [10.0001, 0.0, 0.0, -1.0], [20.0, 0.0, 0.0, -1.0]])
+    t = np.array([0.0, 0.1, 0.12, 0.22])
+    text = w._lines(rows, t).text().decode()
+    w.abort()
+    assert text.splitlines() == ["G1 X10.0000 Y0.0000 Z0.0000 F6000.000", "G1 E-1.00000 F3000.000",
+                                 "G1 X20.0000 F6000.000"]
+    path = tmp_path / "e_only.gcode"
+    path.write_text("G90\nM82\n" + text)
+    moves = written_moves(path)
+    assert [m[2] for m in moves] == [[10.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, -1.0], [20.0, 0.0, 0.0, -1.0]]
+    for _, planned, fw, line in marlin_check(moves, cartesian, (80.0, 80.0, 400.0), 93.0):
+        assert fw == pytest.approx(planned, abs=1e-9), line
+    assert sum(p for _, p, _, _ in marlin_check(moves, cartesian, (80.0, 80.0, 400.0), 93.0)) == pytest.approx(0.22)
+
+
 def test_without_the_minimum_nothing_becomes_a_dwell(tmp_path):
     """min_steps 0 (Klipper, RepRapFirmware: no such rule): every row that changes is a G1, no G4."""
     w = _writer(tmp_path, min_steps=0)
