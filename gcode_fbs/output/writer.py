@@ -600,7 +600,6 @@ class TimedGcodeWriter:
         pq, pe, wref = Ql[ref], QEl[ref], list(P[ref])
         dropped: list[int] = []
         e_only = 0  # rows written E-only
-        carried = False  # a dropped row's motion is not written yet
         d = np.diff(pts, axis=0)
         for k in range(first, n):  # sequential: a dropped row leaves the planner's position behind
             r = k + 1
@@ -617,17 +616,14 @@ class TimedGcodeWriter:
                     written[k] = False
                     d[k] = 0.0
                     dropped.append(k)
-                    carried = True
                 elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], 0.0)
                     wref = list(p)
                     dropped.append(k)
-                    carried = False
                 else:  # with E steps (or a line after it): written as before (Marlin drops it too, and joins it
                     # to the next block)
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
                     wref = list(p)
-                    carried = False
                 continue
             if k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
                 # too few XYZ steps for Marlin, enough E steps: it would time the move by E (its F, set for the
@@ -640,7 +636,6 @@ class TimedGcodeWriter:
                 continue
             d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
             pq, pe, wref = q, QEl[r], list(p)
-            carried = False
         if not dropped and not e_only:
             return None
         for c in range(4):
