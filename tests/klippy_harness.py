@@ -247,6 +247,31 @@ def batch_input(src: bytes, home_mm=(0.0, 0.0, 0.0)) -> bytes:
 _ERROR = re.compile(r"^(?:!! .*|.*(?:exceeds|Must home|out of range|[Ee]rror|Unknown command).*)$", re.MULTILINE)
 
 
+#: klippy's batch mode, run with one change: before it closes its "serial" (the output file), it lets the
+#: serial queue's writer thread put every queued message in the file.  Unpatched, klippy stops that thread at
+#: the end of the input without waiting for it, so on a loaded machine the last messages (the last moves'
+#: steps) were missing from some runs (measured: 4 or 88 of 1480 dump lines lost in 3 of 10 runs of the same
+#: file): the bimodal survival of print2 (0.8905 against 0.92).
+_RUNNER = """
+import re, runpy, sys, time
+from klippy import serialhdl
+_disconnect = serialhdl.SerialReader.disconnect
+def _drained_disconnect(self):
+    if self.serialqueue is not None:
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end:
+            st = self.stats(0.0)
+            m = re.search(r"ready_bytes=(\\d+) upcoming_bytes=(\\d+)", st)
+            if m is None or m.group(1) == m.group(2) == "0":
+                break
+            time.sleep(0.002)
+    _disconnect(self)
+serialhdl.SerialReader.disconnect = _drained_disconnect
+sys.argv = ["klippy"] + sys.argv[1:]
+runpy.run_module("klippy.klippy", run_name="__main__", alter_sys=True)
+"""
+
+
 def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0, 0.0, 0.0),
                workdir: str | os.PathLike | None = None) -> KlippyRun:
     """Run ``gcode`` through klippy in batch mode with ``cfg`` and dump the MCU stream."""
@@ -261,7 +286,7 @@ def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0
         shutil.copyfile(cfg, t / "printer.cfg")
         env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
         env.pop("PYTHONPATH", None)
-        res = subprocess.run([str(py), "-m", "klippy.klippy", str(t / "printer.cfg"), "-i", str(t / "in.gcode"),
+        res = subprocess.run([str(py), "-c", _RUNNER, str(t / "printer.cfg"), "-i", str(t / "in.gcode"),
                               "-o", str(t / "out.serial"), "-d", str(t / "mcu.dict"), "-l", str(t / "klippy.log")],
                              cwd=src, capture_output=True, text=True, timeout=_TIMEOUT_S, env=env,
                              stdin=subprocess.DEVNULL)

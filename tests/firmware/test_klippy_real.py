@@ -188,9 +188,10 @@ def results(harness, cfg, hframe, tmp_path_factory):
     cache = {}
 
     def get(file_key: str, mode: str):
-        # klippy's batch mode still reads the host's clock: on a loaded machine it can flush its
-        # look-ahead mid-file (a full stop) in one run and not the next (seen once in CI: none 8.30 s
-        # against 8.67 s planned, then 8.67 s alone).  Up to three runs; the one closest to our timing.
+        # Seen once in CI: none 8.30 s against 8.67 s planned, then 8.67 s alone: the end of klippy's
+        # output lost on a loaded machine (its serial writer thread was stopped before it had written
+        # the last steps; the harness now waits for it, see klippy_harness._RUNNER).  Up to three runs
+        # still, the one closest to our timing.
         if (file_key, mode) not in cache:
             best = None
             for _ in range(3):
@@ -244,14 +245,8 @@ def test_klippy_takes_the_time_we_planned(results, file_key, mode):
     assert c.klippy_motion_s == pytest.approx(c.our_motion_s, rel=0.005)
 
 
-_BIMODAL = pytest.mark.xfail(strict=False, reason="print2 through klippy is bimodal: RMS survival 0.92 / max 0.91 alone "
-                                                  "and in one full CI run, 0.8905 (to the digit, twice) in two other full "
-                                                  "runs on an idle machine; the cause (klippy's host-clock flush or an "
-                                                  "order effect in the suite) is not found yet (issue 15)")
-
-
 @pytest.mark.parametrize("file_key", [pytest.param("baseline", marks=_SURVIVAL), pytest.param("highspeed"),
-                                      pytest.param("print2", marks=_BIMODAL)])
+                                      pytest.param("print2")])
 def test_compensation_survives_klippy(results, harness, file_key):
     none, fbs = results(file_key, "none"), results(file_key, "fbs-racking")
     assert fbs.errors == []
