@@ -45,11 +45,16 @@ from gcode_fbs.metrics import contour_error_mm
 from gcode_fbs.planning.deposition import DepositedMass
 from gcode_fbs.planning.trajectory import plan_chunks
 from gcode_fbs.profiles import load_profile
+from gcode_fbs.profiles.actuators import parse_actuators
 
 from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
 from bench_planner import build_tiled_print  # noqa: E402
 
 BLOCK = "prusaslicer_block50x50x40_solid_hframe.gcode"
+#: the error table's rows: fixed-model fbs, MZV, the nominal schedule, the default (auto: robust and
+#: bounded), and the default with 4x finer levels (what the plain switch between levels costs)
+MODES = (("fbs", {}), ("mzv", {}), ("fbs-payload", {"robust": 0, "effort": 0}), ("fbs-payload", {}),
+         ("fbs-payload", {"freq_step": 0.0025}))
 EXTRUDE = int(MoveKind.EXTRUDE)
 
 
@@ -87,8 +92,11 @@ def errors(profile, path, fraction=0.1) -> None:
     keep = np.sort(np.concatenate(list(parts.values())))
     print(f"max / RMS printing contour error (um), first and last {fraction * 100:g} % of the printing time; "
           "the plant follows the mass")
-    print(f"  {'mode':<30} {'early max':>9} {'early RMS':>9} {'late max':>9} {'late RMS':>9} {'x real time':>11}")
-    for mode, opts in (("fbs", {}), ("mzv", {}), ("fbs-payload", {}), ("fbs-payload", {"freq_step": 0.00025})):
+    act = profile.actuators or parse_actuators({}, profile.kind, profile.limits)
+    print(f"  {'mode':<44} {'early max':>9} {'early RMS':>9} {'late max':>9} {'late RMS':>9} {'x real time':>11}"
+          f"  peak command |a| x, y (mm/s^2; bound {act.of('x')[0]:.0f}, {act.of('y')[0]:.0f}), |v| x, y (mm/s), "
+          "windows over the bound")
+    for mode, opts in MODES:
         comp = compensation.build(mode, profile, opts)
         takes = getattr(comp, "takes_payload", False)
         plant = PayloadPlantStream(profile)
@@ -96,10 +104,19 @@ def errors(profile, path, fraction=0.1) -> None:
         cur = pos = 0
         tc = 0.0
 
-        def consume(cmd, plant=plant, kept=kept):
-            nonlocal cur, pos
+        peaks = np.zeros(4)  # |a| x, y, |v| x, y of the command
+        tail = np.zeros((0, 3))
+
+        def consume(cmd, plant=plant, kept=kept, peaks=peaks):
+            nonlocal cur, pos, tail
             k = cmd.shape[0]
             if k:
+                c = np.concatenate([tail, cmd])
+                dt = profile.sample_period_s
+                if c.shape[0] > 2:
+                    np.maximum(peaks[:2], np.abs(np.diff(c[:, :2], 2, axis=0)).max(axis=0) / dt ** 2, out=peaks[:2])
+                    np.maximum(peaks[2:], np.abs(np.diff(c[:, :2], axis=0)).max(axis=0) / dt, out=peaks[2:])
+                tail = c[-2:]
                 out = plant.push(cmd, pay_all[cur:cur + k])
                 w = keep[(keep >= cur) & (keep < cur + k)]
                 kept[pos:pos + w.size] = out[w - cur]
@@ -123,8 +140,11 @@ def errors(profile, path, fraction=0.1) -> None:
             ce = contour_error_mm(pts, sa[near], sb[near]) * 1e3
             cells += [ce.max(), float(np.sqrt(np.mean(ce ** 2)))]
         label = mode + "".join(f" {k}={v:g}" for k, v in opts.items())
-        print(f"  {label:<30} {cells[0]:9.2f} {cells[1]:9.2f} {cells[2]:9.2f} {cells[3]:9.2f} "
-              f"{n * profile.sample_period_s / tc:11.0f}", flush=True)
+        fails = len(comp.effort_failures()) if hasattr(comp, "effort_failures") else 0
+        lv = f"; {comp.levels.built} levels" if takes else ""
+        print(f"  {label:<44} {cells[0]:9.2f} {cells[1]:9.2f} {cells[2]:9.2f} {cells[3]:9.2f} "
+              f"{n * profile.sample_period_s / tc:11.0f}  {peaks[0]:7.0f} {peaks[1]:7.0f}  {peaks[2]:5.0f} {peaks[3]:5.0f}  "
+              f"{fails}{lv}", flush=True)
 
 
 _CHILD = r"""

@@ -16,6 +16,7 @@ Delta: see :mod:`.delta.settings` (``switch_coefficients``, ``tail_tol``, ``qr_m
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -326,6 +327,72 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
 def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
     """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS)."""
     return build_fbs(profile, options, "fbs-robust", robust=True)
+
+
+# --- the per-axis solve as a public interface (fbs-payload schedules one axis on it) --------------
+
+AxesCore = _AxesCore  #: independent LTI streams, one per column (the core of ``fbs``)
+
+
+@dataclasses.dataclass(frozen=True)
+class LtiAxes:
+    """What :func:`build_fbs` derives for a Cartesian profile's axes, for a builder that swaps one
+    axis's stream (``fbs-payload``): the window settings, the plants by column, the solvers by axis
+    (robust already applied) and how a model's solve and effort bound are made."""
+
+    profile: Any
+    settings: WindowSettings
+    plants: dict  #: column -> plant
+    solvers: dict  #: axis name -> LtiWindowSolver
+    robust: bool
+    effort: bool
+    weight: float
+    rcond: float
+
+    def models(self, plant, axis: str) -> tuple[list, list[float]]:
+        """Truncated impulses and row weights of ``plant``'s solve on ``axis``: the plant alone, or
+        (robust) the plant and the corners of ``axis``'s declared band, nominal first."""
+        unc = getattr(self.profile, "uncertainty", {}) or {}
+        if self.robust:
+            return _robust_impulses(plant, unc.get(axis, ()), self.settings, self.weight, axis)
+        try:
+            return [truncate_impulse(plant, self.settings.impulse_tolerance)], [1.0]
+        except ValueError as exc:
+            raise CompensationError(f"{axis}: {exc}") from None
+
+    def limiter(self, solver: LtiWindowSolver, axis: str):
+        """The effort ladder of ``solver`` within ``axis``'s actuator limits, or None with effort off."""
+        if not self.effort:
+            return None
+        from .core.effort import AxisBound  # noqa: PLC0415
+
+        return _limiter(solver, AxisBound(*_bounds(self.profile).of(axis)), self.profile.sample_period_s)
+
+    def stream(self, axis: str) -> LtiFbsStream:
+        """``axis``'s stream as :func:`build_fbs` builds it."""
+        sol = self.solvers[axis]
+        return LtiFbsStream(sol, effort=self.limiter(sol, axis))
+
+
+def lti_axes(profile: Any, options: dict, robust: bool = False) -> LtiAxes:
+    """The per-axis LTI solve of a Cartesian profile as :func:`build_fbs` derives it (its options: the FBS
+    settings, ``rcond``, ``robust``, ``robust_weight``, ``effort``; ``robust`` the default of both flags)."""
+    opts, extra = _split_options(dict(options))
+    plants = _lti_plants(profile)
+    if not plants:
+        raise CompensationError(f"profile {profile.name!r} models no axis dynamics: nothing for FBS to compensate")
+    settings = _settings(profile, list(plants.values()), opts)
+    rcond = float(extra.get("rcond", 1e-10))
+    settings, solvers = _stable_solvers({"xyz"[i]: p for i, p in plants.items()}, settings,
+                                        rcond, _update_given(profile, opts))
+    effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
+    robust = _flag(extra, "robust", robust)
+    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    unc = getattr(profile, "uncertainty", {}) or {}
+    if robust:
+        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
+                   for k, sol in solvers.items()}
+    return LtiAxes(profile, settings, plants, solvers, robust, effort, weight, rcond)
 
 
 def _racking_parts(profile: Any, options: dict):

@@ -49,18 +49,28 @@ def test_auto_picks_it_on_a_profile_with_payload(prof):
         compensation.build("fbs-payload", load_profile("hframe_ender5"))
 
 
-def test_nothing_deposited_is_the_fixed_model_fbs(prof):
+NOMINAL = {"robust": 0, "effort": 0}  # the nominal schedule: each level the fixed-model fbs solve
+
+
+def test_nothing_deposited_is_the_fixed_model_solve(prof):
+    """Nothing deposited: the default (auto) is fbs-robust's robust bounded solve, the nominal schedule fbs's."""
     xyz = _path(1)
     a = _run(compensation.build("fbs", prof), xyz)
-    b = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]), chunk=3001)
+    b = _run(compensation.build("fbs-payload", prof, NOMINAL), xyz, np.zeros(xyz.shape[0]), chunk=3001)
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-11)
     assert np.abs(a - xyz).max() > 1e-3  # it does compensate
+    r = _run(compensation.build("fbs-robust", prof), xyz)
+    d = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]), chunk=3001)
+    np.testing.assert_allclose(d, r, rtol=0, atol=1e-11)
+    assert np.abs(r - a).max() > 1e-4  # a different solve
 
 
-@pytest.mark.parametrize("payload_kg", [0.05, 0.124])
-def test_a_constant_payload_is_fbs_on_the_levels_model(prof, payload_kg):
-    """At a constant payload the schedule is one level: fbs on a profile whose y mode is that level's."""
-    comp = compensation.build("fbs-payload", prof)
+@pytest.mark.parametrize(("payload_kg", "mode", "options"), [(0.05, "fbs", NOMINAL), (0.124, "fbs", NOMINAL),
+                                                         (0.124, "fbs-robust", {"effort": 0})])
+def test_a_constant_payload_is_fbs_on_the_levels_model(prof, payload_kg, mode, options):
+    """At a constant payload the schedule is one level: fbs (robust: fbs-robust over the same declared
+    band) on a profile whose y mode is that level's."""
+    comp = compensation.build("fbs-payload", prof, options)
     lv = comp.levels
     k = lv.level_of(payload_kg)
     f_lev = 42.5 * (1 - lv.freq_step) ** k
@@ -70,8 +80,9 @@ def test_a_constant_payload_is_fbs_on_the_levels_model(prof, payload_kg):
     dyn = dataclasses.replace(prof.dynamics, axes={**prof.dynamics.axes,
                                                    "y": type(prof.dynamics.axes["y"]).from_modes([(f_lev, z_lev, 1.0)], 1e-3)})
     xyz = _path(2)
-    ref = _run(compensation.build("fbs", dataclasses.replace(prof, dynamics=dyn, payload=None),
-                                  {"window_points": comp.settings.window_points, "update": comp.settings.update}), xyz)
+    ref = _run(compensation.build(mode, dataclasses.replace(prof, dynamics=dyn, payload=None),
+                                  {"window_points": comp.settings.window_points, "update": comp.settings.update,
+                                   **{k: v for k, v in options.items() if k != "robust"}}), xyz)
     got = _run(comp, xyz, np.full(xyz.shape[0], payload_kg))
     np.testing.assert_allclose(got[:, 1], ref[:, 1], rtol=0, atol=1e-9)
 
@@ -101,16 +112,19 @@ def _reference_windows(comp, xyz, pay):
     return xyz[0, 1] + spline
 
 
-def test_switches_match_a_window_by_window_solve(prof):
+@pytest.mark.parametrize(("options", "top_kg"), [(NOMINAL, 0.03), ({"effort": 0, "freq_step": 0.0025}, 0.03)])
+def test_switches_match_a_window_by_window_solve(prof, options, top_kg):
+    """Runs of one level unrolled, the FIR's history rewritten at each switch: the same coefficients as
+    Eq. B.3 solved window by window with each window's level (nominal and robust levels)."""
     xyz = _path(3, 30_000)
-    pay = np.linspace(0.0, 0.03, xyz.shape[0]) ** 1.0  # ~12 levels, a switch every ~2 s
-    comp = compensation.build("fbs-payload", prof)
+    pay = np.linspace(0.0, top_kg, xyz.shape[0])  # ~12 levels, a switch every ~2 s
+    comp = compensation.build("fbs-payload", prof, options)
     got = _run(comp, xyz, pay, chunk=2777)
     assert comp.core._streams[1].switches >= 10
-    ref = _reference_windows(compensation.build("fbs-payload", prof), xyz, pay)
+    ref = _reference_windows(compensation.build("fbs-payload", prof, options), xyz, pay)
     body = slice(0, xyz.shape[0] - comp.settings.window_points)  # before the end fade
     np.testing.assert_allclose(got[body, 1], ref[body], rtol=0, atol=1e-9)
-    again = _run(compensation.build("fbs-payload", prof), xyz, pay, chunk=30_000)
+    again = _run(compensation.build("fbs-payload", prof, options), xyz, pay, chunk=30_000)
     np.testing.assert_allclose(again, got, rtol=0, atol=1e-11)
 
 
@@ -125,17 +139,19 @@ def _late_error(prof, mode, xyz, pay, options=None):
 
 def test_the_schedule_follows_the_mass_and_a_plain_switch_costs_nothing(prof):
     """On the mass-varying plant: fixed-model fbs degrades as mass is added, fbs-payload does not;
-    ten times finer levels (ten times the switches) change the error by a negligible amount."""
+    much finer levels (many times the switches) change the error by a negligible amount, for the
+    nominal schedule (0.25 % levels against 0.025 %) and the default robust one (1 % against 0.25 %)."""
     xyz = _path(4, 40_000)
     pay = np.clip((np.arange(xyz.shape[0]) - 8000) / 16000, 0, 1) * 0.124  # the block's mass, fast
     late = slice(26_000, 39_000)
     fbs = _late_error(prof, "fbs", xyz, pay)[late].max()
-    sched = _late_error(prof, "fbs-payload", xyz, pay)[late].max()
-    fine = _late_error(prof, "fbs-payload", xyz, pay, {"freq_step": 0.00025})[late].max()
-    early = _late_error(prof, "fbs-payload", xyz, np.zeros(xyz.shape[0]))[late].max()  # the same path, empty bed
-    assert sched < 0.25 * fbs
-    assert sched < 1.5 * early
-    assert abs(fine - sched) < 0.05 * sched
+    for opts, fine_step, share in ((NOMINAL, 0.00025, 0.25), ({}, 0.0025, 0.5)):
+        sched = _late_error(prof, "fbs-payload", xyz, pay, opts)[late].max()
+        fine = _late_error(prof, "fbs-payload", xyz, pay, {**opts, "freq_step": fine_step})[late].max()
+        early = _late_error(prof, "fbs-payload", xyz, np.zeros(xyz.shape[0]), opts)[late].max()  # the same path, empty bed
+        assert sched < share * fbs
+        assert sched < 1.5 * early
+        assert abs(fine - sched) < 0.05 * sched
 
 
 def test_options_are_checked(prof):
@@ -166,7 +182,7 @@ def _heavy_print(tmp_path):
 
 def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     """process --format samples with auto (fbs-payload) against the compensator run here on the same plan
-    with the mass from its E; before the G28 the two must agree, and y must differ from fixed-model fbs."""
+    with the mass from its E; before the G28 the two must agree, and y must differ from fbs-robust's fixed model."""
     from gcode_fbs.pipeline import process_file
     from gcode_fbs.planning.deposition import deposited_mass_kg
     from gcode_fbs.simulation.run import plan_file
@@ -174,7 +190,7 @@ def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     src = _heavy_print(tmp_path)
     res = process_file(src, tmp_path / "auto.npz", profile=prof, compensation="auto", fmt="samples")
     assert res["compensation"] == "fbs-payload"
-    process_file(src, tmp_path / "fbs.npz", profile=prof, compensation="fbs", fmt="samples")
+    process_file(src, tmp_path / "fbs.npz", profile=prof, compensation="fbs-robust", fmt="samples")
     with np.load(tmp_path / "auto.npz") as z:
         auto = np.column_stack([z["x_mm"], z["y_mm"], z["e_mm"]])
     with np.load(tmp_path / "fbs.npz") as z:
@@ -191,7 +207,7 @@ def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     n = home - 2 * comp.settings.window_points  # before the settle and the end fade of the first compensator
     # (the pre-actuation before the first move from y = 0 is clamped onto the travel by the pipeline)
     np.testing.assert_allclose(auto[:n, 1], np.maximum(ref[:n, 1], 0.0), rtol=0, atol=1e-9)
-    np.testing.assert_array_equal(auto[:, 0], fbs[:, 0])  # x: the same solve
+    np.testing.assert_array_equal(auto[:, 0], fbs[:, 0])  # x: the same (robust, bounded) solve
     assert np.abs(auto[:, 1] - fbs[:, 1]).max() > 1e-3  # y: 13 g on the bed is another model
 
 
@@ -219,12 +235,3 @@ def test_a_mass_past_the_schedule_names_file_and_line(prof, tmp_path, capsys):
     assert isinstance(lv, MassLevels) and line == expect and not (tmp_path / "o.gcode").exists()
 
 
-def test_robust_levels_at_zero_payload_are_fbs_robust_without_effort(prof):
-    """``robust=1``: every level is the multi-model solve over the declared band (issue 16's); nothing
-    deposited, it is fbs-robust's solve (its effort rows off)."""
-    xyz = _path(6, 8000)
-    ref = _run(compensation.build("fbs-robust", prof, {"effort": 0}), xyz)
-    got = _run(compensation.build("fbs-payload", prof, {"robust": 1}), xyz, np.zeros(xyz.shape[0]))
-    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11)
-    nominal = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]))
-    assert np.abs(nominal - ref).max() > 1e-4  # a different solve

@@ -1,11 +1,18 @@
-"""``--compensation fbs-payload``: the payload axis mass-scheduled, the other axes as ``fbs``.
+"""``--compensation fbs-payload``: the payload axis mass-scheduled, the other axes as ``fbs-robust``.
 
-Options: the FBS settings, ``rcond``, ``robust`` and ``robust_weight`` (as ``fbs`` / ``fbs-robust``:
-each level solved over the profile's declared uncertainty set); ``freq_step`` (relative frequency
-step between the mass levels, default 0.0025); ``max_payload_kg`` (the heaviest payload
-the schedule covers, default the axis's empty mass: its frequency then down by 1/sqrt(2)).
+The default (``auto`` on a profile with ``[payload]``) is robust and effort-bounded as the rest of
+``auto`` is (issues 16, 19): every level and every other axis solved over the profile's declared
+uncertainty set (``fbs-robust``'s multi-model solve, :mod:`..core.robust`) and each window kept
+within the ``[actuators]`` limits by its effort ladder (:mod:`..core.effort`).  ``robust=off``
+and ``effort=off`` give the nominal schedule (each level the fixed-model ``fbs`` solve).
+
+Options: the FBS settings, ``rcond``, ``robust``, ``robust_weight``, ``effort`` (as ``fbs-robust``);
+``freq_step`` (relative frequency step between the mass levels, default :data:`ROBUST_FREQ_STEP`
+robust, :data:`~.levels.FREQ_STEP` nominal); ``max_payload_kg`` (the heaviest payload the schedule
+covers, default the axis's empty mass: its frequency then down by 1/sqrt(2)).
 The window settings are derived from the empty axis and the other axes, as ``fbs``
-derives them, so that before anything is deposited the two modes are the same solve.
+derives them, so that before anything is deposited the mode is ``fbs-robust``'s solve
+(``fbs``'s with ``robust=off effort=off``).
 """
 
 from __future__ import annotations
@@ -15,34 +22,21 @@ from typing import Any
 import numpy as np
 
 from ...errors import CompensationError
-from ..builders import (
-    ROBUST_WEIGHT,
-    _AxesCore,
-    _flag,
-    _lti_plants,
-    _positive,
-    _robust_impulses,
-    _robust_solver,
-    _settings,
-    _solver,
-    _split_options,
-    _stable_solvers,
-    _update_given,
-    check_options,
-)
+from ..builders import AxesCore, check_options, lti_axes
 from ..compensator import FbsCompensator, IdentityMap
-from ..core.lti import LtiFbsStream, LtiWindowSolver
 from ..core.settings import SETTING_NAMES
 from .levels import FREQ_STEP, MassLevels
 from .stream import ScheduledLtiStream
 
 OPTIONS = ("freq_step", "max_payload_kg")
-#: ``robust`` by default: each level (and each other axis) solved over the profile's declared
-#: uncertainty set, as ``fbs-robust`` solves its fixed models (multi-model LS, :mod:`..core.robust`)
-ROBUST = False
+#: the default: robust and effort-bounded (``auto``), as ``fbs-robust``
+ROBUST = True
+#: the robust schedule's default level step: the robust solve's error is flat over its band
+#: (+-20 % on cartesian_generic), so a level covers a wider mass range (see the README's table)
+ROBUST_FREQ_STEP = 0.01
 
 
-class _PayloadCore(_AxesCore):
+class _PayloadCore(AxesCore):
     """Independent axes; the payload axis's stream also takes the payload per sample."""
 
     def __init__(self, streams: list, scheduled: int):
@@ -89,40 +83,22 @@ def build_fbs_payload(profile: Any, options: dict) -> PayloadCompensator:
         raise CompensationError(f"fbs-payload needs a cartesian profile with a [payload] section; "
                                 f"{profile.name!r} has {'none' if pay is None else 'a ' + profile.kind + ' kind'}")
     extra_p = {k: options.pop(k) for k in OPTIONS if k in options}
-    check_options(options, SETTING_NAMES + ("rcond", "robust", "robust_weight"), "fbs-payload")
-    opts, extra = _split_options(options)
-    plants = _lti_plants(profile)
+    check_options(options, SETTING_NAMES + ("rcond", "robust", "robust_weight", "effort"), "fbs-payload")
+    parts = lti_axes(profile, options, robust=ROBUST)
     k_axis = "xyz".index(pay.axis)
-    if k_axis not in plants:
+    if k_axis not in parts.plants:
         raise CompensationError(f"[payload] axis {pay.axis} has no model")
-    settings = _settings(profile, list(plants.values()), opts)
-    rcond = float(extra.get("rcond", 1e-10))
-    settings, solvers = _stable_solvers({"xyz"[i]: p for i, p in plants.items()}, settings, rcond,
-                                        _update_given(profile, opts))
     try:
-        step = float(extra_p.get("freq_step", FREQ_STEP))
+        step = float(extra_p.get("freq_step", ROBUST_FREQ_STEP if parts.robust else FREQ_STEP))
         max_kg = extra_p.get("max_payload_kg")
         max_kg = None if max_kg is None else float(max_kg)
     except (TypeError, ValueError):
         raise CompensationError(f"freq_step and max_payload_kg must be numbers, got {extra_p}") from None
-
-    robust = _flag(extra, "robust", ROBUST)
-    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
-    unc = getattr(profile, "uncertainty", {}) or {}
-    if robust:
-        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
-                   for k, sol in solvers.items()}
-
-    def make(plant, s, row0):
-        if robust:  # the level's model and the corners of its declared band (nominal first)
-            imps, w = _robust_impulses(plant, unc.get(pay.axis, ()), s, weight, pay.axis)
-            return LtiWindowSolver(imps, s, row0=row0, rcond=rcond, weights=w)
-        sv = _solver(plant, s, rcond, pay.axis)
-        return sv if row0 is None or sv.row0 == row0 else type(sv)(sv.impulse, s, row0=row0, rcond=rcond)
-
-    levels = MassLevels(pay, settings, profile.sample_period_s, make, freq_step=step, max_payload_kg=max_kg)
-    axes = tuple(sorted(plants))
-    streams = [ScheduledLtiStream(levels) if i == k_axis else LtiFbsStream(solvers["xyz"[i]]) for i in axes]
+    levels = MassLevels(pay, parts.settings, profile.sample_period_s, lambda plant: parts.models(plant, pay.axis),
+                        freq_step=step, max_payload_kg=max_kg, rcond=parts.rcond,
+                        limiter=(lambda sv: parts.limiter(sv, pay.axis)) if parts.effort else None)
+    axes = tuple(sorted(parts.plants))
+    streams = [ScheduledLtiStream(levels) if i == k_axis else parts.stream("xyz"[i]) for i in axes]
     core = _PayloadCore(streams, axes.index(k_axis))
-    pad_s = 1.2 * settings.window_points * profile.sample_period_s
-    return PayloadCompensator(core, IdentityMap(axes), settings, "fbs-payload", pad_s)
+    pad_s = 1.2 * parts.settings.window_points * profile.sample_period_s
+    return PayloadCompensator(core, IdentityMap(axes), parts.settings, "fbs-payload", pad_s)

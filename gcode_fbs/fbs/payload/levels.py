@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 
 from ...errors import CompensationError
-from ..core.lti import STABLE_RADIUS, LtiWindowSolver
+from ..core.cache import solver as cached_solver
+from ..core.lti import STABLE_RADIUS, LtiWindowSolver, past_count
 from ..core.settings import WindowSettings
 
 #: default relative frequency step between levels
@@ -24,7 +25,10 @@ FREQ_STEP = 0.0025
 
 
 class MassLevels:
-    """Lazily built window solvers on the payload grid of one axis.
+    """Lazily built window solvers (and effort ladders) on the payload grid of one axis.
+
+    A level is built when the print's mass first reaches it (most prints touch a few), through
+    the solver cache (:mod:`..core.cache`), so a compensator built again (after a G28) reuses it.
 
     Parameters
     ----------
@@ -32,36 +36,52 @@ class MassLevels:
         The axis, its empty mass, modes and law (``payload.plant_at``).
     settings : WindowSettings
     dt_s : float
-    make_solver : callable(plant, settings, row0) -> LtiWindowSolver
-        Builds one level's solver (the nominal Eq. B.3 solve by default).
+    models : callable(plant) -> (impulses, weights)
+        One level's models: its plant's truncated impulse (nominal, the default) or the plant and
+        its band's corners (robust), with their row weights.
     freq_step : float
         Relative frequency step between levels, in (0, 0.1].
     max_payload_kg : float
         Heaviest payload the grid covers; more is an error naming this option.
+    rcond : float
+    limiter : callable(solver) -> EffortLimiter or None, optional
+        The effort ladder of a level's solver (None: effort not bounded).
     """
 
     def __init__(self, payload: Any, settings: WindowSettings, dt_s: float,
-                 make_solver: Callable[..., LtiWindowSolver] | None = None, *,
-                 freq_step: float = FREQ_STEP, max_payload_kg: float | None = None):
+                 models: Callable[[Any], tuple[list, list[float]]] | None = None, *,
+                 freq_step: float = FREQ_STEP, max_payload_kg: float | None = None, rcond: float = 1e-10,
+                 limiter: Callable[[LtiWindowSolver], Any] | None = None):
         if not 0.0 < freq_step <= 0.1:
             raise CompensationError(f"freq_step must be in (0, 0.1], got {freq_step!r}")
         self.payload = payload
         self.settings = settings
         self.dt_s = float(dt_s)
         self.freq_step = float(freq_step)
+        self.rcond = float(rcond)
         self._log_r = math.log1p(-self.freq_step)
         m0 = float(payload.empty_mass_kg)
         self.max_payload_kg = float(m0 if max_payload_kg is None else max_payload_kg)
         if not (self.max_payload_kg >= 0 and math.isfinite(self.max_payload_kg)):
             raise CompensationError(f"max_payload_kg must be >= 0 kg, got {max_payload_kg!r}")
-        self._make = make_solver or (lambda plant, s, row0: LtiWindowSolver(_impulse(plant, s), s, row0=row0))
+        self._models = models or (lambda plant: ([_impulse(plant, settings)], [1.0]))
+        self._limiter = limiter
         self._solvers: dict[int, LtiWindowSolver] = {}
+        self._limiters: dict[int, Any] = {}
+        #: windows of every level whose command broke the bound at the ladder's last rung, and the
+        #: windows solved at each rung > 0 (one record for all levels' ladders)
+        self.failures: list = []
+        self.rungs: dict = {}
         self.max_level = self.level_of(self.max_payload_kg)
         self.row0: int | None = None
         self.row0 = self.solver(0).row0
-        # the heaviest level reads the longest past: built now, so the stream can size its buffers
-        # and an unstable recursion at the heaviest mass is refused before anything is processed
-        self.n_past_max = max(self.solver(0).n_past, self.solver(self.max_level).n_past)
+        # the heaviest level reads the longest past (its impulses are the longest): the stream sizes
+        # its buffers by it; its solver is built only if the print gets there
+        imps, _ = self._models(self._plant(self.max_level))
+        L = settings.knot_spacing
+        klen = (settings.degree + 1) * L + 1  # the uniform kernel's support (samples)
+        self.n_past_max = max(self.solver(0).n_past,
+                              *(past_count(klen + i.length - 1, self.row0, L) for i in imps))
 
     def payload_of(self, level: int) -> float:
         """Payload (kg) of ``level``: ``m0 ((1 - step)^(-2 k) - 1)``."""
@@ -78,6 +98,9 @@ class MassLevels:
         k = np.rint(-0.5 * np.log1p(p / self.payload.empty_mass_kg) / self._log_r).astype(np.int64)
         return int(k) if k.ndim == 0 else k
 
+    def _plant(self, level: int):
+        return self.payload.plant_at(self.payload_of(level), self.dt_s)
+
     def solver(self, level: int) -> LtiWindowSolver:
         """The window solver of ``level`` (built on first use; its recursion checked stable)."""
         s = self._solvers.get(level)
@@ -89,8 +112,9 @@ class MassLevels:
                 f"the {self.max_payload_kg * 1e3:.0f} g the mass schedule covers: raise the option max_payload_kg")
             exc.payload_kg = self.level_start_kg(level)  # the pipeline names the line where the print got there
             raise exc
-        plant = self.payload.plant_at(self.payload_of(level), self.dt_s)
-        s = self._make(plant, self.settings, self.row0)
+        imps, w = self._models(self._plant(level))
+        kw = {} if self.row0 is None else {"row0": self.row0}  # level 0: the fixed-model solve's own key
+        s = cached_solver(LtiWindowSolver, imps, self.settings, rcond=self.rcond, weights=w, **kw)
         if self.row0 is not None and s.row0 != self.row0:
             raise CompensationError("internal error: the payload levels' windows start at different rows")
         # an unrolled recursion (recursion_fir not None) has decayed below 1e-13 within 64 windows,
@@ -105,6 +129,17 @@ class MassLevels:
             raise exc
         self._solvers[level] = s
         return s
+
+    def limiter(self, level: int):
+        """The effort ladder of ``level``'s solver (None without effort bounds); its failures and rung
+        counts go to :attr:`failures` and :attr:`rungs`."""
+        if self._limiter is None:
+            return None
+        lim = self._limiters.get(level)
+        if lim is None:
+            lim = self._limiters[level] = self._limiter(self.solver(level))
+            lim.failures, lim.rungs = self.failures, self.rungs
+        return lim
 
     @property
     def built(self) -> int:

@@ -5,14 +5,15 @@ its first row and commits ``p = K_k x_C - M_k p_P`` with that level's fixed matr
 (Eq. B.3).  Where the level changes, the coefficients already committed were
 computed with the previous model; they enter the next windows through the new
 ``N_PC`` as they are (a plain switch, as the delta's controller (c) does, Sec. 4.2.2).
-At the default step of 0.25 % in frequency that is measured negligible (see
-``tests/fbs/test_payload_fbs.py`` and the README's table) against the thesis's
-switching compensation (Eq. 4.10, 4.14-4.19), which is therefore not applied here.
+At the default steps that is measured negligible (see ``tests/fbs/test_payload_fbs.py``
+and the README's table) against the thesis's switching compensation (Eq. 4.10,
+4.14-4.19), which is therefore not applied here.
 
-Within a run of windows on one level the recursion is applied as :mod:`..core.lti`
-does, unrolled into its FIR over the windows (one matrix product for the run);
-for the first windows after a switch (as many as the FIR is long) it runs window by
-window, so every committed coefficient obeys the recursion with the level's own
+A run of windows on one level is :class:`~..core.lti.LtiFbsStream`'s solve with that
+level's solver (and its effort ladder, :mod:`..core.effort`): the recursion unrolled
+into its FIR over the windows.  At a switch the FIR's history is rewritten as the new
+level's recursion input of the windows already committed, ``u = p + M_k p_P`` (Eq. B.3
+solved for ``u``), so the unrolled solve continues exactly the recursion with the new
 ``M_k`` and the older levels' coefficients as its past.
 """
 
@@ -20,11 +21,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.stream import WindowStream
+from ..core.lti import LtiFbsStream
 from .levels import MassLevels
 
+#: windows an unrolled recursion may span (:func:`~..core.lti.recursion_fir`'s ``max_windows``)
+MAX_FIR_WINDOWS = 64
 
-class ScheduledLtiStream(WindowStream):
+
+class ScheduledLtiStream(LtiFbsStream):
     """Streaming windowed FBS of one scalar signal through a plant that moves with the payload.
 
     ``push(target, payload_kg)``: desired samples (deviations from the starting rest) and
@@ -33,15 +37,17 @@ class ScheduledLtiStream(WindowStream):
     """
 
     def __init__(self, levels: MassLevels):
+        super().__init__(levels.solver(0), effort=levels.limiter(0))
         s = levels.settings
-        super().__init__(s, levels.row0, max(levels.n_past_max, s.degree), 1, 1)
+        # a switch reads the committed coefficients of the FIR's windows and the past of each
+        # (u = p + M_k p_P): the buffer keeps that much (rest, zero, before the first)
+        self._pad = max(levels.n_past_max, s.degree) + MAX_FIR_WINDOWS * s.update
+        self._c = np.zeros((self._pad + 1024, 1))
         self.levels = levels
         self._chg_at = np.zeros(1, dtype=np.int64)  # absolute sample where each level starts
         self._chg_lev = np.zeros(1, dtype=np.int64)
         self._lev = 0  # the level of the last pushed sample
-        self._run_level = 0  # level of the last solved window
-        self._run_len = 0  # windows solved on it since the last switch
-        self._u_hist = np.zeros((0, self._nup))
+        self._level = 0  # the level of the solver in use
         self.switches = 0
 
     # -- the level of each sample ------------------------------------------------------------
@@ -73,6 +79,26 @@ class ScheduledLtiStream(WindowStream):
         return self._push_rows(rows)
 
     # -- Eq. B.3 per run of one level ---------------------------------------------------------
+    def _use(self, level: int) -> None:
+        """Solve the next windows with ``level``'s solver and ladder (a plain switch)."""
+        if level == self._level:
+            return
+        solver = self.levels.solver(level)
+        self.solver, self.effort = solver, self.levels.limiter(level)
+        fir = solver.recursion_fir
+        self._stack_all = None if (self.effort is None or fir is None) else self._full_stack()
+        k = 0 if fir is None else fir.shape[0] - 1
+        # the windows the FIR reads, as the new level's recursion input: u = p + M_k p_P (Eq. B.3)
+        n_p, nup = solver.n_past, self._nup
+        c = self._coef_seq(self._J - k * nup - n_p, self._J, 0)
+        if k and n_p:
+            past = np.lib.stride_tricks.sliding_window_view(c[:c.size - nup], n_p)[::nup]  # (k, n_p), oldest first
+            self._u_hist = c[n_p:].reshape(k, nup) + past @ solver.past_gain.T
+        else:
+            self._u_hist = c[n_p:].reshape(k, nup)
+        self._level = level
+        self.switches += 1
+
     def _solve(self, n_win: int) -> None:
         L, nup = self._L, self._nup
         starts = (self._J + np.arange(n_win) * nup) * L + self.row0
@@ -80,35 +106,6 @@ class ScheduledLtiStream(WindowStream):
         cut = np.flatnonzero(np.diff(lev)) + 1
         lo = 0
         for hi in [*cut.tolist(), n_win]:
-            self._solve_run(starts[lo:hi], int(lev[lo]))
+            self._use(int(lev[lo]))
+            super()._solve(hi - lo)
             lo = hi
-
-    def _solve_run(self, starts: np.ndarray, level: int) -> None:
-        solver = self.levels.solver(level)
-        if level != self._run_level:
-            self._run_level, self._run_len = level, 0
-            self._u_hist = np.zeros((0, self._nup))
-            self.switches += 1
-        view = np.lib.stride_tricks.sliding_window_view(self._x[:, 0], self._LC)
-        u = view[starts - self._x0] @ solver.gain.T  # K_k x_C of every window of the run
-        fir = solver.recursion_fir
-        k_len = 0 if fir is None else fir.shape[0]
-        n = u.shape[0]
-        # window by window until the FIR's history holds this level's windows only
-        n_loop = n if fir is None else min(n, max(0, k_len - self._run_len))
-        n_p, M = solver.n_past, solver.past_gain
-        j = self._J
-        for w in range(n_loop):  # p = u - M p_past (Eq. B.3), the past as committed (any level)
-            self._set_coef(j, u[w] - M @ self._coef_seq(j - n_p, j, 0), 0)
-            j += self._nup
-        if n_loop < n:
-            # p_w = sum_k R_k u_(w-k): the recursion unrolled, as LtiFbsStream applies it
-            uu = np.concatenate([self._u_hist, u])
-            start = uu.shape[0] - (n - n_loop) - (k_len - 1)
-            stacked = np.lib.stride_tricks.sliding_window_view(uu[start:], (k_len, self._nup))[:, 0]
-            pw = stacked.reshape(n - n_loop, -1) @ solver.recursion_stack
-            self._set_coef(j, pw.ravel(), 0)
-        if k_len > 1:
-            self._u_hist = np.concatenate([self._u_hist, u])[-(k_len - 1):]
-        self._run_len += n
-        self._J += n * self._nup
