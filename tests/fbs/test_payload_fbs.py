@@ -235,3 +235,50 @@ def test_a_mass_past_the_schedule_names_file_and_line(prof, tmp_path, capsys):
     assert isinstance(lv, MassLevels) and line == expect and not (tmp_path / "o.gcode").exists()
 
 
+
+
+def test_the_bound_holds_on_every_level(prof):
+    """Actuator limits near the planned ones on the thesis rectangle: at a constant payload the default
+    (bounded) schedule is fbs-robust's bounded solve on that level's model, re-solves and all; the payload
+    rising through several levels, the free schedule breaks the limits and the bounded one keeps them at
+    every sample or names the window, one record for all levels' ladders."""
+    from gcode_fbs.paths import thesis_rectangle
+    from gcode_fbs.profiles.loader import parse_profile
+
+    tight = parse_profile(prof.path.read_text() + "\n[actuators]\naccel_mm_s2 = 3500.0\nvelocity_mm_s = 200.0\n",
+                          prof.path)
+    traj, _ = thesis_rectangle(150.0, 3000.0, 1e6, corner_mm=(40.0, 100.0), size_mm=(20.0, 60.0))
+    traj = np.concatenate([traj, traj[::-1]])
+    comp = compensation.build("fbs-payload", tight)
+    lv = comp.levels
+    k = lv.level_of(0.1)
+    f_lev = 42.5 * (1 - lv.freq_step) ** k
+    dyn = dataclasses.replace(tight.dynamics, axes={**tight.dynamics.axes, "y": type(tight.dynamics.axes["y"]).from_modes(
+        [(f_lev, 0.1 * f_lev / 42.5, 1.0)], 1e-3)})
+    ref_comp = compensation.build("fbs-robust", dataclasses.replace(tight, dynamics=dyn, payload=None),
+                                  {"window_points": comp.settings.window_points, "update": comp.settings.update})
+    ref = _run(ref_comp, traj)
+    got = _run(comp, traj, np.full(traj.shape[0], 0.1))
+    assert sum(ref_comp.core.limiters()["y"].rungs.values()) > 0  # windows re-solved up the ladder
+    np.testing.assert_allclose(got[:, 1], ref[:, 1], rtol=0, atol=1e-9)
+
+    pay = np.linspace(0.0, 0.1, traj.shape[0])
+    free = _run(compensation.build("fbs-payload", tight, {"effort": 0}), traj, pay)
+    comp = compensation.build("fbs-payload", tight)
+    cmd = _run(comp, traj, pay)
+    dt = tight.sample_period_s
+
+    def excess(c):  # largest |rate| / bound of y, the bound widened where the plan itself is past it (+-2 samples)
+        out = 0.0
+        for d, lim in ((2, 3500.0), (1, 200.0)):
+            r = np.abs(np.diff(c[:, 1], d)[2 - d:]) / dt ** d
+            p = np.abs(np.diff(traj[:, 1], d)[2 - d:]) / dt ** d
+            p = np.lib.stride_tricks.sliding_window_view(np.pad(p, 2), 5).max(axis=1)
+            out = max(out, float((r / np.maximum(lim, p)).max()))
+        return out
+
+    assert excess(free) > 1.1
+    assert excess(cmd) <= 1.0 + 1e-6 or [f for ax, f in comp.effort_failures() if ax == "y"]
+    lv = comp.levels
+    assert lv.built >= 8 and len(lv._limiters) >= 8 and sum(lv.rungs.values()) > 0
+    assert comp.core.limiters()["y"].failures is lv.failures
