@@ -8,12 +8,14 @@ contour error is measured over the first and the last tenth of the printing time
 Streamed in chunks (a whole-print ``simulate`` of a 5-hour file needs several GB); the
 contour error is computed only on those two tenths (against the path within 1 mm of
 their layers: exact, the errors are microns and the layers 0.2 mm apart).  It also
-runs ``fbs-payload`` with ten times finer mass levels (``freq_step=0.00025``): the
-change is what the plain switch between levels costs.
+runs the default ``fbs-payload`` (robust, bounded: ``auto``) with four times finer mass
+levels (``freq_step=0.0025``): the change is what the plain switch between levels costs;
+and prints each mode's peak command acceleration and velocity against the actuator bound.
 
 Speed (``--speed``): ``process`` end to end on the planner benchmark's ~5-hour tiled
-cube print with ``cartesian_generic`` (none / fbs / fbs-payload, each in its own
-process), and the compensation alone on its planned trajectory.
+cube print with ``cartesian_generic`` (none / fbs / auto = fbs-payload, each in its own
+process), and the compensation alone on its planned trajectory (fbs, fbs-robust, the nominal
+and the default schedule; per CPU-second including the build, the levels and their ladders).
 
     python benchmarks/bench_payload.py                 # errors on the block (~20 min on a loaded machine)
     python benchmarks/bench_payload.py --speed --no-errors
@@ -73,7 +75,7 @@ def _plan(profile, path, pad_s=0.4):
     return chunks, np.array([mv.start[:3] for mv in pr], float), np.array([mv.end[:3] for mv in pr], float)
 
 
-def errors(profile, path, fraction=0.1) -> None:
+def errors(profile, path, fraction=0.1, modes=MODES) -> None:
     t0 = time.perf_counter()
     chunks, sa, sb = _plan(profile, path)
     kind = np.concatenate([c.kind for c in chunks])
@@ -96,7 +98,7 @@ def errors(profile, path, fraction=0.1) -> None:
     print(f"  {'mode':<44} {'early max':>9} {'early RMS':>9} {'late max':>9} {'late RMS':>9} {'x real time':>11}"
           f"  peak command |a| x, y (mm/s^2; bound {act.of('x')[0]:.0f}, {act.of('y')[0]:.0f}), |v| x, y (mm/s), "
           "windows over the bound")
-    for mode, opts in MODES:
+    for mode, opts in modes:
         comp = compensation.build(mode, profile, opts)
         takes = getattr(comp, "takes_payload", False)
         plant = PayloadPlantStream(profile)
@@ -173,16 +175,22 @@ def speed(profile) -> None:
         ext = file_extruder(src, profile.extruder)
         dep = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)
         pays = [dep.push(c.e_mm) for c in chunks]
-        for mode in ("fbs", "fbs-payload"):
-            comp = compensation.build(mode, profile, {})
+        # fbs-robust last: its solvers are fbs-payload's x axis and empty level, cached by then
+        for mode, opts in (("fbs", {}), ("fbs-payload", {"robust": 0, "effort": 0}), ("fbs-payload", {}),
+                           ("fbs-robust", {})):
+            c0 = time.process_time()
+            comp = compensation.build(mode, profile, opts)
             takes = getattr(comp, "takes_payload", False)
             t0 = time.perf_counter()
             for c, p in zip(chunks, pays):
                 comp.push(c.xyz_mm, p) if takes else comp.push(c.xyz_mm)
             comp.finish()
             dt = time.perf_counter() - t0
-            extra = f"; {comp.levels.built} mass levels" if takes else ""
-            print(f"  compensation only, {mode:12s}: {n * profile.sample_period_s / dt:7.0f} x real time "
+            cpu = time.process_time() - c0
+            extra = f"; {comp.levels.built} mass levels, {sum(comp.levels.rungs.values())} windows re-solved" if takes else ""
+            label = mode + "".join(f" {k}={v:g}" for k, v in opts.items())
+            print(f"  compensation only, {label:32s}: {n * profile.sample_period_s / dt:7.0f} x real time, "
+                  f"{n * profile.sample_period_s / cpu:7.0f} x per CPU-second with its build "
                   f"({n / 3.6e6:.2f} h in {dt:.2f} s; {dep.total_kg * 1e3:.0f} g deposited{extra})", flush=True)
         del chunks
         print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process):")
@@ -203,12 +211,20 @@ def main() -> None:
     ap.add_argument("--profile", default="cartesian_generic", help="a profile with [payload]")
     ap.add_argument("--no-errors", action="store_true", help="skip the error table")
     ap.add_argument("--speed", action="store_true", help="also measure throughput on the ~5-hour print")
+    ap.add_argument("--modes", default=None, help="the error table's rows, e.g. 'fbs,fbs-payload:robust=0:effort=0' "
+                                                  "(default: fbs, mzv, the nominal and default schedules, finer levels)")
     args = ap.parse_args()
     profile = load_profile(args.profile)
     if profile.payload is None:
         raise SystemExit(f"profile {profile.name} has no [payload]")
     if not args.no_errors:
-        errors(profile, args.file or gcode_file(BLOCK))
+        modes = MODES
+        if args.modes:
+            modes = []
+            for spec in args.modes.split(","):
+                name, *kv = spec.split(":")
+                modes.append((name, {k: float(v) for k, v in (x.split("=") for x in kv)}))
+        errors(profile, args.file or gcode_file(BLOCK), modes=modes)
     if args.speed:
         speed(profile)
 

@@ -94,9 +94,13 @@ def build_fbs_payload(profile: Any, options: dict) -> PayloadCompensator:
         max_kg = None if max_kg is None else float(max_kg)
     except (TypeError, ValueError):
         raise CompensationError(f"freq_step and max_payload_kg must be numbers, got {extra_p}") from None
+    # the empty axis is the axis's own model ([payload] scales [dynamics.<axis>]'s modes): its solver is built
+    p0, py = pay.plant_at(0.0, profile.sample_period_s), parts.plants[k_axis]
+    same = np.array_equal(p0.b, py.b) and np.array_equal(p0.a, py.a) and p0.delay_samples == py.delay_samples
     levels = MassLevels(pay, parts.settings, profile.sample_period_s, lambda plant: parts.models(plant, pay.axis),
                         freq_step=step, max_payload_kg=max_kg, rcond=parts.rcond,
-                        limiter=(lambda sv: parts.limiter(sv, pay.axis)) if parts.effort else None)
+                        limiter=(lambda sv: parts.limiter(sv, pay.axis)) if parts.effort else None,
+                        level0=parts.solvers[pay.axis] if same else None)
     axes = tuple(sorted(parts.plants))
     streams = [ScheduledLtiStream(levels) if i == k_axis else parts.stream("xyz"[i]) for i in axes]
     core = _PayloadCore(streams, axes.index(k_axis))

@@ -46,12 +46,14 @@ class MassLevels:
     rcond : float
     limiter : callable(solver) -> EffortLimiter or None, optional
         The effort ladder of a level's solver (None: effort not bounded).
+    level0 : LtiWindowSolver, optional
+        The empty axis's solver when the caller has built it (``models`` of the empty axis's plant).
     """
 
     def __init__(self, payload: Any, settings: WindowSettings, dt_s: float,
                  models: Callable[[Any], tuple[list, list[float]]] | None = None, *,
                  freq_step: float = FREQ_STEP, max_payload_kg: float | None = None, rcond: float = 1e-10,
-                 limiter: Callable[[LtiWindowSolver], Any] | None = None):
+                 limiter: Callable[[LtiWindowSolver], Any] | None = None, level0: LtiWindowSolver | None = None):
         if not 0.0 < freq_step <= 0.1:
             raise CompensationError(f"freq_step must be in (0, 0.1], got {freq_step!r}")
         self.payload = payload
@@ -66,7 +68,8 @@ class MassLevels:
             raise CompensationError(f"max_payload_kg must be >= 0 kg, got {max_payload_kg!r}")
         self._models = models or (lambda plant: ([_impulse(plant, settings)], [1.0]))
         self._limiter = limiter
-        self._solvers: dict[int, LtiWindowSolver] = {}
+        self._solvers: dict[int, LtiWindowSolver] = {} if level0 is None else {0: level0}
+        self._imps: dict[int, tuple] = {}  # the models of levels sized but not built (the heaviest)
         self._limiters: dict[int, Any] = {}
         #: windows of every level whose command broke the bound at the ladder's last rung, and the
         #: windows solved at each rung > 0 (one record for all levels' ladders)
@@ -77,7 +80,7 @@ class MassLevels:
         self.row0 = self.solver(0).row0
         # the heaviest level reads the longest past (its impulses are the longest): the stream sizes
         # its buffers by it; its solver is built only if the print gets there
-        imps, _ = self._models(self._plant(self.max_level))
+        imps, _ = self._imps[self.max_level] = self._models(self._plant(self.max_level))
         L = settings.knot_spacing
         klen = (settings.degree + 1) * L + 1  # the uniform kernel's support (samples)
         self.n_past_max = max(self.solver(0).n_past,
@@ -112,7 +115,7 @@ class MassLevels:
                 f"the {self.max_payload_kg * 1e3:.0f} g the mass schedule covers: raise the option max_payload_kg")
             exc.payload_kg = self.level_start_kg(level)  # the pipeline names the line where the print got there
             raise exc
-        imps, w = self._models(self._plant(level))
+        imps, w = self._imps.pop(level, None) or self._models(self._plant(level))
         kw = {} if self.row0 is None else {"row0": self.row0}  # level 0: the fixed-model solve's own key
         s = cached_solver(LtiWindowSolver, imps, self.settings, rcond=self.rcond, weights=w, **kw)
         if self.row0 is not None and s.row0 != self.row0:
