@@ -8,12 +8,14 @@ contour error is measured over the first and the last tenth of the printing time
 Streamed in chunks (a whole-print ``simulate`` of a 5-hour file needs several GB); the
 contour error is computed only on those two tenths (against the path within 1 mm of
 their layers: exact, the errors are microns and the layers 0.2 mm apart).  It also
-runs ``fbs-payload`` with ten times finer mass levels (``freq_step=0.00025``): the
-change is what the plain switch between levels costs.
+runs the default ``fbs-payload`` (robust, bounded: ``auto``) with four times finer mass
+levels (``freq_step=0.0025``): the change is what the plain switch between levels costs;
+and prints each mode's peak command acceleration and velocity against the actuator bound.
 
 Speed (``--speed``): ``process`` end to end on the planner benchmark's ~5-hour tiled
-cube print with ``cartesian_generic`` (none / fbs / fbs-payload, each in its own
-process), and the compensation alone on its planned trajectory.
+cube print with ``cartesian_generic`` (none / fbs / auto = fbs-payload, each in its own
+process), and the compensation alone on its planned trajectory (fbs, fbs-robust, the nominal
+and the default schedule; per CPU-second including the build, the levels and their ladders).
 
     python benchmarks/bench_payload.py                 # errors on the block (~20 min on a loaded machine)
     python benchmarks/bench_payload.py --speed --no-errors
@@ -45,11 +47,16 @@ from gcode_fbs.metrics import contour_error_mm
 from gcode_fbs.planning.deposition import DepositedMass
 from gcode_fbs.planning.trajectory import plan_chunks
 from gcode_fbs.profiles import load_profile
+from gcode_fbs.profiles.actuators import parse_actuators
 
 from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
 from bench_planner import build_tiled_print  # noqa: E402
 
 BLOCK = "prusaslicer_block50x50x40_solid_hframe.gcode"
+#: the error table's rows: fixed-model fbs, MZV, the nominal schedule, the default (auto: robust and
+#: bounded), and the default with 4x finer levels (what the plain switch between levels costs)
+MODES = (("fbs", {}), ("mzv", {}), ("fbs-payload", {"robust": 0, "effort": 0}), ("fbs-payload", {}),
+         ("fbs-payload", {"freq_step": 0.0025}))
 EXTRUDE = int(MoveKind.EXTRUDE)
 
 
@@ -68,7 +75,7 @@ def _plan(profile, path, pad_s=0.4):
     return chunks, np.array([mv.start[:3] for mv in pr], float), np.array([mv.end[:3] for mv in pr], float)
 
 
-def errors(profile, path, fraction=0.1) -> None:
+def errors(profile, path, fraction=0.1, modes=MODES) -> None:
     t0 = time.perf_counter()
     chunks, sa, sb = _plan(profile, path)
     kind = np.concatenate([c.kind for c in chunks])
@@ -87,8 +94,11 @@ def errors(profile, path, fraction=0.1) -> None:
     keep = np.sort(np.concatenate(list(parts.values())))
     print(f"max / RMS printing contour error (um), first and last {fraction * 100:g} % of the printing time; "
           "the plant follows the mass")
-    print(f"  {'mode':<30} {'early max':>9} {'early RMS':>9} {'late max':>9} {'late RMS':>9} {'x real time':>11}")
-    for mode, opts in (("fbs", {}), ("mzv", {}), ("fbs-payload", {}), ("fbs-payload", {"freq_step": 0.00025})):
+    act = profile.actuators or parse_actuators({}, profile.kind, profile.limits)
+    print(f"  {'mode':<44} {'early max':>9} {'early RMS':>9} {'late max':>9} {'late RMS':>9} {'x real time':>11}"
+          f"  peak command |a| x, y (mm/s^2; bound {act.of('x')[0]:.0f}, {act.of('y')[0]:.0f}), |v| x, y (mm/s), "
+          "windows over the bound")
+    for mode, opts in modes:
         comp = compensation.build(mode, profile, opts)
         takes = getattr(comp, "takes_payload", False)
         plant = PayloadPlantStream(profile)
@@ -96,10 +106,19 @@ def errors(profile, path, fraction=0.1) -> None:
         cur = pos = 0
         tc = 0.0
 
-        def consume(cmd, plant=plant, kept=kept):
-            nonlocal cur, pos
+        peaks = np.zeros(4)  # |a| x, y, |v| x, y of the command
+        tail = np.zeros((0, 3))
+
+        def consume(cmd, plant=plant, kept=kept, peaks=peaks):
+            nonlocal cur, pos, tail
             k = cmd.shape[0]
             if k:
+                c = np.concatenate([tail, cmd])
+                dt = profile.sample_period_s
+                if c.shape[0] > 2:
+                    np.maximum(peaks[:2], np.abs(np.diff(c[:, :2], 2, axis=0)).max(axis=0) / dt ** 2, out=peaks[:2])
+                    np.maximum(peaks[2:], np.abs(np.diff(c[:, :2], axis=0)).max(axis=0) / dt, out=peaks[2:])
+                tail = c[-2:]
                 out = plant.push(cmd, pay_all[cur:cur + k])
                 w = keep[(keep >= cur) & (keep < cur + k)]
                 kept[pos:pos + w.size] = out[w - cur]
@@ -123,8 +142,11 @@ def errors(profile, path, fraction=0.1) -> None:
             ce = contour_error_mm(pts, sa[near], sb[near]) * 1e3
             cells += [ce.max(), float(np.sqrt(np.mean(ce ** 2)))]
         label = mode + "".join(f" {k}={v:g}" for k, v in opts.items())
-        print(f"  {label:<30} {cells[0]:9.2f} {cells[1]:9.2f} {cells[2]:9.2f} {cells[3]:9.2f} "
-              f"{n * profile.sample_period_s / tc:11.0f}", flush=True)
+        fails = len(comp.effort_failures()) if hasattr(comp, "effort_failures") else 0
+        lv = f"; {comp.levels.built} levels" if takes else ""
+        print(f"  {label:<44} {cells[0]:9.2f} {cells[1]:9.2f} {cells[2]:9.2f} {cells[3]:9.2f} "
+              f"{n * profile.sample_period_s / tc:11.0f}  {peaks[0]:7.0f} {peaks[1]:7.0f}  {peaks[2]:5.0f} {peaks[3]:5.0f}  "
+              f"{fails}{lv}", flush=True)
 
 
 _CHILD = r"""
@@ -153,16 +175,22 @@ def speed(profile) -> None:
         ext = file_extruder(src, profile.extruder)
         dep = DepositedMass(ext.filament_diameter_mm, ext.filament_density_g_cm3)
         pays = [dep.push(c.e_mm) for c in chunks]
-        for mode in ("fbs", "fbs-payload"):
-            comp = compensation.build(mode, profile, {})
+        # fbs-robust last: its solvers are fbs-payload's x axis and empty level, cached by then
+        for mode, opts in (("fbs", {}), ("fbs-payload", {"robust": 0, "effort": 0}), ("fbs-payload", {}),
+                           ("fbs-robust", {})):
+            c0 = time.process_time()
+            comp = compensation.build(mode, profile, opts)
             takes = getattr(comp, "takes_payload", False)
             t0 = time.perf_counter()
             for c, p in zip(chunks, pays):
                 comp.push(c.xyz_mm, p) if takes else comp.push(c.xyz_mm)
             comp.finish()
             dt = time.perf_counter() - t0
-            extra = f"; {comp.levels.built} mass levels" if takes else ""
-            print(f"  compensation only, {mode:12s}: {n * profile.sample_period_s / dt:7.0f} x real time "
+            cpu = time.process_time() - c0
+            extra = f"; {comp.levels.built} mass levels, {sum(comp.levels.rungs.values())} windows re-solved" if takes else ""
+            label = mode + "".join(f" {k}={v:g}" for k, v in opts.items())
+            print(f"  compensation only, {label:32s}: {n * profile.sample_period_s / dt:7.0f} x real time, "
+                  f"{n * profile.sample_period_s / cpu:7.0f} x per CPU-second with its build "
                   f"({n / 3.6e6:.2f} h in {dt:.2f} s; {dep.total_kg * 1e3:.0f} g deposited{extra})", flush=True)
         del chunks
         print(f"  end to end on the ~5-hour print ({copies} copies; each mode in its own process):")
@@ -183,12 +211,20 @@ def main() -> None:
     ap.add_argument("--profile", default="cartesian_generic", help="a profile with [payload]")
     ap.add_argument("--no-errors", action="store_true", help="skip the error table")
     ap.add_argument("--speed", action="store_true", help="also measure throughput on the ~5-hour print")
+    ap.add_argument("--modes", default=None, help="the error table's rows, e.g. 'fbs,fbs-payload:robust=0:effort=0' "
+                                                  "(default: fbs, mzv, the nominal and default schedules, finer levels)")
     args = ap.parse_args()
     profile = load_profile(args.profile)
     if profile.payload is None:
         raise SystemExit(f"profile {profile.name} has no [payload]")
     if not args.no_errors:
-        errors(profile, args.file or gcode_file(BLOCK))
+        modes = MODES
+        if args.modes:
+            modes = []
+            for spec in args.modes.split(","):
+                name, *kv = spec.split(":")
+                modes.append((name, {k: float(v) for k, v in (x.split("=") for x in kv)}))
+        errors(profile, args.file or gcode_file(BLOCK), modes=modes)
     if args.speed:
         speed(profile)
 
