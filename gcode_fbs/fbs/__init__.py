@@ -35,7 +35,8 @@ the nominal solves.  The robust modes keep the emitted command within the profil
 (:mod:`.core.effort`); the nominal ``fbs`` / ``fbs-racking`` do with ``effort=on`` (off by
 default: they stay the thesis's controllers, ``builders.NOMINAL_EFFORT``); options
 ``effort=on|off``, ``robust=on|off`` (override),
-``robust_weight`` (each band model's weight against the nominal's 1), ``y_reserve``
+``robust_weight`` (each band model's weight against the nominal's 1), ``robust_tilt``
+(the corners' weight times ``f ** -tilt``: toward the harder, lower band edge), ``y_reserve``
 (H-frame: the share of a belt's margin x leaves to y), ``effort_axes=on`` (H-frame: bound
 x and y per axis instead of per belt).
 

@@ -28,7 +28,7 @@ from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
-_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "y_reserve", "effort_axes")
+_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -219,25 +219,36 @@ NOMINAL_EFFORT = False
 
 #: weight of each band-corner model against the nominal one's 1 in the robust solve
 ROBUST_WEIGHT = 0.5
+#: the band corners' weight tilt toward the lower frequency edge (:func:`~.core.robust.corner_weights`),
+#: by machine kind (option ``robust_tilt``; 0 for a kind not listed, and in fbs-payload).  Measured (max
+#: contour error um, nominal / worst over f x0.9..1.1 per mode and together, damping x0.5, x2):
+#: hframe_ender5 high-speed rectangle 20.5 / 51.8 at 0, 21.7 / 50.0 at 4, 22.1 / 49.2 at 6 (the lower
+#: edge, x -10 %, was the worst; damping x2 is now).  cartesian_generic (+-20 %), first layers of the
+#: PrusaSlicer cube, nominal / worst over f x0.8..1.2: 8.9 / 40.6 at 0 (MZV 23.0 / 31.8), 15.9 / 25.8
+#: at 3 -- below MZV everywhere, but the nominal fit doubles and on the thesis rectangle at f x1.2 the
+#: tilted fit loses to the nominal fbs: left at 0 there.
+ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
 
 
-def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name: str):
-    """Truncated impulses and weights of the robust model set of one axis (nominal first)."""
-    from .core.robust import robust_models  # noqa: PLC0415
+def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name: str, tilt: float = 0.0):
+    """Truncated impulses and weights of the robust model set of one axis (nominal first); ``tilt``:
+    :func:`~.core.robust.corner_weights` (0: every corner at ``weight``, as ``fbs-payload`` uses it)."""
+    from .core.robust import robust_set  # noqa: PLC0415
 
     try:
-        models = robust_models(plant, bands)
+        models, rel = robust_set(plant, bands, tilt=tilt)
         imps = [truncate_impulse(m, settings.impulse_tolerance) for m in models]
     except ValueError as exc:
         raise CompensationError(f"{name}: {exc}") from None
-    return imps, [1.0] + [weight] * (len(imps) - 1)
+    return imps, [1.0] + [weight * r for r in rel[1:]]
 
 
-def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str) -> LtiWindowSolver:
+def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str,
+                   tilt: float = 0.0) -> LtiWindowSolver:
     """The multi-model solver of ``plant``'s uncertainty set, with the nominal ``solver``'s geometry."""
-    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name)
+    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name, tilt)
     if len(imps) == 1:
         return solver
     return cached_solver(LtiWindowSolver, imps, solver.settings, rcond=rcond, weights=w)
@@ -301,10 +312,11 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     axes = tuple(sorted(plants))
     unc = getattr(profile, "uncertainty", {}) or {}
     if robust:
-        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
+        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k, tilt)
                    for k, sol in solvers.items()}
     if not effort:
         core = _AxesCore([LtiFbsStream(solvers["xyz"[i]]) for i in axes])
@@ -368,12 +380,13 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     unc = getattr(profile, "uncertainty", {}) or {}
     x_models = theta_models = None
     if robust:
-        x_models, theta_models = _racking_models(d, unc, settings, weight)
-        solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x"),
-                   "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y")}
+        x_models, theta_models = _racking_models(d, unc, settings, weight, tilt)
+        solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x", tilt),
+                   "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y", tilt)}
     eff = None
     act = _bounds(profile)
     dt = profile.sample_period_s
@@ -396,13 +409,14 @@ def build_fbs_racking_robust(profile: Any, options: dict) -> FbsCompensator:
     return build_fbs_racking(profile, options, "fbs-racking-robust", robust=True)
 
 
-def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
+def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float, tilt: float = 0.0):
     """(x, theta, y) impulses and weights of the fixed-lever x solve's model set -- the nominal plant and the
     band points of each of the x, y and racking modes alone (:func:`~.core.robust.scale_hframe`) -- and the
     racking models (``Gxθ`` (b, a), weight) whose weighted mean angle the y solve cancels."""
-    from .core.robust import DEFAULT_BAND, band_corners, mode_count, scale_hframe  # noqa: PLC0415
+    from .core.robust import DEFAULT_BAND, band_corners, corner_weights, mode_count, scale_hframe  # noqa: PLC0415
 
     variants = [d]
+    rel = [1.0]
     for key in ("x", "y"):
         plant = d.gxx if key == "x" else d.gyy
         n = mode_count(plant)
@@ -410,10 +424,14 @@ def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
             continue
         bands = list(unc.get(key, ())) or [DEFAULT_BAND]
         bands = (bands + [bands[-1]] * n)[:n]
-        variants += [scale_hframe(d, **{key: f}) for f in band_corners(bands)]
+        corners = band_corners(bands)
+        variants += [scale_hframe(d, **{key: f}) for f in corners]
+        rel += corner_weights(corners, tilt)
     if d.racking_mode is not None or mode_count(d.gxtheta):
         bands = list(unc.get("racking", ())) or [DEFAULT_BAND]
-        variants += [scale_hframe(d, racking=f[0]) for f in band_corners(bands[:1])]
+        corners = band_corners(bands[:1])
+        variants += [scale_hframe(d, racking=f[0]) for f in corners]
+        rel += corner_weights(corners, tilt)
     tol = settings.impulse_tolerance
     try:
         xs = [truncate_impulse(v.gxx, tol) for v in variants]
@@ -421,7 +439,7 @@ def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
         ys = [truncate_impulse(v.gyy, tol) for v in variants]
     except ValueError as exc:
         raise CompensationError(f"racking: {exc}") from None
-    weights = [1.0] + [weight] * (len(variants) - 1)
+    weights = [1.0] + [weight * r for r in rel[1:]]
     # the racking y predicts: every distinct Gxθ of the set (x's and the racking mode's points)
     thetas = [((v.gxtheta.b, v.gxtheta.a), w) for v, w in zip(variants, weights) if v.gxtheta is not d.gxtheta or v is d]
     return (xs, ts, ys, weights), thetas

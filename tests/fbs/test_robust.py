@@ -13,7 +13,15 @@ from gcode_fbs.dynamics.lti import CartesianDynamics, DiscreteLTI
 from gcode_fbs.dynamics.simulate import simulate_plant
 from gcode_fbs.fbs.core.filtered import truncate_impulse
 from gcode_fbs.fbs.core.lti import LtiWindowSolver
-from gcode_fbs.fbs.core.robust import Band, band_corners, robust_models, scale_hframe, scale_modes
+from gcode_fbs.fbs.core.robust import (
+    Band,
+    band_corners,
+    corner_weights,
+    robust_models,
+    robust_set,
+    scale_hframe,
+    scale_modes,
+)
 from gcode_fbs.fbs.core.settings import WindowSettings
 from gcode_fbs.metrics import contour_error_mm
 from gcode_fbs.paths import thesis_rectangle
@@ -137,3 +145,32 @@ def test_cartesian_robust_beats_nominal_at_the_band_edge():
         plant = dataclasses.replace(prof, dynamics=d)
         assert max_contour_um(plant, robust, traj, verts) < max_contour_um(plant, nominal, traj, verts)
     assert max_contour_um(prof, robust, traj, verts) < 0.2 * max_contour_um(prof, traj, traj, verts)
+
+
+# --- the tilt toward the lower band edge -----------------------------------------------------------
+
+def test_corner_weights_are_the_frequency_factors_to_the_minus_tilt():
+    corners = band_corners([Band(0.2, (0.5, 2.0)), Band(0.1, (1.0, 1.0))])
+    assert corner_weights(corners, 0.0) == [1.0] * len(corners)
+    w = dict(zip(map(tuple, corners), corner_weights(corners, 3.0)))
+    assert w[((0.8, 1.0), (1.0, 1.0))] == pytest.approx(0.8 ** -3)
+    assert w[((1.0, 1.0), (1.1, 1.0))] == pytest.approx(1.1 ** -3)
+    assert w[((1.0, 2.0), (1.0, 1.0))] == 1.0  # a damping corner keeps its weight
+    models, rel = robust_set(DiscreteLTI.from_modes([(40.0, 0.1, 1.0)], DT), [Band(0.2)], tilt=2.0)
+    assert rel[0] == 1.0 and len(models) == len(rel) == 7 and max(rel) == pytest.approx(0.8 ** -2)
+
+
+def test_tilt_moves_the_robust_fit_toward_the_lower_edge():
+    """The lower band edge is the harder side (the plan has more content at the lower resonance):
+    weighting it more lowers the error there, at some cost at the upper edge."""
+    prof = load_profile("cartesian_generic")  # declares +-20 %
+    traj, verts = thesis_rectangle(150.0, 3000.0, 1e6, corner_mm=(50.0, 50.0))
+    flat = run(prof, "fbs-robust", traj, {"robust_tilt": 0})
+    tilted = run(prof, "fbs-robust", traj, {"robust_tilt": 4})
+    err = {}
+    for f in (0.8, 1.2):
+        d = CartesianDynamics(axes={k: scale_modes(v, [(f, 1.0)]) for k, v in prof.dynamics.axes.items()})
+        plant = dataclasses.replace(prof, dynamics=d)
+        err[f] = (max_contour_um(plant, flat, traj, verts), max_contour_um(plant, tilted, traj, verts))
+    assert err[0.8][1] < err[0.8][0]
+    assert max(err[0.8][1], err[1.2][1]) < max(err[0.8][0], err[1.2][0])  # the band's worst case falls

@@ -457,12 +457,18 @@ class LtiFbsStream(WindowStream):
             hist_j = self._u_hist
             u_eff, ok, rung = self._bounded_window(j, record=False)
             if not ok and prev is not None and prev[0] == j - nup and prev[2] < top:
-                # one step back: the window before at the last rung, then this one again
-                self._u_hist = prev[1]
-                u_prev, _, _ = self._bounded_window(j - nup, first=top, record=False)
-                self._push_u(u_prev)
-                hist_j = self._u_hist
-                u_eff, ok, rung = self._bounded_window(j)
+                # one step back: the window before one rung higher (not at once the last: each rung
+                # costs compensation), then this one again, until this one meets the bound
+                r = prev[2] + 1
+                while True:
+                    self._u_hist = prev[1]
+                    u_prev, _, r = self._bounded_window(j - nup, first=r, record=False)
+                    self._push_u(u_prev)
+                    hist_j = self._u_hist
+                    u_eff, ok, rung = self._bounded_window(j, record=r >= top)
+                    if ok or r >= top:
+                        break
+                    r += 1
             elif not ok:
                 self._u_hist = hist_j
                 u_eff, ok, rung = self._bounded_window(j, first=top)

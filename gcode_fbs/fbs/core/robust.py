@@ -144,13 +144,31 @@ def band_corners(bands: Sequence[Any], combined: bool = False) -> list[list[tupl
     return out
 
 
-def robust_models(model: DiscreteLTI, bands: Sequence[Any], combined: bool = False) -> list[DiscreteLTI]:
-    """The nominal model followed by its band corners (:func:`band_corners`); just ``[model]`` if it has
+def corner_weights(corners: Sequence[Sequence[tuple[float, float]]], tilt: float = 0.0) -> list[float]:
+    """Relative weight of each band corner: ``prod_i f_i ** -tilt`` over its modes' frequency factors.
+
+    A plant below its model's frequency is the harder side: its resonance sits where the planned
+    trajectory has more content, so an equal-weight fit leaves its largest error at ``f = 1 - tol``;
+    ``tilt > 0`` moves weight from the upper to the lower band edge (1 for every corner at ``tilt = 0``).
+    """
+    return [float(np.prod([f ** -float(tilt) for f, _ in c])) for c in corners]
+
+
+def robust_set(model: DiscreteLTI, bands: Sequence[Any], combined: bool = False,
+               tilt: float = 0.0) -> tuple[list[DiscreteLTI], list[float]]:
+    """The nominal model followed by its band corners (:func:`band_corners`), and each one's relative
+    weight (1 for the nominal, :func:`corner_weights` for the corners); just ``[model], [1]`` if it has
     no continuous form or no mode."""
     nm = mode_count(model)
     if nm == 0:
-        return [model]
+        return [model], [1.0]
     bands = list(bands)[:nm]
     if len(bands) < nm:  # a table-wide band for every mode
         bands = bands + [bands[-1] if bands else DEFAULT_BAND] * (nm - len(bands))
-    return [model] + [scale_modes(model, f) for f in band_corners(bands, combined)]
+    corners = band_corners(bands, combined)
+    return [model] + [scale_modes(model, f) for f in corners], [1.0] + corner_weights(corners, tilt)
+
+
+def robust_models(model: DiscreteLTI, bands: Sequence[Any], combined: bool = False) -> list[DiscreteLTI]:
+    """The models of :func:`robust_set` (nominal first)."""
+    return robust_set(model, bands, combined)[0]
