@@ -118,7 +118,8 @@ def _hframe_off(d, fx=1.0, fy=1.0, fr=1.0, s=1.0):
     return scale_hframe(d, x=[(fx, s)], y=[(fy, s)], racking=(fr, s))
 
 
-#: the robust H-frame solve's stated worst case over the declared band (measured 52 um, issue 16's target 50)
+#: the robust H-frame solve's stated worst case over the declared band (issue 16's target 50; `simulate --mismatch`
+#: on the high-speed rectangle sample measures 49.2 um with the default tilt, 51.8 without)
 HFRAME_BAND_MAX_UM = 60.0
 
 
