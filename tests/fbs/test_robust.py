@@ -137,15 +137,23 @@ def test_hframe_robust_within_the_stated_error_over_the_band(hframe, high_speed)
 
 
 def test_cartesian_robust_beats_nominal_at_the_band_edge():
+    """Also the tilt (``robust_tilt``, 0 on a Cartesian machine): the lower band edge is the harder side
+    (the plan has more content at the lower resonance); weighting it more lowers the error there and
+    the band's worst case."""
     prof = load_profile("cartesian_generic")  # declares +-20 %
     traj, verts = thesis_rectangle(150.0, 3000.0, 1e6, corner_mm=(50.0, 50.0))
     robust = run(prof, "fbs-robust", traj)
+    tilted = run(prof, "fbs-robust", traj, {"robust_tilt": 4})
     nominal = run(prof, "fbs", traj)
+    err = {}
     for f in (0.8, 1.2):
         d = CartesianDynamics(axes={k: scale_modes(v, [(f, 1.0)]) for k, v in prof.dynamics.axes.items()})
         plant = dataclasses.replace(prof, dynamics=d)
-        assert max_contour_um(plant, robust, traj, verts) < max_contour_um(plant, nominal, traj, verts)
+        err[f] = [max_contour_um(plant, c, traj, verts) for c in (robust, tilted, nominal)]
+        assert err[f][0] < err[f][2]
     assert max_contour_um(prof, robust, traj, verts) < 0.2 * max_contour_um(prof, traj, traj, verts)
+    assert err[0.8][1] < err[0.8][0]
+    assert max(err[0.8][1], err[1.2][1]) < max(err[0.8][0], err[1.2][0])
 
 
 # --- the tilt toward the lower band edge -----------------------------------------------------------
@@ -159,19 +167,3 @@ def test_corner_weights_are_the_frequency_factors_to_the_minus_tilt():
     assert w[((1.0, 2.0), (1.0, 1.0))] == 1.0  # a damping corner keeps its weight
     models, rel = robust_set(DiscreteLTI.from_modes([(40.0, 0.1, 1.0)], DT), [Band(0.2)], tilt=2.0)
     assert rel[0] == 1.0 and len(models) == len(rel) == 7 and max(rel) == pytest.approx(0.8 ** -2)
-
-
-def test_tilt_moves_the_robust_fit_toward_the_lower_edge():
-    """The lower band edge is the harder side (the plan has more content at the lower resonance):
-    weighting it more lowers the error there, at some cost at the upper edge."""
-    prof = load_profile("cartesian_generic")  # declares +-20 %
-    traj, verts = thesis_rectangle(150.0, 3000.0, 1e6, corner_mm=(50.0, 50.0))
-    flat = run(prof, "fbs-robust", traj, {"robust_tilt": 0})
-    tilted = run(prof, "fbs-robust", traj, {"robust_tilt": 4})
-    err = {}
-    for f in (0.8, 1.2):
-        d = CartesianDynamics(axes={k: scale_modes(v, [(f, 1.0)]) for k, v in prof.dynamics.axes.items()})
-        plant = dataclasses.replace(prof, dynamics=d)
-        err[f] = (max_contour_um(plant, flat, traj, verts), max_contour_um(plant, tilted, traj, verts))
-    assert err[0.8][1] < err[0.8][0]
-    assert max(err[0.8][1], err[1.2][1]) < max(err[0.8][0], err[1.2][0])  # the band's worst case falls
