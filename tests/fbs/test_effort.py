@@ -198,7 +198,11 @@ def test_loose_bound_changes_nothing():
     traj, _ = thesis_rectangle(150.0, 3000.0, 1e6)
     free, _ = run(prof, "fbs", traj)  # the nominal names are unbounded unless told (builders.NOMINAL_EFFORT)
     cmd, comp = run(prof, "fbs", traj, {"effort": "on"})
-    assert np.array_equal(cmd, free)
+    # the bounded stream keeps its last window open until finish, so the end fade (which acts on the
+    # samples finish returns, at most window_points of the final rest) may reach further back
+    n_fade = comp.settings.window_points
+    assert np.array_equal(cmd[:-n_fade], free[:-n_fade])
+    np.testing.assert_allclose(cmd[-n_fade:], free[-n_fade:], rtol=0, atol=1e-5)
     assert all(not e.rungs for e in comp.core.limiters().values())
 
 

@@ -288,6 +288,11 @@ class LtiFbsStream(WindowStream):
         fir = solver.recursion_fir
         self._u_hist = np.zeros((0 if fir is None else fir.shape[0] - 1, width * self._nup))
         self._stack_all = None if (effort is None or fir is None) else self._full_stack()
+        # the bounded solve may step back one window (see _solve_bounded): its samples stay open, and
+        # what it needs of the window before is kept across batches and pushes, so that the command
+        # does not depend on how the input was cut into chunks
+        self._hold = self._nup if effort is not None else 0
+        self._prev = None
 
     def _full_stack(self) -> np.ndarray:
         """``[R_(K-1)^T; ...; R_0^T]`` with every committed sequence's rows (the effort path stores them all)."""
@@ -416,7 +421,7 @@ class LtiFbsStream(WindowStream):
         top = len(self.effort.solvers) - 1
         done = 0
         batch = n_win
-        prev = None  # (j, u_hist before it, rung) of the window solved just before, for one step back
+        prev = self._prev  # (j, u_hist before it, rung) of the window solved just before, for one step back
         while done < n_win:
             # after a window that broke the bound, solve short batches (its neighbours often do too),
             # doubling while they pass: the unrolled solve of what follows is redone at every break
@@ -437,10 +442,13 @@ class LtiFbsStream(WindowStream):
             bad = self._violation(j0, j0 + n * nup)
             if bad is None:
                 if u is not None:
+                    h = self._u_hist.shape[0]
+                    prev = (j0 + (n - 1) * nup, u[h + n - 1 - (k_len - 1):h + n - 1] if k_len > 1 else u[:0], 0)
                     self._u_hist = u[u.shape[0] - (k_len - 1):] if k_len > 1 else u[:0]
+                else:
+                    prev = (j0 + (n - 1) * nup, self._u_hist, 0)
                 self._J = j0 + n * nup
                 done += n
-                prev = None
                 continue
             batch = 8
             keep = (bad[0] + 1 - j0 * L) // (nup * L)  # windows before the first one that breaks it
@@ -452,7 +460,7 @@ class LtiFbsStream(WindowStream):
                     prev = (j0 + (keep - 1) * nup, u[:0], 0)
                 self._u_hist = u[h + keep - (k_len - 1):h + keep] if k_len > 1 else u[:0]
             elif keep >= 1:
-                prev = None  # the loop path keeps no u history: no step back needed for consistency
+                prev = (j0 + (keep - 1) * nup, self._u_hist, 0)  # the loop path keeps no u history
             j = j0 + keep * nup
             hist_j = self._u_hist
             u_eff, ok, rung = self._bounded_window(j, record=False)
@@ -476,6 +484,7 @@ class LtiFbsStream(WindowStream):
             prev = (j, hist_j, rung)
             self._J = j + nup
             done += keep + 1
+        self._prev = prev
 
 
 def fbs_full(impulse: TruncatedImpulse | np.ndarray, target: np.ndarray, degree: int, knot_spacing: int,

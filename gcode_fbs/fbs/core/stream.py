@@ -61,6 +61,7 @@ class WindowStream:
         self._n_in = 0
         self._n_out = 0
         self._finished = False
+        self._hold = 0  # coefficients behind J kept open (not emitted) until finish: a subclass may revise them
 
     # -- coefficient buffer (absolute indices) ----------------------------------------------
     def _coef(self, j0: int, j1: int) -> np.ndarray:
@@ -97,11 +98,12 @@ class WindowStream:
     def _trim(self) -> None:
         """Drop desired rows and coefficients no later window or output sample needs (memory only)."""
         # the effort check (issue 16) reads the plan from a few samples before J L
-        keep_from = self._J * self._L - 16 - self._x0
+        j_open = self._J - self._hold  # the first coefficient a later solve may revise
+        keep_from = j_open * self._L + min(self.row0, 0) - 16 - self._x0
         if keep_from > TRIM:
             self._x = self._x[keep_from:]
             self._x0 += keep_from
-        keep_j = min(self._J - self._pad, self._n_out // self._L - self._m) - 1
+        keep_j = min(j_open - self._pad, self._n_out // self._L - self._m) - 1
         cut = keep_j + self._pad - self._coff
         if cut > TRIM:
             self._c = self._c[cut:]
@@ -110,10 +112,10 @@ class WindowStream:
     # -- output -----------------------------------------------------------------------------
     def _emit_spline(self, limit: int, seqs: tuple[int, ...] = (0,)) -> list[np.ndarray]:
         """The final samples of the spline of sequences ``seqs`` up to ``limit`` (samples ``q L + r``
-        are final for ``q <= J - 1``), one 1-D array per sequence."""
+        are final for ``q <= J - 1``, or ``J - 1 - hold`` before finish), one 1-D array per sequence."""
         L, m = self._L, self._m
         q0 = self._n_out // L
-        nq = self._J - q0
+        nq = (self._J if self._finished else self._J - self._hold) - q0
         off = self._n_out - q0 * L
         outs = [evaluate_uniform(self._coef_seq(q0 - m, q0 + max(nq, 0), k), m, L, 0, nq, self._phase)[off:]
                 for k in seqs]
@@ -125,7 +127,7 @@ class WindowStream:
     @property
     def latency(self) -> int:
         """Samples of preview needed beyond an emitted sample (at most)."""
-        return self.row0 + self._LC + self._nup * self._L
+        return self.row0 + self._LC + (self._nup + self._hold) * self._L
 
     def _solve(self, n_win: int) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -163,7 +165,8 @@ class WindowStream:
         n = self._n_in
         if n == 0:
             return self._emit(0)
-        need = (-(-n // self._L) + 1) * self._L + self.latency  # the windows that reach sample n - 1
+        reach = self.row0 + self._LC + self._nup * self._L  # a window's rows past its first sample
+        need = (-(-n // self._L) + 1) * self._L + reach  # the windows that reach sample n - 1
         extra = max(0, need - n)
         last = self._x[-1] if self._x.shape[0] else np.zeros(self.columns)
         pad = np.repeat(np.asarray(last, dtype=float)[None], extra, axis=0)

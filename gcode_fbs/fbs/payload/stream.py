@@ -97,6 +97,7 @@ class ScheduledLtiStream(LtiFbsStream):
         else:
             self._u_hist = c[n_p:].reshape(k, nup)
         self._level = level
+        self._prev = None  # the bounded solve does not step back across a switch (the window before is the old level's)
         self.switches += 1
 
     def _solve(self, n_win: int) -> None:
