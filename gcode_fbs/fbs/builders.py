@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import CompensationError
 from .compensator import DeltaJointMap, FbsCompensator, IdentityMap
+from .core.cache import memo
 from .core.cache import solver as cached_solver
 from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
@@ -149,8 +150,7 @@ def _solver(plant, settings: WindowSettings, rcond: float, name: str) -> LtiWind
         imp = truncate_impulse(plant, settings.impulse_tolerance)
     except ValueError as exc:
         raise CompensationError(f"{name}: {exc}") from None
-    solver = LtiWindowSolver(imp, settings, rcond=rcond)
-    return solver
+    return cached_solver(LtiWindowSolver, imp, settings, rcond=rcond)  # a rebuild (G28) reuses it
 
 
 def _stable_solvers(plants: dict[str, Any], settings: WindowSettings, rcond: float,
@@ -237,7 +237,7 @@ def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name
 
 def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str) -> LtiWindowSolver:
     """The multi-model solver of ``plant``'s uncertainty set, with the nominal ``solver``'s geometry."""
-    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name)
+    imps, w = memo(_robust_impulses, plant, bands, solver.settings, weight, name)
     if len(imps) == 1:
         return solver
     return cached_solver(LtiWindowSolver, imps, solver.settings, rcond=rcond, weights=w)
@@ -371,7 +371,7 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     unc = getattr(profile, "uncertainty", {}) or {}
     x_models = theta_models = None
     if robust:
-        x_models, theta_models = _racking_models(d, unc, settings, weight)
+        x_models, theta_models = memo(_racking_models, d, unc, settings, weight)
         solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x"),
                    "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y")}
     eff = None

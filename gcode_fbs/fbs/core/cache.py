@@ -3,11 +3,14 @@
 The pipeline builds a compensator again after every G28 or firmware travel, and the
 robust and effort-bounded modes hold tens of window matrices: building them once per
 distinct model set keeps that cheap.  Solvers are read-only once built, so streams may
-share them.  Keys are the solver class and its arguments, arrays by content.
+share them.  Keys are the solver class and its arguments, arrays by content (a dataclass
+by its fields' contents).  :func:`memo` caches any pure function's result the same way
+(the robust model sets, the window matrices a ladder's rungs share).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 from collections import OrderedDict
 from typing import Any
@@ -31,18 +34,30 @@ def _key(v: Any) -> Any:
         return tuple(_key(x) for x in v)
     if isinstance(v, dict):
         return tuple(sorted((k, _key(x)) for k, x in v.items()))
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        # by content: a model dataclass compares by identity (eq=False) but two builds of one profile are equal
+        return (type(v).__module__, type(v).__qualname__,
+                tuple((f.name, _key(getattr(v, f.name))) for f in dataclasses.fields(v)))
     return v
 
 
-def solver(cls: type, *args: Any, **kwargs: Any) -> Any:
-    """``cls(*args, **kwargs)``, or the equal solver built before."""
-    key = (cls.__module__, cls.__qualname__, _key(args), _key(kwargs))
+def _lookup(key: tuple, make: Any) -> Any:
     hit = _CACHE.get(key)
     if hit is not None:
         _CACHE.move_to_end(key)
         return hit
-    out = cls(*args, **kwargs)
+    out = make()
     _CACHE[key] = out
     while len(_CACHE) > MAX_ENTRIES:
         _CACHE.popitem(last=False)
     return out
+
+
+def solver(cls: type, *args: Any, **kwargs: Any) -> Any:
+    """``cls(*args, **kwargs)``, or the equal solver built before."""
+    return _lookup((cls.__module__, cls.__qualname__, _key(args), _key(kwargs)), lambda: cls(*args, **kwargs))
+
+
+def memo(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` of a pure function, or the equal result computed before (treat it as read-only)."""
+    return _lookup(("memo", fn.__module__, fn.__qualname__, _key(args), _key(kwargs)), lambda: fn(*args, **kwargs))

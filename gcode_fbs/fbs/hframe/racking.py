@@ -142,7 +142,8 @@ class DecoupledRackingStream:
             xs, ts, ys, weights = self._x_models
             trios = (xs, ts, ys)
         try:
-            sol = (FixedLeverXSolver(*trios, x_solver.settings, self.design_lever_mm, rcond) if weights is None else
+            sol = (cached_solver(FixedLeverXSolver, *trios, x_solver.settings, self.design_lever_mm, rcond)
+                   if weights is None else
                    cached_solver(FixedLeverXSolver, *trios, x_solver.settings, self.design_lever_mm, rcond,
                                  weights=weights))
         except CompensationError:  # the window gain check refused it: keep the checked Eq. B.3 solver
