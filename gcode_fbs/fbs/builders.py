@@ -23,8 +23,7 @@ import numpy as np
 
 from ..errors import CompensationError
 from .compensator import DeltaJointMap, FbsCompensator, IdentityMap
-from .core.cache import memo
-from .core.cache import solver as cached_solver
+from .core.cache import memo, solver as cached_solver
 from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings

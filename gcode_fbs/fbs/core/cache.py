@@ -22,7 +22,11 @@ from .filtered import TruncatedImpulse
 #: solvers kept (least recently used dropped first)
 MAX_ENTRIES = 96
 
+#: large intermediates kept (:func:`shared`: a robust window stack is tens of MB)
+MAX_SHARED = 4
+
 _CACHE: OrderedDict[tuple, Any] = OrderedDict()
+_SHARED: OrderedDict[tuple, Any] = OrderedDict()
 
 
 def _key(v: Any) -> Any:
@@ -41,15 +45,15 @@ def _key(v: Any) -> Any:
     return v
 
 
-def _lookup(key: tuple, make: Any) -> Any:
-    hit = _CACHE.get(key)
+def _lookup(key: tuple, make: Any, cache: OrderedDict = _CACHE, size: int | None = None) -> Any:
+    hit = cache.get(key)
     if hit is not None:
-        _CACHE.move_to_end(key)
+        cache.move_to_end(key)
         return hit
     out = make()
-    _CACHE[key] = out
-    while len(_CACHE) > MAX_ENTRIES:
-        _CACHE.popitem(last=False)
+    cache[key] = out
+    while len(cache) > (MAX_ENTRIES if size is None else size):
+        cache.popitem(last=False)
     return out
 
 
@@ -61,3 +65,10 @@ def solver(cls: type, *args: Any, **kwargs: Any) -> Any:
 def memo(fn: Any, *args: Any, **kwargs: Any) -> Any:
     """``fn(*args, **kwargs)`` of a pure function, or the equal result computed before (treat it as read-only)."""
     return _lookup(("memo", fn.__module__, fn.__qualname__, _key(args), _key(kwargs)), lambda: fn(*args, **kwargs))
+
+
+def shared(fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """:func:`memo` for a large intermediate (the window stack and QR an effort ladder's rungs share),
+    kept in a cache of its own of :data:`MAX_SHARED` entries."""
+    return _lookup(("shared", fn.__module__, fn.__qualname__, _key(args), _key(kwargs)), lambda: fn(*args, **kwargs),
+                   _SHARED, MAX_SHARED)

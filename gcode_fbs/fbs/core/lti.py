@@ -67,12 +67,22 @@ def pinv_rows(a: np.ndarray, n_rows: int, rcond: float = 1e-10) -> np.ndarray:
     return (vt[keep].T[:n_rows] / s[keep]) @ u[:, keep].T
 
 
-def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: float) -> tuple[np.ndarray, np.ndarray]:
+def model_qr(model_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The economic QR of a tall model part ``M`` (:func:`stacked_pinv`), None if ``M`` is not tall.
+
+    It depends on the models alone: an effort ladder's rungs (the same ``M``, other ``E``) share it."""
+    if model_rows.shape[0] <= 2 * model_rows.shape[1]:
+        return None
+    return scipy.linalg.qr(model_rows, mode="economic", check_finite=False)
+
+
+def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: float,
+                 qr: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``pinv([M; E])`` split by its columns, ``(P_M, P_E)``, via the QR of the tall model part ``M``.
 
     ``M = Q R`` gives ``[M; E] = diag(Q, I) [R; E]``, so ``pinv([M; E]) = pinv([R; E]) diag(Q^T, I)``:
     one SVD of the small ``[R; E]`` instead of the whole stack (the same singular values, so the
-    same ``rcond`` cut).  ``E`` may be None."""
+    same ``rcond`` cut).  ``E`` may be None; ``qr``: :func:`model_qr` of ``M`` computed before."""
     if extra_rows is None:
         extra_rows = np.zeros((0, model_rows.shape[1]))
     if model_rows.shape[0] <= 2 * model_rows.shape[1]:
@@ -81,7 +91,7 @@ def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: f
         keep = sv > rcond * sv[0]
         p = (vt[keep].T / sv[keep]) @ u[:, keep].T
         return p[:, :model_rows.shape[0]], p[:, model_rows.shape[0]:]
-    q, r = scipy.linalg.qr(model_rows, mode="economic", check_finite=False)
+    q, r = model_qr(model_rows) if qr is None else qr
     small = np.vstack([r, extra_rows])
     u, sv, vt = scipy.linalg.svd(small, full_matrices=False)
     keep = sv > rcond * sv[0]

@@ -25,8 +25,9 @@ import scipy.linalg
 
 from ...safety import check_window_gain
 from ..core.bspline import uniform_kernel
+from ..core.cache import shared
 from ..core.filtered import TruncatedImpulse, filtered_kernel
-from ..core.lti import LtiFbsStream, effort_matrices, past_count, recursion_fir, stacked_pinv, window_matrices
+from ..core.lti import LtiFbsStream, effort_matrices, model_qr, past_count, recursion_fir, stacked_pinv, window_matrices
 from ..core.settings import WindowSettings
 
 
@@ -55,16 +56,12 @@ class FixedLeverXSolver:
         w = np.ones(len(xs)) if weights is None else np.asarray(weights, float)
         L, LC, nC, nup = s.knot_spacing, s.window_points, s.coefficients, s.update
         kern = uniform_kernel(s.degree, L)
-        fks = [[filtered_kernel(kern, i) for i in trio] for trio in zip(xs, ts, ys)]
-        self.row0 = 1 + min(i.delay for i in xs + ts + ys)
-        self.n_past = n_p = max(past_count(f.size, self.row0, L) for trio in fks for f in trio)
-        d0 = self.lever_mm
-        zc, zp = np.zeros((LC, nC)), np.zeros((LC, n_p))
-        blocks, pasts = [], []
-        for wi, trio in zip(w, fks):
-            mx, mt, my = (window_matrices(f, s, self.row0, n_p) for f in trio)
-            blocks.append(wi * np.block([[mx.current, zc], [d0 * mt.current, my.current]]))  # Eq. (C.3), D_xd = d0 I
-            pasts.append(wi * np.block([[mx.past, zp], [d0 * mt.past, my.past]]))  # N_PC, column q: J - 1 - q
+        # the stacked window matrices (and their QR) depend on the models alone: every rung of an effort
+        # ladder shares them (built once per model set)
+        stack = shared(_WindowStack, xs, ts, ys, tuple(float(v) for v in w), s, self.lever_mm)
+        self.row0, self.n_past = stack.row0, stack.n_past
+        n_p = self.n_past
+        blocks, pasts = stack.blocks, stack.pasts
         rows = np.r_[0:nup, nC:nC + nup]  # the committed x and (shadow) y coefficients
         single = len(blocks) == 1 and w[0] == 1.0 and effort_weight == 0.0
         if single:
@@ -78,11 +75,12 @@ class FixedLeverXSolver:
                 ac, ap, d2 = effort_matrices(kern, s, self.row0, n_p)
                 sq = np.sqrt(effort_weight)  # on the x command only (the shadow y is internal)
                 extra = sq * np.hstack([ac, np.zeros_like(ac)])
-            k_m, k_e = stacked_pinv(np.vstack(blocks), extra, rcond)
+            model_rows, past_rows, qr = stack.stacked()
+            k_m, k_e = stacked_pinv(model_rows, extra, rcond, qr)
             k_m, k_e = k_m[rows], k_e[rows]
             r2 = 2 * LC  # each model's rows target [x_C; y_C] itself (weight w_i)
             self.gain = sum(wi * k_m[:, i * r2:(i + 1) * r2] for i, wi in enumerate(w))
-            m_full = k_m @ np.vstack(pasts)
+            m_full = k_m @ past_rows
             if effort_weight > 0.0:
                 self.gain = self.gain + np.hstack([k_e @ (sq * d2), np.zeros((rows.size, LC))])
                 m_full = m_full + k_e @ (sq * np.hstack([ap, np.zeros_like(ap)]))
@@ -124,6 +122,31 @@ class FixedLeverXSolver:
             t[rows, size - n_p:size] = -self.past_gain_x[g]
             t[rows, 2 * size - n_p:2 * size] = -self.past_gain_y[g]
         return float(np.abs(np.linalg.eigvals(t)).max())
+
+
+class _WindowStack:
+    """The window matrices of Eq. (C.3) at the fixed lever of every model, stacked (read-only, shared)."""
+
+    def __init__(self, xs, ts, ys, w, s: WindowSettings, d0: float):
+        L, LC, nC = s.knot_spacing, s.window_points, s.coefficients
+        kern = uniform_kernel(s.degree, L)
+        fks = [[filtered_kernel(kern, i) for i in trio] for trio in zip(xs, ts, ys)]
+        self.row0 = row0 = 1 + min(i.delay for i in list(xs) + list(ts) + list(ys))
+        self.n_past = n_p = max(past_count(f.size, row0, L) for trio in fks for f in trio)
+        zc, zp = np.zeros((LC, nC)), np.zeros((LC, n_p))
+        self.blocks, self.pasts = [], []  # each model's current and past columns (column q: J - 1 - q)
+        for wi, trio in zip(w, fks):
+            mx, mt, my = (window_matrices(f, s, row0, n_p) for f in trio)
+            self.blocks.append(wi * np.block([[mx.current, zc], [d0 * mt.current, my.current]]))  # Eq. (C.3), D_xd = d0 I
+            self.pasts.append(wi * np.block([[mx.past, zp], [d0 * mt.past, my.past]]))  # N_PC
+        self._stacked = None
+
+    def stacked(self) -> tuple[np.ndarray, np.ndarray, tuple | None]:
+        """The models' rows stacked, current and past, and :func:`~..core.lti.model_qr` of the current ones."""
+        if self._stacked is None:
+            rows = np.vstack(self.blocks)
+            self._stacked = (rows, np.vstack(self.pasts), model_qr(rows))
+        return self._stacked
 
 
 class FixedLeverXStream(LtiFbsStream):
