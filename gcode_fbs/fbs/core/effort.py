@@ -53,6 +53,10 @@ class AxisBound:
         a, v = self.accel_mm_s2, self.velocity_mm_s
         return -a, a, -v, v
 
+    def floor(self, i0: int, i1: int) -> tuple[float, float]:
+        """``(A, V)``: ``|a| <= A`` and ``|v| <= V`` meet the bound at every sample (see :meth:`EffortLimiter.violation`)."""
+        return self.accel_mm_s2, self.velocity_mm_s
+
 
 @dataclass(slots=True)
 class EffortFailure:
@@ -112,13 +116,25 @@ class EffortLimiter:
         """First sample (absolute) where the command breaks the bound, with its value and limit.
 
         ``c`` holds the command at samples ``i0 - 1 .. i0 + n``; checked: acceleration and
-        velocity at samples ``i0 .. i0 + n - 1`` (``plan``: see :meth:`limits`).
+        velocity at samples ``i0 .. i0 + n - 1`` (``plan``: see :meth:`limits`, or a callable giving it,
+        called only if needed).  A bound with ``floor(i0, i1) -> (A, V)`` (scalars: ``|a| <= A`` and
+        ``|v| <= V`` lie within its limits at every sample) lets a command inside the floor pass
+        without the limits being formed.
         """
         n = c.size - 2
         if n <= 0:
             return None
         acc = (c[2:] - 2.0 * c[1:-1] + c[:-2]) / (self.dt_s * self.dt_s)
         vel = (c[2:] - c[1:-1]) / self.dt_s
+        floor = getattr(self.bound, "floor", None)
+        if floor is not None:
+            # cheap and exact: a command within the bound's floor everywhere breaks no bound (the widened,
+            # slackened limits below are never tighter than it); NaN fails the test and is checked in full
+            fa, fv = floor(i0, i0 + n)
+            if np.abs(acc).max() <= fa and np.abs(vel).max() <= fv:
+                return None
+        if callable(plan):
+            plan = plan()
         a_lo, a_hi, v_lo, v_hi = self.limits(i0, n, plan)
         bad_a = (acc > a_hi + SLACK * np.abs(a_hi) + 1e-6) | (acc < a_lo - SLACK * np.abs(a_lo) - 1e-6)
         bad_v = (vel > v_hi + SLACK * np.abs(v_hi) + 1e-9) | (vel < v_lo - SLACK * np.abs(v_lo) - 1e-9)
@@ -209,3 +225,20 @@ class BeltBound:
         a_lo, a_hi = np.minimum(np.maximum(a_lo, -ca), 0.0), np.maximum(np.minimum(a_hi, ca), 0.0)
         v_lo, v_hi = np.minimum(np.maximum(v_lo, -cv), 0.0), np.maximum(np.minimum(v_hi, cv), 0.0)
         return a_lo, a_hi, v_lo, v_hi
+
+    def floor(self, i0: int, i1: int) -> tuple[float, float]:
+        """``(A, V)``: ``|a| <= A``, ``|v| <= V`` lie within :meth:`__call__`'s limits at every sample.
+
+        With ``M = max |o|``: ``aa - o >= aa - M`` and ``o + ab >= ab - M``, and rounding is monotone,
+        so ``a_hi >= min(aa - M, ab - M, cap)`` and ``a_lo <= -min(...)`` as computed (the same for v);
+        ``-inf`` (no floor) if that is negative."""
+        oa, ov = self.other.rates(i0, i1, self.dt_s)
+        (aa, ab), (va, vb) = self.accel_mm_s2, self.velocity_mm_s
+        ra, rv = self.reserve
+        aa, ab, va, vb = aa - ra, ab - ra, va - rv, vb - rv
+        ca, cv = self.axis_cap
+        ma = float(np.abs(oa).max()) if oa.size else 0.0
+        mv = float(np.abs(ov).max()) if ov.size else 0.0
+        fa = min(aa - ma, ab - ma, ca)
+        fv = min(va - mv, vb - mv, cv)
+        return (fa if fa >= 0.0 else -np.inf), (fv if fv >= 0.0 else -np.inf)

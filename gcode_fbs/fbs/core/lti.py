@@ -373,7 +373,7 @@ class LtiFbsStream(WindowStream):
         q0 = j0 - 2
         c = self._command(q0, j1)  # samples q0 L .. j1 L - 1
         i0 = j0 * L - 1
-        return self.effort.violation(c[i0 - 1 - q0 * L:], i0, self._plan(i0, j1 * L - 1))
+        return self.effort.violation(c[i0 - 1 - q0 * L:], i0, lambda: self._plan(i0, j1 * L - 1))
 
     #: the input column holding the planned samples (the reference of the effort rows)
     @property
