@@ -171,23 +171,40 @@ class SampleLog:
     """
 
     def __init__(self, keep: int = 1 << 20):
-        self._v = np.zeros(0)
+        self._buf = np.zeros(0)  # the samples from _i0 on in _buf[:_n] (room to grow beyond)
+        self._n = 0
         self._i0 = 0
         self._keep = int(keep)
 
+    @property
+    def _v(self) -> np.ndarray:
+        return self._buf[:self._n]
+
     def append(self, values: np.ndarray) -> None:
-        self._v = np.concatenate([self._v, np.asarray(values, float).ravel()])
-        if self._v.size > 2 * self._keep:
-            cut = self._v.size - self._keep
-            self._v = self._v[cut:]
+        values = np.asarray(values, float).ravel()
+        need = self._n + values.size
+        if need > self._buf.size:  # grow geometrically: appending costs the new samples, not the log
+            buf = np.empty(max(need, min(2 * self._buf.size, 2 * self._keep + 65536), 4096))
+            buf[:self._n] = self._buf[:self._n]
+            self._buf = buf
+        self._buf[self._n:need] = values
+        self._n = need
+        if self._n > 2 * self._keep:
+            cut = self._n - self._keep
+            self._buf[:self._keep] = self._buf[cut:self._n]
+            self._n = self._keep
             self._i0 += cut
 
     def values(self, i0: int, i1: int) -> np.ndarray:
         """Samples ``i0 .. i1 - 1`` (rest before 0, the last value held after the end)."""
+        a, b = i0 - self._i0, i1 - self._i0
+        if i0 >= 0 and a >= 0 and b <= self._n:  # inside the log: a copy of the slice
+            return self._buf[a:b].copy()
         idx = np.arange(i0, i1) - self._i0
-        if self._v.size == 0:
+        v = self._v
+        if v.size == 0:
             return np.zeros(idx.size)
-        out = self._v[np.clip(idx, 0, self._v.size - 1)]
+        out = v[np.clip(idx, 0, v.size - 1)]
         return np.where(np.arange(i0, i1) < 0, 0.0, out)
 
     def rates(self, i0: int, i1: int, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
