@@ -24,6 +24,7 @@ import scipy.linalg
 
 from ...safety import check_window_gain
 from .bspline import evaluate_uniform, uniform_basis_matrix, uniform_kernel
+from .cache import shared
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
 from .settings import WindowSettings
 from .stream import WindowStream
@@ -100,6 +101,13 @@ def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: f
     return p[:, :n] @ q.T, p[:, n:]
 
 
+def _model_stack(mats: Sequence[WindowMatrices], weights: Sequence[float]):
+    """The weighted window matrices of several models stacked, current and past, and the QR of the current."""
+    a = np.vstack([wi * m.current for wi, m in zip(weights, mats)])
+    pm = np.vstack([wi * m.past for wi, m in zip(weights, mats)])
+    return a, pm, model_qr(a)
+
+
 def effort_matrices(kernel: np.ndarray, settings: WindowSettings, row0: int, n_past: int
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The command's second difference at the window's interior rows, as effort rows of the solve.
@@ -173,16 +181,16 @@ class LtiWindowSolver:
             self.gain = pinv_rows(mats.current, settings.update, rcond)  # K, (n_up, L_C)
             past = mats.past
         else:
-            # stacked rows: every model's window (multi-model LS), then the effort rows
+            # stacked rows: every model's window (multi-model LS), then the effort rows; the models'
+            # part and its QR are the same for every rung of an effort ladder: built once, shared
             LC, nup = settings.window_points, settings.update
-            a = np.vstack([wi * m.current for wi, m in zip(w, all_mats)])
-            pm = np.vstack([wi * m.past for wi, m in zip(w, all_mats)])
+            a, pm, qr = shared(_model_stack, all_mats, tuple(float(v) for v in w))
             extra = None
             if self.effort_weight > 0.0:
                 ac, ap, d2 = effort_matrices(self.kernel, settings, self.row0, mats.past.shape[1])
                 sq = np.sqrt(self.effort_weight)
                 extra = sq * ac
-            k_m, k_e = stacked_pinv(a, extra, rcond)
+            k_m, k_e = stacked_pinv(a, extra, rcond, qr)
             k_m, k_e = k_m[:nup], k_e[:nup]
             # K acting on x_C (n_up, L_C): each model's rows target x_C itself (weight w_i)
             self.gain = sum(wi * k_m[:, i * LC:(i + 1) * LC] for i, wi in enumerate(w))
