@@ -22,7 +22,7 @@ full-preview FBS of Eq. (2.16) with a given number of basis functions.
 from __future__ import annotations
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided, sliding_window_view
 from scipy.interpolate import BSpline
 
 
@@ -152,7 +152,11 @@ def evaluate_uniform(coeffs: np.ndarray, degree: int, knot_spacing: int, first_q
     if n_q <= 0:
         return np.empty(0)
     # p[q - i] for i = 0..m is coeffs[q - i + m]: windows of coeffs[q .. q + m] reversed.
-    win = sliding_window_view(coeffs[first_q:first_q + n_q + degree], degree + 1)[:, ::-1]
+    c = coeffs[first_q:first_q + n_q + degree]
+    if c.ndim == 1 and c.size >= degree + 1:  # sliding_window_view's view, without its overhead
+        win = as_strided(c, (c.size - degree, degree + 1), (c.strides[0], c.strides[0]), writeable=False)[:, ::-1]
+    else:
+        win = sliding_window_view(c, degree + 1)[:, ::-1]
     return (win @ phase.T).ravel()
 
 

@@ -42,6 +42,14 @@ def _window_max(v: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def _over(v, n: int) -> np.ndarray:
+    """``v`` (a scalar or ``n`` values) as ``n`` values (``np.broadcast_to``, without its overhead)."""
+    a = np.asarray(v, float)
+    if a.shape == (n,):
+        return a
+    return np.full(n, float(a)) if a.ndim == 0 else np.broadcast_to(a, (n,))
+
+
 @dataclass(frozen=True, slots=True)
 class AxisBound:
     """Symmetric limits of one stream's command: ``|a| <= accel_mm_s2``, ``|v| <= velocity_mm_s``."""
@@ -104,7 +112,7 @@ class EffortLimiter:
         sample: the plan's own second difference there can exceed any acceleration limit, and no
         command that follows the plan can avoid it; the bound there is the plan's peak within
         ``W`` samples (an input shaper, a convex combination of the plan, stays within it)."""
-        a_lo, a_hi, v_lo, v_hi = (np.broadcast_to(np.asarray(v, float), (n,)) for v in self.bound(i0, i0 + n))
+        a_lo, a_hi, v_lo, v_hi = (_over(v, n) for v in self.bound(i0, i0 + n))
         if plan is None:
             return a_lo, a_hi, v_lo, v_hi
         pa = np.abs(plan[2:] - 2.0 * plan[1:-1] + plan[:-2]) / (self.dt_s * self.dt_s)

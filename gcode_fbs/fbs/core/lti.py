@@ -392,8 +392,11 @@ class LtiFbsStream(WindowStream):
         """The planned samples ``i0 - 1 - W .. i1 + W`` (rest before 0; ``W``: effort.PLAN_WINDOW)."""
         from .effort import PLAN_WINDOW  # noqa: PLC0415
 
-        idx = np.arange(i0 - 1 - PLAN_WINDOW, i1 + 1 + PLAN_WINDOW) - self._x0
+        lo, hi = i0 - 1 - PLAN_WINDOW, i1 + 1 + PLAN_WINDOW
         col = self._x[:, self._plan_column]
+        if lo >= 0 and lo >= self._x0 and hi - self._x0 <= col.size:  # all inside the buffer: a slice
+            return col[lo - self._x0:hi - self._x0].copy()
+        idx = np.arange(lo, hi) - self._x0
         if col.size == 0:
             return np.zeros(idx.size)
         out = col[np.clip(idx, 0, col.size - 1)]
