@@ -56,19 +56,19 @@ class FixedLeverXSolver:
         w = np.ones(len(xs)) if weights is None else np.asarray(weights, float)
         L, LC, nC, nup = s.knot_spacing, s.window_points, s.coefficients, s.update
         kern = uniform_kernel(s.degree, L)
-        # the stacked window matrices (and their QR) depend on the models alone: every rung of an effort
-        # ladder shares them (built once per model set)
-        stack = shared(_WindowStack, xs, ts, ys, tuple(float(v) for v in w), s, self.lever_mm)
+        # the stacked window matrices (and their QR) depend on the models alone: the rungs of an effort
+        # ladder share them (built once per model set; kept only once a rung is needed: tens of MB)
+        args = (xs, ts, ys, tuple(float(v) for v in w), s, self.lever_mm)
+        stack = shared(_WindowStack, *args) if effort_weight > 0.0 else _WindowStack(*args)
         self.row0, self.n_past = stack.row0, stack.n_past
         n_p = self.n_past
-        blocks, pasts = stack.blocks, stack.pasts
         rows = np.r_[0:nup, nC:nC + nup]  # the committed x and (shadow) y coefficients
-        single = len(blocks) == 1 and w[0] == 1.0 and effort_weight == 0.0
+        single = len(xs) == 1 and w[0] == 1.0 and effort_weight == 0.0
         if single:
-            u, sv, vt = scipy.linalg.svd(blocks[0], full_matrices=False)
+            u, sv, vt = scipy.linalg.svd(stack.blocks[0], full_matrices=False)
             keep = sv > rcond * sv[0]
             self.gain = (vt[keep][:, rows].T / sv[keep]) @ u[:, keep].T  # K, (2 n_up, 2 L_C)
-            m_full = self.gain @ pasts[0]
+            m_full = self.gain @ stack.pasts[0]
         else:
             extra = None
             if effort_weight > 0.0:
@@ -134,12 +134,17 @@ class _WindowStack:
         self.row0 = row0 = 1 + min(i.delay for i in list(xs) + list(ts) + list(ys))
         self.n_past = n_p = max(past_count(f.size, row0, L) for trio in fks for f in trio)
         zc, zp = np.zeros((LC, nC)), np.zeros((LC, n_p))
-        self.blocks, self.pasts = [], []  # each model's current and past columns (column q: J - 1 - q)
+        blocks, pasts = [], []  # each model's current and past columns (column q: J - 1 - q)
         for wi, trio in zip(w, fks):
             mx, mt, my = (window_matrices(f, s, row0, n_p) for f in trio)
-            self.blocks.append(wi * np.block([[mx.current, zc], [d0 * mt.current, my.current]]))  # Eq. (C.3), D_xd = d0 I
-            self.pasts.append(wi * np.block([[mx.past, zp], [d0 * mt.past, my.past]]))  # N_PC
+            blocks.append(wi * np.block([[mx.current, zc], [d0 * mt.current, my.current]]))  # Eq. (C.3), D_xd = d0 I
+            pasts.append(wi * np.block([[mx.past, zp], [d0 * mt.past, my.past]]))  # N_PC
+        self.blocks, self.pasts = (blocks, pasts) if len(blocks) == 1 else (None, None)
         self._stacked = None
+        if len(blocks) > 1:  # kept stacked only (a robust set's stack is tens of MB)
+            rows = np.vstack(blocks)
+            del blocks
+            self._stacked = (rows, np.vstack(pasts), model_qr(rows))
 
     def stacked(self) -> tuple[np.ndarray, np.ndarray, tuple | None]:
         """The models' rows stacked, current and past, and :func:`~..core.lti.model_qr` of the current ones."""
