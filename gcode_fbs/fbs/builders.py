@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import CompensationError
 from .compensator import DeltaJointMap, FbsCompensator, IdentityMap
-from .core.cache import solver as cached_solver
+from .core.cache import memo, solver as cached_solver
 from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
@@ -150,8 +150,7 @@ def _solver(plant, settings: WindowSettings, rcond: float, name: str) -> LtiWind
         imp = truncate_impulse(plant, settings.impulse_tolerance)
     except ValueError as exc:
         raise CompensationError(f"{name}: {exc}") from None
-    solver = LtiWindowSolver(imp, settings, rcond=rcond)
-    return solver
+    return cached_solver(LtiWindowSolver, imp, settings, rcond=rcond)  # a rebuild (G28) reuses it
 
 
 def _stable_solvers(plants: dict[str, Any], settings: WindowSettings, rcond: float,
@@ -249,7 +248,7 @@ def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name
 def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str,
                    tilt: float = 0.0) -> LtiWindowSolver:
     """The multi-model solver of ``plant``'s uncertainty set, with the nominal ``solver``'s geometry."""
-    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name, tilt)
+    imps, w = memo(_robust_impulses, plant, bands, solver.settings, weight, name, tilt)
     if len(imps) == 1:
         return solver
     return cached_solver(LtiWindowSolver, imps, solver.settings, rcond=rcond, weights=w)
@@ -451,7 +450,7 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     unc = getattr(profile, "uncertainty", {}) or {}
     x_models = theta_models = None
     if robust:
-        x_models, theta_models = _racking_models(d, unc, settings, weight, tilt)
+        x_models, theta_models = memo(_racking_models, d, unc, settings, weight, tilt)
         solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x", tilt),
                    "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y", tilt)}
     eff = None

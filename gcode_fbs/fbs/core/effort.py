@@ -42,6 +42,14 @@ def _window_max(v: np.ndarray, n: int) -> np.ndarray:
     return out
 
 
+def _over(v, n: int) -> np.ndarray:
+    """``v`` (a scalar or ``n`` values) as ``n`` values (``np.broadcast_to``, without its overhead)."""
+    a = np.asarray(v, float)
+    if a.shape == (n,):
+        return a
+    return np.full(n, float(a)) if a.ndim == 0 else np.broadcast_to(a, (n,))
+
+
 @dataclass(frozen=True, slots=True)
 class AxisBound:
     """Symmetric limits of one stream's command: ``|a| <= accel_mm_s2``, ``|v| <= velocity_mm_s``."""
@@ -52,6 +60,10 @@ class AxisBound:
     def __call__(self, i0: int, i1: int) -> tuple[float, float, float, float]:
         a, v = self.accel_mm_s2, self.velocity_mm_s
         return -a, a, -v, v
+
+    def floor(self, i0: int, i1: int) -> tuple[float, float]:
+        """``(A, V)``: ``|a| <= A`` and ``|v| <= V`` meet the bound at every sample (see :meth:`EffortLimiter.violation`)."""
+        return self.accel_mm_s2, self.velocity_mm_s
 
 
 @dataclass(slots=True)
@@ -100,7 +112,7 @@ class EffortLimiter:
         sample: the plan's own second difference there can exceed any acceleration limit, and no
         command that follows the plan can avoid it; the bound there is the plan's peak within
         ``W`` samples (an input shaper, a convex combination of the plan, stays within it)."""
-        a_lo, a_hi, v_lo, v_hi = (np.broadcast_to(np.asarray(v, float), (n,)) for v in self.bound(i0, i0 + n))
+        a_lo, a_hi, v_lo, v_hi = (_over(v, n) for v in self.bound(i0, i0 + n))
         if plan is None:
             return a_lo, a_hi, v_lo, v_hi
         pa = np.abs(plan[2:] - 2.0 * plan[1:-1] + plan[:-2]) / (self.dt_s * self.dt_s)
@@ -112,13 +124,25 @@ class EffortLimiter:
         """First sample (absolute) where the command breaks the bound, with its value and limit.
 
         ``c`` holds the command at samples ``i0 - 1 .. i0 + n``; checked: acceleration and
-        velocity at samples ``i0 .. i0 + n - 1`` (``plan``: see :meth:`limits`).
+        velocity at samples ``i0 .. i0 + n - 1`` (``plan``: see :meth:`limits`, or a callable giving it,
+        called only if needed).  A bound with ``floor(i0, i1) -> (A, V)`` (scalars: ``|a| <= A`` and
+        ``|v| <= V`` lie within its limits at every sample) lets a command inside the floor pass
+        without the limits being formed.
         """
         n = c.size - 2
         if n <= 0:
             return None
         acc = (c[2:] - 2.0 * c[1:-1] + c[:-2]) / (self.dt_s * self.dt_s)
         vel = (c[2:] - c[1:-1]) / self.dt_s
+        floor = getattr(self.bound, "floor", None)
+        if floor is not None:
+            # cheap and exact: a command within the bound's floor everywhere breaks no bound (the widened,
+            # slackened limits below are never tighter than it); NaN fails the test and is checked in full
+            fa, fv = floor(i0, i0 + n)
+            if np.abs(acc).max() <= fa and np.abs(vel).max() <= fv:
+                return None
+        if callable(plan):
+            plan = plan()
         a_lo, a_hi, v_lo, v_hi = self.limits(i0, n, plan)
         bad_a = (acc > a_hi + SLACK * np.abs(a_hi) + 1e-6) | (acc < a_lo - SLACK * np.abs(a_lo) - 1e-6)
         bad_v = (vel > v_hi + SLACK * np.abs(v_hi) + 1e-9) | (vel < v_lo - SLACK * np.abs(v_lo) - 1e-9)
@@ -155,23 +179,40 @@ class SampleLog:
     """
 
     def __init__(self, keep: int = 1 << 20):
-        self._v = np.zeros(0)
+        self._buf = np.zeros(0)  # the samples from _i0 on in _buf[:_n] (room to grow beyond)
+        self._n = 0
         self._i0 = 0
         self._keep = int(keep)
 
+    @property
+    def _v(self) -> np.ndarray:
+        return self._buf[:self._n]
+
     def append(self, values: np.ndarray) -> None:
-        self._v = np.concatenate([self._v, np.asarray(values, float).ravel()])
-        if self._v.size > 2 * self._keep:
-            cut = self._v.size - self._keep
-            self._v = self._v[cut:]
+        values = np.asarray(values, float).ravel()
+        need = self._n + values.size
+        if need > self._buf.size:  # grow geometrically: appending costs the new samples, not the log
+            buf = np.empty(max(need, min(2 * self._buf.size, 2 * self._keep + 65536), 4096))
+            buf[:self._n] = self._buf[:self._n]
+            self._buf = buf
+        self._buf[self._n:need] = values
+        self._n = need
+        if self._n > 2 * self._keep:
+            cut = self._n - self._keep
+            self._buf[:self._keep] = self._buf[cut:self._n]
+            self._n = self._keep
             self._i0 += cut
 
     def values(self, i0: int, i1: int) -> np.ndarray:
         """Samples ``i0 .. i1 - 1`` (rest before 0, the last value held after the end)."""
+        a, b = i0 - self._i0, i1 - self._i0
+        if i0 >= 0 and a >= 0 and b <= self._n:  # inside the log: a copy of the slice
+            return self._buf[a:b].copy()
         idx = np.arange(i0, i1) - self._i0
-        if self._v.size == 0:
+        v = self._v
+        if v.size == 0:
             return np.zeros(idx.size)
-        out = self._v[np.clip(idx, 0, self._v.size - 1)]
+        out = v[np.clip(idx, 0, v.size - 1)]
         return np.where(np.arange(i0, i1) < 0, 0.0, out)
 
     def rates(self, i0: int, i1: int, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -209,3 +250,20 @@ class BeltBound:
         a_lo, a_hi = np.minimum(np.maximum(a_lo, -ca), 0.0), np.maximum(np.minimum(a_hi, ca), 0.0)
         v_lo, v_hi = np.minimum(np.maximum(v_lo, -cv), 0.0), np.maximum(np.minimum(v_hi, cv), 0.0)
         return a_lo, a_hi, v_lo, v_hi
+
+    def floor(self, i0: int, i1: int) -> tuple[float, float]:
+        """``(A, V)``: ``|a| <= A``, ``|v| <= V`` lie within :meth:`__call__`'s limits at every sample.
+
+        With ``M = max |o|``: ``aa - o >= aa - M`` and ``o + ab >= ab - M``, and rounding is monotone,
+        so ``a_hi >= min(aa - M, ab - M, cap)`` and ``a_lo <= -min(...)`` as computed (the same for v);
+        ``-inf`` (no floor) if that is negative."""
+        oa, ov = self.other.rates(i0, i1, self.dt_s)
+        (aa, ab), (va, vb) = self.accel_mm_s2, self.velocity_mm_s
+        ra, rv = self.reserve
+        aa, ab, va, vb = aa - ra, ab - ra, va - rv, vb - rv
+        ca, cv = self.axis_cap
+        ma = float(np.abs(oa).max()) if oa.size else 0.0
+        mv = float(np.abs(ov).max()) if ov.size else 0.0
+        fa = min(aa - ma, ab - ma, ca)
+        fv = min(va - mv, vb - mv, cv)
+        return (fa if fa >= 0.0 else -np.inf), (fv if fv >= 0.0 else -np.inf)

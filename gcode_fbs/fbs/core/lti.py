@@ -24,6 +24,7 @@ import scipy.linalg
 
 from ...safety import check_window_gain
 from .bspline import evaluate_uniform, uniform_basis_matrix, uniform_kernel
+from .cache import shared
 from .filtered import TruncatedImpulse, filtered_kernel, shifted_columns
 from .settings import WindowSettings
 from .stream import WindowStream
@@ -67,12 +68,22 @@ def pinv_rows(a: np.ndarray, n_rows: int, rcond: float = 1e-10) -> np.ndarray:
     return (vt[keep].T[:n_rows] / s[keep]) @ u[:, keep].T
 
 
-def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: float) -> tuple[np.ndarray, np.ndarray]:
+def model_qr(model_rows: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """The economic QR of a tall model part ``M`` (:func:`stacked_pinv`), None if ``M`` is not tall.
+
+    It depends on the models alone: an effort ladder's rungs (the same ``M``, other ``E``) share it."""
+    if model_rows.shape[0] <= 2 * model_rows.shape[1]:
+        return None
+    return scipy.linalg.qr(model_rows, mode="economic", check_finite=False)
+
+
+def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: float,
+                 qr: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``pinv([M; E])`` split by its columns, ``(P_M, P_E)``, via the QR of the tall model part ``M``.
 
     ``M = Q R`` gives ``[M; E] = diag(Q, I) [R; E]``, so ``pinv([M; E]) = pinv([R; E]) diag(Q^T, I)``:
     one SVD of the small ``[R; E]`` instead of the whole stack (the same singular values, so the
-    same ``rcond`` cut).  ``E`` may be None."""
+    same ``rcond`` cut).  ``E`` may be None; ``qr``: :func:`model_qr` of ``M`` computed before."""
     if extra_rows is None:
         extra_rows = np.zeros((0, model_rows.shape[1]))
     if model_rows.shape[0] <= 2 * model_rows.shape[1]:
@@ -81,13 +92,20 @@ def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: f
         keep = sv > rcond * sv[0]
         p = (vt[keep].T / sv[keep]) @ u[:, keep].T
         return p[:, :model_rows.shape[0]], p[:, model_rows.shape[0]:]
-    q, r = scipy.linalg.qr(model_rows, mode="economic", check_finite=False)
+    q, r = model_qr(model_rows) if qr is None else qr
     small = np.vstack([r, extra_rows])
     u, sv, vt = scipy.linalg.svd(small, full_matrices=False)
     keep = sv > rcond * sv[0]
     p = (vt[keep].T / sv[keep]) @ u[:, keep].T
     n = r.shape[0]
     return p[:, :n] @ q.T, p[:, n:]
+
+
+def _model_stack(mats: Sequence[WindowMatrices], weights: Sequence[float]):
+    """The weighted window matrices of several models stacked, current and past, and the QR of the current."""
+    a = np.vstack([wi * m.current for wi, m in zip(weights, mats)])
+    pm = np.vstack([wi * m.past for wi, m in zip(weights, mats)])
+    return a, pm, model_qr(a)
 
 
 def effort_matrices(kernel: np.ndarray, settings: WindowSettings, row0: int, n_past: int
@@ -163,16 +181,16 @@ class LtiWindowSolver:
             self.gain = pinv_rows(mats.current, settings.update, rcond)  # K, (n_up, L_C)
             past = mats.past
         else:
-            # stacked rows: every model's window (multi-model LS), then the effort rows
+            # stacked rows: every model's window (multi-model LS), then the effort rows; the models'
+            # part and its QR are the same for every rung of an effort ladder: built once, shared
             LC, nup = settings.window_points, settings.update
-            a = np.vstack([wi * m.current for wi, m in zip(w, all_mats)])
-            pm = np.vstack([wi * m.past for wi, m in zip(w, all_mats)])
+            a, pm, qr = shared(_model_stack, all_mats, tuple(float(v) for v in w))
             extra = None
             if self.effort_weight > 0.0:
                 ac, ap, d2 = effort_matrices(self.kernel, settings, self.row0, mats.past.shape[1])
                 sq = np.sqrt(self.effort_weight)
                 extra = sq * ac
-            k_m, k_e = stacked_pinv(a, extra, rcond)
+            k_m, k_e = stacked_pinv(a, extra, rcond, qr)
             k_m, k_e = k_m[:nup], k_e[:nup]
             # K acting on x_C (n_up, L_C): each model's rows target x_C itself (weight w_i)
             self.gain = sum(wi * k_m[:, i * LC:(i + 1) * LC] for i, wi in enumerate(w))
@@ -368,7 +386,7 @@ class LtiFbsStream(WindowStream):
         q0 = j0 - 2
         c = self._command(q0, j1)  # samples q0 L .. j1 L - 1
         i0 = j0 * L - 1
-        return self.effort.violation(c[i0 - 1 - q0 * L:], i0, self._plan(i0, j1 * L - 1))
+        return self.effort.violation(c[i0 - 1 - q0 * L:], i0, lambda: self._plan(i0, j1 * L - 1))
 
     #: the input column holding the planned samples (the reference of the effort rows)
     @property
@@ -379,8 +397,11 @@ class LtiFbsStream(WindowStream):
         """The planned samples ``i0 - 1 - W .. i1 + W`` (rest before 0; ``W``: effort.PLAN_WINDOW)."""
         from .effort import PLAN_WINDOW  # noqa: PLC0415
 
-        idx = np.arange(i0 - 1 - PLAN_WINDOW, i1 + 1 + PLAN_WINDOW) - self._x0
+        lo, hi = i0 - 1 - PLAN_WINDOW, i1 + 1 + PLAN_WINDOW
         col = self._x[:, self._plan_column]
+        if lo >= 0 and lo >= self._x0 and hi - self._x0 <= col.size:  # all inside the buffer: a slice
+            return col[lo - self._x0:hi - self._x0].copy()
+        idx = np.arange(lo, hi) - self._x0
         if col.size == 0:
             return np.zeros(idx.size)
         out = col[np.clip(idx, 0, col.size - 1)]
