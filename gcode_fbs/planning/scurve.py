@@ -126,11 +126,27 @@ def peak_speed_mm_s(length_mm, v0_mm_s, v1_mm_s, vcap_mm_s, accel_mm_s2, jerk_mm
     if idx.size:
         lo_s, hi_s = lo[idx], hi[idx]
         L_s, v0_s, v1_s, a_s, j_s = L[idx], v0[idx], v1[idx], a[idx], j[idx]
+        # ramp_distance_mm(v0, mid) + ramp_distance_mm(mid, v1), the same operations with the
+        # per-segment constants taken out of the loop.
+        aj_s = a_s / j_s
+        c_s = a_s * a_s / j_s
+
+        def ramp_s(dv):
+            trap = dv >= c_s
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tj = np.where(trap, aj_s, np.sqrt(dv / j_s))
+                ta = np.where(trap, dv / a_s - aj_s, 0.0)
+            return 2.0 * tj + np.maximum(ta, 0.0)
+
         for _ in range(iterations):
             mid = 0.5 * (lo_s + hi_s)
-            ok = ramp_distance_mm(v0_s, mid, a_s, j_s) + ramp_distance_mm(mid, v1_s, a_s, j_s) <= L_s
-            lo_s = np.where(ok, mid, lo_s)
-            hi_s = np.where(ok, hi_s, mid)
+            ok = (0.5 * (v0_s + mid) * ramp_s(np.abs(mid - v0_s))
+                  + 0.5 * (mid + v1_s) * ramp_s(np.abs(v1_s - mid))) <= L_s
+            lo_n = np.where(ok, mid, lo_s)
+            hi_n = np.where(ok, hi_s, mid)
+            if np.array_equal(lo_n, lo_s) and np.array_equal(hi_n, hi_s):
+                break  # a fixed point: the remaining iterations would change nothing
+            lo_s, hi_s = lo_n, hi_n
         vp[idx] = lo_s
     return vp
 

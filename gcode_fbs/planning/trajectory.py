@@ -541,17 +541,22 @@ class Planner:
     def _make_chunk(self, k0: int, n: int, last: bool) -> Chunk:
         ts = self.ts
         t = (k0 + np.arange(n)) * ts
+        ev = None
         if self._pieces:
             pcs = Pieces.concat(self._pieces)
-            ev = pcs.evaluate(t, self.derivatives)
-            pos = ev["pos_mm"]
-            line, kind = ev["line"], ev["kind"]
+            if self.derivatives:
+                ev = pcs.evaluate(t, True)
+                pos = ev["pos_mm"]
+                xyz, e_mm = np.ascontiguousarray(pos[:, :3]), np.ascontiguousarray(pos[:, 3])
+                line, kind = ev["line"], ev["kind"]
+            else:
+                xyz, e_mm, line, kind = pcs.sample(t)
             self._pieces = [pcs.tail_from(float(t[-1]))]
         else:
             pos = np.tile(np.array(self._rest_pos, dtype=float), (n, 1))
+            xyz, e_mm = np.ascontiguousarray(pos[:, :3]), np.ascontiguousarray(pos[:, 3])
             line = np.zeros(n, dtype=np.int64)
             kind = np.full(n, -1, dtype=np.int8)
-            ev = None
         k_end = k0 + n
         markers = []
         if self._timed_markers:
@@ -569,7 +574,7 @@ class Planner:
         deriv = None
         if self.derivatives and ev is not None:
             deriv = {k: ev[k] for k in ("speed_mm_s", "accel_mm_s2", "jerk_mm_s3", "vel_mm_s", "acc_mm_s2", "jrk_mm_s3")}
-        return Chunk(k0, t, np.ascontiguousarray(pos[:, :3]), np.ascontiguousarray(pos[:, 3]), line, kind, markers, deriv)
+        return Chunk(k0, t, xyz, e_mm, line, kind, markers, deriv)
 
 
 def plan_chunks(events: Iterable[Any], limits: MotionLimits, **kwargs: Any) -> Iterator[Chunk]:
