@@ -62,10 +62,11 @@ class MotionMixin:
     def _fast_linear(self, n: int, raw: bytes, code: str) -> list[Event] | None:
         """The hot path: a well-formed ``G0``/``G1`` line of X/Y/Z/E/F words (None: take the full path).
 
-        Same arithmetic as :meth:`_linear`; the line was checked by ``_FAST_MOTION``.
+        Same arithmetic as :meth:`_linear` (with :meth:`_snap` and :meth:`_kind` written out);
+        the line was checked by ``_FAST_MOTION``.
         """
         feed = self.feed_mm_s
-        x, y, z, e = self.x, self.y, self.z, self.e
+        x0, y0, z0, e0 = x, y, z, e = self.x, self.y, self.z, self.e
         off = self.off
         unit = self.unit
         absolute = self.abs_xyz
@@ -78,16 +79,24 @@ class MotionMixin:
                 x = v + off[0] if absolute else x + v
             elif c == "Y":
                 y = v + off[1] if absolute else y + v
-            elif c == "Z":
-                z = v + off[2] if absolute else z + v
             elif c == "E":
                 e = e + v if self.rel_e else v + off[3]
+            elif c == "Z":
+                z = v + off[2] if absolute else z + v
             elif v > 0.0:
                 feed = v / 60.0
             else:
                 return None
-        x, y, z, e = self._snap(x, y, z, e)
-        if x == self.x and y == self.y and z == self.z and e == self.e:
+        # _snap: round-off of the G92 offsets onto the current position
+        if -_SNAP_MM < x - x0 < _SNAP_MM:
+            x = x0
+        if -_SNAP_MM < y - y0 < _SNAP_MM:
+            y = y0
+        if -_SNAP_MM < z - z0 < _SNAP_MM:
+            z = z0
+        if -_SNAP_MM < e - e0 < _SNAP_MM:
+            e = e0
+        if x == x0 and y == y0 and z == z0 and e == e0:
             self.feed_mm_s = feed
             return [Passthrough(n, raw)]
         if feed is None:
@@ -96,13 +105,19 @@ class MotionMixin:
                 and -MAX_COORD_MM < z < MAX_COORD_MM and -math.inf < e < math.inf):
             return None  # the full path reports it
         self.feed_mm_s = feed
-        start = (self.x, self.y, self.z, self.e)
-        kind = self._kind(x - self.x, y - self.y, z - self.z, e - self.e)
-        de = e - self.e
+        # _kind, from the differences of the snapped coordinates
+        dx, dy, dz, de = x - x0, y - y0, z - z0, e - e0
+        if de < 0.0:
+            kind = _RETRACT
+        elif dx != 0.0 or dy != 0.0:
+            kind = _EXTRUDE if de > 0.0 else _TRAVEL
+        else:
+            kind = _UNRETRACT if de > 0.0 else _ZHOP
         self.x, self.y, self.z, self.e = x, y, z, e
+        end = (x, y, z, e)
         if -MAX_E_STEP_MM < de < MAX_E_STEP_MM:
-            return [Move(n, start, (x, y, z, e), feed, kind)]
-        return [Move(n, start, (x, y, z, e), feed, kind), Warning_(n, _e_step_message(de))]
+            return [Move(n, (x0, y0, z0, e0), end, feed, kind)]
+        return [Move(n, (x0, y0, z0, e0), end, feed, kind), Warning_(n, _e_step_message(de))]
 
     def _feed_word(self, num: str, warn: list[str]) -> None:
         if not num:
