@@ -106,7 +106,7 @@ class MotionMixin:
             return None  # the full path reports it
         self.feed_mm_s = feed
         # _kind, from the differences of the snapped coordinates
-        dx, dy, dz, de = x - x0, y - y0, z - z0, e - e0
+        dx, dy, de = x - x0, y - y0, e - e0
         if de < 0.0:
             kind = _RETRACT
         elif dx != 0.0 or dy != 0.0:
