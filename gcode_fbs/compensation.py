@@ -72,6 +72,7 @@ TABLE: tuple[CompensatorSpec, ...] = (
     CompensatorSpec("lpv-single", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_single", "delta LPV FBS (c): one (median) configuration per window"),
     CompensatorSpec("lpv-switch", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_switch", "delta LPV FBS (d): (c) + switching compensation (Eq. 4.10, KKT by LU)"),
     CompensatorSpec("lpv", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv", "delta LPV FBS (e): (d) with the window solved by QR (Eq. 4.25-4.29)"),
+    CompensatorSpec("lpv-robust", frozenset({"delta"}), "gcode_fbs.fbs.builders:build_lpv_robust", "delta: lpv over the profile's uncertainty set, carriage acceleration/velocity bounded (options effort, robust_weight, model_grid_mm)"),
     # Firmware-style input shapers (Klipper's definitions), per Cartesian axis before kinematics.
     CompensatorSpec("zv", ALL_KINDS, "gcode_fbs.shapers.compensators:build_shaper_zv", "ZV input shaper per axis (baseline)"),
     CompensatorSpec("mzv", ALL_KINDS, "gcode_fbs.shapers.compensators:build_shaper_mzv", "MZV input shaper per axis (baseline)"),
@@ -82,7 +83,7 @@ TABLE: tuple[CompensatorSpec, ...] = (
 )
 
 #: What ``--compensation auto`` picks for each machine kind: the best mode it supports.
-AUTO: dict[str, str] = {"cartesian": "fbs-robust", "hframe": "fbs-racking-robust", "delta": "lpv"}
+AUTO: dict[str, str] = {"cartesian": "fbs-robust", "hframe": "fbs-racking-robust", "delta": "lpv-robust"}
 #: ... and for a profile with ``[payload]`` (a bed-slinger: the model follows the print's mass)
 AUTO_PAYLOAD: dict[str, str] = {"cartesian": "fbs-payload"}
 

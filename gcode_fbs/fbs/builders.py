@@ -448,8 +448,27 @@ def build_fbs_racking_coupled(profile: Any, options: dict) -> FbsCompensator:
 
 # --- delta ---------------------------------------------------------------------------------------
 
-def build_delta(profile: Any, mode: str, options: dict | None = None) -> FbsCompensator:
-    """The delta compensator ``mode`` (a CLI name: ``fbs-baseline`` or ``lpv-*``), see :mod:`.delta.lpv`."""
+#: ``lpv-robust``'s default model grid (mm): the window solves of a grid point are reused (measured on
+#: the thesis's square at (-80, 0): 2 mm leaves the contour error unchanged to 0.01 um RMS)
+ROBUST_GRID_MM = 2.0
+
+
+def _delta_robust_set(profile: Any, options: dict) -> list:
+    """The delta's robust model set: the mechanical part at each corner of its uncertainty band
+    (:func:`.core.robust.band_corners`; scaled as ``simulate --mismatch`` scales it), each weighted."""
+    from ..dynamics.mismatch import scale_dynamics  # noqa: PLC0415
+    from .core.robust import DEFAULT_BAND, band_corners  # noqa: PLC0415
+
+    bands = tuple(getattr(profile, "uncertainty", {}).get("delta", ())) or (DEFAULT_BAND,)
+    weight = _positive(options, "robust_weight", ROBUST_WEIGHT)
+    return [(scale_dynamics(profile.dynamics, f, sd), weight) for (f, sd), in band_corners(bands[:1])]
+
+
+def build_delta(profile: Any, mode: str, options: dict | None = None, robust: bool = False) -> FbsCompensator:
+    """The delta compensator ``mode`` (a CLI name: ``fbs-baseline`` or ``lpv-*``), see :mod:`.delta.lpv`.
+
+    ``lpv`` takes ``effort=on|off`` (default off: the thesis's controller (e)); ``lpv-robust``
+    (``robust``) is ``lpv`` over the profile's uncertainty set with the effort bound on."""
     from .delta.lpv import DeltaLpvStream  # noqa: PLC0415
     from .delta.settings import EXTRA, SETTINGS, derive_delta_settings, parse_xyz  # noqa: PLC0415
     from .delta.window import DeltaWindowSettings  # noqa: PLC0415
@@ -481,8 +500,19 @@ def build_delta(profile: Any, mode: str, options: dict | None = None) -> FbsComp
     if not 0 < tail_tol < 1e-3:
         raise CompensationError(f"tail_tol must be in (0, 1e-3), got {tail_tol!r}")
     joint_map = DeltaJointMap(kin, profile.sample_period_s)
+    bounds = None
+    if _flag(options, "effort", robust) if mode == "lpv" else ("effort" in options and _flag(options, "effort", False)):
+        if mode != "lpv" or qr_method != "cholesky":
+            raise CompensationError("effort=on needs the lpv modes with qr_method=cholesky")
+        from .delta.effort import CarriageBound  # noqa: PLC0415
+
+        act = _bounds(profile)
+        bounds = [CarriageBound(*act.of(c), act.planned_accel_mm_s2[i], act.planned_velocity_mm_s[i],
+                                profile.sample_period_s) for i, c in enumerate("abc")]
     stream = DeltaLpvStream(profile.dynamics, settings, mode, baseline_xyz_mm=base, tail_tol=tail_tol,
-                            qr_method=qr_method)
+                            qr_method=qr_method, bounds=bounds, dt_s=float(profile.sample_period_s),
+                            model_grid_mm=_positive(options, "model_grid_mm", ROBUST_GRID_MM if robust else 0.0),
+                            robust=_delta_robust_set(profile, options) if robust else ())
     pad_s = 1.5 * (settings.window_points + settings.advance) * float(profile.sample_period_s)
     return FbsCompensator(stream, joint_map, settings, mode, pad_s)
 
@@ -513,5 +543,12 @@ def build_lpv_switch(profile: Any, options: dict) -> FbsCompensator:
 
 
 def build_lpv(profile: Any, options: dict) -> FbsCompensator:
-    """Controller (e): (d) with the window solved by QR (``lpv``, the delta default)."""
+    """Controller (e): (d) with the window solved by QR (``lpv``, the thesis's controller)."""
     return build_delta(profile, "lpv", options)
+
+
+def build_lpv_robust(profile: Any, options: dict) -> FbsCompensator:
+    """``lpv-robust`` (the delta's ``auto``): ``lpv`` over the uncertainty set, carriage effort bounded."""
+    comp = build_delta(profile, "lpv", options, robust=True)
+    comp.mode = "lpv-robust"
+    return comp

@@ -40,6 +40,7 @@ checks) is :class:`~gcode_fbs.fbs.compensator.DeltaJointMap` in the one
 from __future__ import annotations
 
 import array
+import collections
 
 import numpy as np
 import scipy.linalg
@@ -49,6 +50,8 @@ from ...errors import CompensationError
 from ..core.bspline import evaluate_uniform
 from ..core.stream import WindowStream
 from .models import direct_impulse_batch, impulse_taps, workspace_grid
+from ..core.effort import LADDER, PLAN_WINDOW, EffortLimiter
+from .effort import EffortRows
 from .solve import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
 from .window import DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels, rowwise_filtered_kernels
 
@@ -75,10 +78,25 @@ class DeltaLpvStream(WindowStream):
         Bound on each neglected impulse-response tail (mm per mm).
     qr_method : {'cholesky', 'householder'}
         How mode ``lpv`` factorises ``N_C`` (Eq. 4.25).
+    bounds : sequence of 3 callables, optional
+        Mode ``lpv`` (Cholesky QR) only: each carriage's actuator bound
+        (:class:`~gcode_fbs.fbs.core.effort.AxisBound`), met by construction through the
+        effort rows of :mod:`.effort` (None: no bound, the thesis's controller).
+    dt_s : float
+        The sample period (the bounds' differences).
+    model_grid_mm : float
+        Modes ``lpv-single``, ``lpv-switch``, ``lpv``: snap each window's configuration to
+        this grid in x, y (0: no grid, the thesis's median configuration); the models and
+        factorisations of the last ``cache_size`` grid points are kept and reused.
+    robust : sequence of (DeltaModel, float)
+        Mode ``lpv``: more models (the uncertainty set's corners) and their row weights,
+        stacked with the nominal one (weight 1) in each window's least squares (see
+        :meth:`_factor`); empty: the nominal solve.
     """
 
     def __init__(self, model, geom: DeltaWindowSettings, mode: str = "lpv", *, baseline_xyz_mm=(0.0, 0.0, 30.0),
-                 tail_tol: float = 1e-9, qr_method: str = "cholesky"):
+                 tail_tol: float = 1e-9, qr_method: str = "cholesky", bounds=None, dt_s: float = 1e-3,
+                 model_grid_mm: float = 0.0, cache_size: int = 256, robust=()):
         if mode not in MODES:
             raise ValueError(f"unknown delta FBS mode {mode!r}; choose from {', '.join(MODES)}")
         # coefficient sequences: the carriages A, B, C; desired rows: carriage deviations, then the
@@ -99,9 +117,9 @@ class DeltaLpvStream(WindowStream):
         self._commit_mat = _spline_matrix(self._m, self._L, self._m + self._nup, self._nup * self._L)
         self._T = g.n_lags
         # row chunks of the window (rho in [a, b)) and the current coefficients reaching each (_factor)
-        bounds = np.linspace(0, self._LC, _CHUNKS + 1).round().astype(int)
+        cuts = np.linspace(0, self._LC, _CHUNKS + 1).round().astype(int)
         self._chunks = [(int(a), int(b), int(min(self._n, (b - 1 + g.row0) // self._L + 1)))
-                        for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+                        for a, b in zip(cuts[:-1], cuts[1:]) if b > a]
         # Position-independent electrical modes: one pole shared by the three carriages (Fig. 4.2:
         # the basis is filtered by it once, here).
         ref = self.pm.modal(np.asarray(baseline_xyz_mm, float).reshape(1, 3))
@@ -129,6 +147,16 @@ class DeltaLpvStream(WindowStream):
             self._gain = (np.linalg.pinv(Ns) * s[:, None]).reshape(3, self._n, -1)[:, :self._nup].reshape(
                 3 * self._nup, -1)  # App. B: pre-inverted once
         self._ss_cache: dict = {}
+        #: the model grid (mm; 0: the window's own median configuration, the thesis's controller)
+        self._grid = float(model_grid_mm)
+        if self._grid > 0 and mode not in ("lpv-single", "lpv-switch", "lpv"):
+            raise ValueError("model_grid_mm applies to the one-configuration-per-window modes (lpv-single, lpv-switch, lpv)")
+        self._cache: collections.OrderedDict = collections.OrderedDict()
+        self._cache_size = int(cache_size)
+        self.geom_z = float(baseline_xyz_mm[2])
+        self._robust = [(m.parameterised(), float(w)) for m, w in robust]
+        if self._robust and mode != "lpv":
+            raise ValueError("the robust (stacked-model) solve applies to mode 'lpv'")
         # streaming state beyond the base's: the committed command (the models' input history)
         hist = max(self._n_taps, self._n_h) + 2
         self._cmd = np.zeros((hist + 1 + 8192, 3))  # committed command, absolute index _c0 .. (rows < _K - _c0 valid)
@@ -141,11 +169,22 @@ class DeltaLpvStream(WindowStream):
         #: each window boundary (mm); entry ``i`` is window ``i + 1`` (the first has no past model),
         #: whose first row is sample ``(i + 1) n_up L + row0``
         self.switch_mismatch_mm = array.array("d")
+        self._eff = self._limiters = None
+        if bounds is not None:
+            if mode != "lpv" or qr_method != "cholesky":
+                raise ValueError("the carriage effort bound needs mode 'lpv' with qr_method 'cholesky'")
+            self._eff = EffortRows(self._m, self._L, self._LC, self._n, g.row0)
+            self._limiters = [EffortLimiter(list(LADDER), b, float(dt_s)) for b in bounds]
+
+    def limiters(self) -> dict:
+        """The carriages' effort limiters (``a``, ``b``, ``c``; empty without bounds)."""
+        return {} if self._limiters is None else dict(zip("abc", self._limiters))
 
     # ---- models --------------------------------------------------------------------------
-    def _window_models(self, xyz: np.ndarray) -> dict:
-        """Modal forms and 3x3 filtered kernels of one configuration per window, batched."""
-        mf = self.pm.modal(xyz)
+    def _window_models(self, xyz: np.ndarray, pm=None) -> dict:
+        """Modal forms and 3x3 filtered kernels of one configuration per window, batched (``pm``:
+        another parameterised model than the nominal one, a corner of the robust set)."""
+        mf = (self.pm if pm is None else pm).modal(xyz)
         nf = self._nf
         lam_m = mf.lam[:, nf:]
         g = np.empty((xyz.shape[0], mf.lam.shape[1], self._T), dtype=complex)
@@ -153,6 +192,7 @@ class DeltaLpvStream(WindowStream):
             g[:, :nf] = self._g_e[None, None, :]
         g[:, nf:] = mode_kernels(lam_m, self._kernel, self._T)
         F = modal_filtered_kernels(mf.c, mf.b, mf.weight, g)
+        Fr = [(self._window_models(xyz, pmk), w) for pmk, w in self._robust] if pm is None else []
         # lam^(j-1), j = 1 .. n_taps, as lam^b (lam^B)^a with j - 1 = a B + b (two short tables)
         B, nb = self._blk, self._nblk
         pws = np.empty(lam_m.shape + (B + 1,), dtype=complex)
@@ -176,14 +216,16 @@ class DeltaLpvStream(WindowStream):
         prow[..., 1:] = mf.lam[..., None]
         np.cumprod(prow, axis=-1, out=prow)
         ntail = min(self._m * self._L, self._LC)
-        return {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F,
+        return {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
                 "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
                 "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
 
     @staticmethod
     def _take(models: dict, k: int) -> dict:
-        return {key: val[k] for key, val in models.items()}
+        out = {key: val[k] for key, val in models.items() if key != "Fr"}
+        out["Fr"] = [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
+        return out
 
     # ---- helpers -------------------------------------------------------------------------
     def _tail(self) -> np.ndarray:
@@ -245,12 +287,18 @@ class DeltaLpvStream(WindowStream):
             out[:, ns + 1:] = cz.real @ pr[:, ns + 1:rows] - cz.imag @ pi[:, ns + 1:rows]
         return out
 
-    def _commit(self, p_new: np.ndarray) -> None:
-        """Store the committed coefficients and append the final command samples."""
-        m, L, J, nup = self._m, self._L, self._J, self._nup
+    def _candidate(self, p_new: np.ndarray) -> np.ndarray:
+        """Store coefficients ``J .. J + n_up - 1``; the samples ``J L + 1 .. (J + n_up) L`` they make final."""
+        m, J, nup = self._m, self._J, self._nup
         self._set_coef(J, p_new)
-        # samples J L + 1 .. (J + nup) L are now final
-        new = self._commit_mat @ self._coef(J - m, J + nup)
+        return self._commit_mat @ self._coef(J - m, J + nup)
+
+    def _commit(self, p_new: np.ndarray, new: np.ndarray | None = None) -> None:
+        """Store the committed coefficients and append the final command samples (``new``: already
+        computed by :meth:`_candidate` from these coefficients)."""
+        L, nup = self._L, self._nup
+        if new is None:
+            new = self._candidate(p_new)
         # electrical recursion over the new samples: zeta[k+1] = lam zeta[k] + v[k]
         n = new.shape[0]  # always n_up L
         if self._nf:
@@ -278,9 +326,10 @@ class DeltaLpvStream(WindowStream):
             self._c0 += drop
 
     # ---- one window --------------------------------------------------------------------
-    def _prepare(self, F: np.ndarray) -> dict:
+    def _prepare(self, F: np.ndarray, Fr=()) -> dict:
         """What depends on a batch of windows' models ``F`` (W, 3, 3, T) only: the kernels laid out
-        for :meth:`_factor` and the switching operator of Eq. 4.19 (``M``, per window)."""
+        for :meth:`_factor` and the switching operator of Eq. 4.19 (``M``, per window); ``Fr``: the
+        robust set's other models' kernels and weights (the switching operator is the nominal's)."""
         g, LC, n, L = self.geom, self._LC, self._n, self._L
         W = F.shape[0]
         front = (n - 1) * L
@@ -288,7 +337,11 @@ class DeltaLpvStream(WindowStream):
         # window is then one contiguous run of Fq (see _factor)
         Fq = np.zeros((W, 3, front + F.shape[3], 3))
         Fq[:, :, front:, :] = F.transpose(0, 2, 3, 1)
-        out = {"Fq": Fq}
+        out = {"Fq": Fq, "Fqr": []}
+        for dk, wk in Fr:
+            Fqk = np.zeros_like(Fq)
+            Fqk[:, :, front:, :] = dk["F"].transpose(0, 2, 3, 1)
+            out["Fqr"].append((Fqk, wk))
         if self.mode in ("lpv-switch", "lpv"):
             nsw = g.switch_coefficients
             if g.row0 + LC + nsw * L > F.shape[3]:
@@ -325,8 +378,22 @@ class DeltaLpvStream(WindowStream):
                                                 strides=(-L * st, si, st, so))).reshape(3 * nk, 3 * (b - a))
             G[:3 * nk, :3 * nk] += _dsyrk(1.0, A.T, trans=1)  # upper triangle
             parts.append(A)
+        # the robust set (multi-model LS): every model's rows stacked with weight w_k, each on its own
+        # target q_k = x_d - y_P,k (its own past prediction): the normal equations are
+        # sum_k w_k^2 N_k^T N_k p = sum_k w_k^2 N_k^T q_k (one Gram; the operators N_k^T kept)
+        parts_r = []
+        for Fqk, wk in batch["Fqr"]:
+            Fk = Fqk[w]
+            pk = []
+            for a, b, nk in self._chunks:
+                A = np.ascontiguousarray(np.ndarray((nk, 3, b - a, 3), dtype=float, buffer=Fk, offset=(base + a) * st,
+                                                    strides=(-L * st, si, st, so))).reshape(3 * nk, 3 * (b - a))
+                G[:3 * nk, :3 * nk] += _dsyrk(wk * wk, A.T, trans=1)
+                pk.append((wk * wk) * A)
+            parts_r.append(pk)
+        g_raw = G.copy() if self._eff is not None else None
         G, sc = _scale_gram(G)  # S N^T N S (Eq. 4.21), in place
-        prep = {"parts": parts, "s": sc}
+        prep = {"parts": parts, "s": sc, "G_raw": g_raw, "parts_r": parts_r}
         if "M" in batch:
             prep["M"] = batch["M"][w]
         if self.mode == "lpv" and self.qr_method == "cholesky":
@@ -348,10 +415,10 @@ class DeltaLpvStream(WindowStream):
             raise CompensationError(f"delta FBS window least squares is singular: {exc}") from None
         return prep
 
-    def _nt_apply(self, prep: dict, q: np.ndarray) -> np.ndarray:
+    def _nt_apply(self, prep: dict, q: np.ndarray, parts=None) -> np.ndarray:
         """``N_C^T q`` for ``q`` ordered ``(rho, o)``, (3 n,) ordered ``(c, i)``."""
         w = np.zeros(3 * self._n)
-        for (a, b, nk), A in zip(self._chunks, prep["parts"]):
+        for (a, b, nk), A in zip(self._chunks, prep["parts"] if parts is None else parts):
             w[:3 * nk] += A @ q[3 * a:3 * b]
         return w
 
@@ -374,7 +441,10 @@ class DeltaLpvStream(WindowStream):
             if "Q" in prep:  # w = Q^T q (Eq. 4.28), R p = w (Eq. 4.29)
                 x = scipy.linalg.solve_triangular(prep["R"], prep["Q"].T @ rhs, check_finite=False)
             else:
-                w = s * self._nt_apply(prep, rhs)
+                nt = self._nt_apply(prep, rhs)
+                for (mk, _), pk in zip(mdl["Fr"], prep["parts_r"]):  # the robust set's models, own past each
+                    nt += self._nt_apply(prep, (xd - self._modal_past(mk, tail, LC)).T.ravel(), pk)
+                w = s * nt
                 if self.mode == "lpv":  # R^T w' = S N^T q (Eq. 4.28), R p = w' (Eq. 4.29)
                     x, info = _potrs(prep["R"], w, lower=0)
                     if info != 0:
@@ -384,7 +454,64 @@ class DeltaLpvStream(WindowStream):
             p = (s * x).reshape(self._n, 3)[:self._nup]  # coefficients (c, i)
         if self.mode in ("lpv-switch", "lpv"):
             self._prev = mdl  # the past model of the next window's switching compensation
+        if self._eff is not None:
+            self._commit(*self._bounded(p, prep, nt, tail, k0))
+            return
         self._commit(p)
+
+    # ---- bounded effort (issue 16, :mod:`.effort`) ---------------------------------------
+    def _check(self, new: np.ndarray, worst: bool = False):
+        """The carriages whose samples ``K - 1 .. K + n - 2`` (the last committed one, then ``new``
+        but its last) break their bound: ``[(carriage, violation or EffortFailure)]``."""
+        K, W = self._K, PLAN_WINDOW
+        hist = self._history(2)[::-1]  # v[K - 2], v[K - 1]
+        c = np.concatenate([hist, new])
+        i0 = K - 1
+        idx = np.arange(i0 - 1 - W, i0 + new.shape[0] + 1 + W)
+        plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
+        out = []
+        for i, lim in enumerate(self._limiters):
+            ci = np.ascontiguousarray(c[:, i])
+            if hasattr(lim.bound, "set_plan"):
+                lim.bound.set_plan(plan[:, i])
+            bad = lim.violation(ci, i0, plan[:, i])
+            if bad is not None:
+                out.append((i, lim.worst(ci, i0, plan[:, i]) if worst else bad))
+        return out
+
+    def _bounded(self, p: np.ndarray, prep: dict, nt_q: np.ndarray, tail: np.ndarray, k0: int):
+        """The window's coefficients along the effort ladder (module doc of :mod:`.effort`)."""
+        new = self._candidate(p)
+        if not self._check(new):
+            return p, new
+        LC = self._LC
+        known = np.zeros((LC + 2, 3))
+        known[:2] = self._history(2)[::-1]
+        nt = min(tail.shape[0], LC)
+        known[2:2 + nt] = tail[:nt]
+        idx = np.arange(k0 - 2, k0 + LC)
+        plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
+        e_rhs = self._eff.rhs(known, plan)  # nt_q: N_C^T q (the robust set's sum), unscaled
+        rung = 0
+        for rung in range(1, len(LADDER)):
+            lam = LADDER[rung]
+            G, sc = _scale_gram(prep["G_raw"] + lam * self._eff.gram)
+            R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)  # Eq. 4.25 with the effort rows
+            if info != 0:
+                raise CompensationError(f"delta FBS window with effort rows is rank deficient (Cholesky info {info})")
+            x, info = _potrs(R, sc * (nt_q + lam * e_rhs), lower=0)  # Eq. 4.28-4.29
+            if info != 0:
+                raise CompensationError(f"delta FBS window: triangular solve failed (info {info})")
+            p = (sc * x).reshape(self._n, 3)[:self._nup]
+            new = self._candidate(p)
+            if not self._check(new):
+                break
+        else:
+            for i, fail in self._check(new, worst=True):
+                self._limiters[i].failures.append(fail)
+        for lim in self._limiters:
+            lim.rungs[rung] = lim.rungs.get(rung, 0) + 1
+        return p, new
 
     def _switch(self, prep: dict, yP2: np.ndarray, tail: np.ndarray) -> np.ndarray:
         """Switching compensation, Eq. 4.10: the change of the past prediction, (3, L_C).
@@ -433,17 +560,43 @@ class DeltaLpvStream(WindowStream):
             models = None
             if self.mode in ("lpv-single", "lpv-switch", "lpv"):
                 mids = (self._J + np.arange(nb) * self._nup) * L + g.row0 + LC // 2  # Sec. 4.2.2: median
-                models = self._window_models(self._x[mids - self._x0, 3:])
+                conf = self._x[mids - self._x0, 3:]
+                if self._grid > 0:
+                    self._solve_cached(conf)
+                    w += nb
+                    continue
+                models = self._window_models(conf)
             mdls = [None] * nb
             if self.mode == "fbs-baseline":
                 mdls = [self._take(self._baseline, 0)] * nb
             elif models is not None:
                 mdls = [self._take(models, k) for k in range(nb)]
-            batch = self._prepare(models["F"]) if models is not None else None
+            batch = self._prepare(models["F"], models["Fr"]) if models is not None else None
             for k in range(nb):
                 self._solve_window(mdls[k], None if batch is None else self._factor(batch, k))
             w += nb
         self.windows += n_win
+
+    def _solve_cached(self, conf: np.ndarray) -> None:
+        """Windows whose configurations ``conf`` (W, 3) are snapped to the model grid: the models and
+        factorisations of a grid point are built once and reused (the delta's model does not
+        depend on z; Sec. 4.2.2's parameterisation on a grid, here of the whole window solve)."""
+        keys = [(int(a), int(b)) for a, b in np.rint(conf[:, :2] / self._grid).astype(np.int64)]
+        cache = self._cache
+        new = list(dict.fromkeys(k for k in keys if k not in cache))
+        if new:
+            z = float(self.geom_z)
+            xyz = np.array([(a * self._grid, b * self._grid, z) for a, b in new])
+            models = self._window_models(xyz)
+            batch = self._prepare(models["F"], models["Fr"])
+            for i, k in enumerate(new):
+                cache[k] = (self._take(models, i), self._factor(batch, i))
+            while len(cache) > self._cache_size:
+                cache.popitem(last=False)
+        for k in keys:
+            mdl, prep = cache[k]
+            cache.move_to_end(k)
+            self._solve_window(dict(mdl), prep)
 
     def _emit(self, limit: int) -> np.ndarray:
         hi = min(self._K, limit)
