@@ -20,7 +20,7 @@ error of (c)'s frozen window model there (``--switch-corners-only``: just this p
 
 ``--real-print`` (or ``--real-print-only``) also runs ``process`` on the real delta print
 (default: the repo's ``tests/data/gcode/prusaslicer_cylinder30_delta_offcentre.gcode``;
-``--real-print-file`` for another) with ``--compensation lpv``
+``--real-print-file`` for another) with ``--compensation lpv`` and ``lpv-robust`` (``auto``)
 (with the profile's ``safety.max_correction_mm`` raised to 1 mm: its 0.3 mm is below the
 correction this print needs at 20 m/s^2) and prints the real-time factor (print duration / CPU time, and / wall time).
 
@@ -193,7 +193,7 @@ def real_print(profile_name: str, src: pathlib.Path | None = None) -> None:
     # the profile's safety bound (0.3 mm) is below the correction this print needs at 20 m/s^2
     prof = dataclasses.replace(prof, safety=dataclasses.replace(prof.safety, max_correction_mm=1.0))
     with tempfile.TemporaryDirectory() as tmp:
-        for mode in ("none", "lpv"):
+        for mode in ("none", "lpv", "lpv-robust"):
             t_cpu, t_wall = time.process_time(), time.perf_counter()
             summ = process_file(src, pathlib.Path(tmp) / f"out_{mode}.gcode", profile=prof, compensation=mode)
             cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall

@@ -24,6 +24,8 @@ delta (b) parameterised    ``lpv-param``               ``delta.lpv.DeltaLpvStrea
 delta (c) single point     ``lpv-single``              ``delta.lpv.DeltaLpvStream``                 Sec. 4.2.2 (median)
 delta (d) switching        ``lpv-switch``              ``delta.lpv.DeltaLpvStream``                 4.10, 4.14-4.19
 delta (e) QR               ``lpv``                     ``delta.lpv.DeltaLpvStream``                 4.25-4.29
+delta, robust and bounded  ``lpv-robust``              ``delta.lpv.DeltaLpvStream`` (stacked        4.25-4.29 over the
+                                                       models, effort rows: ``delta.effort``)       uncertainty set
 =========================  ==========================  ===========================================  ==================
 
 Robust and bounded (issue 16): the ``*-robust`` modes solve every window over the

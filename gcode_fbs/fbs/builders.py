@@ -451,6 +451,12 @@ def build_fbs_racking_coupled(profile: Any, options: dict) -> FbsCompensator:
 #: ``lpv-robust``'s default model grid (mm): the window solves of a grid point are reused (measured on
 #: the thesis's square at (-80, 0): 2 mm leaves the contour error unchanged to 0.01 um RMS)
 ROBUST_GRID_MM = 2.0
+#: ``lpv-robust``'s default model set: ``edges`` (the mechanical frequency x(1 -+ tol)) or ``band``
+#: (:func:`.core.robust.band_corners`: the band's middle and the damping corners too)
+ROBUST_CORNERS = "edges"
+#: the delta's corner weight (the nominal's is 1; measured on delta_square_A at x0.9, the band's worst
+#: side: max contour error 30.2 um nominal, 27.2 with 0.5, 24.6 with 1)
+DELTA_ROBUST_WEIGHT = 1.0
 
 
 def _delta_robust_set(profile: Any, options: dict) -> list:
@@ -460,8 +466,15 @@ def _delta_robust_set(profile: Any, options: dict) -> list:
     from .core.robust import DEFAULT_BAND, band_corners  # noqa: PLC0415
 
     bands = tuple(getattr(profile, "uncertainty", {}).get("delta", ())) or (DEFAULT_BAND,)
-    weight = _positive(options, "robust_weight", ROBUST_WEIGHT)
-    return [(scale_dynamics(profile.dynamics, f, sd), weight) for (f, sd), in band_corners(bands[:1])]
+    weight = _positive(options, "robust_weight", DELTA_ROBUST_WEIGHT)
+    which = str(options.get("robust_corners", ROBUST_CORNERS))
+    if which not in ("edges", "band"):
+        raise CompensationError(f"robust_corners must be 'edges' or 'band', got {which!r}")
+    corners = [c for (c,) in band_corners(bands[:1])]
+    if which == "edges":  # the frequency band's two ends only (each model costs a past prediction per window)
+        tol = float(bands[0].freq_tolerance)
+        corners = [c for c in corners if c in ((1.0 - tol, 1.0), (1.0 + tol, 1.0))]
+    return [(scale_dynamics(profile.dynamics, f, sd), weight) for f, sd in corners]
 
 
 def build_delta(profile: Any, mode: str, options: dict | None = None, robust: bool = False) -> FbsCompensator:

@@ -261,8 +261,8 @@ def test_reach_check_allows_half_a_step_at_the_boundary():
 
 
 def test_table_rows_and_auto():
-    assert comp_table.resolve("auto", "delta") == "lpv"
-    for name in ("fbs-baseline", "lpv-exact", "lpv-param", "lpv-single", "lpv-switch", "lpv"):
+    assert comp_table.resolve("auto", "delta") == "lpv-robust"
+    for name in ("fbs-baseline", "lpv-exact", "lpv-param", "lpv-single", "lpv-switch", "lpv", "lpv-robust"):
         assert comp_table.spec(name).kinds == frozenset({"delta"})
         with pytest.raises(CompensationError):
             comp_table.resolve(name, "hframe")

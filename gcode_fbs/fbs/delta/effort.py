@@ -27,10 +27,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from ...errors import CompensationError
 from ..core.bspline import uniform_kernel
-from ..core.effort import PLAN_WINDOW
+from ..core.effort import LADDER, PLAN_WINDOW
+from .solve import _potrf, _potrs, _scale_gram
 
-__all__ = ["CarriageBound", "EffortRows"]
+__all__ = ["BoundedWindows", "CarriageBound", "EffortRows"]
 
 
 class EffortRows:
@@ -116,3 +118,71 @@ class CarriageBound:
     def __call__(self, i0: int, i1: int):
         a, v = self._a[:i1 - i0], self._v[:i1 - i0]
         return -a, a, -v, v
+
+
+class BoundedWindows:
+    """The effort ladder of :class:`~.lpv.DeltaLpvStream`'s windows (module doc), a mixin: it reads the
+    stream's ``_limiters`` and ``_eff`` (:class:`EffortRows`), its command history and its plan."""
+
+    def limiters(self) -> dict:
+        """The carriages' effort limiters (``a``, ``b``, ``c``; empty without bounds)."""
+        return {} if self._limiters is None else dict(zip("abc", self._limiters))
+
+    def _check(self, new: np.ndarray, worst: bool = False):
+        """The carriages whose samples ``K - 1 .. K + n - 2`` (the last committed one, then ``new``
+        but its last) break their bound: ``[(carriage, violation or EffortFailure)]``."""
+        K, W = self._K, PLAN_WINDOW
+        hist = self._history(2)[::-1]  # v[K - 2], v[K - 1]
+        c = np.concatenate([hist, new])
+        i0 = K - 1
+        if not worst:  # within the limits themselves (the bound is never below them): nothing to check
+            dt = self._limiters[0].dt_s
+            d1 = np.abs(c[2:] - c[1:-1]).max(axis=0)
+            d2 = np.abs(c[2:] - 2.0 * c[1:-1] + c[:-2]).max(axis=0)
+            if np.all(d2 <= self._floor_a * (dt * dt)) and np.all(d1 <= self._floor_v * dt):
+                return []
+        idx = np.arange(i0 - 1 - W, i0 + new.shape[0] + 1 + W)
+        plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
+        out = []
+        for i, lim in enumerate(self._limiters):
+            ci = np.ascontiguousarray(c[:, i])
+            if hasattr(lim.bound, "set_plan"):
+                lim.bound.set_plan(plan[:, i])
+            bad = lim.violation(ci, i0, plan[:, i])
+            if bad is not None:
+                out.append((i, lim.worst(ci, i0, plan[:, i]) if worst else bad))
+        return out
+
+    def _bounded(self, p: np.ndarray, prep: dict, nt_q: np.ndarray, tail: np.ndarray, k0: int):
+        """The window's coefficients along the effort ladder (module doc of :mod:`.effort`)."""
+        new = self._candidate(p)
+        if not self._check(new):
+            return p, new
+        LC = self._LC
+        known = np.zeros((LC + 2, 3))
+        known[:2] = self._history(2)[::-1]
+        nt = min(tail.shape[0], LC)
+        known[2:2 + nt] = tail[:nt]
+        idx = np.arange(k0 - 2, k0 + LC)
+        plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
+        e_rhs = self._eff.rhs(known, plan)  # nt_q: N_C^T q (the robust set's sum), unscaled
+        rung = 0
+        for rung in range(1, len(LADDER)):
+            lam = LADDER[rung]
+            G, sc = _scale_gram(prep["G_raw"] + lam * self._eff.gram)
+            R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)  # Eq. 4.25 with the effort rows
+            if info != 0:
+                raise CompensationError(f"delta FBS window with effort rows is rank deficient (Cholesky info {info})")
+            x, info = _potrs(R, sc * (nt_q + lam * e_rhs), lower=0)  # Eq. 4.28-4.29
+            if info != 0:
+                raise CompensationError(f"delta FBS window: triangular solve failed (info {info})")
+            p = (sc * x).reshape(self._n, 3)[:self._nup]
+            new = self._candidate(p)
+            if not self._check(new):
+                break
+        else:
+            for i, fail in self._check(new, worst=True):
+                self._limiters[i].failures.append(fail)
+        for lim in self._limiters:
+            lim.rungs[rung] = lim.rungs.get(rung, 0) + 1
+        return p, new

@@ -48,10 +48,11 @@ import scipy.linalg.blas
 
 from ...errors import CompensationError
 from ..core.bspline import evaluate_uniform
+from ..core.effort import LADDER, EffortLimiter
 from ..core.stream import WindowStream
+from .effort import BoundedWindows, EffortRows
 from .models import direct_impulse_batch, impulse_taps, workspace_grid
-from ..core.effort import LADDER, PLAN_WINDOW, EffortLimiter
-from .effort import EffortRows
+from .robust import _STACKED, RobustWindows
 from .solve import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
 from .window import DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels, rowwise_filtered_kernels
 
@@ -62,7 +63,7 @@ _BATCH = 48  #: windows whose models are evaluated together
 _CHUNKS = 4  #: row chunks of the block lower triangular N_C (see DeltaLpvStream._factor)
 
 
-class DeltaLpvStream(WindowStream):
+class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
     """Streaming LPV FBS of the three carriages (see module doc).
 
     Parameters
@@ -104,6 +105,9 @@ class DeltaLpvStream(WindowStream):
         super().__init__(geom, geom.row0, max(geom.degree + 1, geom.switch_coefficients + 1), width=3, columns=6)
         self.model = model
         self.pm = model.parameterised()
+        self._robust = [(m.parameterised(), float(w)) for m, w in robust]
+        if self._robust and mode != "lpv":
+            raise ValueError("the robust (stacked-model) solve applies to mode 'lpv'")
         self.geom = geom
         self.mode = mode
         self.qr_method = qr_method
@@ -154,9 +158,7 @@ class DeltaLpvStream(WindowStream):
         self._cache: collections.OrderedDict = collections.OrderedDict()
         self._cache_size = int(cache_size)
         self.geom_z = float(baseline_xyz_mm[2])
-        self._robust = [(m.parameterised(), float(w)) for m, w in robust]
-        if self._robust and mode != "lpv":
-            raise ValueError("the robust (stacked-model) solve applies to mode 'lpv'")
+
         # streaming state beyond the base's: the committed command (the models' input history)
         hist = max(self._n_taps, self._n_h) + 2
         self._cmd = np.zeros((hist + 1 + 8192, 3))  # committed command, absolute index _c0 .. (rows < _K - _c0 valid)
@@ -175,10 +177,9 @@ class DeltaLpvStream(WindowStream):
                 raise ValueError("the carriage effort bound needs mode 'lpv' with qr_method 'cholesky'")
             self._eff = EffortRows(self._m, self._L, self._LC, self._n, g.row0)
             self._limiters = [EffortLimiter(list(LADDER), b, float(dt_s)) for b in bounds]
-
-    def limiters(self) -> dict:
-        """The carriages' effort limiters (``a``, ``b``, ``c``; empty without bounds)."""
-        return {} if self._limiters is None else dict(zip("abc", self._limiters))
+            # the bounds' floors (a CarriageBound never goes below its limits; others: no shortcut)
+            self._floor_a = np.array([getattr(b, "accel_mm_s2", 0.0) for b in bounds])
+            self._floor_v = np.array([getattr(b, "velocity_mm_s", 0.0) for b in bounds])
 
     # ---- models --------------------------------------------------------------------------
     def _window_models(self, xyz: np.ndarray, pm=None) -> dict:
@@ -216,14 +217,19 @@ class DeltaLpvStream(WindowStream):
         prow[..., 1:] = mf.lam[..., None]
         np.cumprod(prow, axis=-1, out=prow)
         ntail = min(self._m * self._L, self._LC)
-        return {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
+        out = {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
                 "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
                 "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
+        if Fr:  # the robust set's models stacked on axis 1 (nominal first): one past prediction for all
+            out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
+        return out
 
     @staticmethod
     def _take(models: dict, k: int) -> dict:
-        out = {key: val[k] for key, val in models.items() if key != "Fr"}
+        out = {key: val[k] for key, val in models.items() if key not in ("Fr", "S")}
+        if "S" in models:
+            out["S"] = {key: val[k] for key, val in models["S"].items()}
         out["Fr"] = [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
         return out
 
@@ -393,7 +399,9 @@ class DeltaLpvStream(WindowStream):
             parts_r.append(pk)
         g_raw = G.copy() if self._eff is not None else None
         G, sc = _scale_gram(G)  # S N^T N S (Eq. 4.21), in place
-        prep = {"parts": parts, "s": sc, "G_raw": g_raw, "parts_r": parts_r}
+        prep = {"parts": parts, "s": sc, "G_raw": g_raw}
+        if parts_r:
+            prep["parts_cat"] = [np.hstack([A] + [pk[j] for pk in parts_r]) for j, A in enumerate(parts)]
         if "M" in batch:
             prep["M"] = batch["M"][w]
         if self.mode == "lpv" and self.qr_method == "cholesky":
@@ -430,7 +438,12 @@ class DeltaLpvStream(WindowStream):
         if self.mode in ("lpv-exact", "lpv-param"):
             self._solve_rowwise(xd, tail, k0)
             return
-        yP = self._modal_past(mdl, tail, LC)  # N_PC p_P through the window's model
+        Y = None
+        if mdl is not None and "S" in mdl:  # the robust set: every model's own past prediction at once
+            Y, mdl["z_mech"] = self._modal_past_multi(mdl["S"], tail, LC)
+            yP = Y[0]
+        else:
+            yP = self._modal_past(mdl, tail, LC)  # N_PC p_P through the window's model
         if self.mode in ("lpv-switch", "lpv") and self._prev is not None:
             yP = yP + self._switch(prep, yP, tail)
         if self.mode == "fbs-baseline":
@@ -441,9 +454,14 @@ class DeltaLpvStream(WindowStream):
             if "Q" in prep:  # w = Q^T q (Eq. 4.28), R p = w (Eq. 4.29)
                 x = scipy.linalg.solve_triangular(prep["R"], prep["Q"].T @ rhs, check_finite=False)
             else:
-                nt = self._nt_apply(prep, rhs)
-                for (mk, _), pk in zip(mdl["Fr"], prep["parts_r"]):  # the robust set's models, own past each
-                    nt += self._nt_apply(prep, (xd - self._modal_past(mk, tail, LC)).T.ravel(), pk)
+                if Y is None:
+                    nt = self._nt_apply(prep, rhs)
+                else:  # sum_k w_k^2 N_k^T q_k, the operators side by side per chunk (see _factor)
+                    Q = (xd[None] - Y).transpose(0, 2, 1).reshape(Y.shape[0], -1)
+                    Q[0] = rhs
+                    nt = np.zeros(3 * self._n)
+                    for (a, b, nk), A in zip(self._chunks, prep["parts_cat"]):
+                        nt[:3 * nk] += A @ Q[:, 3 * a:3 * b].ravel()
                 w = s * nt
                 if self.mode == "lpv":  # R^T w' = S N^T q (Eq. 4.28), R p = w' (Eq. 4.29)
                     x, info = _potrs(prep["R"], w, lower=0)
@@ -458,60 +476,6 @@ class DeltaLpvStream(WindowStream):
             self._commit(*self._bounded(p, prep, nt, tail, k0))
             return
         self._commit(p)
-
-    # ---- bounded effort (issue 16, :mod:`.effort`) ---------------------------------------
-    def _check(self, new: np.ndarray, worst: bool = False):
-        """The carriages whose samples ``K - 1 .. K + n - 2`` (the last committed one, then ``new``
-        but its last) break their bound: ``[(carriage, violation or EffortFailure)]``."""
-        K, W = self._K, PLAN_WINDOW
-        hist = self._history(2)[::-1]  # v[K - 2], v[K - 1]
-        c = np.concatenate([hist, new])
-        i0 = K - 1
-        idx = np.arange(i0 - 1 - W, i0 + new.shape[0] + 1 + W)
-        plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
-        out = []
-        for i, lim in enumerate(self._limiters):
-            ci = np.ascontiguousarray(c[:, i])
-            if hasattr(lim.bound, "set_plan"):
-                lim.bound.set_plan(plan[:, i])
-            bad = lim.violation(ci, i0, plan[:, i])
-            if bad is not None:
-                out.append((i, lim.worst(ci, i0, plan[:, i]) if worst else bad))
-        return out
-
-    def _bounded(self, p: np.ndarray, prep: dict, nt_q: np.ndarray, tail: np.ndarray, k0: int):
-        """The window's coefficients along the effort ladder (module doc of :mod:`.effort`)."""
-        new = self._candidate(p)
-        if not self._check(new):
-            return p, new
-        LC = self._LC
-        known = np.zeros((LC + 2, 3))
-        known[:2] = self._history(2)[::-1]
-        nt = min(tail.shape[0], LC)
-        known[2:2 + nt] = tail[:nt]
-        idx = np.arange(k0 - 2, k0 + LC)
-        plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
-        e_rhs = self._eff.rhs(known, plan)  # nt_q: N_C^T q (the robust set's sum), unscaled
-        rung = 0
-        for rung in range(1, len(LADDER)):
-            lam = LADDER[rung]
-            G, sc = _scale_gram(prep["G_raw"] + lam * self._eff.gram)
-            R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)  # Eq. 4.25 with the effort rows
-            if info != 0:
-                raise CompensationError(f"delta FBS window with effort rows is rank deficient (Cholesky info {info})")
-            x, info = _potrs(R, sc * (nt_q + lam * e_rhs), lower=0)  # Eq. 4.28-4.29
-            if info != 0:
-                raise CompensationError(f"delta FBS window: triangular solve failed (info {info})")
-            p = (sc * x).reshape(self._n, 3)[:self._nup]
-            new = self._candidate(p)
-            if not self._check(new):
-                break
-        else:
-            for i, fail in self._check(new, worst=True):
-                self._limiters[i].failures.append(fail)
-        for lim in self._limiters:
-            lim.rungs[rung] = lim.rungs.get(rung, 0) + 1
-        return p, new
 
     def _switch(self, prep: dict, yP2: np.ndarray, tail: np.ndarray) -> np.ndarray:
         """Switching compensation, Eq. 4.10: the change of the past prediction, (3, L_C).
@@ -576,27 +540,6 @@ class DeltaLpvStream(WindowStream):
                 self._solve_window(mdls[k], None if batch is None else self._factor(batch, k))
             w += nb
         self.windows += n_win
-
-    def _solve_cached(self, conf: np.ndarray) -> None:
-        """Windows whose configurations ``conf`` (W, 3) are snapped to the model grid: the models and
-        factorisations of a grid point are built once and reused (the delta's model does not
-        depend on z; Sec. 4.2.2's parameterisation on a grid, here of the whole window solve)."""
-        keys = [(int(a), int(b)) for a, b in np.rint(conf[:, :2] / self._grid).astype(np.int64)]
-        cache = self._cache
-        new = list(dict.fromkeys(k for k in keys if k not in cache))
-        if new:
-            z = float(self.geom_z)
-            xyz = np.array([(a * self._grid, b * self._grid, z) for a, b in new])
-            models = self._window_models(xyz)
-            batch = self._prepare(models["F"], models["Fr"])
-            for i, k in enumerate(new):
-                cache[k] = (self._take(models, i), self._factor(batch, i))
-            while len(cache) > self._cache_size:
-                cache.popitem(last=False)
-        for k in keys:
-            mdl, prep = cache[k]
-            cache.move_to_end(k)
-            self._solve_window(dict(mdl), prep)
 
     def _emit(self, limit: int) -> np.ndarray:
         hi = min(self._K, limit)

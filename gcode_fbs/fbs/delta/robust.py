@@ -1,0 +1,74 @@
+"""The robust set of the delta LPFBS (issue 16): several models' past predictions at once, and the
+window solves cached on a model grid (mixins of :class:`~.lpv.DeltaLpvStream`).
+
+The robust window least squares stacks, per window, the rows of the nominal model and of each
+corner of the profile's uncertainty band (the mechanical part's frequency x(1 -+ tol), scaled
+as :func:`gcode_fbs.dynamics.mismatch.scale_dynamics` scales it), each on its own target
+``x_d - y_P,k`` (the model's own prediction of the committed past, Eq. 4.3-4.4), with weight
+``w_k``: ``sum_k w_k^2 N_k^T N_k p = sum_k w_k^2 N_k^T q_k`` (one Gram, factorised by
+Cholesky QR, Eq. 4.25).  With no corner (a band of zero width) it is the nominal solve.
+
+Pure numpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+#: the model tables stacked over the robust set (RobustWindows._modal_past_multi)
+_STACKED = ("lam", "b", "cw", "pwf_r", "pwf_i", "wgt", "geo_n", "prow", "prow_r", "prow_i", "prow_inv")
+
+
+class RobustWindows:
+    """The stacked past prediction and the cached window solves of :class:`~.lpv.DeltaLpvStream`."""
+
+    def _modal_past_multi(self, S: dict, tail: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_modal_past` for the models stacked in ``S`` (axis 0) at once: ``(Y (M, 3, rows),
+        the first (nominal) model's mechanical modal states)``."""
+        nf = self._nf
+        b, lam, cw = S["b"], S["lam"], S["cw"]
+        z = np.empty(lam.shape, dtype=complex)
+        if nf:
+            z[:, :nf] = b[:, :nf] @ self._zeta
+        hi = self._K - self._c0
+        H = self._cmd[hi - self._n_taps:hi].reshape(self._nblk, self._blk * 3)
+        t = S["pwf_r"] @ H + 1j * (S["pwf_i"] @ H)  # (M, R_m, (b, i))
+        z[:, nf:] = (S["wgt"] * t).sum(axis=2) + (b[:, nf:] @ self._cmd[hi - 1]) * S["geo_n"]
+        z_mech = z[0, nf:].copy()
+        out = np.empty((lam.shape[0], 3, rows))
+        ns = min(tail.shape[0], rows - 1)
+        if ns > 0:
+            ut = (b @ tail[:ns].T) * S["prow_inv"][:, :, :ns]
+            cum = np.cumsum(ut, axis=2)
+            zh = S["prow"][:, :, :ns + 1] * z[:, :, None]
+            zh[:, :, 1:] += S["prow"][:, :, :ns] * cum
+            out[:, :, :ns + 1] = cw.real @ zh.real - cw.imag @ zh.imag
+            z = z + cum[:, :, -1] / lam
+        else:
+            ns = -1
+        if rows > ns + 1:
+            cz = cw * z[:, None, :]
+            out[:, :, ns + 1:] = cz.real @ S["prow_r"][:, :, ns + 1:rows] - cz.imag @ S["prow_i"][:, :, ns + 1:rows]
+        return out, z_mech
+
+    def _solve_cached(self, conf: np.ndarray) -> None:
+        """Windows whose configurations ``conf`` (W, 3) are snapped to the model grid: the models and
+        factorisations of a grid point are built once and reused (the delta's model does not
+        depend on z; Sec. 4.2.2's parameterisation on a grid, here of the whole window solve)."""
+        keys = [(int(a), int(b)) for a, b in np.rint(conf[:, :2] / self._grid).astype(np.int64)]
+        cache = self._cache
+        new = list(dict.fromkeys(k for k in keys if k not in cache))
+        if new:
+            z = float(self.geom_z)
+            xyz = np.array([(a * self._grid, b * self._grid, z) for a, b in new])
+            models = self._window_models(xyz)
+            batch = self._prepare(models["F"], models["Fr"])
+            for i, k in enumerate(new):
+                cache[k] = (self._take(models, i), self._factor(batch, i))
+            while len(cache) > self._cache_size:
+                cache.popitem(last=False)
+        for k in keys:
+            mdl, prep = cache[k]
+            cache.move_to_end(k)
+            self._solve_window(dict(mdl), prep)
+
