@@ -183,3 +183,38 @@ def test_plant_off_by_the_band_stays_within_the_stated_error():
             worst[name, sf] = float(np.max(contour_error_mm(simulate_delta(dyn, KIN, c).xyz_mm, a, b))) * 1e3
     assert max(worst["robust", 0.9], worst["robust", 1.1]) <= 32.0, worst
     assert worst["robust", 0.9] < worst["nominal", 0.9], worst
+
+
+def test_stacked_past_prediction_equals_each_models_own():
+    """RobustWindows._modal_past_multi (all models in one call) against DeltaLpvStream._modal_past per model,
+    with a random committed history and tail."""
+    comp = compensation.build("lpv-robust", PROFILE, {})
+    st = comp.core
+    rng = np.random.default_rng(11)
+    hist = st._n_taps + 5
+    st._cmd[:hist] = rng.normal(scale=0.1, size=(hist, 3))
+    st._K = st._c0 + hist
+    st._zeta = rng.normal(size=3) + 1j * rng.normal(size=3)
+    models = st._window_models(np.array([[-70.0, 20.0, 30.0], [30.0, -50.0, 30.0]]))
+    tail = rng.normal(scale=0.1, size=(st._m * st._L, 3))
+    for w in range(2):
+        mdl = st._take(models, w)
+        Y, z_mech = st._modal_past_multi(mdl["S"], tail, st._LC)
+        own = [st._modal_past(dict(mdl), tail, st._LC)] + [st._modal_past(dict(mk), tail, st._LC) for mk, _ in mdl["Fr"]]
+        assert Y.shape[0] == 1 + len(mdl["Fr"]) == 3
+        np.testing.assert_allclose(Y, np.stack(own), rtol=1e-10, atol=1e-12)
+        ref = dict(mdl)
+        st._modal_past(ref, tail, st._LC)
+        np.testing.assert_allclose(z_mech, ref["z_mech"], rtol=1e-10, atol=1e-14)
+
+
+def test_band_corners_with_another_mode_count_run_per_model(tmp_path):
+    """robust_corners=band includes damping x2, which can turn a damped pair real (another number of modes):
+    those models are predicted one by one; the command is finite, as long as the input, and differs from edges'."""
+    f = tmp_path / "r.gcode"
+    f.write_text(_random_delta_gcode(np.random.default_rng(5), 4, 90.0))
+    planned = _plan(PROFILE, f)
+    band, _ = run(PROFILE, "lpv-robust", planned, {"robust_corners": "band", "effort": "off"})
+    edges, _ = run(PROFILE, "lpv-robust", planned, {"effort": "off"})
+    assert np.all(np.isfinite(band)) and not np.allclose(band, edges)
+    assert np.abs(band - planned).max() < 1.0  # within the profile's correction bound

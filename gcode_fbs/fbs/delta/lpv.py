@@ -221,7 +221,9 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
                 "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
                 "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
-        if Fr:  # the robust set's models stacked on axis 1 (nominal first): one past prediction for all
+        if Fr and all(d["lam"].shape == mf.lam.shape for d, _ in Fr):
+            # the robust set's models stacked on axis 1 (nominal first): one past prediction for all (a
+            # corner with another number of modes, a damped pair turned real, is predicted on its own)
             out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
         return out
 
@@ -444,6 +446,8 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             yP = Y[0]
         else:
             yP = self._modal_past(mdl, tail, LC)  # N_PC p_P through the window's model
+            if mdl is not None and mdl.get("Fr"):
+                Y = np.stack([yP] + [self._modal_past(mk, tail, LC) for mk, _ in mdl["Fr"]])
         if self.mode in ("lpv-switch", "lpv") and self._prev is not None:
             yP = yP + self._switch(prep, yP, tail)
         if self.mode == "fbs-baseline":
