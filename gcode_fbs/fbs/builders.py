@@ -16,6 +16,7 @@ Delta: see :mod:`.delta.settings` (``switch_coefficients``, ``tail_tol``, ``qr_m
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from typing import Any
 
@@ -28,7 +29,7 @@ from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
-_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "y_reserve", "effort_axes")
+_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -219,25 +220,36 @@ NOMINAL_EFFORT = False
 
 #: weight of each band-corner model against the nominal one's 1 in the robust solve
 ROBUST_WEIGHT = 0.5
+#: the band corners' weight tilt toward the lower frequency edge (:func:`~.core.robust.corner_weights`),
+#: by machine kind (option ``robust_tilt``; 0 for a kind not listed, and in fbs-payload).  Measured (max
+#: contour error um, nominal / worst over f x0.9..1.1 per mode and together, damping x0.5, x2):
+#: hframe_ender5 high-speed rectangle 20.5 / 51.8 at 0, 21.7 / 50.0 at 4, 22.1 / 49.2 at 6 (the lower
+#: edge, x -10 %, was the worst; damping x2 is now).  cartesian_generic (+-20 %), first layers of the
+#: PrusaSlicer cube, nominal / worst over f x0.8..1.2: 8.9 / 40.6 at 0 (MZV 23.0 / 31.8), 15.9 / 25.8
+#: at 3 -- below MZV everywhere, but the nominal fit doubles and on the thesis rectangle at f x1.2 the
+#: tilted fit loses to the nominal fbs: left at 0 there.
+ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
 
 
-def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name: str):
-    """Truncated impulses and weights of the robust model set of one axis (nominal first)."""
-    from .core.robust import robust_models  # noqa: PLC0415
+def _robust_impulses(plant, bands, settings: WindowSettings, weight: float, name: str, tilt: float = 0.0):
+    """Truncated impulses and weights of the robust model set of one axis (nominal first); ``tilt``:
+    :func:`~.core.robust.corner_weights` (0: every corner at ``weight``, as ``fbs-payload`` uses it)."""
+    from .core.robust import robust_set  # noqa: PLC0415
 
     try:
-        models = robust_models(plant, bands)
+        models, rel = robust_set(plant, bands, tilt=tilt)
         imps = [truncate_impulse(m, settings.impulse_tolerance) for m in models]
     except ValueError as exc:
         raise CompensationError(f"{name}: {exc}") from None
-    return imps, [1.0] + [weight] * (len(imps) - 1)
+    return imps, [1.0] + [weight * r for r in rel[1:]]
 
 
-def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str) -> LtiWindowSolver:
+def _robust_solver(solver: LtiWindowSolver, plant, bands, weight: float, rcond: float, name: str,
+                   tilt: float = 0.0) -> LtiWindowSolver:
     """The multi-model solver of ``plant``'s uncertainty set, with the nominal ``solver``'s geometry."""
-    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name)
+    imps, w = _robust_impulses(plant, bands, solver.settings, weight, name, tilt)
     if len(imps) == 1:
         return solver
     return cached_solver(LtiWindowSolver, imps, solver.settings, rcond=rcond, weights=w)
@@ -301,10 +313,11 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     axes = tuple(sorted(plants))
     unc = getattr(profile, "uncertainty", {}) or {}
     if robust:
-        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
+        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k, tilt)
                    for k, sol in solvers.items()}
     if not effort:
         core = _AxesCore([LtiFbsStream(solvers["xyz"[i]]) for i in axes])
@@ -326,6 +339,72 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
 def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
     """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS)."""
     return build_fbs(profile, options, "fbs-robust", robust=True)
+
+
+# --- the per-axis solve as a public interface (fbs-payload schedules one axis on it) --------------
+
+AxesCore = _AxesCore  #: independent LTI streams, one per column (the core of ``fbs``)
+
+
+@dataclasses.dataclass(frozen=True)
+class LtiAxes:
+    """What :func:`build_fbs` derives for a Cartesian profile's axes, for a builder that swaps one
+    axis's stream (``fbs-payload``): the window settings, the plants by column, the solvers by axis
+    (robust already applied) and how a model's solve and effort bound are made."""
+
+    profile: Any
+    settings: WindowSettings
+    plants: dict  #: column -> plant
+    solvers: dict  #: axis name -> LtiWindowSolver
+    robust: bool
+    effort: bool
+    weight: float
+    rcond: float
+
+    def models(self, plant, axis: str) -> tuple[list, list[float]]:
+        """Truncated impulses and row weights of ``plant``'s solve on ``axis``: the plant alone, or
+        (robust) the plant and the corners of ``axis``'s declared band, nominal first."""
+        unc = getattr(self.profile, "uncertainty", {}) or {}
+        if self.robust:
+            return _robust_impulses(plant, unc.get(axis, ()), self.settings, self.weight, axis)
+        try:
+            return [truncate_impulse(plant, self.settings.impulse_tolerance)], [1.0]
+        except ValueError as exc:
+            raise CompensationError(f"{axis}: {exc}") from None
+
+    def limiter(self, solver: LtiWindowSolver, axis: str):
+        """The effort ladder of ``solver`` within ``axis``'s actuator limits, or None with effort off."""
+        if not self.effort:
+            return None
+        from .core.effort import AxisBound  # noqa: PLC0415
+
+        return _limiter(solver, AxisBound(*_bounds(self.profile).of(axis)), self.profile.sample_period_s)
+
+    def stream(self, axis: str) -> LtiFbsStream:
+        """``axis``'s stream as :func:`build_fbs` builds it."""
+        sol = self.solvers[axis]
+        return LtiFbsStream(sol, effort=self.limiter(sol, axis))
+
+
+def lti_axes(profile: Any, options: dict, robust: bool = False) -> LtiAxes:
+    """The per-axis LTI solve of a Cartesian profile as :func:`build_fbs` derives it (its options: the FBS
+    settings, ``rcond``, ``robust``, ``robust_weight``, ``effort``; ``robust`` the default of both flags)."""
+    opts, extra = _split_options(dict(options))
+    plants = _lti_plants(profile)
+    if not plants:
+        raise CompensationError(f"profile {profile.name!r} models no axis dynamics: nothing for FBS to compensate")
+    settings = _settings(profile, list(plants.values()), opts)
+    rcond = float(extra.get("rcond", 1e-10))
+    settings, solvers = _stable_solvers({"xyz"[i]: p for i, p in plants.items()}, settings,
+                                        rcond, _update_given(profile, opts))
+    effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
+    robust = _flag(extra, "robust", robust)
+    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    unc = getattr(profile, "uncertainty", {}) or {}
+    if robust:
+        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
+                   for k, sol in solvers.items()}
+    return LtiAxes(profile, settings, plants, solvers, robust, effort, weight, rcond)
 
 
 def _racking_parts(profile: Any, options: dict):
@@ -368,12 +447,13 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
+    tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     unc = getattr(profile, "uncertainty", {}) or {}
     x_models = theta_models = None
     if robust:
-        x_models, theta_models = _racking_models(d, unc, settings, weight)
-        solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x"),
-                   "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y")}
+        x_models, theta_models = _racking_models(d, unc, settings, weight, tilt)
+        solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x", tilt),
+                   "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y", tilt)}
     eff = None
     act = _bounds(profile)
     dt = profile.sample_period_s
@@ -396,13 +476,14 @@ def build_fbs_racking_robust(profile: Any, options: dict) -> FbsCompensator:
     return build_fbs_racking(profile, options, "fbs-racking-robust", robust=True)
 
 
-def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
+def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float, tilt: float = 0.0):
     """(x, theta, y) impulses and weights of the fixed-lever x solve's model set -- the nominal plant and the
     band points of each of the x, y and racking modes alone (:func:`~.core.robust.scale_hframe`) -- and the
     racking models (``Gxθ`` (b, a), weight) whose weighted mean angle the y solve cancels."""
-    from .core.robust import DEFAULT_BAND, band_corners, mode_count, scale_hframe  # noqa: PLC0415
+    from .core.robust import DEFAULT_BAND, band_corners, corner_weights, mode_count, scale_hframe  # noqa: PLC0415
 
     variants = [d]
+    rel = [1.0]
     for key in ("x", "y"):
         plant = d.gxx if key == "x" else d.gyy
         n = mode_count(plant)
@@ -410,10 +491,14 @@ def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
             continue
         bands = list(unc.get(key, ())) or [DEFAULT_BAND]
         bands = (bands + [bands[-1]] * n)[:n]
-        variants += [scale_hframe(d, **{key: f}) for f in band_corners(bands)]
+        corners = band_corners(bands)
+        variants += [scale_hframe(d, **{key: f}) for f in corners]
+        rel += corner_weights(corners, tilt)
     if d.racking_mode is not None or mode_count(d.gxtheta):
         bands = list(unc.get("racking", ())) or [DEFAULT_BAND]
-        variants += [scale_hframe(d, racking=f[0]) for f in band_corners(bands[:1])]
+        corners = band_corners(bands[:1])
+        variants += [scale_hframe(d, racking=f[0]) for f in corners]
+        rel += corner_weights(corners, tilt)
     tol = settings.impulse_tolerance
     try:
         xs = [truncate_impulse(v.gxx, tol) for v in variants]
@@ -421,7 +506,7 @@ def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float):
         ys = [truncate_impulse(v.gyy, tol) for v in variants]
     except ValueError as exc:
         raise CompensationError(f"racking: {exc}") from None
-    weights = [1.0] + [weight] * (len(variants) - 1)
+    weights = [1.0] + [weight * r for r in rel[1:]]
     # the racking y predicts: every distinct Gxθ of the set (x's and the racking mode's points)
     thetas = [((v.gxtheta.b, v.gxtheta.a), w) for v, w in zip(variants, weights) if v.gxtheta is not d.gxtheta or v is d]
     return (xs, ts, ys, weights), thetas

@@ -59,7 +59,14 @@ from .firmware_lines import (
     raise_lines,
 )
 from .samples_writer import SamplesWriter  # noqa: F401  (its former home: tests and callers import it from here)
-from .step_rules import StepRules, hold_xyz_during_e_at_rest, lengthen_short_segments, merge_short_segments
+from .step_rules import (
+    SETTLE_WINDOW_S,
+    StepRules,
+    hold_xyz_during_e_at_rest,
+    lengthen_short_segments,
+    merge_short_segments,
+    settle_edges,
+)
 
 MM_PER_INCH = 25.4
 XYZ_DECIMALS = 4  #: mm (0.1 um); one more under G20
@@ -320,6 +327,7 @@ class TimedGcodeWriter:
             e_only = xyz_still & (d[:, 3] != 0.0)
             rest = xyz_still & (d[:, 3] == 0.0)
             hard[1:-1] |= (e_only[1:] != e_only[:-1]) | (rest[1:] != rest[:-1])  # E-only stretches, rests keep their ends
+            hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)))  # a settle too
             keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
                                            max_samples=int(round(MAX_MERGED_S / ts)))
         self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos[:, :3], keep, self.tol, curvature=curv))
@@ -574,7 +582,10 @@ class TimedGcodeWriter:
         dq = np.abs(np.diff(Q, axis=0))
         de = np.abs(np.diff(QE))
         live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
-        cand = live & (de == 0.0) & (np.maximum(np.maximum(dq[:, 0], dq[:, 1]), np.maximum(dq[:, 2], de)) < ms)
+        dq_max = np.maximum(np.maximum(dq[:, 0], dq[:, 1]), dq[:, 2])
+        cand = live & (de == 0.0) & (np.maximum(dq_max, de) < ms)
+        xyz_moves = changed[:, 0] | changed[:, 1] | changed[:, 2]
+        cand |= xyz_moves & (dq_max < ms) & (de >= ms)  # Marlin would time it by E
         if len(keep_rows):
             cand[np.asarray(keep_rows, dtype=np.int64)] = False
         if not cand.any():
@@ -588,7 +599,7 @@ class TimedGcodeWriter:
         Ql, QEl, P = Q.tolist(), QE.tolist(), pts.tolist()
         pq, pe, wref = Ql[ref], QEl[ref], list(P[ref])
         dropped: list[int] = []
-        carried = False  # a dropped row's motion is not written yet
+        e_only = 0  # rows written E-only
         d = np.diff(pts, axis=0)
         for k in range(first, n):  # sequential: a dropped row leaves the planner's position behind
             r = k + 1
@@ -605,29 +616,27 @@ class TimedGcodeWriter:
                     written[k] = False
                     d[k] = 0.0
                     dropped.append(k)
-                    carried = True
                 elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], 0.0)
                     wref = list(p)
                     dropped.append(k)
-                    carried = False
                 else:  # with E steps (or a line after it): written as before (Marlin drops it too, and joins it
                     # to the next block)
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
                     wref = list(p)
-                    carried = False
                 continue
-            if carried and k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
-                # too few XYZ steps for Marlin (it would time the move by E): written E-only, the XYZ
-                # motion left to the next row that moves enough
+            if k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
+                # too few XYZ steps for Marlin, enough E steps: it would time the move by E (its F, set for the
+                # XYZ length, then feeds the E: a sub-step creep during an unretraction took seconds): written
+                # E-only, the XYZ motion left to the next row that moves enough
                 d[k] = (0.0, 0.0, 0.0, p[3] - wref[3])
                 wref[3] = p[3]
                 pe = QEl[r]
+                e_only += 1
                 continue
             d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
             pq, pe, wref = q, QEl[r], list(p)
-            carried = False
-        if not dropped:
+        if not dropped and not e_only:
             return None
         for c in range(4):
             d[:, c] = np.round(d[:, c], decs[c])

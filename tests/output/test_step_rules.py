@@ -22,7 +22,13 @@ import numpy as np
 import pytest
 
 from gcode_fbs.machines.cartesian import CartesianKinematics
-from gcode_fbs.output.step_rules import StepRules, hold_xyz_during_e_at_rest, merge_short_segments
+from gcode_fbs.output.step_rules import (
+    SETTLE_STEPS,
+    StepRules,
+    hold_xyz_during_e_at_rest,
+    merge_short_segments,
+    settle_edges,
+)
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 
@@ -214,6 +220,63 @@ def test_merge_keeps_the_ends_of_an_e_only_stretch_and_a_corner():
     assert (e_steps >= 6.0).all()
 
 
+def _settle_brute(q_steps, e, window):
+    """The settles by their definition, one window at a time: (first, last) sample of each."""
+    m = q_steps.shape[0]
+    inside = np.zeros(m, dtype=bool)
+    for k in range(m - window):
+        w = q_steps[k : k + window + 1]
+        if (w.max(axis=0) - w.min(axis=0)).max() <= SETTLE_STEPS and np.ptp(e[k : k + window + 1]) == 0.0:
+            inside[k : k + window + 1] = True
+    runs, k = [], 0
+    while k < m:
+        if inside[k]:
+            j = k
+            while j + 1 < m and inside[j + 1]:
+                j += 1
+            runs.append((k, j))
+            k = j + 1
+        else:
+            k += 1
+    return runs
+
+
+def test_settle_edges_mark_where_a_creep_starts_and_ends():
+    """An approach decelerating to x = 10 mm, 150 samples creeping within +-0.1 steps, then a move in y:
+    the edges are the first and last samples of the settle, as a window-by-window check finds them, the
+    creep lies inside it, and with E moving through the creep there is none."""
+    rules = _rules()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        n_in, n_rest, n_out = 120, 150, 80
+        u = np.linspace(0.0, 1.0, n_in)
+        approach = 10.0 * (1.0 - (1.0 - u) ** 2)
+        xyz = np.zeros((n_in + n_rest + n_out, 3))
+        xyz[:n_in, 0] = approach
+        xyz[n_in:, 0] = 10.0
+        xyz[n_in : n_in + n_rest, 0] += rng.uniform(-0.1, 0.1, n_rest) / 80.0
+        xyz[n_in + n_rest :, 1] = 5.0 * np.linspace(0.0, 1.0, n_out + 1)[1:] ** 2
+        e = np.zeros(xyz.shape[0])
+        window = int(rng.integers(10, 40))
+        edges = settle_edges(xyz, e, rules, window)
+        runs = _settle_brute(xyz * 80.0, e, window)
+        assert len(runs) >= 1
+        expected = np.zeros(xyz.shape[0], dtype=bool)
+        for a, b in runs:
+            expected[[a, b]] = True
+        expected[0] = expected[-1] = False
+        assert np.array_equal(edges, expected)
+        a, b = max(runs, key=lambda r: r[1] - r[0])
+        assert a <= n_in and b >= n_in + n_rest - 1  # the creep is inside the settle
+        e_moving = e.copy()
+        e_moving[n_in : n_in + n_rest] = np.linspace(0.0, 1.0, n_rest)
+        e_moving[n_in + n_rest :] = 1.0
+        assert not settle_edges(xyz, e_moving, rules, window)[n_in + 5 : n_in + n_rest - 5].any()
+    # a move that never stays within the tolerance over a window: no settle
+    line = np.column_stack([np.linspace(0.0, 10.0, 300), np.zeros(300), np.zeros(300)])
+    assert not settle_edges(line, np.zeros(300), rules, 20).any()
+
+
 def test_hold_during_e_at_rest():
     rules = _rules()
     n = 30
@@ -317,6 +380,27 @@ def test_g1s_marlin_drops_become_one_g4_and_their_motion_joins_the_next_move(tmp
     # the G1 times and the G4 add up to the rows' time
     g1_s = 10.0 / 100.0 + 1.0 / (2000.0 / 60.0) + 10.0 / 100.0
     assert g1_s + 0.2 == pytest.approx(t[-1], abs=1e-9)
+
+
+def test_a_retraction_on_a_creep_too_small_for_marlin_is_written_e_only(tmp_path):
+    """A retraction (E -1 mm: 93 steps) on a creep of 0.0001 mm in X (0.008 steps), with no dropped row before
+    it: Marlin would time that G1 by E (``millimeters = |E|``) at the F set for 0.1 um, 0.3 mm/min: 200 s
+    instead of 20 ms.  It is written E-only, at the F of its own time, and the X creep joins the next move;
+    planner.cpp's rule (``marlin_check``) then times every G1 as planned."""
+    w = _writer(tmp_path)
+    rows = np.array([[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0], [10.0001, 0.0, 0.0, -1.0], [20.0, 0.0, 0.0, -1.0]])
+    t = np.array([0.0, 0.1, 0.12, 0.22])
+    text = w._lines(rows, t).text().decode()
+    w.abort()
+    assert text.splitlines() == ["G1 X10.0000 Y0.0000 Z0.0000 F6000.000", "G1 E-1.00000 F3000.000",
+                                 "G1 X20.0000 F6000.000"]
+    path = tmp_path / "e_only.gcode"
+    path.write_text("G90\nM82\n" + text)
+    moves = written_moves(path)
+    assert [m[2] for m in moves] == [[10.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, -1.0], [20.0, 0.0, 0.0, -1.0]]
+    for _, planned, fw, line in marlin_check(moves, cartesian, (80.0, 80.0, 400.0), 93.0):
+        assert fw == pytest.approx(planned, abs=1e-9), line
+    assert sum(p for _, p, _, _ in marlin_check(moves, cartesian, (80.0, 80.0, 400.0), 93.0)) == pytest.approx(0.22)
 
 
 def test_without_the_minimum_nothing_becomes_a_dwell(tmp_path):
