@@ -542,13 +542,16 @@ ROBUST_CORNERS = "edges"
 #: the delta's corner weight (the nominal's is 1; measured on delta_square_A at x0.9, the band's worst
 #: side: max contour error 30.2 um nominal, 27.2 with 0.5, 24.6 with 1)
 DELTA_ROBUST_WEIGHT = 1.0
+#: the delta's corner tilt (:func:`.core.robust.corner_weights`: ``f ** -tilt``; the lower edge is the harder one:
+#: delta_square_A, damping x2, max contour error at x0.9 / x1 / x1.1: 29.6 / 10.4 / 9.1 um with 0, 19.2 / 8.8 / 13.5 with 6)
+DELTA_ROBUST_TILT = 6.0
 
 
 def _delta_robust_set(profile: Any, options: dict) -> list:
     """The delta's robust model set: the mechanical part at each corner of its uncertainty band
     (:func:`.core.robust.band_corners`; scaled as ``simulate --mismatch`` scales it), each weighted."""
     from ..dynamics.mismatch import scale_dynamics  # noqa: PLC0415
-    from .core.robust import DEFAULT_BAND, band_corners  # noqa: PLC0415
+    from .core.robust import DEFAULT_BAND, band_corners, corner_weights  # noqa: PLC0415
 
     bands = tuple(getattr(profile, "uncertainty", {}).get("delta", ())) or (DEFAULT_BAND,)
     weight = _positive(options, "robust_weight", DELTA_ROBUST_WEIGHT)
@@ -559,7 +562,9 @@ def _delta_robust_set(profile: Any, options: dict) -> list:
     if which == "edges":  # the frequency band's two ends only (each model costs a past prediction per window)
         tol = float(bands[0].freq_tolerance)
         corners = [c for c in corners if c in ((1.0 - tol, 1.0), (1.0 + tol, 1.0))]
-    return [(scale_dynamics(profile.dynamics, f, sd), weight) for f, sd in corners]
+    tilt = _positive(options, "robust_tilt", DELTA_ROBUST_TILT)
+    tilted = corner_weights([[c] for c in corners], tilt)  # f ** -tilt: weight towards the lower edge
+    return [(scale_dynamics(profile.dynamics, f, sd), weight * t) for (f, sd), t in zip(corners, tilted)]
 
 
 def build_delta(profile: Any, mode: str, options: dict | None = None, robust: bool = False) -> FbsCompensator:

@@ -17,8 +17,8 @@ Every window is solved first with ``lambda = 0`` (the plain solve); if the sampl
 commits break a carriage's bound (:class:`~gcode_fbs.fbs.core.effort.EffortLimiter`:
 acceleration and velocity of the 1 kHz samples, widened where the plan itself goes past
 it) the window is solved again along :data:`~gcode_fbs.fbs.core.effort.LADDER` until
-one rung meets it; if none does the last (most bounded) command is kept and the window
-recorded as a failure.  Nothing is clipped afterwards.
+one rung meets it; if none does, the rung (the plain solve included) whose samples exceed the
+bound least is kept and the window recorded as a failure.  Nothing is clipped afterwards.
 
 Pure numpy.
 """
@@ -153,6 +153,13 @@ class BoundedWindows:
                 out.append((i, lim.worst(ci, i0, plan[:, i]) if worst else bad))
         return out
 
+    def _excess(self, new: np.ndarray) -> float:
+        """The largest |rate| / bound of the samples ``new`` would commit (0 within the bound)."""
+        worst = 0.0
+        for _, f in self._check(new, worst=True):
+            worst = max(worst, abs(f.value) / max(abs(f.limit), 1e-12))
+        return worst
+
     def _bounded(self, p: np.ndarray, prep: dict, nt_q: np.ndarray, tail: np.ndarray, k0: int):
         """The window's coefficients along the effort ladder (module doc of :mod:`.effort`)."""
         new = self._candidate(p)
@@ -167,6 +174,7 @@ class BoundedWindows:
         plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
         e_rhs = self._eff.rhs(known, plan)  # nt_q: N_C^T q (the robust set's sum), unscaled
         rung = 0
+        best = (self._excess(new), 0, p, new)  # the least excess met so far (rung 0: the plain solve)
         for rung in range(1, len(LADDER)):
             lam = LADDER[rung]
             G, sc = _scale_gram(prep["G_raw"] + lam * self._eff.gram)
@@ -180,7 +188,14 @@ class BoundedWindows:
             new = self._candidate(p)
             if not self._check(new):
                 break
+            ex = self._excess(new)
+            if ex < best[0]:
+                best = (ex, rung, p, new)
         else:
+            # no rung meets the bound: keep the least excess (the effort rows hold the command near the
+            # plan's own acceleration, which at a junction taken at speed can be the larger one)
+            _, rung, p, new = best
+            self._candidate(p)
             for i, fail in self._check(new, worst=True):
                 self._limiters[i].failures.append(fail)
         for lim in self._limiters:

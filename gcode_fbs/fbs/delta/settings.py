@@ -27,7 +27,7 @@ from ...errors import CompensationError
 __all__ = ["SETTINGS", "EXTRA", "derive_delta_settings", "window_length_procedure", "parse_xyz"]
 
 SETTINGS = ("degree", "knot_spacing", "window_points", "coefficients", "update", "impulse_tolerance")
-EXTRA = ("switch_coefficients", "tail_tol", "qr_method", "baseline_at", "effort", "model_grid_mm", "robust_weight", "robust_corners")
+EXTRA = ("switch_coefficients", "tail_tol", "qr_method", "baseline_at", "effort", "model_grid_mm", "robust_weight", "robust_corners", "robust_tilt")
 SETTLE_TOLERANCE = 1e-3  #: Sec. 4.3.1's example truncation threshold
 GRID_SPACING_MM = 5.0  #: Sec. 4.3.1's grid
 
