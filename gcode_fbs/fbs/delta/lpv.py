@@ -404,6 +404,7 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         prep = {"parts": parts, "s": sc, "G_raw": g_raw}
         if parts_r:
             prep["parts_cat"] = [np.hstack([A] + [pk[j] for pk in parts_r]) for j, A in enumerate(parts)]
+            prep["parts"] = None  # in parts_cat (the cached solves' memory: ~1.2 MB per grid point with 3 models)
         if "M" in batch:
             prep["M"] = batch["M"][w]
         if self.mode == "lpv" and self.qr_method == "cholesky":
