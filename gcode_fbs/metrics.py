@@ -175,34 +175,59 @@ class PeakEffort:
 
 
 class PeakEffortTracker:
-    """:func:`peak_effort` over a trajectory fed in chunks (the last two samples carried across)."""
+    """:func:`peak_effort` over a trajectory fed in chunks (the last two samples carried across).
+
+    Each actuator is reduced on its own column (1-D differences, one max and one min each):
+    a reduction along the rows of an (n, k) array is an order of magnitude slower.
+    """
 
     def __init__(self, names, sample_period_s: float):
         self.names = tuple(names)
         self.dt_s = float(sample_period_s)
-        self._tail = np.zeros((0, len(self.names)))
+        self._tail = [np.zeros(0) for _ in self.names]  # per actuator: its last (up to) two samples
         self._vel = np.zeros(len(self.names))
         self._acc = np.zeros(len(self.names))
 
     def push(self, q_mm: np.ndarray) -> None:
         """Add the next samples (n, k) of the actuator positions (mm)."""
         q = np.asarray(q_mm, float).reshape(-1, len(self.names))
-        if q.shape[0] == 0:
+        self.push_columns([q[:, i] for i in range(q.shape[1])])
+
+    def push_columns(self, columns) -> None:
+        """:meth:`push` with the actuators' positions given as one 1-D array (n,) each (views are fine)."""
+        dt = self.dt_s
+        for i, c in enumerate(columns):
+            c = np.asarray(c, float).reshape(-1)
+            if c.shape[0] == 0:
+                return
+            tail = self._tail[i]
+            # the differences across the join, from the carried samples and the first two new ones
+            # (those inside the chunk come again below: a max does not mind)
+            self._take(i, np.concatenate([tail, c[:2]]) if tail.shape[0] else c[:2], dt)
+            if c.shape[0] >= 3:
+                self._take(i, c, dt)
+            self._tail[i] = c[-2:].copy() if c.shape[0] >= 2 else np.concatenate([tail, c])[-2:]
+
+    def _take(self, i: int, c: np.ndarray, dt: float) -> None:
+        """Fold the first and second differences of the samples ``c`` of actuator ``i`` into its peaks."""
+        if c.shape[0] < 2:
             return
-        q = np.concatenate([self._tail, q])
-        if q.shape[0] >= 2:
-            d1 = np.diff(q, axis=0)
-            self._vel = np.maximum(self._vel, np.abs(d1).max(axis=0) / self.dt_s)
-            if q.shape[0] >= 3:
-                self._acc = np.maximum(self._acc, np.abs(np.diff(d1, axis=0)).max(axis=0) / self.dt_s**2)
-        self._tail = q[-2:]
+        d1 = c[1:] - c[:-1]
+        self._vel[i] = np.maximum(self._vel[i], _abs_max(d1) / dt)
+        if c.shape[0] >= 3:
+            self._acc[i] = np.maximum(self._acc[i], _abs_max(d1[1:] - d1[:-1]) / dt**2)
 
     def cut(self) -> None:
         """Forget the last samples: the next ones do not follow them (the machine moved by other means)."""
-        self._tail = self._tail[:0]
+        self._tail = [t[:0] for t in self._tail]
 
     def result(self) -> PeakEffort:
         return PeakEffort(self.names, tuple(float(v) for v in self._vel), tuple(float(a) for a in self._acc))
+
+
+def _abs_max(d: np.ndarray) -> float:
+    """``max(|d|)`` without the array of absolute values (NaN if any is NaN; +0.0 for zeros)."""
+    return abs(max(float(d.max()), -float(d.min())))
 
 
 def peak_effort(q_mm: np.ndarray, sample_period_s: float, names=None) -> PeakEffort:
@@ -225,14 +250,21 @@ def actuator_positions(profile, xyz_mm: np.ndarray) -> tuple[tuple[str, ...], np
     the two belt motors as belt travel ``A = X + Y``, ``B = X - Y`` (from the kinematics'
     ``phi = -(A or B) / r``, Eq. 2.3) and z; delta: the carriages (inverse kinematics).
     """
+    names, cols = _actuator_columns(profile, xyz_mm)
+    return names, np.column_stack(cols)
+
+
+def _actuator_columns(profile, xyz_mm: np.ndarray) -> tuple[tuple[str, ...], list[np.ndarray]]:
+    """:func:`actuator_positions` as one 1-D array per actuator (no (N, k) copy)."""
     xyz = np.asarray(xyz_mm, float).reshape(-1, 3)
     kin = profile.kinematics
     if profile.kind == "hframe":
         q = kin.to_joints(xyz)
         r = float(kin.pulley_radius_mm)
-        return ("A", "B", "z"), np.column_stack([-r * q[:, 0], -r * q[:, 1], q[:, 2]])
+        return ("A", "B", "z"), [-r * q[:, 0], -r * q[:, 1], q[:, 2]]
     names = tuple(getattr(kin, "joint_names", ("x", "y", "z")))
-    return names, np.asarray(kin.to_joints(xyz), float).reshape(-1, 3)
+    q = np.asarray(kin.to_joints(xyz), float).reshape(-1, 3)
+    return names, [q[:, 0], q[:, 1], q[:, 2]]
 
 
 class EffortMeter:
@@ -249,15 +281,16 @@ class EffortMeter:
         self.tracker = PeakEffortTracker(names, sample_period_s)
 
     def push(self, xyz_mm: np.ndarray, cuts=()) -> None:
-        _, q = actuator_positions(self.profile, xyz_mm)
+        _, cols = _actuator_columns(self.profile, xyz_mm)
+        n = cols[0].shape[0]
         lo = 0
         for c in sorted(int(c) for c in cuts):
-            if 0 < c < q.shape[0]:
-                self.tracker.push(q[lo:c])
+            if 0 < c < n:
+                self.tracker.push_columns([q[lo:c] for q in cols])
                 lo = c
-            if 0 <= c < q.shape[0]:
+            if 0 <= c < n:
                 self.tracker.cut()
-        self.tracker.push(q[lo:])
+        self.tracker.push_columns([q[lo:] for q in cols])
 
     def result(self) -> PeakEffort:
         return self.tracker.result()

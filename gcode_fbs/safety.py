@@ -85,10 +85,31 @@ def _line_of(sample_lines: Any, i: int) -> int | None:
     return ln if ln > 0 else None
 
 
+def _column_range(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each column's min and max of ``p`` (n, k) (NaN where a column holds one).
+
+    A reduction along the rows of an (n, 3) array is slow (the inner loop is 3 long); rows are
+    taken in blocks of 128, so the first reduction runs over 384 contiguous values a row.
+    """
+    n, k = p.shape
+    m = n - n % 128
+    if m == 0 or not p.flags.c_contiguous:
+        return (np.array([p[:, j].min() for j in range(k)]), np.array([p[:, j].max() for j in range(k)]))
+    w = p[:m].reshape(-1, 128 * k)
+    pmin = w.min(axis=0).reshape(128, k).min(axis=0)
+    pmax = w.max(axis=0).reshape(128, k).max(axis=0)
+    if m < n:
+        pmin = np.minimum(pmin, p[m:].min(axis=0))
+        pmax = np.maximum(pmax, p[m:].max(axis=0))
+    return pmin, pmax
+
+
 def _first_outside(p: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[int, int] | None:
     """(sample, axis) of the first point outside [lo, hi] (NaN counts as outside), or None."""
-    if p.shape[0] and all(p[:, k].min() >= lo[k] and p[:, k].max() <= hi[k] for k in range(p.shape[1])):
-        return None  # the common case, column by column (a NaN fails both comparisons)
+    if p.shape[0]:
+        pmin, pmax = _column_range(p)
+        if all(pmin[k] >= lo[k] and pmax[k] <= hi[k] for k in range(p.shape[1])):
+            return None  # the common case (a NaN fails both comparisons)
     with np.errstate(invalid="ignore"):
         bad = ~((p >= lo) & (p <= hi))
     if not bad.any():
@@ -235,7 +256,9 @@ def check_command(
             line=_line_of(sample_lines, i),
         )
     d = c - p
-    dev2 = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2]  # column views: faster than a row reduction
+    d *= d
+    dev2 = d[:, 0] + d[:, 1]  # column views: faster than a row reduction
+    dev2 += d[:, 2]
     if dev2.shape[0] and not dev2.max() <= max_correction_mm * max_correction_mm:
         dev = np.sqrt(dev2)
         over = dev > max_correction_mm

@@ -68,6 +68,26 @@ def test_check_planned_names_line_axis_and_travel():
         safety.check_planned(np.array([[0.0, -0.011, 250.0]]), travel_min_mm=TMIN, travel_max_mm=TMAX)
 
 
+@pytest.mark.parametrize("n", [128, 300, 1031])
+def test_check_planned_finds_the_first_point_outside_in_long_paths(n):
+    """Paths of 128 rows and more take the blocked min/max: a single point outside (or NaN), anywhere,
+    in the blocks or in the rows after them, is found and named by its line."""
+    rng = np.random.default_rng(n)
+    p = rng.uniform(1.0, 200.0, size=(n, 3))
+    lines = np.arange(n) + 10
+    safety.check_planned(p, travel_min_mm=TMIN, travel_max_mm=TMAX, sample_lines=lines)
+    for i in sorted({0, 127, n - 1, *rng.integers(0, n, 4).tolist()}):
+        for axis in range(3):
+            for bad in (-0.5, TMAX[axis] + 0.5, np.nan):
+                q = p.copy()
+                q[i, axis] = bad
+                with pytest.raises(PlanningError) as ei:
+                    safety.check_planned(q, travel_min_mm=TMIN, travel_max_mm=TMAX, sample_lines=lines)
+                assert ei.value.line == i + 10
+    lo, hi = safety._column_range(p)
+    assert lo.tolist() == p.min(axis=0).tolist() and hi.tolist() == p.max(axis=0).tolist()
+
+
 def test_check_planned_nan_is_a_violation():
     with pytest.raises(PlanningError) as ei:
         safety.check_planned(np.array([[1, 1, 1], [np.nan, 1, 1]]), travel_min_mm=TMIN, travel_max_mm=TMAX,

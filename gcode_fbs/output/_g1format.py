@@ -7,7 +7,11 @@ its fixed number of decimals as an integer count and split into an integer and a
 fractional part; both parts are looked up in tables of ready-made byte strings
 (``b" X-12"``, ``b".3400"``), copied into one fixed-width record per line, and the
 records' padding (NUL bytes, which G-code text never contains) is squeezed out.
-Every step is a numpy loop: about 0.2 µs a line.
+Every step is a numpy loop: about 0.2 µs a line.  Where every integer part is under
+2**16 (always, but for an absolute E past 65 m) the strings are at most 8 bytes and the
+tables are read as ``uint64``: each field is then one integer gather into an (n, 11)
+``uint64`` record, and the fractional and integer parts come from float arithmetic on
+the rounded counts (exact below 2**53) rather than from integer division.
 
 The text is what ``"%.{d}f"`` writes, except that a value that rounds to zero is
 written without a minus sign.  A block holding a value the tables cannot cover
@@ -21,6 +25,9 @@ import numpy as np
 
 #: integer parts covered by the look-up tables (larger ones use %-formatting)
 _INT_TABLE_MAX = 1 << 17
+
+#: integer parts covered by the 8-byte tables of the fast path (" X-65535" is 8 bytes)
+_PACKED_MAX = 1 << 16
 
 #: label -> table: label + str(i) for i < size, then label + '-' + str(i - size), then b''
 _head_tables: dict[str, np.ndarray] = {}
@@ -61,6 +68,69 @@ def _fracs(decimals: int, suffix: bytes) -> np.ndarray:
     return tbl
 
 
+_packed_heads: dict[str, np.ndarray] = {}
+_packed_fracs: dict[tuple[int, bytes], np.ndarray] = {}
+_G1_WORD = np.frombuffer(b"G1".ljust(8, b"\0"), np.uint64)[0]
+
+
+def _heads_u64(label: str, n: int) -> np.ndarray:
+    """:func:`_heads` for integer parts below ``n <= 2**16``, each entry NUL-padded to 8 bytes, as uint64."""
+    tbl = _packed_heads.get(label)
+    if tbl is None or (tbl.shape[0] - 1) // 2 < n:
+        size = min(1 << max(8, int(n - 1).bit_length()), _PACKED_MAX)
+        digits = np.arange(size).astype(f"S{len(str(size - 1))}")
+        tbl = np.concatenate([np.char.add(label.encode(), digits), np.char.add((label + "-").encode(), digits),
+                              np.array([b""])]).astype("S8").view(np.uint64)
+        _packed_heads[label] = tbl
+    return tbl
+
+
+def _fracs_u64(decimals: int, suffix: bytes) -> np.ndarray:
+    """:func:`_fracs` with each entry NUL-padded to 8 bytes, as uint64 (``1 + decimals + len(suffix) <= 8``)."""
+    key = (decimals, suffix)
+    tbl = _packed_fracs.get(key)
+    if tbl is None:
+        tbl = _fracs(decimals, suffix).astype("S8").view(np.uint64)
+        _packed_fracs[key] = tbl
+    return tbl
+
+
+def _packed(vals: np.ndarray, changed: np.ndarray, decimals: tuple, live: np.ndarray) -> np.ndarray | None:
+    """The (n, 11) uint64 records of the lines (NUL-padded fields: G1, then head and fraction of
+    X, Y, Z, E, F), or None when an integer part is 2**16 or more (or a field would not fit)."""
+    n = vals.shape[0]
+    counts = []
+    for c in range(5):
+        scale = 10.0 ** decimals[c]
+        k = np.rint(vals[:, c] * scale)  # the count of the last decimal, as :func:`_indices` rounds it
+        a = np.abs(k)
+        if not a.max(initial=0.0) < _PACKED_MAX * scale or 1 + decimals[c] + (c == 4) > 8:
+            return None
+        counts.append((k, a, scale))
+    rec = np.empty((n, 11), np.uint64)
+    rec[:, 0] = _G1_WORD
+    for c, (k, a, scale) in enumerate(counts):
+        ip = np.floor(a / scale)  # exact: a < 2**16 * scale, so a / scale is far from the next integer
+        fp = a - ip * scale
+        last = c == 4
+        heads = _heads_u64(" " + _AXES[c] if not last else " F", int(ip.max(initial=0.0)) + 1)
+        fracs = _fracs_u64(decimals[c], b"\n" if last else b"")
+        hi = ip.astype(np.intp)
+        neg = k < 0
+        if neg.any():
+            hi[neg] += (heads.shape[0] - 1) // 2
+        fi = fp.astype(np.intp)
+        if not last:
+            skip = ~changed[:, c]
+            hi[skip] = heads.shape[0] - 1
+            fi[skip] = fracs.shape[0] - 1
+        np.take(heads, hi, out=rec[:, 1 + 2 * c], mode="clip")
+        np.take(fracs, fi, out=rec[:, 2 + 2 * c], mode="clip")
+    if not live.all():
+        rec[~live] = 0
+    return rec
+
+
 def _indices(values: np.ndarray, decimals: int, skip: np.ndarray | None, label: str, suffix: bytes):
     """Table rows (head, fraction) of each value; b'' rows where ``skip``."""
     k = np.rint(values * 10.0**decimals).astype(np.int64)
@@ -98,6 +168,10 @@ class G1Block:
             live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]  # columns: a row reduction is slower
         if not (np.isfinite(vals).all() and np.abs(vals).max() < _INT_TABLE_MAX - 1):
             self._lines = [_slow_line(r, ch, decimals) if any(ch) else b"" for r, ch in zip(vals.tolist(), changed.tolist())]
+            return
+        packed = _packed(vals, changed, decimals, live)
+        if packed is not None:
+            self._rec = packed
             return
         parts = []
         for c, ax in enumerate(_AXES):

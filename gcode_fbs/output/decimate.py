@@ -28,7 +28,9 @@ def second_difference(pos: np.ndarray) -> np.ndarray:
     out = np.zeros(n)
     if n < 3:
         return out
-    d2 = pos[2:] - 2.0 * pos[1:-1] + pos[:-2]
+    d2 = np.multiply(pos[1:-1], 2.0)  # pos[2:] - 2 pos[1:-1] + pos[:-2], in that order, in one buffer
+    np.subtract(pos[2:], d2, out=d2)
+    d2 += pos[:-2]
     kx = min(pos.shape[1], 3)
     r = d2[:, 0] * d2[:, 0]  # column by column: row reductions of an (n, 4) array are slower
     for k in range(1, kx):
@@ -101,9 +103,15 @@ def decimate(
     # Level 0: max over the interior samples of each base block.
     nb0 = total // b
     if b > 1:
-        inner = c[: total].reshape(nb0, b)[:, 1:]
-        M = [inner.max(axis=1)]
-        F = [f[: total].reshape(nb0, b)[:, 1:].any(axis=1)]
+        # the interior samples of each base block, one strided column at a time (a row
+        # reduction over b - 1 values is slow)
+        m0 = c[1:total:b].copy()
+        f0 = f[1:total:b].copy()
+        for j in range(2, b):
+            np.maximum(m0, c[j:total:b], out=m0)
+            f0 |= f[j:total:b]
+        M = [m0]
+        F = [f0]
     else:
         M = [np.zeros(nb0)]
         F = [np.zeros(nb0, dtype=bool)]
@@ -138,9 +146,10 @@ def decimate(
 
 def _merge(keep: np.ndarray, c: np.ndarray, f: np.ndarray, tolerance: float, passes: int) -> np.ndarray:
     """Merge neighbouring segments whose union still satisfies the bound (the dyadic grid
-    cannot tile every length: 3 * 2^l blocks leave a staircase at the end of a straight)."""
-    c = c.copy()
-    c[0] = 0.0
+    cannot tile every length: 3 * 2^l blocks leave a staircase at the end of a straight).
+
+    ``c[0]`` must be 0 (the caller's padded curvature, which it owns); each round pairs
+    segment i with i + 1 for every i of one parity (strided views, no index arrays)."""
     if keep.size < 3:
         return keep
     a, b = keep[:-1], keep[1:]
@@ -153,17 +162,19 @@ def _merge(keep: np.ndarray, c: np.ndarray, f: np.ndarray, tolerance: float, pas
     for _ in range(passes):
         changed = False
         for parity in (0, 1):
-            if keep.size < 3:
+            k = keep.size
+            if k < 3:
                 return keep
-            i = np.arange(parity, keep.size - 2, 2)  # segment i and i + 1 share keep[i + 1]
-            mid = keep[i + 1]
-            span = (keep[i + 2] - keep[i]).astype(float)
-            mm = np.maximum(np.maximum(inner[i], inner[i + 1]), c[mid])
+            # segment i (i = parity, parity + 2, ... < k - 2) and i + 1 share keep[i + 1]
+            mid = keep[parity + 1 : k - 1 : 2]
+            span = (keep[parity + 2 : k : 2] - keep[parity : k - 2 : 2]).astype(float)
+            first = inner[parity : k - 2 : 2]
+            mm = np.maximum(np.maximum(first, inner[parity + 1 : k - 1 : 2]), c[mid])
             ok = (~f[mid]) & (mm * span * span / 8.0 <= tolerance)
             if np.any(ok):
-                inner[i[ok]] = mm[ok]
-                stay = np.ones(keep.size, dtype=bool)
-                stay[i[ok] + 1] = False
+                first[ok] = mm[ok]  # a view: writes inner
+                stay = np.ones(k, dtype=bool)
+                stay[parity + 1 : k - 1 : 2] = ~ok
                 keep = keep[stay]
                 inner = inner[stay[:-1]]  # segment i + 1 went into segment i
                 changed = True
@@ -173,12 +184,11 @@ def _merge(keep: np.ndarray, c: np.ndarray, f: np.ndarray, tolerance: float, pas
 
 
 def _inner_max(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """max(c[a+1 : b]) for each pair (b - a >= 2), vectorised with reduceat."""
+    """max(c[a+1 : b]) for each pair (b - a >= 2, b < len(c)), vectorised with reduceat."""
     idx = np.empty(2 * a.size, dtype=np.int64)
     idx[0::2] = a + 1
     idx[1::2] = b
-    ext = np.append(c, 0.0)
-    return np.maximum.reduceat(ext, idx)[0::2]
+    return np.maximum.reduceat(c, idx)[0::2]  # the odd entries (c[b:a'+1]) are not used
 
 
 def interpolation_error(pos: np.ndarray, keep: np.ndarray) -> np.ndarray:

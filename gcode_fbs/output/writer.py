@@ -276,17 +276,21 @@ class TimedGcodeWriter:
         if n == 0:
             return
         ts = self.ts
-        pos = np.empty((n, 4))
-        pos[:, :3] = chunk.xyz_mm
-        pos[:, 3] = chunk.e_mm
-        planned = chunk.planned_xyz_mm
-        resid = None if planned is None else np.asarray(planned, dtype=float) - pos[:, :3]
         g0 = chunk.start_index
         first = self._last is None
+        o = 0 if first else 1  # the previous chunk's last sample goes first (no stacked copies)
+        pos = np.empty((n + o, 4))
+        pos[o:, :3] = chunk.xyz_mm
+        pos[o:, 3] = chunk.e_mm
+        planned = chunk.planned_xyz_mm
+        resid = None
+        if planned is not None:
+            resid = np.empty((n + o, 3))
+            np.subtract(np.asarray(planned, dtype=float), pos[o:, :3], out=resid[o:])
         if not first:
-            pos = np.vstack([self._last[None, :], pos])
+            pos[0] = self._last
             if resid is not None:
-                resid = np.vstack([self._last_resid[None, :], resid])
+                resid[0] = self._last_resid
             g0 -= 1
             kind = np.concatenate([[self._last_kind], chunk.kind])
         else:
@@ -662,21 +666,29 @@ class TimedGcodeWriter:
         its duration, the acceleration at a junction the velocity change over the time
         between the two segments' midpoints (intervals not written count as at rest).
         """
-        vel = d_mm / dur[:, None]
-        speed = np.sqrt(vel[:, 0] * vel[:, 0] + vel[:, 1] * vel[:, 1] + vel[:, 2] * vel[:, 2])
+        o = 0 if self._v_prev is None else 1  # the previous segment's velocity goes first (no stacked copies)
+        vel = np.empty((d_mm.shape[0] + o, 3))
+        np.divide(d_mm, dur[:, None], out=vel[o:])
+        v = vel[o:]
+        sq = v[:, 0] * v[:, 0]  # per column: faster than a row reduction
+        sq += v[:, 1] * v[:, 1]
+        sq += v[:, 2] * v[:, 2]
+        speed = np.sqrt(sq, out=sq)
         i = int(np.argmax(speed))
         if speed[i] > self.peak_speed_mm_s:
             self.peak_speed_mm_s = float(speed[i])
             self.peak_speed_t_s = float(t_s[i])
-        if self._v_prev is not None:
-            vel = np.vstack([self._v_prev[None, :], vel])
+        if o:
+            vel[0] = self._v_prev
             dur = np.concatenate([[self._dur_prev], dur])
             t_j = t_s
         else:
             t_j = t_s[1:]
         if vel.shape[0] >= 2:
-            dv = np.diff(vel, axis=0)
-            acc = np.maximum(np.maximum(np.abs(dv[:, 0]), np.abs(dv[:, 1])), np.abs(dv[:, 2]))  # per column: faster
+            dv = vel[1:] - vel[:-1]
+            np.abs(dv, out=dv)
+            acc = np.maximum(dv[:, 0], dv[:, 1])  # per column: faster
+            np.maximum(acc, dv[:, 2], out=acc)
             acc /= 0.5 * (dur[1:] + dur[:-1])
             j = int(np.argmax(acc))
             if acc[j] > self.peak_accel_mm_s2:

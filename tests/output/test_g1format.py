@@ -63,6 +63,30 @@ def test_any_range_of_lines(big):
     assert whole.count(b"\n") == int(changed.any(axis=1).sum())
 
 
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("top", [3e4, 1.2e5])
+def test_both_table_paths_match_percent_formatting(seed, top):
+    """Values under 2**16 take the 8-byte (uint64) tables, an absolute E up to 2**17 the wide ones:
+    both write what %-formatting writes, every range of lines too."""
+    from gcode_fbs.output import _g1format  # noqa: PLC0415
+
+    rng = np.random.default_rng(20 + seed)
+    n = 2000
+    vals = rng.uniform(-1.0, 1.0, (n, 5)) * rng.choice([1e-5, 0.01, 1.0, 300.0, 3e4], size=(n, 5))
+    vals[:, 3] = np.sort(rng.uniform(0.0, top, n))  # absolute E
+    vals[rng.random(n) < 0.1, :4] = -0.0
+    for c in range(4):
+        vals[:, c] = np.round(vals[:, c], DECIMALS[c])
+    vals[:, 4] = np.abs(vals[:, 4])
+    changed = rng.random((n, 4)) < 0.7
+    live = changed.any(axis=1)
+    assert (_g1format._packed(vals, changed, DECIMALS, live) is None) == (top > 65536)
+    block = G1Block(vals, changed, DECIMALS)
+    assert block.text() == reference(vals, changed)
+    for a, b in ((0, 1), (3, 1000), (1999, 2000)):
+        assert block.text(a, b) == reference(vals[a:b], changed[a:b])
+
+
 def test_non_finite_values_are_written_as_python_writes_them():
     vals = np.array([[np.nan, 1.0, 2.0, np.inf, 100.0], [1.0, -np.inf, 0.0, 0.0, np.nan]])
     changed = np.array([[True, True, False, True], [True, True, False, False]])

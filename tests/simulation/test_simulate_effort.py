@@ -69,6 +69,27 @@ def test_tracker_in_chunks_equals_whole(seed):
     np.testing.assert_allclose(whole.accel_mm_s2, d2, rtol=1e-12)
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_tracker_fed_one_and_two_samples_at_a_time_is_exact(seed):
+    """Chunks of 1..3 samples (the join's differences come from the carried tail) give exactly the
+    peaks numpy's diff/abs/max give on the whole, a zero motion +0.0 and a NaN a NaN."""
+    rng = np.random.default_rng(10 + seed)
+    q = np.cumsum(rng.normal(size=(300, 3)), axis=0)
+    q[:, 2] = 7.0  # an actuator that never moves
+    tr = PeakEffortTracker(["q0", "q1", "q2"], 0.001)
+    i = 0
+    while i < q.shape[0]:
+        k = int(rng.integers(1, 4))
+        tr.push_columns([q[i:i + k, 0], q[i:i + k, 1], q[i:i + k, 2]]) if k == 3 else tr.push(q[i:i + k])
+        i += k
+    got = tr.result()
+    assert got.velocity_mm_s == tuple((np.abs(np.diff(q, axis=0)).max(axis=0) / 0.001).tolist())
+    assert got.accel_mm_s2 == tuple((np.abs(np.diff(q, 2, axis=0)).max(axis=0) / 0.001**2).tolist())
+    assert str(got.velocity_mm_s[2]) == "0.0" and str(got.accel_mm_s2[2]) == "0.0"
+    tr.push(np.array([[np.nan, q[-1, 1], 7.0]]))
+    assert np.isnan(tr.result().velocity_mm_s[0]) and tr.result().velocity_mm_s[1] == got.velocity_mm_s[1]
+
+
 def test_simulate_reports_command_and_written_effort():
     res = CliRunner().invoke(cli, ["simulate", str(RECT), "--profile", "hframe_ender5", "--compensation", "none",
                                    "--json"], catch_exceptions=False)
