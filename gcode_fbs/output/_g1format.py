@@ -104,16 +104,17 @@ def _packed(vals: np.ndarray, changed: np.ndarray, decimals: tuple, live: np.nda
         scale = 10.0 ** decimals[c]
         k = np.rint(vals[:, c] * scale)  # the count of the last decimal, as :func:`_indices` rounds it
         a = np.abs(k)
-        if not a.max(initial=0.0) < _PACKED_MAX * scale or 1 + decimals[c] + (c == 4) > 8:
+        top = float(a.max(initial=0.0))
+        if not top < _PACKED_MAX * scale or 1 + decimals[c] + (c == 4) > 8:
             return None
-        counts.append((k, a, scale))
+        counts.append((k, a, scale, top))
     rec = np.empty((n, 11), np.uint64)
     rec[:, 0] = _G1_WORD
-    for c, (k, a, scale) in enumerate(counts):
+    for c, (k, a, scale, top) in enumerate(counts):
         ip = np.floor(a / scale)  # exact: a < 2**16 * scale, so a / scale is far from the next integer
         fp = a - ip * scale
         last = c == 4
-        heads = _heads_u64(" " + _AXES[c] if not last else " F", int(ip.max(initial=0.0)) + 1)
+        heads = _heads_u64(" " + _AXES[c] if not last else " F", int(np.floor(top / scale)) + 1)  # = ip.max() + 1
         fracs = _fracs_u64(decimals[c], b"\n" if last else b"")
         hi = ip.astype(np.intp)
         neg = k < 0

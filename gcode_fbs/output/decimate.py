@@ -100,22 +100,20 @@ def decimate(
     f = np.zeros(total + 1, dtype=bool)
     if forced is not None:
         f[:n] = forced
-    # Level 0: max over the interior samples of each base block.
-    nb0 = total // b
-    if b > 1:
-        # the interior samples of each base block, one strided column at a time (a row
-        # reduction over b - 1 values is slow)
+    if b > 1:  # level 0: the interior of each base block, by strided columns (a row reduction over b - 1 is slow)
         m0 = c[1:total:b].copy()
         f0 = f[1:total:b].copy()
         for j in range(2, b):
             np.maximum(m0, c[j:total:b], out=m0)
             f0 |= f[j:total:b]
-        M = [m0]
-        F = [f0]
+        M, F = [m0], [f0]
+        done = 0
     else:
-        M = [np.zeros(nb0)]
-        F = [np.zeros(nb0, dtype=bool)]
-    for lev in range(levels):
+        # single intervals have no interior; a pair's is its middle sample (c >= 0, so max(0, c) is c)
+        M = [np.zeros(0), c[1:total:2]]
+        F = [np.zeros(0, dtype=bool), f[1:total:2]]
+        done = 1
+    for lev in range(done, levels):
         B = b * 2**lev
         mid = c[B : total : 2 * B]  # the shared sample between siblings
         M.append(np.maximum(np.maximum(M[-1][0::2], M[-1][1::2]), mid))

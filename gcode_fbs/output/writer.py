@@ -503,7 +503,9 @@ class TimedGcodeWriter:
                 firm[:, c] = np.round(logical[:, c], decs[c])
             else:
                 firm[:, c] = w[c] + np.round(logical[:, c] - w[c], decs[c])
-        d = np.diff(firm, axis=0, prepend=w[None, :])
+        d = np.empty_like(firm)  # np.diff with w prepended, without the stacked copy
+        np.subtract(firm[0], w, out=d[0])
+        np.subtract(firm[1:], firm[:-1], out=d[1:])
         vals = np.empty((firm.shape[0], 5))
         for c in range(4):
             d[:, c] = np.round(d[:, c], decs[c])
