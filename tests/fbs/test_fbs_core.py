@@ -223,7 +223,7 @@ def test_package_map_names_every_fbs_mode_and_imports_nothing_numerical():
     fbs_modes = [s for s in compensation.TABLE if s.builder.startswith("gcode_fbs.fbs.")]
     assert {s.name for s in fbs_modes} == {"fbs", "fbs-racking", "fbs-racking-coupled", "fbs-baseline", "lpv-exact",
                                            "lpv-param", "lpv-single", "lpv-switch", "lpv", "fbs-robust",
-                                           "fbs-racking-robust", "fbs-payload"}
+                                           "fbs-racking-robust", "fbs-payload", "lpv-robust"}
     for s in fbs_modes:
         assert f"``{s.name}``" in fbs.__doc__
         assert s.builder.split(":")[1].startswith("build_")
