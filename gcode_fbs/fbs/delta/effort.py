@@ -136,10 +136,13 @@ class BoundedWindows:
         c = np.concatenate([hist, new])
         i0 = K - 1
         if not worst:  # within the limits themselves (the bound is never below them): nothing to check
-            dt = self._limiters[0].dt_s
-            d1 = np.abs(c[2:] - c[1:-1]).max(axis=0)
-            d2 = np.abs(c[2:] - 2.0 * c[1:-1] + c[:-2]).max(axis=0)
-            if np.all(d2 <= self._floor_a * (dt * dt)) and np.all(d1 <= self._floor_v * dt):
+            d = c[2:] - c[1:-1]
+            d2 = c[1:-1] * 2.0  # c[2:] - 2 c[1:-1] + c[:-2], in the same order of operations
+            np.subtract(c[2:], d2, out=d2)
+            np.add(d2, c[:-2], out=d2)
+            np.abs(d, out=d)
+            np.abs(d2, out=d2)
+            if (d2.max(axis=0) <= self._thr_a).all() and (d.max(axis=0) <= self._thr_v).all():
                 return []
         idx = np.arange(i0 - 1 - W, i0 + new.shape[0] + 1 + W)
         plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]

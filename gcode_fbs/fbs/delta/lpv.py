@@ -180,6 +180,8 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             # the bounds' floors (a CarriageBound never goes below its limits; others: no shortcut)
             self._floor_a = np.array([getattr(b, "accel_mm_s2", 0.0) for b in bounds])
             self._floor_v = np.array([getattr(b, "velocity_mm_s", 0.0) for b in bounds])
+            dt = self._limiters[0].dt_s  # the floors per sample (what _check compares the differences with)
+            self._thr_a, self._thr_v = self._floor_a * (dt * dt), self._floor_v * dt
 
     # ---- models --------------------------------------------------------------------------
     def _window_models(self, xyz: np.ndarray, pm=None) -> dict:
@@ -220,7 +222,9 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         out = {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
                 "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
-                "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
+                "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv,
+               # contiguous Re, Im of lam^(n-1-k) for _commit's carry (the same products as of the views)
+               "padv_r": np.ascontiguousarray(padv.real[..., :adv]), "padv_i": np.ascontiguousarray(padv.imag[..., :adv])}
         if Fr and all(d["lam"].shape == mf.lam.shape for d, _ in Fr):
             # the robust set's models stacked on axis 1 (nominal first): one past prediction for all (a
             # corner with another number of modes, a damped pair turned real, is predicted on its own)
@@ -317,7 +321,7 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             # carry the previous window's mechanical modal states over the new samples (switching, Eq. 4.10)
             # z <- lam^n z + sum_(k=0..n-1) lam^(n-1-k) b v[K + k]
             pw = prev["padv"]  # lam^(n-1-k), k = 0 .. n - 1, then lam^n
-            u = pw.real[:, :n] @ new + 1j * (pw.imag[:, :n] @ new)  # (R_m, 3)
+            u = prev["padv_r"][:, :n] @ new + 1j * (prev["padv_i"][:, :n] @ new)  # (R_m, 3)
             prev["z_mech"] = pw[:, n] * prev["z_mech"] + (u * prev["b"][self._nf:]).sum(axis=1)
         hi = self._K - self._c0
         if hi + n > self._cmd.shape[0]:
@@ -488,8 +492,11 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         ``r``: model 1's position and velocity at the boundary minus model 2's.
         """
         y1 = self._modal_past(self._prev, tail, 2, self._prev.get("z_mech"))
-        r = np.concatenate([y1[:, 0] - yP2[:, 0], (y1[:, 1] - y1[:, 0]) - (yP2[:, 1] - yP2[:, 0])])
-        self.switch_mismatch_mm.append(float(np.abs(r[:3]).max()))
+        r = np.empty(6)
+        r[:3] = y1[:, 0] - yP2[:, 0]
+        r[3:] = (y1[:, 1] - y1[:, 0]) - (yP2[:, 1] - yP2[:, 0])
+        r0, r1, r2 = r[:3].tolist()
+        self.switch_mismatch_mm.append(max(abs(r0), abs(r1), abs(r2)))
         return (prep["M"] @ r).reshape(3, self._LC)
 
     def _solve_rowwise(self, xd: np.ndarray, tail: np.ndarray, k0: int) -> None:
