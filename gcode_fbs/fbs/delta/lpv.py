@@ -221,14 +221,20 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         ntail = min(self._m * self._L, self._LC)
         out = {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
-                "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
+                "geo_n": geo_n, "prow": np.ascontiguousarray(prow[..., :ntail + 1]), "prow_r": np.ascontiguousarray(prow.real),
                 "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv,
                # contiguous Re, Im of lam^(n-1-k) for _commit's carry (the same products as of the views)
                "padv_r": np.ascontiguousarray(padv.real[..., :adv]), "padv_i": np.ascontiguousarray(padv.imag[..., :adv])}
         if Fr and all(d["lam"].shape == mf.lam.shape for d, _ in Fr):
             # the robust set's models stacked on axis 1 (nominal first): one past prediction for all (a
             # corner with another number of modes, a damped pair turned real, is predicted on its own)
-            out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
+            S = out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
+            # Re and Im of the history powers of every model as the rows of one matrix (one GEMM per window)
+            W = xyz.shape[0]
+            S["pwf_ri"] = np.concatenate([S.pop("pwf_r").reshape(W, -1, nb), S.pop("pwf_i").reshape(W, -1, nb)], axis=1)
+            for key in _STACKED:  # the nominal's tables: views of the stacked ones (memory of the cached solves)
+                if key in S:
+                    out[key] = S[key][:, 0]
         return out
 
     @staticmethod
@@ -236,7 +242,8 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         out = {key: val[k] for key, val in models.items() if key not in ("Fr", "S")}
         if "S" in models:
             out["S"] = {key: val[k] for key, val in models["S"].items()}
-        out["Fr"] = [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
+        # with the stacked tables the corners' own are not needed per window (their kernels are in _prepare's)
+        out["Fr"] = [] if "S" in models else [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
         return out
 
     # ---- helpers -------------------------------------------------------------------------

@@ -32,7 +32,11 @@ class RobustWindows:
             z[:, :nf] = b[:, :nf] @ self._zeta
         hi = self._K - self._c0
         H = self._cmd[hi - self._n_taps:hi].reshape(self._nblk, self._blk * 3)
-        t = S["pwf_r"] @ H + 1j * (S["pwf_i"] @ H)  # (M, R_m, (b, i))
+        TH = S["pwf_ri"] @ H  # Re, Im of the (M, R_m, (b, i)) table, stacked
+        t = np.empty(S["wgt"].shape, dtype=complex)
+        nr = TH.shape[0] // 2
+        t.real = TH[:nr].reshape(t.shape)
+        t.imag = TH[nr:].reshape(t.shape)
         z[:, nf:] = (S["wgt"] * t).sum(axis=2) + (b[:, nf:] @ self._cmd[hi - 1]) * S["geo_n"]
         z_mech = z[0, nf:].copy()
         out = np.empty((lam.shape[0], 3, rows))
