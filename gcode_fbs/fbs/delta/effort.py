@@ -142,7 +142,7 @@ class BoundedWindows:
             np.add(d2, c[:-2], out=d2)
             np.abs(d, out=d)
             np.abs(d2, out=d2)
-            if (d2.max(axis=0) <= self._thr_a).all() and (d.max(axis=0) <= self._thr_v).all():
+            if (d2 <= self._thr_a).all() and (d <= self._thr_v).all():  # every sample within the floors
                 return []
         idx = np.arange(i0 - 1 - W, i0 + new.shape[0] + 1 + W)
         plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
