@@ -200,8 +200,9 @@ def test_stacked_past_prediction_equals_each_models_own():
     for w in range(2):
         mdl = st._take(models, w)
         Y, z_mech = st._modal_past_multi(mdl["S"], tail, st._LC)
-        own = [st._modal_past(dict(mdl), tail, st._LC)] + [st._modal_past(dict(mk), tail, st._LC) for mk, _ in mdl["Fr"]]
-        assert Y.shape[0] == 1 + len(mdl["Fr"]) == 3
+        corners = [st._take(d, w) for d, _ in models["Fr"]]  # the corners' own tables (a window keeps only the stack)
+        own = [st._modal_past(dict(mdl), tail, st._LC)] + [st._modal_past(mk, tail, st._LC) for mk in corners]
+        assert Y.shape[0] == 1 + len(corners) == 3
         np.testing.assert_allclose(Y, np.stack(own), rtol=1e-10, atol=1e-12)
         ref = dict(mdl)
         st._modal_past(ref, tail, st._LC)
