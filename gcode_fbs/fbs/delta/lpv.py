@@ -180,6 +180,8 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             # the bounds' floors (a CarriageBound never goes below its limits; others: no shortcut)
             self._floor_a = np.array([getattr(b, "accel_mm_s2", 0.0) for b in bounds])
             self._floor_v = np.array([getattr(b, "velocity_mm_s", 0.0) for b in bounds])
+            dt = self._limiters[0].dt_s  # the floors per sample (what _check compares the differences with)
+            self._thr_a, self._thr_v = self._floor_a * (dt * dt), self._floor_v * dt
 
     # ---- models --------------------------------------------------------------------------
     def _window_models(self, xyz: np.ndarray, pm=None) -> dict:
@@ -219,12 +221,20 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         ntail = min(self._m * self._L, self._LC)
         out = {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
                 "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
-                "geo_n": geo_n, "prow": prow, "prow_r": np.ascontiguousarray(prow.real),
-                "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv}
+                "geo_n": geo_n, "prow": np.ascontiguousarray(prow[..., :ntail + 1]), "prow_r": np.ascontiguousarray(prow.real),
+                "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv,
+               # contiguous Re, Im of lam^(n-1-k) for _commit's carry (the same products as of the views)
+               "padv_r": np.ascontiguousarray(padv.real[..., :adv]), "padv_i": np.ascontiguousarray(padv.imag[..., :adv])}
         if Fr and all(d["lam"].shape == mf.lam.shape for d, _ in Fr):
             # the robust set's models stacked on axis 1 (nominal first): one past prediction for all (a
             # corner with another number of modes, a damped pair turned real, is predicted on its own)
-            out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
+            S = out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
+            # Re and Im of the history powers of every model as the rows of one matrix (one GEMM per window)
+            W = xyz.shape[0]
+            S["pwf_ri"] = np.concatenate([S.pop("pwf_r").reshape(W, -1, nb), S.pop("pwf_i").reshape(W, -1, nb)], axis=1)
+            for key in _STACKED:  # the nominal's tables: views of the stacked ones (memory of the cached solves)
+                if key in S:
+                    out[key] = S[key][:, 0]
         return out
 
     @staticmethod
@@ -232,7 +242,8 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         out = {key: val[k] for key, val in models.items() if key not in ("Fr", "S")}
         if "S" in models:
             out["S"] = {key: val[k] for key, val in models["S"].items()}
-        out["Fr"] = [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
+        # with the stacked tables the corners' own are not needed per window (their kernels are in _prepare's)
+        out["Fr"] = [] if "S" in models else [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
         return out
 
     # ---- helpers -------------------------------------------------------------------------
@@ -317,7 +328,7 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             # carry the previous window's mechanical modal states over the new samples (switching, Eq. 4.10)
             # z <- lam^n z + sum_(k=0..n-1) lam^(n-1-k) b v[K + k]
             pw = prev["padv"]  # lam^(n-1-k), k = 0 .. n - 1, then lam^n
-            u = pw.real[:, :n] @ new + 1j * (pw.imag[:, :n] @ new)  # (R_m, 3)
+            u = prev["padv_r"][:, :n] @ new + 1j * (prev["padv_i"][:, :n] @ new)  # (R_m, 3)
             prev["z_mech"] = pw[:, n] * prev["z_mech"] + (u * prev["b"][self._nf:]).sum(axis=1)
         hi = self._K - self._c0
         if hi + n > self._cmd.shape[0]:
@@ -488,8 +499,11 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         ``r``: model 1's position and velocity at the boundary minus model 2's.
         """
         y1 = self._modal_past(self._prev, tail, 2, self._prev.get("z_mech"))
-        r = np.concatenate([y1[:, 0] - yP2[:, 0], (y1[:, 1] - y1[:, 0]) - (yP2[:, 1] - yP2[:, 0])])
-        self.switch_mismatch_mm.append(float(np.abs(r[:3]).max()))
+        r = np.empty(6)
+        r[:3] = y1[:, 0] - yP2[:, 0]
+        r[3:] = (y1[:, 1] - y1[:, 0]) - (yP2[:, 1] - yP2[:, 0])
+        r0, r1, r2 = r[:3].tolist()
+        self.switch_mismatch_mm.append(max(abs(r0), abs(r1), abs(r2)))
         return (prep["M"] @ r).reshape(3, self._LC)
 
     def _solve_rowwise(self, xd: np.ndarray, tail: np.ndarray, k0: int) -> None:
