@@ -75,6 +75,16 @@ def _plan(profile, path, pad_s=0.4):
     return chunks, np.array([mv.start[:3] for mv in pr], float), np.array([mv.end[:3] for mv in pr], float)
 
 
+def _number(text: str):
+    """An option value as the CLI's --option would pass it: an int or float where it is one (flags: 0/1)."""
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
 def errors(profile, path, fraction=0.1, modes=MODES) -> None:
     t0 = time.perf_counter()
     chunks, sa, sb = _plan(profile, path)
@@ -223,7 +233,7 @@ def main() -> None:
             modes = []
             for spec in args.modes.split(","):
                 name, *kv = spec.split(":")
-                modes.append((name, {k: float(v) for k, v in (x.split("=") for x in kv)}))
+                modes.append((name, {k: _number(v) for k, v in (x.split("=") for x in kv)}))
         errors(profile, args.file or gcode_file(BLOCK), modes=modes)
     if args.speed:
         speed(profile)
