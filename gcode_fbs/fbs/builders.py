@@ -297,10 +297,11 @@ def _belt_bounds(profile: Any, reserve_share: float, axes: bool = False):
     return xb, yb, y_log, x_log
 
 
-def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = False) -> FbsCompensator:
-    """Standard windowed FBS on each modelled axis (``--compensation fbs``; ``fbs-robust``: the
-    multi-model solve over the profile's uncertainty set).  Options ``effort`` (on: the actuator
-    bounds by construction, :mod:`.core.effort`), ``robust`` and ``robust_weight``."""
+def _axis_solves(profile: Any, options: dict, robust: bool, tilted: bool):
+    """The per-axis window solvers of a Cartesian profile and the flags they were built with:
+    ``(extra options, plants by column, settings, rcond, solvers by axis, effort, robust, weight)``.
+    ``robust`` is the default of both flags; ``tilted``: the robust corners weighted by the
+    ``robust_tilt`` option (else every corner at ``robust_weight``, as ``fbs-payload`` uses them)."""
     opts, extra = _split_options(dict(options))
     plants = _lti_plants(profile)
     if not plants:
@@ -312,12 +313,20 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
-    tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
-    axes = tuple(sorted(plants))
+    tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0)) if tilted else 0.0
     unc = getattr(profile, "uncertainty", {}) or {}
     if robust:
         solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k, tilt)
                    for k, sol in solvers.items()}
+    return extra, plants, settings, rcond, solvers, effort, robust, weight
+
+
+def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = False) -> FbsCompensator:
+    """Standard windowed FBS on each modelled axis (``--compensation fbs``; ``fbs-robust``: the
+    multi-model solve over the profile's uncertainty set).  Options ``effort`` (on: the actuator
+    bounds by construction, :mod:`.core.effort`), ``robust`` and ``robust_weight``."""
+    extra, plants, settings, rcond, solvers, effort, robust, weight = _axis_solves(profile, options, robust, True)
+    axes = tuple(sorted(plants))
     if not effort:
         core = _AxesCore([LtiFbsStream(solvers["xyz"[i]]) for i in axes])
         return _wrap(core, axes, settings, mode, profile)
@@ -388,21 +397,7 @@ class LtiAxes:
 def lti_axes(profile: Any, options: dict, robust: bool = False) -> LtiAxes:
     """The per-axis LTI solve of a Cartesian profile as :func:`build_fbs` derives it (its options: the FBS
     settings, ``rcond``, ``robust``, ``robust_weight``, ``effort``; ``robust`` the default of both flags)."""
-    opts, extra = _split_options(dict(options))
-    plants = _lti_plants(profile)
-    if not plants:
-        raise CompensationError(f"profile {profile.name!r} models no axis dynamics: nothing for FBS to compensate")
-    settings = _settings(profile, list(plants.values()), opts)
-    rcond = float(extra.get("rcond", 1e-10))
-    settings, solvers = _stable_solvers({"xyz"[i]: p for i, p in plants.items()}, settings,
-                                        rcond, _update_given(profile, opts))
-    effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
-    robust = _flag(extra, "robust", robust)
-    weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
-    unc = getattr(profile, "uncertainty", {}) or {}
-    if robust:
-        solvers = {k: _robust_solver(sol, plants["xyz".index(k)], unc.get(k, ()), weight, rcond, k)
-                   for k, sol in solvers.items()}
+    _, plants, settings, rcond, solvers, effort, robust, weight = _axis_solves(profile, options, robust, False)
     return LtiAxes(profile, settings, plants, solvers, robust, effort, weight, rcond)
 
 
