@@ -140,6 +140,20 @@ SETTLE_STEPS = 0.25
 SETTLE_WINDOW_S = 0.02
 
 
+def _window_spread(q: np.ndarray, n: int) -> np.ndarray:
+    """``max(q[k:k + n]) - min(q[k:k + n])`` for every ``k`` (``len(q) - n + 1`` values), by doubling:
+    windows of 1, 2, 4, ... samples, then two overlapping ones (max and min are exact: the same values
+    as a direct reduction over each window, at O(len(q) log n) instead of O(len(q) n))."""
+    hi, lo, span = q, q, 1
+    while 2 * span <= n:
+        hi, lo = np.maximum(hi[:-span], hi[span:]), np.minimum(lo[:-span], lo[span:])
+        span *= 2
+    rem = n - span  # 0 <= rem < span: windows [k, k + span) and [k + rem, k + n) cover [k, k + n)
+    if rem:
+        hi, lo = np.maximum(hi[:-rem], hi[rem:]), np.minimum(lo[:-rem], lo[rem:])
+    return hi - lo
+
+
 def settle_edges(xyz_mm: np.ndarray, e_mm: np.ndarray, rules: StepRules, window: int) -> np.ndarray:
     """The first and last samples of each settle: a stretch in which the command creeps (every motor
     within :data:`SETTLE_STEPS` over any ``window`` samples of it, E still), as at a stop.
@@ -157,8 +171,7 @@ def settle_edges(xyz_mm: np.ndarray, e_mm: np.ndarray, rules: StepRules, window:
     quiet = np.ones(m - window, dtype=bool)
     e = np.asarray(e_mm, dtype=float)
     for q, tol in ((Q[0], SETTLE_STEPS), (Q[1], SETTLE_STEPS), (Q[2], SETTLE_STEPS), (e, 0.0)):
-        v = np.lib.stride_tricks.sliding_window_view(q, window + 1)
-        quiet &= (v.max(axis=1) - v.min(axis=1)) <= tol
+        quiet &= _window_spread(np.asarray(q, dtype=float), window + 1) <= tol
     if not quiet.any():
         return out
     cover = np.zeros(m + 1, dtype=np.int64)  # samples inside some quiet window: k .. k + window

@@ -466,3 +466,16 @@ def test_where_a_line_must_run_at_its_point_the_g1_stays_and_the_g4_keeps_its_ti
     w.abort()
     assert text.splitlines() == ["G1 X10.0000 Y0.0000 Z0.0000 F6000.000", "G4 P200", "G1 X10.0200 F120.000"]
     assert w._written == pytest.approx([10.02, 0.0, 0.0, 0.0])
+
+
+def test_window_spread_equals_the_direct_reduction():
+    """The settle check's max - min over every window (doubling) is the direct per-window reduction, bit for bit."""
+    from gcode_fbs.output.step_rules import _window_spread
+
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        m = int(rng.integers(1, 120))
+        n = int(rng.integers(1, m + 1))
+        q = rng.normal(size=m) * rng.choice([1e-3, 1.0, 1e3])
+        v = np.lib.stride_tricks.sliding_window_view(q, n)
+        assert np.array_equal(_window_spread(q, n), v.max(axis=1) - v.min(axis=1))
