@@ -60,6 +60,17 @@ TOLERANCES = {
 }
 
 
+def central_jacobian(fn, p: np.ndarray, h: float) -> np.ndarray:
+    """``d fn / d p`` at each row of ``p`` (n, 3) by central differences of step ``h``: (n, 3, 3),
+    ``[:, i, k]`` = d fn_i / d p_k (the independent check of a kinematics' analytic Jacobians)."""
+    out = np.empty((p.shape[0], 3, 3))
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        out[:, :, k] = (fn(p + e) - fn(p - e)) / (2 * h)
+    return out
+
+
 def assert_close(actual, desired, kind: str, err_msg: str = "") -> None:
     """``np.testing.assert_allclose`` with the ``(rtol, atol)`` of ``TOLERANCES[kind]``."""
     rtol, atol = TOLERANCES[kind]

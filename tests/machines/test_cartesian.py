@@ -11,6 +11,8 @@ from gcode_fbs.errors import PlanningError
 from gcode_fbs.machines import CartesianKinematics, Kinematics, require_reachable
 from gcode_fbs.profiles import load_profile
 
+from conftest import central_jacobian
+
 
 @pytest.fixture(scope="module")
 def kin() -> CartesianKinematics:
@@ -28,12 +30,7 @@ def test_fk_ik_round_trip_and_jacobian(kin):
     np.testing.assert_allclose(kin.from_joints(kin.to_joints(p)), p, atol=1e-9, rtol=0)
     jac = kin.jacobian(p)
     assert jac.shape == (1000, 3, 3)
-    h = 1e-6
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = h
-        fd = (kin.to_joints(p + e) - kin.to_joints(p - e)) / (2 * h)
-        np.testing.assert_allclose(jac[:, :, k], fd, atol=1e-7)
+    np.testing.assert_allclose(jac, central_jacobian(kin.to_joints, p, 1e-6), atol=1e-7)
 
 
 def test_single_point_shape(kin):

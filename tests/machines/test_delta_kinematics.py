@@ -12,6 +12,8 @@ from gcode_fbs.machines.base import Kinematics
 from gcode_fbs.machines.delta import DeltaKinematics
 from gcode_fbs.profiles.delta import parse_kinematics
 
+from conftest import central_jacobian
+
 N_SWEEP = 20_000
 
 
@@ -79,21 +81,11 @@ def test_jacobians_match_finite_differences(kin):
     p = random_workspace(kin, 200, seed=3)
     h = 1e-5
     jac = kin.jacobian(p)
-    fd = np.empty_like(jac)
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = h
-        fd[:, :, k] = (kin.to_joints(p + e) - kin.to_joints(p - e)) / (2 * h)
-    np.testing.assert_allclose(jac, fd, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(jac, central_jacobian(kin.to_joints, p, h), rtol=0, atol=1e-7)
     # Eq. 3.21's J = dX/dq, against finite differences of the forward kinematics.
     q = kin.to_joints(p)
     tj = kin.task_jacobian(p)
-    fdq = np.empty_like(tj)
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = h
-        fdq[:, :, k] = (kin.from_joints(q + e) - kin.from_joints(q - e)) / (2 * h)
-    np.testing.assert_allclose(tj, fdq, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(tj, central_jacobian(kin.from_joints, q, h), rtol=0, atol=1e-6)
     np.testing.assert_allclose(tj @ jac, np.broadcast_to(np.eye(3), jac.shape), atol=1e-12)
 
 

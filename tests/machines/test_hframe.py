@@ -13,6 +13,8 @@ from gcode_fbs.dynamics.simulate import racking_dy_mm, simulate_plant
 from gcode_fbs.machines import HFrameKinematics, Kinematics
 from gcode_fbs.profiles import load_profile
 
+from conftest import central_jacobian
+
 R_MM = 5.15
 
 
@@ -115,12 +117,7 @@ def test_jacobian_matches_finite_differences(kin):
     rng = np.random.default_rng(2)
     p = rng.uniform([0, 0, 0], [280, 295, 300], size=(50, 3))
     jac = kin.jacobian(p)
-    h = 1e-5
-    for k in range(3):
-        e = np.zeros(3)
-        e[k] = h
-        fd = (kin.to_joints(p + e) - kin.to_joints(p - e)) / (2 * h)
-        np.testing.assert_allclose(jac[:, :, k], fd, atol=1e-8)
+    np.testing.assert_allclose(jac, central_jacobian(kin.to_joints, p, 1e-5), atol=1e-8)
     # and it inverts the forward map's Jacobian (Eq. 2.4)
     fk = np.array([[-R_MM / 2, -R_MM / 2, 0], [-R_MM / 2, R_MM / 2, 0], [0, 0, 1]])
     np.testing.assert_allclose(jac[0] @ fk, np.eye(3), atol=1e-14)
