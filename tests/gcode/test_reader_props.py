@@ -95,6 +95,14 @@ def machine_ends(text, **kw):
     return [m.end for m in read_events(io.BytesIO(text.encode()), **kw) if isinstance(m, Move)]
 
 
+def assert_same_path(lines_a: list[str], lines_b: list[str], abs_mm: float) -> None:
+    """The two programs move the machine through the same ends, point for point, within ``abs_mm``."""
+    a, b = machine_ends("\n".join(lines_a) + "\n"), machine_ends("\n".join(lines_b) + "\n")
+    assert len(a) == len(b)
+    for u, v in zip(a, b):
+        assert u == pytest.approx(v, abs=abs_mm)
+
+
 @SETTINGS
 @given(points)
 def test_absolute_and_relative_programs_give_the_same_path(pts):
@@ -105,11 +113,7 @@ def test_absolute_and_relative_programs_give_the_same_path(pts):
         absolute.append("G1 X%.2f Y%.2f Z%.2f E%.2f" % p)
         relative.append("G1 X%.2f Y%.2f Z%.2f E%.2f" % tuple(round(a - b, 2) for a, b in zip(p, prev)))
         prev = p
-    a = machine_ends("\n".join(absolute) + "\n")
-    r = machine_ends("\n".join(relative) + "\n")
-    assert len(a) == len(r)
-    for u, v in zip(a, r):
-        assert u == pytest.approx(v, abs=1e-6)
+    assert_same_path(absolute, relative, 1e-6)
 
 
 @SETTINGS
@@ -124,11 +128,7 @@ def test_g92_shift_leaves_the_machine_path_unchanged(pts, shift, at):
             shifted.append("G92 X%.2f Y%.2f Z%.2f E%.2f" % tuple(round(a + s, 2) for a, s in zip(pts[i - 1] if i else (0, 0, 0, 0), shift)))
         k = i >= at
         shifted.append("G1 X%.2f Y%.2f Z%.2f E%.2f" % tuple(round(a + (s if k else 0), 2) for a, s in zip(p, shift)))
-    a = machine_ends("\n".join(plain) + "\n")
-    b = machine_ends("\n".join(shifted) + "\n")
-    assert len(a) == len(b)
-    for u, v in zip(a, b):
-        assert u == pytest.approx(v, abs=1e-6)
+    assert_same_path(plain, shifted, 1e-6)
 
 
 @SETTINGS
@@ -137,10 +137,7 @@ def test_inches_scale_the_path(pts):
     mm = ["G21", "G1 F1200"] + ["G1 X%.2f Y%.2f Z%.2f E%.2f" % tuple(v * 25.4 for v in p) for p in pts]
     inch = ["G20", "G1 F1200"] + ["G1 X%.2f Y%.2f Z%.2f E%.2f" % p for p in pts]
     # %.2f of v*25.4 rounds; compare with a tolerance of half a hundredth.
-    a, b = machine_ends("\n".join(mm) + "\n"), machine_ends("\n".join(inch) + "\n")
-    assert len(a) == len(b)
-    for u, v in zip(a, b):
-        assert u == pytest.approx(v, abs=0.006)
+    assert_same_path(mm, inch, 0.006)
 
 
 def test_passthrough_lines_are_exact_bytes():
