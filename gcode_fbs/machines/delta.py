@@ -108,10 +108,20 @@ class DeltaKinematics:
 
     def _arm_heights_sq(self, p: np.ndarray) -> np.ndarray:
         """``L^2 - (x - i_x)^2 - (y - i_y)^2`` per point and column, (N, 3)."""
+        return np.column_stack(self._arm_heights_sq_cols(p))
+
+    def _arm_heights_sq_cols(self, p: np.ndarray) -> list[np.ndarray]:
+        """:meth:`_arm_heights_sq`'s three columns, each (N,) (computed column by column: numpy's loops
+        over a trailing axis of 3 were most of the kinematics' time)."""
         t = self.towers_xy_mm
-        dx = p[:, 0:1] - t[None, :, 0]
-        dy = p[:, 1:2] - t[None, :, 1]
-        return self.arm_length_mm ** 2 - dx * dx - dy * dy
+        l2 = self.arm_length_mm ** 2
+        x, y = p[:, 0], p[:, 1]
+        out = []
+        for i in range(3):
+            dx = x - t[i, 0]
+            dy = y - t[i, 1]
+            out.append(l2 - dx * dx - dy * dy)
+        return out
 
     # ---- the Kinematics protocol ---------------------------------------------------
     def to_joints(self, xyz_mm: np.ndarray) -> np.ndarray:
@@ -129,9 +139,11 @@ class DeltaKinematics:
             reach (negative square-root argument).
         """
         p, single = as_points(xyz_mm)
-        h2 = self._arm_heights_sq(p)
+        q = np.empty((p.shape[0], 3))
+        zh = p[:, 2] + self.effector_height_mm
         with np.errstate(invalid="ignore"):
-            q = p[:, 2:3] + self.effector_height_mm + np.sqrt(h2)
+            for i, h2 in enumerate(self._arm_heights_sq_cols(p)):
+                q[:, i] = zh + np.sqrt(h2)
         return q[0] if single else q
 
     def from_joints(self, q: np.ndarray) -> np.ndarray:
@@ -154,20 +166,24 @@ class DeltaKinematics:
         """
         qq, single = as_points(q, "q")
         t = self.towers_xy_mm
-        w = qq - self.effector_height_mm  # sphere centres (i_x, i_y, w_i)
+        w = [qq[:, i] - self.effector_height_mm for i in range(3)]  # sphere centres (i_x, i_y, w_i), by column
         # Differences of the sphere equations are linear: (t_i - t_A) . (x, y) = (k_i - k_A)/2 - (w_i - w_A) z
         # with k_i = |t_i|^2 + w_i^2 (i = B, C); solve for (x, y) = e + f z, then sphere A is a quadratic in z.
         dt = t[1:] - t[0]
         minv = np.linalg.inv(dt)  # constant 2x2 (the columns are not collinear)
         t2 = np.einsum("ij,ij->i", t, t)
-        ww = w * w
-        g = 0.5 * ((t2[1:] - t2[0])[None, :] + (ww[:, 1:] - ww[:, :1]))  # (N, 2)
-        dw = w[:, 1:] - w[:, :1]
+        ww = [wi * wi for wi in w]
+        dt2 = t2[1:] - t2[0]
+        g = np.empty((qq.shape[0], 2))  # (N, 2), filled by column (the same operations as on the array)
+        dw = np.empty((qq.shape[0], 2))
+        for j in range(2):
+            g[:, j] = 0.5 * (dt2[j] + (ww[j + 1] - ww[0]))
+            dw[:, j] = w[j + 1] - w[0]
         e = g @ minv.T
         f = -(dw @ minv.T)
         ux, uy = e[:, 0] - t[0, 0], e[:, 1] - t[0, 1]
         fx, fy = f[:, 0], f[:, 1]
-        w0 = w[:, 0]
+        w0 = w[0]
         a = fx * fx + fy * fy + 1.0
         b = 2.0 * (ux * fx + uy * fy - w0)
         c = ux * ux + uy * uy + w0 * w0 - self.arm_length_mm ** 2
@@ -229,10 +245,11 @@ class DeltaKinematics:
         tol = self.tolerance_mm
         z0, z1 = self.z_range_mm
         with np.errstate(invalid="ignore"):
-            ok = np.all(np.isfinite(p), axis=1)
+            ok = np.isfinite(p[:, 0]) & np.isfinite(p[:, 1]) & np.isfinite(p[:, 2])
             ok &= np.hypot(p[:, 0], p[:, 1]) <= self.printable_radius_mm + tol
             ok &= (p[:, 2] >= z0 - tol) & (p[:, 2] <= z1 + tol)
-            ok &= np.min(self._arm_heights_sq(p), axis=1) >= self.min_arm_height_mm ** 2
+            ha, hb, hc = self._arm_heights_sq_cols(p)
+            ok &= np.minimum(np.minimum(ha, hb), hc) >= self.min_arm_height_mm ** 2
         return bool(ok[0]) if single else ok
 
     # ---- checks -------------------------------------------------------------------

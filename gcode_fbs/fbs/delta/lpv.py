@@ -51,6 +51,7 @@ from ..core.bspline import evaluate_uniform
 from ..core.effort import LADDER, EffortLimiter
 from ..core.stream import WindowStream
 from .effort import BoundedWindows, EffortRows
+from .grid import GridWindows
 from .models import direct_impulse_batch, impulse_taps, workspace_grid
 from .robust import _STACKED, RobustWindows
 from .solve import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
@@ -63,7 +64,7 @@ _BATCH = 48  #: windows whose models are evaluated together
 _CHUNKS = 4  #: row chunks of the block lower triangular N_C (see DeltaLpvStream._factor)
 
 
-class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
+class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowStream):
     """Streaming LPV FBS of the three carriages (see module doc).
 
     Parameters
@@ -157,6 +158,9 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             raise ValueError("model_grid_mm applies to the one-configuration-per-window modes (lpv-single, lpv-switch, lpv)")
         self._cache: collections.OrderedDict = collections.OrderedDict()
         self._cache_size = int(cache_size)
+        #: the grid's windows solved through one operator per grid point (:mod:`.grid`; not Householder QR,
+        #: whose solve needs Q^T q itself)
+        self._fast_grid = self._grid > 0 and not (mode == "lpv" and qr_method != "cholesky")
         self.geom_z = float(baseline_xyz_mm[2])
 
         # streaming state beyond the base's: the committed command (the models' input history)
@@ -182,6 +186,8 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             self._floor_v = np.array([getattr(b, "velocity_mm_s", 0.0) for b in bounds])
             dt = self._limiters[0].dt_s  # the floors per sample (what _check compares the differences with)
             self._thr_a, self._thr_v = self._floor_a * (dt * dt), self._floor_v * dt
+        if self._fast_grid:
+            self._grid_init()
 
     # ---- models --------------------------------------------------------------------------
     def _window_models(self, xyz: np.ndarray, pm=None) -> dict:
@@ -315,7 +321,6 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
     def _commit(self, p_new: np.ndarray, new: np.ndarray | None = None) -> None:
         """Store the committed coefficients and append the final command samples (``new``: already
         computed by :meth:`_candidate` from these coefficients)."""
-        L, nup = self._L, self._nup
         if new is None:
             new = self._candidate(p_new)
         # electrical recursion over the new samples: zeta[k+1] = lam zeta[k] + v[k]
@@ -330,14 +335,19 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
             pw = prev["padv"]  # lam^(n-1-k), k = 0 .. n - 1, then lam^n
             u = prev["padv_r"][:, :n] @ new + 1j * (prev["padv_i"][:, :n] @ new)  # (R_m, 3)
             prev["z_mech"] = pw[:, n] * prev["z_mech"] + (u * prev["b"][self._nf:]).sum(axis=1)
+        self._append(new)
+
+    def _append(self, new: np.ndarray) -> None:
+        """Append the final command samples ``new`` (n_up L, 3) to the history; advance ``K`` and ``J``."""
+        n = new.shape[0]
         hi = self._K - self._c0
         if hi + n > self._cmd.shape[0]:
             self._cmd = np.concatenate([self._cmd, np.zeros((max(n, self._cmd.shape[0]), 3))])
         self._cmd[hi:hi + n] = new
         self._K += n
-        self._J += nup
+        self._J += self._nup
         # trim history
-        keep = max(self._n_taps, self._n_h) + 2 + 8 * L
+        keep = max(self._n_taps, self._n_h) + 2 + 8 * self._L
         drop = min((self._K - self._c0) - keep, self._n_out - self._c0)
         if drop > 4096:
             rest = self._K - self._c0 - drop
@@ -413,7 +423,9 @@ class DeltaLpvStream(BoundedWindows, RobustWindows, WindowStream):
         g_raw = G.copy() if self._eff is not None else None
         G, sc = _scale_gram(G)  # S N^T N S (Eq. 4.21), in place
         prep = {"parts": parts, "s": sc, "G_raw": g_raw}
-        if parts_r:
+        if self._fast_grid:
+            prep["parts_w"] = [parts] + parts_r  # every model's weighted N_k^T (GridWindows._grid_operator)
+        elif parts_r:
             prep["parts_cat"] = [np.hstack([A] + [pk[j] for pk in parts_r]) for j, A in enumerate(parts)]
             prep["parts"] = None  # in parts_cat (the cached solves' memory: ~1.2 MB per grid point with 3 models)
         if "M" in batch:

@@ -54,25 +54,3 @@ class RobustWindows:
             cz = cw * z[:, None, :]
             out[:, :, ns + 1:] = cz.real @ S["prow_r"][:, :, ns + 1:rows] - cz.imag @ S["prow_i"][:, :, ns + 1:rows]
         return out, z_mech
-
-    def _solve_cached(self, conf: np.ndarray) -> None:
-        """Windows whose configurations ``conf`` (W, 3) are snapped to the model grid: the models and
-        factorisations of a grid point are built once and reused (the delta's model does not
-        depend on z; Sec. 4.2.2's parameterisation on a grid, here of the whole window solve)."""
-        keys = [(int(a), int(b)) for a, b in np.rint(conf[:, :2] / self._grid).astype(np.int64)]
-        cache = self._cache
-        new = list(dict.fromkeys(k for k in keys if k not in cache))
-        if new:
-            z = float(self.geom_z)
-            xyz = np.array([(a * self._grid, b * self._grid, z) for a, b in new])
-            models = self._window_models(xyz)
-            batch = self._prepare(models["F"], models["Fr"])
-            for i, k in enumerate(new):
-                cache[k] = (self._take(models, i), self._factor(batch, i))
-            while len(cache) > self._cache_size:
-                cache.popitem(last=False)
-        for k in keys:
-            mdl, prep = cache[k]
-            cache.move_to_end(k)
-            self._solve_window(dict(mdl), prep)
-
