@@ -32,7 +32,10 @@ response of the still-active past basis functions.  The electrical modes
 recursion); the position-dependent ones over ``n_taps`` past samples, chosen so
 that the neglected tail is provably below ``tail_tol`` (a bound from the modal form).
 
-Everything here is numpy in / numpy out; the Cartesian wrapper (IK/FK, safety
+The stream's parts: :mod:`.models` (a window configuration's modal tables), :mod:`.factor` (the window
+least squares' matrices and factorisations), :mod:`.robust` (the robust set's stacked prediction),
+:mod:`.grid` (the solves on the model grid, an operator per grid point), :mod:`.effort` (the bounded
+carriage effort).  Everything here is numpy in / numpy out; the Cartesian wrapper (IK/FK, safety
 checks) is :class:`~gcode_fbs.fbs.compensator.DeltaJointMap` in the one
 :class:`~gcode_fbs.fbs.compensator.FbsCompensator`.
 """
@@ -44,27 +47,27 @@ import collections
 
 import numpy as np
 import scipy.linalg
-import scipy.linalg.blas
 
 from ...errors import CompensationError
 from ..core.bspline import evaluate_uniform
 from ..core.effort import LADDER, EffortLimiter
 from ..core.stream import WindowStream
 from .effort import BoundedWindows, EffortRows
+from .factor import WindowFactors
 from .grid import GridWindows
-from .models import direct_impulse_batch, impulse_taps, workspace_grid
-from .robust import _STACKED, RobustWindows
-from .solve import _inv, _potrf, _potrs, _scale_gram, pinv_solve, switching_operator
-from .window import DeltaWindowSettings, current_matrix, modal_filtered_kernels, mode_kernels, rowwise_filtered_kernels
+from .models import WindowModels, direct_impulse_batch, impulse_taps, workspace_grid
+from .robust import RobustWindows
+from .solve import _inv, _potrs, pinv_solve
+from .window import DeltaWindowSettings, current_matrix, mode_kernels, rowwise_filtered_kernels
 
 __all__ = ["DeltaLpvStream", "MODES"]
 
 MODES = ("fbs-baseline", "lpv-exact", "lpv-param", "lpv-single", "lpv-switch", "lpv")
 _BATCH = 48  #: windows whose models are evaluated together
-_CHUNKS = 4  #: row chunks of the block lower triangular N_C (see DeltaLpvStream._factor)
+_CHUNKS = 4  #: row chunks of the block lower triangular N_C (see factor.WindowFactors._factor)
 
 
-class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowStream):
+class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowFactors, WindowModels, WindowStream):
     """Streaming LPV FBS of the three carriages (see module doc).
 
     Parameters
@@ -189,69 +192,6 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowStream):
         if self._fast_grid:
             self._grid_init()
 
-    # ---- models --------------------------------------------------------------------------
-    def _window_models(self, xyz: np.ndarray, pm=None) -> dict:
-        """Modal forms and 3x3 filtered kernels of one configuration per window, batched (``pm``:
-        another parameterised model than the nominal one, a corner of the robust set)."""
-        mf = (self.pm if pm is None else pm).modal(xyz)
-        nf = self._nf
-        lam_m = mf.lam[:, nf:]
-        g = np.empty((xyz.shape[0], mf.lam.shape[1], self._T), dtype=complex)
-        if nf:
-            g[:, :nf] = self._g_e[None, None, :]
-        g[:, nf:] = mode_kernels(lam_m, self._kernel, self._T)
-        F = modal_filtered_kernels(mf.c, mf.b, mf.weight, g)
-        Fr = [(self._window_models(xyz, pmk), w) for pmk, w in self._robust] if pm is None else []
-        # lam^(j-1), j = 1 .. n_taps, as lam^b (lam^B)^a with j - 1 = a B + b (two short tables)
-        B, nb = self._blk, self._nblk
-        pws = np.empty(lam_m.shape + (B + 1,), dtype=complex)
-        pws[..., 0] = 1.0
-        pws[..., 1:] = lam_m[..., None]
-        np.cumprod(pws, axis=-1, out=pws)
-        pwb = np.empty(lam_m.shape + (nb,), dtype=complex)
-        pwb[..., 0] = 1.0
-        if nb > 1:
-            pwb[..., 1:] = pws[..., B:B + 1]
-            np.cumprod(pwb, axis=-1, out=pwb)
-        # forward tables for the history sum of _modal_past: lam^((nb-1-a) B), and lam^(B-1-b) b[r, i]
-        pwf = pwb[..., ::-1]
-        wgt = (pws[..., B - 1::-1][..., :, None] * mf.b[:, nf:, None, :]).reshape(lam_m.shape + (B * 3,))
-        geo_n = pwb[..., nb - 1] * pws[..., B] / (1.0 - lam_m)  # lam^(n_taps) / (1 - lam)
-        adv = self.geom.advance  # lam^(adv-1-k), k = 0 .. adv - 1, then lam^adv (the carry in _commit)
-        j = np.concatenate([np.arange(adv - 1, -1, -1), [adv]])
-        padv = pws[..., j % B] * pwb[..., np.minimum(j // B, nb - 1)] if adv // B < nb else lam_m[..., None] ** j
-        prow = np.empty(mf.lam.shape + (self._LC,), dtype=complex)  # lam^rho over the window's rows
-        prow[..., 0] = 1.0
-        prow[..., 1:] = mf.lam[..., None]
-        np.cumprod(prow, axis=-1, out=prow)
-        ntail = min(self._m * self._L, self._LC)
-        out = {"lam": mf.lam, "b": mf.b, "cw": mf.c * mf.weight[:, None, :], "F": F, "Fr": Fr,
-                "pwf_r": np.ascontiguousarray(pwf.real), "pwf_i": np.ascontiguousarray(pwf.imag), "wgt": wgt,
-                "geo_n": geo_n, "prow": np.ascontiguousarray(prow[..., :ntail + 1]), "prow_r": np.ascontiguousarray(prow.real),
-                "prow_i": np.ascontiguousarray(prow.imag), "prow_inv": 1.0 / prow[..., :ntail], "padv": padv,
-               # contiguous Re, Im of lam^(n-1-k) for _commit's carry (the same products as of the views)
-               "padv_r": np.ascontiguousarray(padv.real[..., :adv]), "padv_i": np.ascontiguousarray(padv.imag[..., :adv])}
-        if Fr and all(d["lam"].shape == mf.lam.shape for d, _ in Fr):
-            # the robust set's models stacked on axis 1 (nominal first): one past prediction for all (a
-            # corner with another number of modes, a damped pair turned real, is predicted on its own)
-            S = out["S"] = {key: np.stack([out[key]] + [d[key] for d, _ in Fr], axis=1) for key in _STACKED}
-            # Re and Im of the history powers of every model as the rows of one matrix (one GEMM per window)
-            W = xyz.shape[0]
-            S["pwf_ri"] = np.concatenate([S.pop("pwf_r").reshape(W, -1, nb), S.pop("pwf_i").reshape(W, -1, nb)], axis=1)
-            for key in _STACKED:  # the nominal's tables: views of the stacked ones (memory of the cached solves)
-                if key in S:
-                    out[key] = S[key][:, 0]
-        return out
-
-    @staticmethod
-    def _take(models: dict, k: int) -> dict:
-        out = {key: val[k] for key, val in models.items() if key not in ("Fr", "S")}
-        if "S" in models:
-            out["S"] = {key: val[k] for key, val in models["S"].items()}
-        # with the stacked tables the corners' own are not needed per window (their kernels are in _prepare's)
-        out["Fr"] = [] if "S" in models else [(DeltaLpvStream._take(d, k), w) for d, w in models.get("Fr", ())]
-        return out
-
     # ---- helpers -------------------------------------------------------------------------
     def _tail(self) -> np.ndarray:
         """Committed-only spline on samples ``k0 .. k0 + m L - 1`` (past bases still active), (m L, 3)."""
@@ -355,107 +295,6 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowStream):
             self._c0 += drop
 
     # ---- one window --------------------------------------------------------------------
-    def _prepare(self, F: np.ndarray, Fr=()) -> dict:
-        """What depends on a batch of windows' models ``F`` (W, 3, 3, T) only: the kernels laid out
-        for :meth:`_factor` and the switching operator of Eq. 4.19 (``M``, per window); ``Fr``: the
-        robust set's other models' kernels and weights (the switching operator is the nominal's)."""
-        g, LC, n, L = self.geom, self._LC, self._n, self._L
-        W = F.shape[0]
-        front = (n - 1) * L
-        # Fq[w, i, front + t, o] = F[w, o, i, t]: a row (c, i) of N_C^T over the rows (rho, o) of the
-        # window is then one contiguous run of Fq (see _factor)
-        Fq = np.zeros((W, 3, front + F.shape[3], 3))
-        Fq[:, :, front:, :] = F.transpose(0, 2, 3, 1)
-        out = {"Fq": Fq, "Fqr": []}
-        for dk, wk in Fr:
-            Fqk = np.zeros_like(Fq)
-            Fqk[:, :, front:, :] = dk["F"].transpose(0, 2, 3, 1)
-            out["Fqr"].append((Fqk, wk))
-        if self.mode in ("lpv-switch", "lpv"):
-            nsw = g.switch_coefficients
-            if g.row0 + LC + nsw * L > F.shape[3]:
-                raise ValueError("filtered kernels too short for the switching columns")
-            # N_2,PC (Eq. 4.14): A[w, (o, rho), (i, q)] = F[w, o, i, row0 + rho + (q + 1) L] (g.past_lags)
-            sw_, so, si, st = F.strides
-            A = np.ascontiguousarray(np.lib.stride_tricks.as_strided(
-                F[..., g.row0 + L:], shape=(W, 3, LC, 3, nsw), strides=(sw_, so, st, si, L * st),
-                writeable=False)).reshape(W, 3 * LC, 3 * nsw)
-            rows0 = np.arange(3) * LC
-            C = np.concatenate([A[:, rows0], A[:, rows0 + 1] - A[:, rows0]], axis=1)  # Eq. 4.15
-            out["M"] = switching_operator(A, C)  # A (p_hat - p_bar) = M r, the KKT system of Eq. 4.19 by LU
-        return out
-
-    def _factor(self, batch: dict, w: int) -> dict:
-        """``N_C`` of window ``w`` of a batch (Eq. 4.2/4.9) and the factorisation its solve needs.
-
-        ``N_C`` is stored transposed as row blocks: rows ``(c, i)`` (current coefficient ``J + c``
-        of carriage ``i``), columns ``(rho, o)`` (window row, output carriage).  Column ``(c, i)``
-        of ``N_C`` is zero on the rows before its basis function starts (``rho < c L - row0``),
-        so ``N_C`` is block lower triangular: the rows are cut into chunks and each chunk keeps
-        only the coefficients that reach it.  ``N_C^T N_C`` (Eq. 4.21) is the sum of the chunks'
-        Grams (BLAS syrk), about half the flops of the full product.
-        """
-        g, LC, n, L = self.geom, self._LC, self._n, self._L
-        Fw = batch["Fq"][w]
-        base = (n - 1) * L + g.row0
-        si, st, so = Fw.strides
-        G = np.zeros((3 * n, 3 * n))
-        parts = []
-        for a, b, nk in self._chunks:
-            # A[(c, i), (r, o)] = F[o, i, row0 + a + r - c L]  (a strided view of Fw, copied)
-            A = np.ascontiguousarray(np.ndarray((nk, 3, b - a, 3), dtype=float, buffer=Fw, offset=(base + a) * st,
-                                                strides=(-L * st, si, st, so))).reshape(3 * nk, 3 * (b - a))
-            G[:3 * nk, :3 * nk] += _dsyrk(1.0, A.T, trans=1)  # upper triangle
-            parts.append(A)
-        # the robust set (multi-model LS): every model's rows stacked with weight w_k, each on its own
-        # target q_k = x_d - y_P,k (its own past prediction): the normal equations are
-        # sum_k w_k^2 N_k^T N_k p = sum_k w_k^2 N_k^T q_k (one Gram; the operators N_k^T kept)
-        parts_r = []
-        for Fqk, wk in batch["Fqr"]:
-            Fk = Fqk[w]
-            pk = []
-            for a, b, nk in self._chunks:
-                A = np.ascontiguousarray(np.ndarray((nk, 3, b - a, 3), dtype=float, buffer=Fk, offset=(base + a) * st,
-                                                    strides=(-L * st, si, st, so))).reshape(3 * nk, 3 * (b - a))
-                G[:3 * nk, :3 * nk] += _dsyrk(wk * wk, A.T, trans=1)
-                pk.append((wk * wk) * A)
-            parts_r.append(pk)
-        g_raw = G.copy() if self._eff is not None else None
-        G, sc = _scale_gram(G)  # S N^T N S (Eq. 4.21), in place
-        prep = {"parts": parts, "s": sc, "G_raw": g_raw}
-        if self._fast_grid:
-            prep["parts_w"] = [parts] + parts_r  # every model's weighted N_k^T (GridWindows._grid_operator)
-        elif parts_r:
-            prep["parts_cat"] = [np.hstack([A] + [pk[j] for pk in parts_r]) for j, A in enumerate(parts)]
-            prep["parts"] = None  # in parts_cat (the cached solves' memory: ~1.2 MB per grid point with 3 models)
-        if "M" in batch:
-            prep["M"] = batch["M"][w]
-        if self.mode == "lpv" and self.qr_method == "cholesky":
-            R, info = _potrf(G, lower=0, clean=1, overwrite_a=1)  # R of N_C S = Q R (Eq. 4.25, CholeskyQR)
-            if info != 0:
-                raise CompensationError(f"delta FBS window least squares is rank deficient (Cholesky info {info})")
-            prep["R"] = R
-            return prep
-        try:
-            if self.mode == "lpv":  # Householder QR of the scaled N_C (Eq. 4.25; slower, for comparison)
-                NT = np.zeros((3 * n, 3 * LC))
-                for (a, b, nk), A in zip(self._chunks, parts):
-                    NT[:3 * nk, 3 * a:3 * b] = A
-                prep["Q"], prep["R"] = scipy.linalg.qr(NT.T * sc, mode="economic", check_finite=False)
-            else:
-                G = np.triu(G) + np.triu(G, 1).T
-                prep["Ginv"] = np.linalg.inv(G)  # Eq. 4.22
-        except np.linalg.LinAlgError as exc:
-            raise CompensationError(f"delta FBS window least squares is singular: {exc}") from None
-        return prep
-
-    def _nt_apply(self, prep: dict, q: np.ndarray, parts=None) -> np.ndarray:
-        """``N_C^T q`` for ``q`` ordered ``(rho, o)``, (3 n,) ordered ``(c, i)``."""
-        w = np.zeros(3 * self._n)
-        for (a, b, nk), A in zip(self._chunks, prep["parts"] if parts is None else parts):
-            w[:3 * nk] += A @ q[3 * a:3 * b]
-        return w
-
     def _solve_window(self, mdl: dict | None, prep: dict | None = None) -> None:
         g, LC, L, J = self.geom, self._LC, self._L, self._J
         k0 = J * L + g.row0
@@ -585,9 +424,6 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowStream):
         """Append desired carriage deviations (n, 3) and nozzle positions (n, 3); return final commands."""
         dev = np.asarray(dev_mm, float).reshape(-1, 3)
         return self._push_rows(np.concatenate([dev, np.asarray(xyz_mm, float).reshape(-1, 3)], axis=1))
-
-
-_dsyrk = scipy.linalg.blas.dsyrk
 
 
 def _spline_matrix(m: int, L: int, n_coef: int, n_rows: int) -> np.ndarray:

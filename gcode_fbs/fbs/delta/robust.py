@@ -1,5 +1,5 @@
-"""The robust set of the delta LPFBS (issue 16): several models' past predictions at once, and the
-window solves cached on a model grid (mixins of :class:`~.lpv.DeltaLpvStream`).
+"""The robust set of the delta LPFBS (issue 16): several models' past predictions at once (a mixin of
+:class:`~.lpv.DeltaLpvStream`; the solves cached on the model grid are :mod:`.grid`'s).
 
 The robust window least squares stacks, per window, the rows of the nominal model and of each
 corner of the profile's uncertainty band (the mechanical part's frequency x(1 -+ tol), scaled
@@ -20,7 +20,7 @@ _STACKED = ("lam", "b", "cw", "pwf_r", "pwf_i", "wgt", "geo_n", "prow", "prow_r"
 
 
 class RobustWindows:
-    """The stacked past prediction and the cached window solves of :class:`~.lpv.DeltaLpvStream`."""
+    """The stacked past prediction of :class:`~.lpv.DeltaLpvStream`."""
 
     def _modal_past_multi(self, S: dict, tail: np.ndarray, rows: int) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`_modal_past` for the models stacked in ``S`` (axis 0) at once: ``(Y (M, 3, rows),
