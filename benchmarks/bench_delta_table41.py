@@ -18,8 +18,6 @@ on each corner in turn (the rest before the motion lengthened), controllers (c) 
 by side, with the boundary mismatch of Eq. 4.10 the switching compensation removes and the
 error of (c)'s frozen window model there (``--switch-corners-only``: just this part).
 
-``lpv`` runs as the thesis's controller (e) here (``model_grid_mm=0``; its default is the 2 mm model grid).
-
 ``--real-print`` (or ``--real-print-only``) also runs ``process`` on the real delta print
 (default: the repo's ``tests/data/gcode/prusaslicer_cylinder30_delta_offcentre.gcode``;
 ``--real-print-file`` for another) with ``--compensation lpv`` and ``lpv-robust`` (``auto``)
@@ -100,8 +98,7 @@ def planned(name: str, profile, junction: str, pad_s: float):
 
 
 def run_mode(profile, mode: str, xyz: np.ndarray, chunk: int = 4096):
-    # Table 4.1's controller (e): every window's own median configuration (lpv's default snaps it to a 2 mm grid)
-    comp = comp_table.build(mode, profile, {"model_grid_mm": 0.0} if mode == "lpv" else {})
+    comp = comp_table.build(mode, profile, {})
     t_cpu, t_wall = time.process_time(), time.perf_counter()
     parts = [comp.push(xyz[i:i + chunk]) for i in range(0, xyz.shape[0], chunk)] + [comp.finish()]
     cpu, wall = time.process_time() - t_cpu, time.perf_counter() - t_wall

@@ -527,9 +527,8 @@ def build_fbs_racking_coupled(profile: Any, options: dict) -> FbsCompensator:
 
 # --- delta ---------------------------------------------------------------------------------------
 
-#: ``lpv``'s and ``lpv-robust``'s default model grid (mm): the window solves of a grid point are reused (measured
-#: on the thesis's square at (-80, 0): 2 mm leaves the contour error unchanged to 0.01 um RMS; ``model_grid_mm=0``:
-#: the thesis's controller (e), every window's own median configuration)
+#: ``lpv-robust``'s default model grid (mm): the window solves of a grid point are reused (measured on
+#: the thesis's square at (-80, 0): 2 mm leaves the contour error unchanged to 0.01 um RMS)
 ROBUST_GRID_MM = 2.0
 #: ``lpv-robust``'s default model set: ``edges`` (the mechanical frequency x(1 -+ tol)) or ``band``
 #: (:func:`.core.robust.band_corners`: the band's middle and the damping corners too)
@@ -609,7 +608,7 @@ def build_delta(profile: Any, mode: str, options: dict | None = None, robust: bo
                                 profile.sample_period_s) for i, c in enumerate("abc")]
     stream = DeltaLpvStream(profile.dynamics, settings, mode, baseline_xyz_mm=base, tail_tol=tail_tol,
                             qr_method=qr_method, bounds=bounds, dt_s=float(profile.sample_period_s),
-                            model_grid_mm=_positive(options, "model_grid_mm", ROBUST_GRID_MM if mode == "lpv" else 0.0),
+                            model_grid_mm=_positive(options, "model_grid_mm", ROBUST_GRID_MM if robust else 0.0),
                             robust=_delta_robust_set(profile, options) if robust else ())
     pad_s = 1.5 * (settings.window_points + settings.advance) * float(profile.sample_period_s)
     return FbsCompensator(stream, joint_map, settings, mode, pad_s)

@@ -38,7 +38,7 @@ def planned(tmp_path_factory):
     ("lpv-robust", {}),  # the effort ladder on
     ("lpv-robust", {"effort": "off"}),
     ("lpv-robust", {"effort": "off", "robust_corners": "band"}),  # corners predicted one by one
-    ("lpv", {}),
+    ("lpv", {"model_grid_mm": 2.0}),
     ("lpv-switch", {"model_grid_mm": 2.0}),
     ("lpv-single", {"model_grid_mm": 3.0}),
 ])
@@ -69,3 +69,14 @@ def test_tail_response_is_the_modal_past_of_the_tail():
         tail = st._tail_mat @ cp
         y = st._modal_past(mdl, tail, st._LC, np.zeros(mdl["lam"].shape[0] - st._nf, dtype=complex))  # (3, L_C)
         np.testing.assert_allclose(psi[w] @ cp.ravel(), y.T.ravel(), rtol=0, atol=1e-12 * np.abs(y).max())
+
+
+def test_grid_cache_eviction_keeps_the_batchs_points(planned):
+    """A cache smaller than the grid points a run visits: the points of the batch being solved are never
+    evicted (the oldest others are), and a rebuilt point gives the same operators: the same command."""
+    full, st = _run("lpv-robust", planned, {"effort": "off"}, True)
+    comp = compensation.build("lpv-robust", PROFILE, {"effort": "off"})
+    comp.core._cache_size = 2
+    small = np.concatenate([comp.push(planned[i:i + 3000]) for i in range(0, planned.shape[0], 3000)] + [comp.finish()])
+    assert len(comp.core._cache) < len(st._cache)  # points were evicted and rebuilt
+    np.testing.assert_array_equal(small, full)

@@ -1,4 +1,4 @@
-"""Window solves on the model grid (``model_grid_mm > 0``: ``lpv-robust``'s and ``lpv``'s default): a
+"""Window solves on the model grid (``model_grid_mm > 0``: ``lpv-robust``'s default, an option of ``lpv``): a
 grid point's window operators are built once, and a window there is then two matrix products and
 the triangular solves (a mixin of :class:`~.lpv.DeltaLpvStream`).
 
@@ -71,6 +71,9 @@ class GridWindows:
         depend on z; Sec. 4.2.2's parameterisation on a grid, here of the whole window solve)."""
         keys = [(int(a), int(b)) for a, b in np.rint(conf[:, :2] / self._grid).astype(np.int64)]
         cache = self._cache
+        for k in keys:  # this batch's points last: the eviction below drops the oldest, never one of them
+            if k in cache:
+                cache.move_to_end(k)
         new = list(dict.fromkeys(k for k in keys if k not in cache))
         if new:
             z = float(self.geom_z)
@@ -83,7 +86,8 @@ class GridWindows:
                 entries = [(self._take(models, i), self._factor(batch, i)) for i in range(len(new))]
             for k, e in zip(new, entries):
                 cache[k] = e
-            while len(cache) > self._cache_size:
+            keep = max(self._cache_size, len(set(keys)))  # never fewer than this batch needs
+            while len(cache) > keep:
                 cache.popitem(last=False)
         for k in keys:
             mdl, prep = cache[k]
