@@ -59,9 +59,18 @@ class HFrameKinematics:
 
     def to_joints(self, xyz_mm: np.ndarray) -> np.ndarray:
         p, single = as_points(xyz_mm)
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        x, y = p[:, 0], p[:, 1]
         r = self.pulley_radius_mm
-        q = np.column_stack([(-x - y) / r, (-x + y) / r, z])
+        # Eq. 2.3, column by column into one (3, n) buffer: the (n, 3) result is its transpose (Fortran
+        # order: contiguous columns, which every caller reads); the same operations as (-x -+ y) / r
+        qt = np.empty((3, p.shape[0]))
+        np.negative(x, out=qt[2])
+        np.subtract(qt[2], y, out=qt[0])
+        np.divide(qt[0], r, out=qt[0])
+        np.add(qt[2], y, out=qt[1])
+        np.divide(qt[1], r, out=qt[1])
+        qt[2] = p[:, 2]
+        q = qt.T
         return q[0] if single else q
 
     def from_joints(self, q: np.ndarray) -> np.ndarray:

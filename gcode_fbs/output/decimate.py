@@ -83,8 +83,18 @@ def decimate(
     n = pos.shape[0]
     if n <= 2:
         return np.arange(n, dtype=np.int64)
+    mark, c, f, _ = _tree(pos, tolerance, max(1, int(base_samples)), forced, max_level, curvature)
     m = n - 1
-    b = max(1, int(base_samples))
+    return _merge(np.flatnonzero(mark[: m + 1]), c[: m + 1], f[: m + 1], tolerance, passes)
+
+
+def _tree(pos: np.ndarray, tolerance: float, b: int, forced: np.ndarray | None, max_level: int,
+          curvature: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
+    """The dyadic descent of :func:`decimate` (``n >= 3``): the kept samples before the merge (a mask
+    over the padded samples), the padded curvature and forced masks, and what :func:`_coarse_mark`
+    needs: ``(levels, M, F, bottom)``, ``bottom`` the pair blocks (``b == 1``) the descent split."""
+    n = pos.shape[0]
+    m = n - 1
     # |second difference| per interior sample (xyz Euclidean, other columns max-abs, scaled alike).
     curv = second_difference(pos)[1:-1] if curvature is None else curvature[1:-1]
     levels = 0
@@ -120,6 +130,7 @@ def decimate(
         F.append(F[-1][0::2] | F[-1][1::2] | f[B : total : 2 * B])
     kept = [np.array([0, m], dtype=np.int64)]
     cand = np.arange(nblocks_top, dtype=np.int64)  # block numbers at the current level
+    bottom = np.zeros(0, dtype=np.int64)
     for lev in range(levels, -1, -1):
         B = b * 2**lev
         if lev == 0:
@@ -129,6 +140,8 @@ def decimate(
         ok = (~F[lev][cand]) & (M[lev][cand] * (B * B / 8.0) <= tolerance)
         kept.append(cand[ok] * B)
         bad = cand[~ok]
+        if B == 2:
+            bottom = bad
         kids = np.empty(2 * bad.size, dtype=np.int64)
         kids[0::2] = 2 * bad
         kids[1::2] = 2 * bad + 1
@@ -138,8 +151,73 @@ def decimate(
         mark[k] = True
     if forced is not None:
         mark[:n] |= forced[:n]
-    out = np.flatnonzero(mark[: m + 1])
-    return _merge(out, c[: m + 1], f[: m + 1], tolerance, passes)
+    return mark, c, f, (levels, M, F, bottom)
+
+
+def _coarse_mark(fine_mark: np.ndarray, c: np.ndarray, f: np.ndarray, info: tuple, m: int, tolerance: float,
+                 max_level: int) -> np.ndarray | None:
+    """The kept mask of :func:`_tree` with ``b = 2`` from its run with ``b = 1`` (same ``pos``, ``forced``,
+    ``max_level``), or None when the padding differs (then run it).
+
+    Both descents walk one dyadic tree of blocks aligned to sample 0 (a block's interior maximum and
+    forced flag do not depend on ``b``: the padding beyond the end is infinite either way), so they
+    keep the same starts except at its two ends: at the bottom, a pair block that fails the bound
+    is split into two single intervals with ``b = 1`` (its middle sample kept too), and kept whole
+    with ``b = 2``; at the top, ``b = 2`` may start one level higher (blocks of ``2 * 2**max_level``),
+    where a block that passes keeps only its start, while ``b = 1`` keeps its two halves' starts
+    (they pass: a half's interior is inside the block's).  Forced samples stay in both.
+    """
+    levels, M, F, bottom = info
+    levels2 = 0
+    while levels2 < max_level and 2 * 2 ** (levels2 + 1) <= m:
+        levels2 += 1
+    top1, top2 = 2**levels, 2 * 2**levels2
+    total1 = fine_mark.shape[0] - 1
+    if top2 == top1:
+        extra = None
+    elif top2 == 2 * top1 and -(-m // top2) * top2 == total1:  # one level more, the same padded length
+        B = top1
+        mid = c[B : total1 : 2 * B]
+        ok = ~(F[levels][0::2] | F[levels][1::2] | f[B : total1 : 2 * B])
+        ok &= np.maximum(np.maximum(M[levels][0::2], M[levels][1::2]), mid) * (top2 * top2 / 8.0) <= tolerance
+        extra = np.flatnonzero(ok) * top2 + B
+    else:
+        return None
+    if top1 >= 2 and bottom.size:
+        mids = 2 * bottom + 1
+        mids = mids[mids < m]
+    else:
+        mids = np.zeros(0, dtype=np.int64)
+    if extra is not None and extra.size:
+        mids = np.concatenate([mids, extra])
+    if mids.size == 0:
+        return fine_mark
+    drop = mids[~f[mids]]
+    if drop.size == 0:
+        return fine_mark
+    out = fine_mark.copy()
+    out[drop] = False
+    return out
+
+
+def _decimate_pair(pos: np.ndarray, tolerance: float, forced: np.ndarray | None, curvature: np.ndarray | None,
+                   max_level: int = 12, passes: int = 3) -> tuple[np.ndarray, np.ndarray]:
+    """``decimate(pos, ..., base_samples=1)`` and ``decimate(pos, ..., base_samples=2)`` from one descent
+    (:func:`_coarse_mark`); the second is the first (the same array) when their kept samples agree."""
+    n = pos.shape[0]
+    if n <= 2:
+        out = np.arange(n, dtype=np.int64)
+        return out, out
+    m = n - 1
+    mark1, c, f, info = _tree(pos, tolerance, 1, forced, max_level, curvature)
+    fine = _merge(np.flatnonzero(mark1[: m + 1]), c[: m + 1], f[: m + 1], tolerance, passes)
+    mark2 = _coarse_mark(mark1, c, f, info, m, tolerance, max_level)
+    if mark2 is None:
+        return fine, decimate(pos, tolerance, base_samples=2, forced=forced, curvature=curvature,
+                              max_level=max_level, passes=passes)
+    if mark2 is mark1:
+        return fine, fine
+    return fine, _merge(np.flatnonzero(mark2[: m + 1]), c[: m + 1], f[: m + 1], tolerance, passes)
 
 
 def _merge(keep: np.ndarray, c: np.ndarray, f: np.ndarray, tolerance: float, passes: int) -> np.ndarray:
@@ -273,10 +351,13 @@ def decimate_rate_capped(
     pos = np.asarray(pos, dtype=float)
     if curvature is None:
         curvature = second_difference(pos)
-    fine = decimate(pos, tolerance, base_samples=1, forced=forced, curvature=curvature)
     need = window * min_mean_samples
     base = max(1, int(np.ceil(min_mean_samples - 1e-9)))
-    coarse = decimate(pos, tolerance, base_samples=base, forced=forced, curvature=curvature) if base > 1 else fine
+    if base == 2:  # both from one descent (the shortest blocks of 2 samples: e.g. 600 segments/s at 1 kHz)
+        fine, coarse = _decimate_pair(pos, tolerance, forced, curvature)
+    else:
+        fine = decimate(pos, tolerance, base_samples=1, forced=forced, curvature=curvature)
+        coarse = decimate(pos, tolerance, base_samples=base, forced=forced, curvature=curvature) if base > 1 else fine
     if fine.size <= window or np.all(fine[window:] - fine[:-window] >= need - 1e-9):
         # Both honour the cap; the dyadic grids differ, so take the shorter if it also
         # honours the tolerance everywhere.

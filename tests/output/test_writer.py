@@ -281,6 +281,37 @@ def test_max_deviation_matches_the_exact_error_where_it_matters():
             assert got <= tol
 
 
+def test_the_fine_and_coarse_decimation_from_one_descent_are_the_two_decimations():
+    """decimate_rate_capped's shortest blocks of 2 samples: both kept sets from one dyadic descent
+    (_decimate_pair) equal the two decimations run apart, index for index, on seeded random paths
+    of the lengths that take each branch (a higher top level, the same padding or not, tiny ones)."""
+    from gcode_fbs.output.decimate import _decimate_pair, second_difference
+
+    rng = np.random.default_rng(SEED + 9)
+    shared = 0
+    for trial in range(240):
+        n = int(rng.choice([3, 4, 5, 50, 301, 4097, 8193, 9000, 12289, 16385]))
+        t = np.arange(n)
+        kind = trial % 4
+        if kind == 0:  # smooth: long blocks pass
+            pos = np.cumsum(np.cumsum(rng.normal(size=(n, 4)) * 1e-5, axis=0), axis=0)
+        elif kind == 1:  # straight at constant speed, a few kinks: the top level passes
+            pos = np.outer(t, rng.normal(size=4)) * 0.01
+            pos[rng.integers(0, n, 3)] += rng.normal(size=(3, 4)) * 1e-3
+        elif kind == 2:
+            pos = np.column_stack([np.sin(t / rng.uniform(5, 500)), np.cos(t / 300), t * 1e-3, np.floor(t / 97) * 0.01])
+        else:  # rough: pairs fail the bound
+            pos = rng.normal(size=(n, 4)) * 10 ** rng.uniform(-6, -2)
+        forced = None if trial % 3 == 0 else rng.random(n) < rng.choice([0.001, 0.05, 0.3])
+        tol = 10 ** rng.uniform(-4, -2)
+        curv = second_difference(pos)
+        fine, coarse = _decimate_pair(pos, tol, forced, curv)
+        assert np.array_equal(fine, decimate(pos, tol, base_samples=1, forced=forced, curvature=curv))
+        assert np.array_equal(coarse, decimate(pos, tol, base_samples=2, forced=forced, curvature=curv))
+        shared += fine is coarse
+    assert 0 < shared < 240  # both outcomes occur: equal kept sets (one merge) and different ones
+
+
 def _wipe_print(path, n=120, seed=SEED):
     """Printing moves each followed by a wipe that retracts while it keeps going (PrusaSlicer's
     wipe on retract): the junction is passed at speed while E turns from feeding to retracting."""
