@@ -19,11 +19,11 @@ A whole-sample delay of ``k`` samples is folded in as ``k`` leading zeros of ``b
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import signal
 
 from ..errors import ProfileError
 
@@ -43,6 +43,60 @@ def _frozen(x: np.ndarray) -> np.ndarray:
 def _trim_leading_zeros(p: np.ndarray) -> np.ndarray:
     nz = np.flatnonzero(p)
     return p[nz[0]:] if nz.size else p[-1:]
+
+
+def _zoh_tf(num: np.ndarray, den: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.signal.cont2discrete((num, den), dt_s, method="zoh")[:2]``, the same operations in the same
+    order (its ``normalize``, ``tf2ss``, the ZOH by ``scipy.linalg.expm`` of the augmented matrix,
+    ``ss2tf``), so the coefficients are bit for bit scipy's; without importing ``scipy.signal``
+    (~1 s, with ``scipy.stats``), which loading a profile would otherwise pay.  ``den`` has a
+    non-zero leading coefficient and ``num`` is not longer (checked by the caller).
+    """
+    import scipy.linalg  # noqa: PLC0415
+
+    # normalize: divide by den[0], trim numerator columns that are all |.| <= 1e-14 (keep one)
+    num2 = np.atleast_2d(np.asarray(num, float))
+    den = np.asarray(den, float)
+    num2, den = num2 / den[0], den / den[0]
+    lead = 0
+    for j in range(num2.shape[-1]):
+        if np.all(np.abs(num2[:, j]) <= 1e-14):
+            lead += 1
+        else:
+            break
+    if lead > 0:
+        warnings.warn("Badly conditioned filter coefficients (numerator): the results may be meaningless",
+                      RuntimeWarning, stacklevel=3)
+        if lead == num2.shape[1]:
+            lead -= 1
+        num2 = num2[:, lead:]
+    # tf2ss: controller canonical form
+    M = num2.shape[1]
+    K = den.shape[0]
+    num2 = np.hstack((np.zeros((num2.shape[0], K - M)), num2))
+    D = np.atleast_2d(num2[:, 0])
+    if K == 1:
+        D = D.reshape(num2.shape)
+        A, B, C = np.zeros((1, 1)), np.zeros((1, D.shape[1])), np.zeros((D.shape[0], 1))
+    else:
+        A = np.r_[-np.array([den[1:]]), np.eye(K - 2, K - 1)]
+        B = np.eye(K - 1, 1)
+        C = num2[:, 1:] - np.outer(num2[:, 0], den[1:])
+        D = D.reshape((C.shape[0], B.shape[1]))
+    # zero-order hold: expm of [[A, B], [0, 0]] dt
+    n = A.shape[0]
+    em = np.vstack((np.hstack((A, B)), np.hstack((np.zeros((B.shape[1], n)), np.zeros((B.shape[1], B.shape[1]))))))
+    ms = scipy.linalg.expm(dt_s * em)[:n, :]
+    A, B = ms[:, 0:n], ms[:, n:]
+    # ss2tf (one input, one output)
+    B = B[:, 0:1]
+    D = D[:, 0:1]
+    den_z = np.poly(A)
+    type_test = A[:, 0] + B[:, 0] + C[0, :] + D + 0.0
+    num_z = np.empty((D.shape[0], n + 1), type_test.dtype)
+    for k in range(D.shape[0]):
+        num_z[k] = np.poly(A - np.dot(B, np.atleast_2d(C[k, :]))) + (D[k] - 1) * den_z
+    return num_z, den_z
 
 
 def modes_to_continuous(modes: Sequence[tuple[float, float, float]]) -> tuple[np.ndarray, np.ndarray]:
@@ -178,7 +232,7 @@ class DiscreteLTI:
                     f"unstable continuous model: pole at s = {p.real:.6g}{p.imag:+.6g}j rad/s "
                     f"({abs(p) / (2 * math.pi):.4g} Hz) has Re(s) >= 0"
                 )
-        bd, ad, _ = signal.cont2discrete((num, den), dt_s, method="zoh")
+        bd, ad = _zoh_tf(num, den, dt_s)
         base = cls(np.ravel(bd), np.ravel(ad), dt_s, continuous=(num, den))
         return base._delayed(delay_s)._checked()
 
@@ -275,14 +329,18 @@ class DiscreteLTI:
             shape = list(u.shape)
             shape[axis] = self.order
             zi = np.zeros(shape)
-        y, zf = signal.lfilter(self.b, self.a, u, axis=axis, zi=zi)
+        from scipy.signal import lfilter  # noqa: PLC0415  (scipy.signal costs ~1 s to import: only when filtering)
+
+        y, zf = lfilter(self.b, self.a, u, axis=axis, zi=zi)
         return y, zf
 
     def rest_state(self, u0: float) -> np.ndarray:
         """The ``lfilter`` state of this model at rest with constant input ``u0``."""
         if self.order == 0:
             return np.empty(0)
-        return signal.lfilter_zi(self.b, self.a) * float(u0)
+        from scipy.signal import lfilter_zi  # noqa: PLC0415
+
+        return lfilter_zi(self.b, self.a) * float(u0)
 
     def impulse(self, n: int) -> np.ndarray:
         """The first ``n`` samples of the unit-pulse response."""

@@ -168,3 +168,34 @@ def test_thesis_table_2_1_2_2_gxx_taken_literally_is_rejected():
     p = [r for r in np.roots(a) if r.imag > 1e-6][0]
     s = np.log(p) / DT
     assert abs(s) / (2 * math.pi) == pytest.approx(52.8, abs=0.05)
+
+
+def test_the_zoh_discretisation_is_scipys_bit_for_bit():
+    """from_continuous discretises without importing scipy.signal (_zoh_tf): its coefficients equal
+    scipy.signal.cont2discrete's exactly on seeded random models (sums of modes, real poles with
+    numerators of every length and scale, static gains) at three sample periods."""
+    import warnings
+
+    from scipy import signal
+
+    from gcode_fbs.dynamics.lti import _zoh_tf, modes_to_continuous
+
+    rng = np.random.default_rng(20261218)
+    for t in range(600):
+        k = int(rng.integers(1, 5))
+        if t % 3 == 0:
+            num, den = modes_to_continuous([(rng.uniform(5, 300), rng.uniform(0.01, 0.9), rng.uniform(0.1, 2))
+                                            for _ in range(k)])
+        elif t % 11 == 0:
+            num, den = np.array([rng.normal()]), np.array([rng.uniform(0.5, 3)])
+        else:
+            den = np.poly(-rng.uniform(1, 2000, k)) * rng.uniform(0.1, 10)
+            m = int(rng.integers(1, k + 2))
+            num = rng.normal(size=m) * 10 ** rng.uniform(-16, 6, size=m)  # leading ~0 terms: trimmed
+        dt = float(rng.choice([1e-3, 5e-4, 2e-3]))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            b0, a0, _ = signal.cont2discrete((num, den), dt, method="zoh")
+            b1, a1 = _zoh_tf(np.asarray(num, float), np.asarray(den, float), dt)
+        assert np.shape(b1) == np.shape(b0) and np.shape(a1) == np.shape(a0)
+        assert np.array_equal(b1, b0) and np.array_equal(a1, a0)
