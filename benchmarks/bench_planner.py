@@ -48,7 +48,20 @@ def build_tiled_print(dst: pathlib.Path, target_s: float = 5 * 3600.0, copy_s: f
     return copies
 
 
-CHILD = r"""
+#: The peak RSS of the process that runs it, kB.  Linux's ``ru_maxrss`` is not that: a child starts with its
+#: parent's peak (inherited at fork, kept across exec), so a child of a benchmark that had grown to 330 MB
+#: reported 330 MB whatever it used; ``VmHWM`` (/proc/self/status) is the child's own address space's.
+PEAK_RSS_KB = r"""
+def _peak_rss_kb():
+    try:
+        with open("/proc/self/status") as fh:
+            return next(int(ln.split()[1]) for ln in fh if ln.startswith("VmHWM:"))
+    except (OSError, StopIteration, ValueError):
+        import resource
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+"""
+
+CHILD = PEAK_RSS_KB + r"""
 import json, resource, sys, time
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
@@ -72,7 +85,7 @@ else:
     out = {k: s[k] for k in ("duration_s", "samples", "segments", "max_deviation_mm", "moving_time_s")}
 out["wall_s"] = time.perf_counter() - t0
 out["cpu_s"] = time.process_time() - c0
-out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+out["peak_rss_mb"] = _peak_rss_kb() / 1024.0
 print(json.dumps(out))
 """
 

@@ -25,9 +25,11 @@ import tempfile
 import time
 
 from _data import CUBE, gcode_file
+from bench_planner import PEAK_RSS_KB
 
-# Runs the CLI in this process and reports its own peak RSS (kB on Linux) on the last stderr line.
-_RUNNER = r"""
+# Runs the CLI in this process and reports its own peak RSS (kB on Linux: VmHWM, as bench_planner.PEAK_RSS_KB;
+# ru_maxrss would start at this script's peak) on the last stderr line.
+_RUNNER = PEAK_RSS_KB + r"""
 import resource, sys
 from gcode_fbs.cli import main
 code = 0
@@ -36,7 +38,7 @@ try:
 except SystemExit as exc:
     code = exc.code or 0
 ru = resource.getrusage(resource.RUSAGE_SELF)
-print(f"PEAK_RSS_KB {ru.ru_maxrss} CPU_S {ru.ru_utime + ru.ru_stime}", file=sys.stderr)
+print(f"PEAK_RSS_KB {_peak_rss_kb()} CPU_S {ru.ru_utime + ru.ru_stime}", file=sys.stderr)
 sys.exit(code)
 """
 
