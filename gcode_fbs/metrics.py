@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 
 def polyline_segments(vertices: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -87,6 +86,8 @@ def contour_error_mm(points: np.ndarray, seg_start: np.ndarray, seg_end: np.ndar
         raise ValueError("the path has no segments")
     # Each piece is indexed by its start point (tree_a) and its end point (tree_b); a piece within
     # distance d of a point has an end point within d + max_piece/2 of it.
+    from scipy.spatial import cKDTree  # noqa: PLC0415  (~1 s to import: only where contour error is measured)
+
     tree_a, tree_b = cKDTree(a), cKDTree(b)
     out = np.empty(p.shape[0])
     half = 0.5 * max_piece_mm
