@@ -299,8 +299,9 @@ def max_deviation(pos: np.ndarray, keep: np.ndarray, tolerance: float, curvature
     Exact on the segments whose bound (module docs) exceeds ``tolerance`` (those the
     segment-rate cap or a forced break left long); elsewhere the bound, which is
     within the tolerance.  Cheaper than :func:`interpolation_error` on long runs.
-    ``curvature`` may be :func:`second_difference` of the full samples (xyz and e):
-    it bounds the xyz one.
+    ``pos`` is (n, k >= 3): the first three columns are measured (pass the whole contiguous
+    array rather than a column view: its rows are gathered faster).  ``curvature`` may be
+    :func:`second_difference` of the full samples (xyz and e): it bounds the xyz one.
     """
     pos = np.asarray(pos, dtype=float)
     keep = np.asarray(keep, dtype=np.int64)
@@ -323,9 +324,10 @@ def max_deviation(pos: np.ndarray, keep: np.ndarray, tolerance: float, curvature
         seg = np.repeat(np.arange(over.size), inner)
         first = np.cumsum(inner) - inner
         idx = np.arange(seg.size) - first[seg] + sa[seg] + 1
-        p0, p1 = pos[sa, :3], pos[sb, :3]
+        # row gathers by np.take (a fancy index is several times slower), then the xyz columns
+        p0, p1 = np.take(pos, sa, axis=0)[:, :3], np.take(pos, sb, axis=0)[:, :3]
         w = ((idx - sa[seg]) / (sb - sa)[seg])[:, None]
-        e = pos[idx, :3] - (p0[seg] + (p1 - p0)[seg] * w)
+        e = np.take(pos, idx, axis=0)[:, :3] - (p0[seg] + (p1 - p0)[seg] * w)
         worst = max(worst, float(np.sqrt(np.einsum("ij,ij->i", e, e)).max(initial=0.0)))
     return worst
 
@@ -361,7 +363,7 @@ def decimate_rate_capped(
     if fine.size <= window or np.all(fine[window:] - fine[:-window] >= need - 1e-9):
         # Both honour the cap; the dyadic grids differ, so take the shorter if it also
         # honours the tolerance everywhere.
-        if coarse.size < fine.size and max_deviation(pos[:, :3], coarse, tolerance, curvature) <= tolerance:
+        if coarse.size < fine.size and max_deviation(pos, coarse, tolerance, curvature) <= tolerance:
             return coarse
         return fine
     bad = np.nonzero(fine[window:] - fine[:-window] < need - 1e-9)[0]

@@ -334,7 +334,7 @@ class TimedGcodeWriter:
             hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)))  # a settle too
             keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
                                            max_samples=int(round(MAX_MERGED_S / ts)))
-        self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos[:, :3], keep, self.tol, curvature=curv))
+        self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos, keep, self.tol, curvature=curv))
         self._emit(pos, resid, keep, chunk.markers, g0, first)
         self._last = pos[-1].copy()
         self._last_resid = np.zeros(3) if resid is None else resid[-1].copy()

@@ -509,7 +509,7 @@ class Planner:
         rep = np.repeat(np.arange(n), 8)[keep]
         pieces = Pieces(
             tstart.ravel()[keep], dur.ravel()[keep], S.ravel()[keep], V.ravel()[keep], A.ravel()[keep],
-            Jk.ravel()[keep], p0[rep], d[rep], line[rep], K.ravel()[keep],
+            Jk.ravel()[keep], np.take(p0, rep, axis=0), np.take(d, rep, axis=0), line[rep], K.ravel()[keep],
         )
         self._append_pieces(pieces)
         self._rest_pos = tuple((p0[-1] + d[-1] * length[-1]).tolist())
