@@ -45,7 +45,7 @@ from gcode_fbs.metrics import contour_error_mm, polyline_segments, summarize_um 
 from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
-from bench_planner import build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
+from bench_planner import PEAK_RSS_KB, build_tiled_print  # noqa: E402  (benchmarks/ is the script's folder)
 
 THESIS = {  # Table 2.4, RMS / max µm
     ("none", "baseline"): (127.39, 341.85), ("none", "high"): (180.01, 1374.3),
@@ -169,8 +169,8 @@ def speed(profile) -> None:
                   f"peak RSS {r['peak_rss_mb']:.0f} MB; load {os.getloadavg()[0]:.1f})", flush=True)
 
 
-_CHILD = r"""
-import json, resource, sys, time
+_CHILD = PEAK_RSS_KB + r"""
+import json, sys, time
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 src, dst, mode = sys.argv[1:4]
@@ -180,7 +180,7 @@ s = process_file(src, dst, profile=prof, compensation=mode)
 out = {k: s[k] for k in ("duration_s", "segments")}
 out["wall_s"] = time.perf_counter() - t0
 out["cpu_s"] = time.process_time() - c0
-out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+out["peak_rss_mb"] = _peak_rss_kb() / 1024.0
 print(json.dumps(out))
 """
 

@@ -50,7 +50,7 @@ from gcode_fbs.profiles import load_profile
 from gcode_fbs.profiles.actuators import parse_actuators
 
 from _data import gcode_file  # noqa: E402  (benchmarks/ is the script's folder)
-from bench_planner import build_tiled_print  # noqa: E402
+from bench_planner import PEAK_RSS_KB, build_tiled_print  # noqa: E402
 
 BLOCK = "prusaslicer_block50x50x40_solid_hframe.gcode"
 #: the error table's rows: fixed-model fbs, MZV, the nominal schedule, the default (auto: robust and
@@ -159,8 +159,8 @@ def errors(profile, path, fraction=0.1, modes=MODES) -> None:
               f"{fails}{lv}", flush=True)
 
 
-_CHILD = r"""
-import json, resource, sys, time
+_CHILD = PEAK_RSS_KB + r"""
+import json, sys, time
 from gcode_fbs.pipeline import process_file
 from gcode_fbs.profiles import load_profile
 src, dst, mode, prof = sys.argv[1:5]
@@ -170,7 +170,7 @@ s = process_file(src, dst, profile=prof, compensation=mode)
 out = {k: s[k] for k in ("duration_s", "segments", "compensation")}
 out["wall_s"] = time.perf_counter() - t0
 out["cpu_s"] = time.process_time() - c0
-out["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+out["peak_rss_mb"] = _peak_rss_kb() / 1024.0
 print(json.dumps(out))
 """
 
