@@ -33,6 +33,11 @@ PLAN_WINDOW = 2
 #: relative slack of the check (rounding of the second difference)
 SLACK = 1e-9
 
+#: passes of the bounded solve (:func:`bounded_solve`): each adds the samples still over their bound
+PASSES = 8
+#: where the bounded solve aims a held sample: this far inside its bound (relative)
+MARGIN = 1e-6
+
 
 def _window_max(v: np.ndarray, n: int) -> np.ndarray:
     """``max(v[i .. i + 2 W])`` for ``i < n`` (``W = PLAN_WINDOW``), by shifts (short windows)."""
@@ -48,6 +53,83 @@ def _over(v, n: int) -> np.ndarray:
     if a.shape == (n,):
         return a
     return np.full(n, float(a)) if a.ndim == 0 else np.broadcast_to(a, (n,))
+
+
+def rate_rows(kernel: np.ndarray, knot_spacing: int, n_cur: int, n_back: int, n_samples: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The command's second and first differences at window ``J``'s samples ``J L - 1 + t``, ``t < n_samples``.
+
+    Returns ``(E_C, E_P)``, each ``(2 n_samples, .)``: rows ``t`` the second difference
+    ``c(s+1) - 2 c(s) + c(s-1)``, rows ``n_samples + t`` the first ``c(s+1) - c(s)`` (as
+    :meth:`EffortLimiter.violation` takes them, per sample: mm per sample squared, mm per
+    sample), of the spline ``c = N p`` (``kernel``: :func:`~.bspline.uniform_kernel`) for the
+    current coefficients ``J .. J + n_cur - 1`` (``E_C``) and the ``n_back`` before, oldest first (``E_P``).
+    """
+    from .filtered import shifted_columns  # noqa: PLC0415
+
+    L = int(knot_spacing)
+    rows = np.arange(-2, n_samples)  # samples J L - 2 .. J L + n_samples - 1
+    out = []
+    for shifts in (np.arange(n_cur) * L, (np.arange(n_back) - n_back) * L):
+        c = shifted_columns(kernel, rows, shifts)
+        out.append(np.vstack([c[2:] - 2.0 * c[1:-1] + c[:-2], c[2:] - c[1:-1]]))
+    return out[0], out[1]
+
+
+def bounded_solve(c: np.ndarray, f0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  passes: int = PASSES) -> tuple[np.ndarray, bool]:
+    """The window's least squares with its command's rates held within bounds (a least-distance program).
+
+    With ``A = U S V^T`` the window's (weighted, stacked) model rows, ``p = p0 + V S^-1 z`` changes
+    the window's squared error by exactly ``|z|^2`` (``p0`` the free solve, Eq. B.3: ``A^T (A p0 - b) = 0``),
+    and the command's rates by ``C z`` (``C = E V S^-1``).  The constrained least squares is then
+    ``min |z|`` subject to ``lo <= f0 + C z <= hi``: Lawson and Hanson's least-distance program,
+    solved through one non-negative least squares (``scipy.optimize.nnls``) on the rows that break
+    their bound; rows that break it after are added, for at most ``passes`` rounds.
+
+    Parameters
+    ----------
+    c : ndarray (n_rows, r)
+        ``C``.
+    f0, lo, hi : ndarray (n_rows,)
+        The free solve's rates and their bounds, ``lo <= 0 <= hi``.
+
+    Returns
+    -------
+    z : ndarray (r,)
+    ok : bool
+        Every row within its bound (to the check's rounding).
+    """
+    import scipy.optimize  # noqa: PLC0415
+
+    sc = 1.0 / np.maximum(np.maximum(hi, -lo), 1e-300)  # rows in units of their bound
+    f0n, lon, hin = f0 * sc, lo * sc, hi * sc
+    cn = c * sc[:, None]
+    tol = 1e-9
+    z = np.zeros(c.shape[1])
+    f = f0n
+    up = np.zeros(0, dtype=np.int64)
+    dn = np.zeros(0, dtype=np.int64)
+    for _ in range(passes):
+        new_up = np.setdiff1d(np.flatnonzero(f > hin + tol), up, assume_unique=True)
+        new_dn = np.setdiff1d(np.flatnonzero(f < lon - tol), dn, assume_unique=True)
+        if new_up.size == 0 and new_dn.size == 0:
+            break
+        up, dn = np.concatenate([up, new_up]), np.concatenate([dn, new_dn])
+        # G z >= h: -C z >= f0 - hi (upper), C z >= lo - f0 (lower), aimed MARGIN inside
+        g = np.vstack([-cn[up], cn[dn]])
+        h = np.concatenate([f0n[up] - hin[up] * (1.0 - MARGIN), lon[dn] * (1.0 - MARGIN) - f0n[dn]])
+        e = np.vstack([g.T, h[None]])
+        rhs = np.zeros(e.shape[0])
+        rhs[-1] = 1.0
+        u, _ = scipy.optimize.nnls(e, rhs, maxiter=50 * e.shape[1])
+        res = e @ u - rhs
+        if abs(res[-1]) < 1e-12:  # infeasible (to rounding): keep the last solution
+            break
+        z = -res[:-1] / res[-1]
+        f = f0n + cn @ z
+    ok = bool(np.all((f <= hin + tol) & (f >= lon - tol)))
+    return z, ok
 
 
 @dataclass(frozen=True, slots=True)

@@ -44,6 +44,25 @@ class WindowMatrices:
     past: np.ndarray  # (L_C, n_P)
 
 
+class BoundedParts:
+    """One window's whole least-squares solve, for the bounded solve (:func:`~.effort.bounded_solve`).
+
+    ``p = gain x_C - past_gain p_P`` (every unknown of Eq. B.3 / C.3, ``past_gain`` oldest first, as
+    the committed rows' ``K`` and ``M``) minimises ``|A p - b|^2``; ``whiten`` is ``V S^-1`` of
+    ``A = U S V^T`` (the singular values the pseudo-inverse keeps): ``p + whiten z`` costs ``|z|^2``
+    more.  ``committed``: the unknowns a window commits; the command's coefficients are the first
+    ``n_cur`` unknowns.  ``past_gain_x`` / ``past_gain_y``: the past split by sequence (the racking x solve's).
+    """
+
+    reference_gain = None
+
+    def __init__(self, *, gain, n_past, whiten, committed, n_cur, past_gain=None, past_gain_x=None, past_gain_y=None):
+        self.gain, self.n_past, self.whiten = gain, int(n_past), whiten
+        self.committed, self.n_cur = committed, int(n_cur)
+        self.past_gain, self.past_gain_x, self.past_gain_y = past_gain, past_gain_x, past_gain_y
+        self.rate_rows: dict = {}  # (n_samples) -> the command's rate rows (effort.rate_rows), cached
+
+
 def past_count(fkernel_len: int, row0: int, knot_spacing: int) -> int:
     """Number of past coefficients whose filtered basis function reaches the window's first row."""
     # coefficient J-1-q reaches row J L + r0 iff r0 + (q + 1) L < len(f)
@@ -99,6 +118,22 @@ def stacked_pinv(model_rows: np.ndarray, extra_rows: np.ndarray | None, rcond: f
     p = (vt[keep].T / sv[keep]) @ u[:, keep].T
     n = r.shape[0]
     return p[:, :n] @ q.T, p[:, n:]
+
+
+def whitened_pinv(model_rows: np.ndarray, rcond: float, qr: tuple[np.ndarray, np.ndarray] | None = None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """``pinv(M)`` and ``V S^-1`` of ``M = U S V^T`` (singular values below ``rcond s_max`` dropped), through
+    the QR of a tall ``M`` (:func:`model_qr`) if given: ``M = Q R``, ``R = U' S V^T``."""
+    if qr is None:
+        u, sv, vt = scipy.linalg.svd(model_rows, full_matrices=False)
+        keep = sv > rcond * sv[0]
+        white = vt[keep].T / sv[keep]
+        return white @ u[:, keep].T, white
+    q, r = qr
+    u, sv, vt = scipy.linalg.svd(r, full_matrices=False)
+    keep = sv > rcond * sv[0]
+    white = vt[keep].T / sv[keep]
+    return (white @ u[:, keep].T) @ q.T, white
 
 
 def _model_stack(mats: Sequence[WindowMatrices], weights: Sequence[float]):
@@ -177,6 +212,7 @@ class LtiWindowSolver:
         all_mats = [window_matrices(f, settings, self.row0, n_past) for f in fkernels]
         mats = all_mats[0]
         self.matrices = mats
+        self._all_mats, self._rcond, self._bounded = all_mats, rcond, None  # for bounded_parts()
         if len(impulses) == 1 and w[0] == 1.0 and self.effort_weight == 0.0:
             self.gain = pinv_rows(mats.current, settings.update, rcond)  # K, (n_up, L_C)
             past = mats.past
@@ -213,6 +249,22 @@ class LtiWindowSolver:
         # [R_(K-1)^T; ...; R_0^T]: applied to [u_(w-K+1), ..., u_w] in one product
         self.recursion_stack = (None if self.recursion_fir is None else
                                 np.concatenate([r.T for r in self.recursion_fir[::-1]], axis=0).copy())
+
+    def bounded_parts(self) -> BoundedParts:
+        """The whole window's solve (all ``n_C`` coefficients) and its whitening, for the bounded solve
+        of :mod:`.effort` (built when a window first needs it; effort rows not included)."""
+        if self._bounded is None:
+            mats, w, s = self._all_mats, self.weights, self.settings
+            LC = s.window_points
+            if len(mats) == 1 and w[0] == 1.0:
+                a, pm, qr = mats[0].current, mats[0].past, model_qr(mats[0].current)
+            else:
+                a, pm, qr = shared(_model_stack, mats, tuple(float(v) for v in w))
+            pinv, white = whitened_pinv(a, self._rcond, qr)
+            gain = sum(wi * pinv[:, i * LC:(i + 1) * LC] for i, wi in enumerate(w))
+            self._bounded = BoundedParts(gain=gain, past_gain=(pinv @ pm)[:, ::-1].copy(), n_past=self.n_past,
+                                         whiten=white, committed=np.arange(s.update), n_cur=s.coefficients)
+        return self._bounded
 
     def _recursion_fir(self) -> np.ndarray | None:
         """Impulse response of the window recursion ``p_w = u_w - M p_past`` (Eq. B.3); see
@@ -407,18 +459,108 @@ class LtiFbsStream(WindowStream):
         out = col[np.clip(idx, 0, col.size - 1)]
         return np.where(idx + self._x0 < 0, 0.0, out)
 
+    def _rate_parts(self):
+        """The solver's :class:`BoundedParts` and the command's rates over a window's samples with a known
+        plan (``J L - 1 ..``, ``n_s`` of them: :func:`~.effort.rate_rows`), and ``C`` of :func:`~.effort.bounded_solve`."""
+        from .effort import PLAN_WINDOW, rate_rows  # noqa: PLC0415
+
+        bp = self.solver.bounded_parts()
+        L = self._L
+        # the plan (and an H-frame's other axis) is known to the window's last row: the bound's check
+        # of sample s reads the plan to s + 1 + W, so the rates are taken to row0 + L_C - 2 - W
+        n_s = min(self.row0 + self._LC - PLAN_WINDOW, bp.n_cur * L)
+        rows = bp.rate_rows.get(n_s)
+        if rows is None:
+            n_back = self._m + 2
+            e_c, e_p = rate_rows(uniform_kernel(self._m, L), L, bp.n_cur, n_back, n_s)
+            rows = bp.rate_rows[n_s] = (e_c, e_p, e_c @ bp.whiten[:bp.n_cur], n_back, n_s)
+        return (bp, *rows)
+
+    def _rate_limits(self, i0: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo, hi)`` of the rates :meth:`_rate_parts` takes at samples ``i0 .. i0 + n - 1`` (per sample)."""
+        eff = self.effort
+        dt = eff.dt_s
+        a_lo, a_hi, v_lo, v_hi = eff.limits(i0, n, self._plan(i0, i0 + n))
+        return np.concatenate([a_lo * (dt * dt), v_lo * dt]), np.concatenate([a_hi * (dt * dt), v_hi * dt])
+
+    def _past_effects(self, bp, js: np.ndarray) -> np.ndarray:
+        """``M p_P`` (:meth:`_past_effect`) of the windows at coefficients ``js`` (evenly spaced by ``n_up``)."""
+        n_p, nup = bp.n_past, self._nup
+        gains = [bp.past_gain] if bp.past_gain_x is None else [bp.past_gain_x, bp.past_gain_y]
+        out = 0.0
+        for k, g in enumerate(gains):
+            c = self._coef_seq(int(js[0]) - n_p, int(js[-1]), k)
+            out = out + np.lib.stride_tricks.sliding_window_view(c, n_p)[::nup] @ g.T
+        return out
+
+    def _first_horizon_break(self, j0: int, n: int) -> int | None:
+        """The first of the windows ``j0, j0 + n_up, ...`` (``n``, their coefficients committed) whose own
+        whole solve breaks the bound at a sample it sees (:meth:`_rate_parts`), or None.
+
+        A window that commits samples within the bound but whose preview asks more than the bound a
+        little later leaves the next window a state it may not recover from within it (a command
+        ahead of the plan that must stop at a corner): such a window is solved bounded already."""
+        from .effort import SLACK  # noqa: PLC0415
+
+        bp, e_c, e_p, _, n_back, n_s = self._rate_parts()
+        L, nup, eff = self._L, self._nup, self.effort
+        js = j0 + np.arange(n) * nup
+        p = self._window_inputs(js * L + self.row0, bp) - self._past_effects(bp, js)  # (n, n_var)
+        back = np.lib.stride_tricks.sliding_window_view(self._coef_seq(j0 - n_back, int(js[-1]), 0), n_back)[::nup]
+        f = p[:, :bp.n_cur] @ e_c.T + back @ e_p.T  # (n, 2 n_s)
+        dt = eff.dt_s
+        i0 = j0 * L - 1
+        span = (n - 1) * nup * L + n_s
+        floor = getattr(eff.bound, "floor", None)
+        if floor is not None:
+            fa, fv = floor(i0, i0 + span)
+            if np.abs(f[:, :n_s]).max() <= fa * dt * dt and np.abs(f[:, n_s:]).max() <= fv * dt:
+                return None
+        lo, hi = self._rate_limits(i0, span)
+        idx = (np.arange(n) * (nup * L))[:, None] + np.arange(n_s)[None, :]
+        idx = np.concatenate([idx, idx + span], axis=1)
+        lo, hi = lo[idx], hi[idx]
+        tol = np.concatenate([np.full(n_s, 1e-6 * dt * dt), np.full(n_s, 1e-9 * dt)])
+        bad = ((f > hi + SLACK * np.abs(hi) + tol) | (f < lo - SLACK * np.abs(lo) - tol)).any(axis=1)
+        return int(np.argmax(bad)) if bad.any() else None
+
+    def _constrained(self, j: int) -> None:
+        """Store window ``j``'s coefficients from the bounded solve (:func:`~.effort.bounded_solve`): the
+        stream's own least squares with the command's acceleration and velocity held within the bound
+        at every sample of the window whose plan is known (the committed ones and the preview after)."""
+        from .effort import bounded_solve  # noqa: PLC0415
+
+        bp, e_c, e_p, c_w, n_back, n_s = self._rate_parts()
+        p0 = self._window_inputs(np.array([j * self._L + self.row0]), bp)[0] - self._past_effect(bp, j)
+        f0 = e_c @ p0[:bp.n_cur] + e_p @ self._coef_seq(j - n_back, j, 0)
+        lo, hi = self._rate_limits(j * self._L - 1, n_s)
+        z, _ = bounded_solve(c_w, f0, lo, hi)
+        self._store(j, (p0[bp.committed] + bp.whiten[bp.committed] @ z)[None])
+
+    def _rung(self, j: int, k: int) -> None:
+        """Store window ``j``'s coefficients at rung ``k``: 0 the plain solve, 1 the bounded solve
+        (:meth:`_constrained`), ``k >= 2`` the effort ladder's solver ``k - 1``."""
+        if k == 1:
+            self._constrained(j)
+            return
+        sol = self.effort.solver(0 if k == 0 else k - 1)
+        p = self._window_inputs(np.array([j * self._L + self.row0]), sol)[0] - self._past_effect(sol, j)
+        self._store(j, p[None])
+
+    @property
+    def _top(self) -> int:
+        """The last rung (:meth:`_rung`)."""
+        return len(self.effort.solvers)
+
     def _bounded_window(self, j: int, first: int = 1, record: bool = True) -> tuple[np.ndarray, bool, int]:
-        """Window ``j`` along the ladder (rungs ``first``, ``first + 1``, ...): the first whose samples
+        """Window ``j`` along the rungs ``first``, ``first + 1``, ... (:meth:`_rung`): the first whose samples
         meet the bound, else the last (recorded if ``record``).  Returns its ``u`` for the nominal
         recursion (``p + M_0 p_P``), whether it met the bound and the rung used."""
         eff, L, nup = self.effort, self._L, self._nup
-        start = np.array([j * L + self.row0])
         ok = False
         k = first
-        for k in range(first, len(eff.solvers)):
-            sol = eff.solver(k)
-            p = self._window_inputs(start, sol)[0] - self._past_effect(sol, j)
-            self._store(j, p[None])
+        for k in range(first, self._top + 1):
+            self._rung(j, k)
             if self._violation(j, j + nup) is None:
                 ok = True
                 break
@@ -439,7 +581,7 @@ class LtiFbsStream(WindowStream):
     def _solve_bounded(self, n_win: int) -> None:
         L, nup = self._L, self._nup
         fir = self.solver.recursion_fir
-        top = len(self.effort.solvers) - 1
+        top = self._top
         done = 0
         batch = n_win
         prev = self._prev  # (j, u_hist before it, rung) of the window solved just before, for one step back
@@ -461,7 +603,12 @@ class LtiFbsStream(WindowStream):
                 for w in range(n):
                     self._loop_step(bx[w], j0 + w * nup)
             bad = self._violation(j0, j0 + n * nup)
-            if bad is None:
+            # windows before the first one that breaks the bound, in its committed samples or its preview
+            keep = n if bad is None else (bad[0] + 1 - j0 * L) // (nup * L)
+            ahead = self._first_horizon_break(j0, keep) if keep else None
+            if ahead is not None:
+                keep = ahead
+            if keep == n:
                 if u is not None:
                     h = self._u_hist.shape[0]
                     prev = (j0 + (n - 1) * nup, u[h + n - 1 - (k_len - 1):h + n - 1] if k_len > 1 else u[:0], 0)
@@ -472,7 +619,6 @@ class LtiFbsStream(WindowStream):
                 done += n
                 continue
             batch = 8
-            keep = (bad[0] + 1 - j0 * L) // (nup * L)  # windows before the first one that breaks it
             if u is not None:
                 h = self._u_hist.shape[0]
                 if keep >= 1 and k_len > 1:

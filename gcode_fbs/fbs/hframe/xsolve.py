@@ -27,7 +27,8 @@ from ...safety import check_window_gain
 from ..core.bspline import uniform_kernel
 from ..core.cache import shared
 from ..core.filtered import TruncatedImpulse, filtered_kernel
-from ..core.lti import LtiFbsStream, effort_matrices, model_qr, past_count, recursion_fir, stacked_pinv, window_matrices
+from ..core.lti import (BoundedParts, LtiFbsStream, effort_matrices, model_qr, past_count, recursion_fir, stacked_pinv,
+                        whitened_pinv, window_matrices)
 from ..core.settings import WindowSettings
 
 
@@ -60,6 +61,7 @@ class FixedLeverXSolver:
         # ladder share them (built once per model set; kept only once a rung is needed: tens of MB)
         args = (xs, ts, ys, tuple(float(v) for v in w), s, self.lever_mm)
         stack = shared(_WindowStack, *args) if effort_weight > 0.0 else _WindowStack(*args)
+        self._stack_args, self._rcond, self._weights, self._bounded = args, rcond, w, None  # for bounded_parts()
         self.row0, self.n_past = stack.row0, stack.n_past
         n_p = self.n_past
         rows = np.r_[0:nup, nC:nC + nup]  # the committed x and (shadow) y coefficients
@@ -92,6 +94,22 @@ class FixedLeverXSolver:
         # [R_(K-1)^T; ...; R_0^T] of the x rows, applied to [u_(w-K+1), ..., u_w] in one product
         self.recursion_stack = (None if self.recursion_fir is None else
                                 np.concatenate([r[:nup].T for r in self.recursion_fir[::-1]], axis=0).copy())
+
+    def bounded_parts(self) -> BoundedParts:
+        """The whole window's solve of Eq. (C.3) at the fixed lever (x and shadow y coefficients) and its
+        Gram inverse, for the bounded solve (:meth:`~..core.lti.LtiWindowSolver.bounded_parts`)."""
+        if self._bounded is None:
+            s = self.settings
+            nC, nup, n_p, r2 = s.coefficients, s.update, self.n_past, 2 * s.window_points
+            model_rows, past_rows, qr = shared(_WindowStack, *self._stack_args).stacked()
+            pinv, white = whitened_pinv(model_rows, self._rcond, qr)  # (2 n_C, rows), (2 n_C, r)
+            gain = sum(wi * pinv[:, i * r2:(i + 1) * r2] for i, wi in enumerate(self._weights))
+            m_full = pinv @ past_rows
+            self._bounded = BoundedParts(gain=gain, n_past=n_p, whiten=white,
+                                         committed=np.r_[0:nup, nC:nC + nup], n_cur=nC,
+                                         past_gain_x=m_full[:, :n_p][:, ::-1].copy(),
+                                         past_gain_y=m_full[:, n_p:][:, ::-1].copy())
+        return self._bounded
 
     def _step(self, u: np.ndarray, hx: np.ndarray, hy: np.ndarray) -> np.ndarray:
         return u - self.past_gain_x @ hx - self.past_gain_y @ hy
