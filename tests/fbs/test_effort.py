@@ -222,6 +222,57 @@ def test_tight_bound_is_met_where_the_free_solve_breaks_it():
     err = np.abs(simulate_plant(prof, cmd)[:, :2] - traj[:, :2]).max()
     err0 = np.abs(simulate_plant(prof, traj)[:, :2] - traj[:, :2]).max()
     assert err < 0.5 * err0
+    # an input shaper's command meets this bound too (a convex combination of the plan): the bounded
+    # solve's optimum is far better than it (4 um vs MZV's 188; the lambda ladder alone kept 42 um)
+    shaped, _ = run(prof, "mzv", traj)
+    err_mzv = np.abs(simulate_plant(prof, shaped)[:, :2] - traj[:, :2]).max()
+    assert cartesian_excess(prof, traj, shaped) <= 1.0 + 1e-6
+    assert err < 0.1 * err_mzv and not fails
+
+
+@pytest.mark.parametrize("freq_hz,accel_mm_s2", [(20.0, 3600.0), (30.0, 3300.0)])
+def test_bounded_error_on_a_low_frequency_plant_is_a_fraction_of_the_shapers(freq_hz, accel_mm_s2):
+    """A slow plant needs a large correction: bounded at 1.1-1.2x the planned acceleration, the command
+    keeps nearly all of FBS's advantage over MZV (which meets the bound by construction).  Measured
+    max error um, free / bounded / MZV: 6.4 / 6.7 / 375 at 20 Hz, 2.7 / 3.4 / 259 at 30 Hz (the lambda
+    ladder alone: 22.8 and 148)."""
+    base = load_profile("cartesian_generic")
+    text = base.path.read_text().replace("46.0", str(freq_hz)).replace("42.5", str(freq_hz))
+    prof = parse_profile(text + f"\n[actuators]\naccel_mm_s2 = {accel_mm_s2}\nvelocity_mm_s = 200.0\n", base.path)
+    traj, _ = thesis_rectangle(150.0, 3000.0, 1e6)
+    from gcode_fbs.dynamics.simulate import simulate_plant  # noqa: PLC0415
+
+    def err(cmd):
+        return np.abs(simulate_plant(prof, cmd)[:, :2] - traj[:, :2]).max()
+
+    free, _ = run(prof, "fbs", traj, {"effort": "off"})
+    cmd, comp = run(prof, "fbs", traj, {"effort": "on"})
+    shaped, _ = run(prof, "mzv", traj)
+    assert cartesian_excess(prof, traj, free) > 1.02  # the bound is active
+    assert cartesian_excess(prof, traj, cmd) <= 1.0 + 1e-6 and comp.effort_failures() == []
+    assert err(cmd) < 0.05 * err(shaped)
+    assert err(cmd) < 1.5 * err(free) + 1e-3
+
+
+@pytest.mark.parametrize("profile_name,mode,options", [
+    ("cartesian_generic", "fbs", {"effort": "on"}),
+    ("hframe_ender5", "fbs-racking-robust", {}),
+])
+def test_bounded_stream_does_not_depend_on_chunking(profile_name, mode, options):
+    """The bounded windows (their preview checked, one step back kept open) commit the same command
+    however the input is cut into pushes."""
+    base = load_profile(profile_name)
+    if profile_name == "cartesian_generic":
+        prof = parse_profile(_profile_text("accel_mm_s2 = 3000.0\nvelocity_mm_s = 200.0\n"), base.path)
+        traj, _ = thesis_rectangle(150.0, 3000.0, 1e6)
+    else:
+        prof = base
+        traj, _ = thesis_rectangle(150.0, 1e4, 5e7)
+    one, comp = run(prof, mode, traj, options, chunk=traj.shape[0])
+    assert sum(sum(e.rungs.values()) for e in comp.core.limiters().values()) > 0  # windows were re-solved
+    for chunk in (37, 1000):
+        cut, _ = run(prof, mode, traj, options, chunk=chunk)
+        np.testing.assert_allclose(cut, one, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("profile_name,file_name,mode", [
@@ -269,3 +320,35 @@ def test_window_max_equals_the_windowed_maximum(seed):
         v = rng.normal(size=n + w - 1) * 10.0 ** rng.integers(-3, 4)
         want = np.array([v[j:j + w].max() for j in range(n)])
         np.testing.assert_array_equal(_window_max(v, n), want)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_bounded_solve_is_the_least_distance_optimum(seed):
+    """``min |z|`` s.t. ``lo <= f0 + C z <= hi`` against scipy's SLSQP on the same program: feasible,
+    and no longer than the independent optimum (to its tolerance)."""
+    import scipy.optimize  # noqa: PLC0415
+
+    from gcode_fbs.fbs.core.effort import bounded_solve  # noqa: PLC0415
+
+    rng = np.random.default_rng(seed)
+    n_rows, r = 60, 12
+    c = rng.normal(size=(n_rows, r)) * 10.0 ** rng.uniform(-1, 1, size=(n_rows, 1))
+    hi = rng.uniform(0.5, 2.0, n_rows)
+    lo = -rng.uniform(0.5, 2.0, n_rows)
+    # feasible by construction: f0 + C z* inside the bounds for some z*; many rows of f0 break them
+    inside = rng.uniform(0.1, 0.9, n_rows) * np.where(rng.random(n_rows) < 0.5, hi, lo)
+    f0 = inside - c @ (rng.normal(size=r) * 0.3)
+    assert ((f0 > hi) | (f0 < lo)).sum() >= 5
+    z, ok = bounded_solve(c, f0, lo, hi)
+    f = f0 + c @ z
+    assert ok and (f <= hi * (1 + 1e-9)).all() and (f >= lo * (1 + 1e-9)).all()
+    cons = [{"type": "ineq", "fun": lambda v: hi - f0 - c @ v, "jac": lambda v: -c},
+            {"type": "ineq", "fun": lambda v: f0 + c @ v - lo, "jac": lambda v: c}]
+    ref = scipy.optimize.minimize(lambda v: v @ v, np.zeros(r), jac=lambda v: 2 * v, constraints=cons,
+                                  method="SLSQP", options={"ftol": 1e-14, "maxiter": 500})
+    assert ref.success
+    assert np.linalg.norm(z) <= np.linalg.norm(ref.x) * (1 + 1e-6) + 1e-9
+    np.testing.assert_allclose(z, ref.x, rtol=0, atol=1e-5 * max(1.0, np.linalg.norm(ref.x)))
+    # within the bounds already: nothing to change
+    z0, ok0 = bounded_solve(c, np.clip(f0, lo, hi) * 0.5, lo, hi)
+    assert ok0 and np.array_equal(z0, np.zeros(r))

@@ -1,15 +1,25 @@
-"""Bounded actuator effort by construction (issue 16): a ladder of effort weights per window.
+"""Bounded actuator effort by construction (issue 16): a bounded window solve, then a ladder of effort weights.
 
-The window solve carries effort rows ``sqrt(lambda) D2 (N p - x_C)``
-(:func:`~.lti.effort_matrices`): the command's acceleration held near the planned
-one.  Each ``lambda`` of a short ladder is one more fixed window matrix.  Every window
-is solved first with the ladder's first rung (``lambda = 0``: the plain nominal or
-robust solve, the fast unrolled recursion); if the samples it commits break the
-bound, that window alone is solved again with the next rungs, in order, until one
-meets the bound; if even the last (the plan's own acceleration, nearly) does not,
-the window is recorded as a failure and keeps the last rung's command, the most
-bounded one.  The bound is checked on the committed 1 kHz samples in the stream's
-coordinates (an axis, a carriage), as second and first differences.
+Every window is solved first with the plain nominal or robust solve (the fast unrolled
+recursion).  If the samples it commits break the bound, or its whole solve (the
+coefficients it does not commit included) breaks it at a later sample of the window
+(the preview: a command that must then stop within the bound may not recover in the
+next window), that window alone is solved again by the bounded solve
+(:func:`bounded_solve`): the window's own least squares (Eq. B.3, or C.3 for the racking
+x solve) with the command's acceleration and velocity held within the bound at every
+sample of the window whose plan is known -- the constrained optimum, which holds only
+the samples that need it, at their bound.  If its committed samples still break the
+bound (the first samples of a window are nearly fixed by the committed past), the
+window before is solved again one rung higher and then this one (one step back), and
+last the ladder of effort rows ``sqrt(lambda) D2 (N p - x_C)``
+(:func:`~.lti.effort_matrices`, ``lambda`` in :data:`LADDER`; its last rung nearly
+follows the plan); a window that meets the bound on no rung is recorded as a failure
+and keeps the last rung's command.  The bound is checked on the committed 1 kHz samples
+in the stream's coordinates (an axis, a carriage), as second and first differences.
+
+Rungs (:meth:`~.lti.LtiFbsStream._rung`): 0 the plain solve, 1 the bounded solve, ``k >= 2``
+the ladder's ``LADDER[k - 1]``.  The delta's LPV windows (:mod:`gcode_fbs.fbs.delta.effort`)
+use the ladder alone.
 
 Nothing is clipped afterwards: every committed coefficient is a window solution,
 so the compensation of the windows around stays consistent (their recursion
@@ -108,17 +118,17 @@ def bounded_solve(c: np.ndarray, f0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
     tol = 1e-9
     z = np.zeros(c.shape[1])
     f = f0n
-    up = np.zeros(0, dtype=np.int64)
-    dn = np.zeros(0, dtype=np.int64)
+    held_up = np.zeros(f.size, dtype=bool)  # rows in the program: at most their upper bound
+    held_dn = np.zeros(f.size, dtype=bool)  # at least their lower bound
     for _ in range(passes):
-        new_up = np.setdiff1d(np.flatnonzero(f > hin + tol), up, assume_unique=True)
-        new_dn = np.setdiff1d(np.flatnonzero(f < lon - tol), dn, assume_unique=True)
-        if new_up.size == 0 and new_dn.size == 0:
+        new_up, new_dn = (f > hin + tol) & ~held_up, (f < lon - tol) & ~held_dn
+        if not (new_up.any() or new_dn.any()):
             break
-        up, dn = np.concatenate([up, new_up]), np.concatenate([dn, new_dn])
+        held_up |= new_up
+        held_dn |= new_dn
         # G z >= h: -C z >= f0 - hi (upper), C z >= lo - f0 (lower), aimed MARGIN inside
-        g = np.vstack([-cn[up], cn[dn]])
-        h = np.concatenate([f0n[up] - hin[up] * (1.0 - MARGIN), lon[dn] * (1.0 - MARGIN) - f0n[dn]])
+        g = np.vstack([-cn[held_up], cn[held_dn]])
+        h = np.concatenate([f0n[held_up] - hin[held_up] * (1.0 - MARGIN), lon[held_dn] * (1.0 - MARGIN) - f0n[held_dn]])
         e = np.vstack([g.T, h[None]])
         rhs = np.zeros(e.shape[0])
         rhs[-1] = 1.0

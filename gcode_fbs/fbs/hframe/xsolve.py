@@ -27,8 +27,17 @@ from ...safety import check_window_gain
 from ..core.bspline import uniform_kernel
 from ..core.cache import shared
 from ..core.filtered import TruncatedImpulse, filtered_kernel
-from ..core.lti import (BoundedParts, LtiFbsStream, effort_matrices, model_qr, past_count, recursion_fir, stacked_pinv,
-                        whitened_pinv, window_matrices)
+from ..core.lti import (
+    BoundedParts,
+    LtiFbsStream,
+    effort_matrices,
+    model_qr,
+    past_count,
+    recursion_fir,
+    stacked_pinv,
+    whitened_pinv,
+    window_matrices,
+)
 from ..core.settings import WindowSettings
 
 
