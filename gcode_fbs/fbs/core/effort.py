@@ -45,6 +45,9 @@ SLACK = 1e-9
 
 #: passes of the bounded solve (:func:`bounded_solve`): each adds the samples still over their bound
 PASSES = 8
+#: the samples a window's bound is checked and held on: its own committed ones and those of the next
+#: ``HORIZON_UPDATES - 1`` windows (its preview: :meth:`~.lti.LtiFbsStream._first_horizon_break`)
+HORIZON_UPDATES = 2
 #: where the bounded solve aims a held sample: this far inside its bound (relative)
 MARGIN = 1e-6
 

@@ -462,13 +462,16 @@ class LtiFbsStream(WindowStream):
     def _rate_parts(self):
         """The solver's :class:`BoundedParts` and the command's rates over a window's samples with a known
         plan (``J L - 1 ..``, ``n_s`` of them: :func:`~.effort.rate_rows`), and ``C`` of :func:`~.effort.bounded_solve`."""
-        from .effort import PLAN_WINDOW, rate_rows  # noqa: PLC0415
+        from .effort import HORIZON_UPDATES, PLAN_WINDOW, rate_rows  # noqa: PLC0415
 
         bp = self.solver.bounded_parts()
         L = self._L
-        # the plan (and an H-frame's other axis) is known to the window's last row: the bound's check
-        # of sample s reads the plan to s + 1 + W, so the rates are taken to row0 + L_C - 2 - W
-        n_s = min(self.row0 + self._LC - PLAN_WINDOW, bp.n_cur * L)
+        # the samples the window commits and those the next window commits (a state it must leave
+        # recoverable); not further: the end of a window's solve is barely determined (its last
+        # coefficients are hardly seen in its rows) and asks any rate there.  The plan (and an
+        # H-frame's other axis) is known to the window's last row, and the bound's check of sample s
+        # reads it to s + 1 + W: at most row0 + L_C - 2 - W
+        n_s = min(self.row0 + self._LC - PLAN_WINDOW, bp.n_cur * L, HORIZON_UPDATES * self._nup * L + 1)
         rows = bp.rate_rows.get(n_s)
         if rows is None:
             n_back = self._m + 2
