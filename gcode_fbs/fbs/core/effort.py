@@ -1,21 +1,23 @@
 """Bounded actuator effort by construction (issue 16): a bounded window solve, then a ladder of effort weights.
 
 Every window is solved first with the plain nominal or robust solve (the fast unrolled
-recursion).  If the samples it commits break the bound, or its whole solve (the
-coefficients it does not commit included) breaks it at a later sample of the window
-(the preview: a command that must then stop within the bound may not recover in the
-next window), that window alone is solved again by the bounded solve
-(:func:`bounded_solve`): the window's own least squares (Eq. B.3, or C.3 for the racking
-x solve) with the command's acceleration and velocity held within the bound at every
-sample of the window whose plan is known -- the constrained optimum, which holds only
-the samples that need it, at their bound.  If its committed samples still break the
-bound (the first samples of a window are nearly fixed by the committed past), the
-window before is solved again one rung higher and then this one (one step back), and
-last the ladder of effort rows ``sqrt(lambda) D2 (N p - x_C)``
-(:func:`~.lti.effort_matrices`, ``lambda`` in :data:`LADDER`; its last rung nearly
-follows the plan); a window that meets the bound on no rung is recorded as a failure
-and keeps the last rung's command.  The bound is checked on the committed 1 kHz samples
-in the stream's coordinates (an axis, a carriage), as second and first differences.
+recursion).  If the samples it commits break the bound, that window is solved again by
+the bounded solve (:func:`bounded_solve`): the window's own least squares (Eq. B.3, or
+C.3 for the racking x solve) with the command's acceleration and velocity held within
+the bound at every sample it commits and at those the next window commits (its
+preview) -- the constrained optimum, which holds only the samples that need it, at their
+bound.  The first window of a stretch that needs the bound steps back first: the window
+before (free, its samples kept open) is solved bounded too, since its preview reaches
+this window's samples (a free command ahead of the plan that must then stop at a corner
+within the bound may leave no recovery: 1 mm of error on the thesis rectangle at the
+planned limits without it).  If the committed samples still break the bound (the
+first samples of a window are nearly fixed by the committed past), the window before
+goes one rung higher and this one is solved again, up to the ladder of effort rows
+``sqrt(lambda) D2 (N p - x_C)`` (:func:`~.lti.effort_matrices`, ``lambda`` in
+:data:`LADDER`; its last rung nearly follows the plan); a window that meets the bound
+on no rung is recorded as a failure and keeps the last rung's command.  The bound is
+checked on the committed 1 kHz samples in the stream's coordinates (an axis, a
+carriage), as second and first differences.
 
 Rungs (:meth:`~.lti.LtiFbsStream._rung`): 0 the plain solve, 1 the bounded solve, ``k >= 2``
 the ladder's ``LADDER[k - 1]``.  The delta's LPV windows (:mod:`gcode_fbs.fbs.delta.effort`)
@@ -45,8 +47,9 @@ SLACK = 1e-9
 
 #: passes of the bounded solve (:func:`bounded_solve`): each adds the samples still over their bound
 PASSES = 8
-#: the samples a window's bound is checked and held on: its own committed ones and those of the next
-#: ``HORIZON_UPDATES - 1`` windows (its preview: :meth:`~.lti.LtiFbsStream._first_horizon_break`)
+#: the samples the bounded solve holds within the bound: the window's own committed ones and those
+#: the next ``HORIZON_UPDATES - 1`` windows commit (its preview; not to the window's end, where the
+#: solve is barely determined)
 HORIZON_UPDATES = 2
 #: where the bounded solve aims a held sample: this far inside its bound (relative)
 MARGIN = 1e-6

@@ -486,47 +486,6 @@ class LtiFbsStream(WindowStream):
         a_lo, a_hi, v_lo, v_hi = eff.limits(i0, n, self._plan(i0, i0 + n))
         return np.concatenate([a_lo * (dt * dt), v_lo * dt]), np.concatenate([a_hi * (dt * dt), v_hi * dt])
 
-    def _past_effects(self, bp, js: np.ndarray) -> np.ndarray:
-        """``M p_P`` (:meth:`_past_effect`) of the windows at coefficients ``js`` (evenly spaced by ``n_up``)."""
-        n_p, nup = bp.n_past, self._nup
-        gains = [bp.past_gain] if bp.past_gain_x is None else [bp.past_gain_x, bp.past_gain_y]
-        out = 0.0
-        for k, g in enumerate(gains):
-            c = self._coef_seq(int(js[0]) - n_p, int(js[-1]), k)
-            out = out + np.lib.stride_tricks.sliding_window_view(c, n_p)[::nup] @ g.T
-        return out
-
-    def _first_horizon_break(self, j0: int, n: int) -> int | None:
-        """The first of the windows ``j0, j0 + n_up, ...`` (``n``, their coefficients committed) whose own
-        whole solve breaks the bound at a sample it sees (:meth:`_rate_parts`), or None.
-
-        A window that commits samples within the bound but whose preview asks more than the bound a
-        little later leaves the next window a state it may not recover from within it (a command
-        ahead of the plan that must stop at a corner): such a window is solved bounded already."""
-        from .effort import SLACK  # noqa: PLC0415
-
-        bp, e_c, e_p, _, n_back, n_s = self._rate_parts()
-        L, nup, eff = self._L, self._nup, self.effort
-        js = j0 + np.arange(n) * nup
-        p = self._window_inputs(js * L + self.row0, bp) - self._past_effects(bp, js)  # (n, n_var)
-        back = np.lib.stride_tricks.sliding_window_view(self._coef_seq(j0 - n_back, int(js[-1]), 0), n_back)[::nup]
-        f = p[:, :bp.n_cur] @ e_c.T + back @ e_p.T  # (n, 2 n_s)
-        dt = eff.dt_s
-        i0 = j0 * L - 1
-        span = (n - 1) * nup * L + n_s
-        floor = getattr(eff.bound, "floor", None)
-        if floor is not None:
-            fa, fv = floor(i0, i0 + span)
-            if np.abs(f[:, :n_s]).max() <= fa * dt * dt and np.abs(f[:, n_s:]).max() <= fv * dt:
-                return None
-        lo, hi = self._rate_limits(i0, span)
-        idx = (np.arange(n) * (nup * L))[:, None] + np.arange(n_s)[None, :]
-        idx = np.concatenate([idx, idx + span], axis=1)
-        lo, hi = lo[idx], hi[idx]
-        tol = np.concatenate([np.full(n_s, 1e-6 * dt * dt), np.full(n_s, 1e-9 * dt)])
-        bad = ((f > hi + SLACK * np.abs(hi) + tol) | (f < lo - SLACK * np.abs(lo) - tol)).any(axis=1)
-        return int(np.argmax(bad)) if bad.any() else None
-
     def _constrained(self, j: int) -> None:
         """Store window ``j``'s coefficients from the bounded solve (:func:`~.effort.bounded_solve`): the
         stream's own least squares with the command's acceleration and velocity held within the bound
@@ -606,11 +565,7 @@ class LtiFbsStream(WindowStream):
                 for w in range(n):
                     self._loop_step(bx[w], j0 + w * nup)
             bad = self._violation(j0, j0 + n * nup)
-            # windows before the first one that breaks the bound, in its committed samples or its preview
-            keep = n if bad is None else (bad[0] + 1 - j0 * L) // (nup * L)
-            ahead = self._first_horizon_break(j0, keep) if keep else None
-            if ahead is not None:
-                keep = ahead
+            keep = n if bad is None else (bad[0] + 1 - j0 * L) // (nup * L)  # windows before the first that breaks it
             if keep == n:
                 if u is not None:
                     h = self._u_hist.shape[0]
@@ -633,8 +588,15 @@ class LtiFbsStream(WindowStream):
                 prev = (j0 + (keep - 1) * nup, self._u_hist, 0)  # the loop path keeps no u history
             j = j0 + keep * nup
             hist_j = self._u_hist
-            u_eff, ok, rung = self._bounded_window(j, record=False)
-            if not ok and prev is not None and prev[0] == j - nup and prev[2] < top:
+            step = prev is not None and prev[0] == j - nup
+            if step and prev[2] == 0:
+                # the first window of a stretch that needs the bound: the window before (free) may have
+                # left it a state it cannot recover from within the bound (a command ahead of the plan
+                # that must stop at a corner); that window's bounded solve sees this one's samples
+                ok = False
+            else:
+                u_eff, ok, rung = self._bounded_window(j, record=False)
+            if not ok and step and prev[2] < top:
                 # one step back: the window before one rung higher (not at once the last: each rung
                 # costs compensation), then this one again, until this one meets the bound
                 r = prev[2] + 1
