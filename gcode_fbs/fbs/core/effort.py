@@ -1,15 +1,27 @@
-"""Bounded actuator effort by construction (issue 16): a ladder of effort weights per window.
+"""Bounded actuator effort by construction (issue 16): a bounded window solve, then a ladder of effort weights.
 
-The window solve carries effort rows ``sqrt(lambda) D2 (N p - x_C)``
-(:func:`~.lti.effort_matrices`): the command's acceleration held near the planned
-one.  Each ``lambda`` of a short ladder is one more fixed window matrix.  Every window
-is solved first with the ladder's first rung (``lambda = 0``: the plain nominal or
-robust solve, the fast unrolled recursion); if the samples it commits break the
-bound, that window alone is solved again with the next rungs, in order, until one
-meets the bound; if even the last (the plan's own acceleration, nearly) does not,
-the window is recorded as a failure and keeps the last rung's command, the most
-bounded one.  The bound is checked on the committed 1 kHz samples in the stream's
-coordinates (an axis, a carriage), as second and first differences.
+Every window is solved first with the plain nominal or robust solve (the fast unrolled
+recursion).  If the samples it commits break the bound, that window is solved again by
+the bounded solve (:func:`bounded_solve`): the window's own least squares (Eq. B.3, or
+C.3 for the racking x solve) with the command's acceleration and velocity held within
+the bound at every sample it commits and at those the next window commits (its
+preview) -- the constrained optimum, which holds only the samples that need it, at their
+bound.  The first window of a stretch that needs the bound steps back first: the window
+before (free, its samples kept open) is solved bounded too, since its preview reaches
+this window's samples (a free command ahead of the plan that must then stop at a corner
+within the bound may leave no recovery: 1 mm of error on the thesis rectangle at the
+planned limits without it).  If the committed samples still break the bound (the
+first samples of a window are nearly fixed by the committed past), the window before
+goes one rung higher and this one is solved again, up to the ladder of effort rows
+``sqrt(lambda) D2 (N p - x_C)`` (:func:`~.lti.effort_matrices`, ``lambda`` in
+:data:`LADDER`; its last rung nearly follows the plan); a window that meets the bound
+on no rung is recorded as a failure and keeps the last rung's command.  The bound is
+checked on the committed 1 kHz samples in the stream's coordinates (an axis, a
+carriage), as second and first differences.
+
+Rungs (:meth:`~.lti.LtiFbsStream._rung`): 0 the plain solve, 1 the bounded solve, ``k >= 2``
+the ladder's ``LADDER[k - 1]``.  The delta's LPV windows (:mod:`gcode_fbs.fbs.delta.effort`)
+use the ladder alone.
 
 Nothing is clipped afterwards: every committed coefficient is a window solution,
 so the compensation of the windows around stays consistent (their recursion
@@ -33,6 +45,15 @@ PLAN_WINDOW = 2
 #: relative slack of the check (rounding of the second difference)
 SLACK = 1e-9
 
+#: passes of the bounded solve (:func:`bounded_solve`): each adds the samples still over their bound
+PASSES = 8
+#: the samples the bounded solve holds within the bound: the window's own committed ones and those
+#: the next ``HORIZON_UPDATES - 1`` windows commit (its preview; not to the window's end, where the
+#: solve is barely determined)
+HORIZON_UPDATES = 2
+#: where the bounded solve aims a held sample: this far inside its bound (relative)
+MARGIN = 1e-6
+
 
 def _window_max(v: np.ndarray, n: int) -> np.ndarray:
     """``max(v[i .. i + 2 W])`` for ``i < n`` (``W = PLAN_WINDOW``), by shifts (short windows)."""
@@ -48,6 +69,83 @@ def _over(v, n: int) -> np.ndarray:
     if a.shape == (n,):
         return a
     return np.full(n, float(a)) if a.ndim == 0 else np.broadcast_to(a, (n,))
+
+
+def rate_rows(kernel: np.ndarray, knot_spacing: int, n_cur: int, n_back: int, n_samples: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """The command's second and first differences at window ``J``'s samples ``J L - 1 + t``, ``t < n_samples``.
+
+    Returns ``(E_C, E_P)``, each ``(2 n_samples, .)``: rows ``t`` the second difference
+    ``c(s+1) - 2 c(s) + c(s-1)``, rows ``n_samples + t`` the first ``c(s+1) - c(s)`` (as
+    :meth:`EffortLimiter.violation` takes them, per sample: mm per sample squared, mm per
+    sample), of the spline ``c = N p`` (``kernel``: :func:`~.bspline.uniform_kernel`) for the
+    current coefficients ``J .. J + n_cur - 1`` (``E_C``) and the ``n_back`` before, oldest first (``E_P``).
+    """
+    from .filtered import shifted_columns  # noqa: PLC0415
+
+    L = int(knot_spacing)
+    rows = np.arange(-2, n_samples)  # samples J L - 2 .. J L + n_samples - 1
+    out = []
+    for shifts in (np.arange(n_cur) * L, (np.arange(n_back) - n_back) * L):
+        c = shifted_columns(kernel, rows, shifts)
+        out.append(np.vstack([c[2:] - 2.0 * c[1:-1] + c[:-2], c[2:] - c[1:-1]]))
+    return out[0], out[1]
+
+
+def bounded_solve(c: np.ndarray, f0: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                  passes: int = PASSES) -> tuple[np.ndarray, bool]:
+    """The window's least squares with its command's rates held within bounds (a least-distance program).
+
+    With ``A = U S V^T`` the window's (weighted, stacked) model rows, ``p = p0 + V S^-1 z`` changes
+    the window's squared error by exactly ``|z|^2`` (``p0`` the free solve, Eq. B.3: ``A^T (A p0 - b) = 0``),
+    and the command's rates by ``C z`` (``C = E V S^-1``).  The constrained least squares is then
+    ``min |z|`` subject to ``lo <= f0 + C z <= hi``: Lawson and Hanson's least-distance program,
+    solved through one non-negative least squares (``scipy.optimize.nnls``) on the rows that break
+    their bound; rows that break it after are added, for at most ``passes`` rounds.
+
+    Parameters
+    ----------
+    c : ndarray (n_rows, r)
+        ``C``.
+    f0, lo, hi : ndarray (n_rows,)
+        The free solve's rates and their bounds, ``lo <= 0 <= hi``.
+
+    Returns
+    -------
+    z : ndarray (r,)
+    ok : bool
+        Every row within its bound (to the check's rounding).
+    """
+    import scipy.optimize  # noqa: PLC0415
+
+    sc = 1.0 / np.maximum(np.maximum(hi, -lo), 1e-300)  # rows in units of their bound
+    f0n, lon, hin = f0 * sc, lo * sc, hi * sc
+    cn = c * sc[:, None]
+    tol = 1e-9
+    z = np.zeros(c.shape[1])
+    f = f0n
+    held_up = np.zeros(f.size, dtype=bool)  # rows in the program: at most their upper bound
+    held_dn = np.zeros(f.size, dtype=bool)  # at least their lower bound
+    for _ in range(passes):
+        new_up, new_dn = (f > hin + tol) & ~held_up, (f < lon - tol) & ~held_dn
+        if not (new_up.any() or new_dn.any()):
+            break
+        held_up |= new_up
+        held_dn |= new_dn
+        # G z >= h: -C z >= f0 - hi (upper), C z >= lo - f0 (lower), aimed MARGIN inside
+        g = np.vstack([-cn[held_up], cn[held_dn]])
+        h = np.concatenate([f0n[held_up] - hin[held_up] * (1.0 - MARGIN), lon[held_dn] * (1.0 - MARGIN) - f0n[held_dn]])
+        e = np.vstack([g.T, h[None]])
+        rhs = np.zeros(e.shape[0])
+        rhs[-1] = 1.0
+        u, _ = scipy.optimize.nnls(e, rhs, maxiter=50 * e.shape[1])
+        res = e @ u - rhs
+        if abs(res[-1]) < 1e-12:  # infeasible (to rounding): keep the last solution
+            break
+        z = -res[:-1] / res[-1]
+        f = f0n + cn @ z
+    ok = bool(np.all((f <= hin + tol) & (f >= lon - tol)))
+    return z, ok
 
 
 @dataclass(frozen=True, slots=True)
