@@ -29,7 +29,8 @@ from .core.filtered import truncate_impulse
 from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
-_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes")
+_EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes",
+                  "robust_corners")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -228,6 +229,13 @@ ROBUST_WEIGHT = 0.5
 #: at 3 -- below MZV everywhere, but the nominal fit doubles and on the thesis rectangle at f x1.2 the
 #: tilted fit loses to the nominal fbs: left at 0 there.
 ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
+#: the H-frame's robust model set (option ``robust_corners``): ``modes``, each mode's band points alone
+#: (:func:`~.core.robust.band_corners`), or ``joint``, the four corners with every mode off at once
+#: (:func:`~.core.robust.joint_corners`).  Measured (``simulate --mismatch`` on the high-speed rectangle, max
+#: contour error um, effort bound on; nominal / worst over f x0.9..1.1 (all modes and each alone) x damping
+#: x0.5, 1, 2): modes 22.1 / 73.1 (all f x0.9 damping x2), joint 32.2 / 50.7 (all f x0.9 damping x0.5).  Issue
+#: 16 asks for <= 10 / <= 50: neither meets both, so the default stays the set with the lower nominal error.
+HFRAME_ROBUST_CORNERS = "modes"
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
 
@@ -445,7 +453,10 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     unc = getattr(profile, "uncertainty", {}) or {}
     x_models = theta_models = None
     if robust:
-        x_models, theta_models = memo(_racking_models, d, unc, settings, weight, tilt)
+        corners = str(extra.get("robust_corners", HFRAME_ROBUST_CORNERS))
+        if corners not in ("modes", "joint"):
+            raise CompensationError(f"robust_corners must be 'modes' or 'joint', got {corners!r}")
+        x_models, theta_models = memo(_racking_models, d, unc, settings, weight, tilt, corners)
         solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x", tilt),
                    "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y", tilt)}
     eff = None
@@ -470,14 +481,47 @@ def build_fbs_racking_robust(profile: Any, options: dict) -> FbsCompensator:
     return build_fbs_racking(profile, options, "fbs-racking-robust", robust=True)
 
 
-def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float, tilt: float = 0.0):
+def _hframe_bands(d: Any, unc: dict) -> tuple[list, list, list]:
+    """The declared bands of the x modes, the y modes and the racking mode (the default band where none is)."""
+    from .core.robust import DEFAULT_BAND, mode_count  # noqa: PLC0415
+
+    out = []
+    for key, plant in (("x", d.gxx), ("y", d.gyy)):
+        n = mode_count(plant)
+        bands = list(unc.get(key, ())) or [DEFAULT_BAND]
+        out.append((bands + [bands[-1]] * n)[:n])
+    has_racking = d.racking_mode is not None or mode_count(d.gxtheta)
+    out.append((list(unc.get("racking", ())) or [DEFAULT_BAND])[:1] if has_racking else [])
+    return tuple(out)
+
+
+def _joint_variants(d: Any, unc: dict, tilt: float) -> tuple[list, list[float]]:
+    """The H-frame at the four corners with every mode off at once (:func:`~.core.robust.joint_corners`) and each
+    one's relative weight, its x mode's frequency factor to the minus ``tilt``."""
+    from .core.robust import joint_corners, scale_hframe  # noqa: PLC0415
+
+    bx, by, br = _hframe_bands(d, unc)
+    variants, rel = [], []
+    for c in joint_corners(bx + by + br):
+        fx, fy, fr = c[:len(bx)], c[len(bx):len(bx) + len(by)], c[len(bx) + len(by):]
+        variants.append(scale_hframe(d, x=fx, y=fy, racking=fr[0] if fr else (1.0, 1.0)))
+        rel.append(float(fx[0][0] if fx else c[0][0]) ** -float(tilt))
+    return variants, rel
+
+
+def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float, tilt: float = 0.0,
+                    which: str = "modes"):
     """(x, theta, y) impulses and weights of the fixed-lever x solve's model set -- the nominal plant and the
-    band points of each of the x, y and racking modes alone (:func:`~.core.robust.scale_hframe`) -- and the
-    racking models (``Gxθ`` (b, a), weight) whose weighted mean angle the y solve cancels."""
+    band points of each of the x, y and racking modes alone (``which="modes"``) or the four corners with
+    every mode off at once (``"joint"``; :func:`~.core.robust.scale_hframe`) -- and the racking models
+    (``Gxθ`` (b, a), weight) whose weighted mean angle the y solve cancels."""
     from .core.robust import DEFAULT_BAND, band_corners, corner_weights, mode_count, scale_hframe  # noqa: PLC0415
 
     variants = [d]
     rel = [1.0]
+    if which == "joint":
+        more, w = _joint_variants(d, unc, tilt)
+        return _racking_impulses(d, variants + more, rel + w, settings, weight)
     for key in ("x", "y"):
         plant = d.gxx if key == "x" else d.gyy
         n = mode_count(plant)
@@ -493,6 +537,11 @@ def _racking_models(d: Any, unc: dict, settings: WindowSettings, weight: float, 
         corners = band_corners(bands[:1])
         variants += [scale_hframe(d, racking=f[0]) for f in corners]
         rel += corner_weights(corners, tilt)
+    return _racking_impulses(d, variants, rel, settings, weight)
+
+
+def _racking_impulses(d: Any, variants: list, rel: list[float], settings: WindowSettings, weight: float):
+    """:func:`_racking_models`'s result for the H-frame ``variants`` (the nominal ``d`` first), relative weights ``rel``."""
     tol = settings.impulse_tolerance
     try:
         xs = [truncate_impulse(v.gxx, tol) for v in variants]

@@ -11,12 +11,14 @@ from gcode_fbs import compensation
 from gcode_fbs.dynamics.hframe import racking_lti
 from gcode_fbs.dynamics.lti import CartesianDynamics, DiscreteLTI
 from gcode_fbs.dynamics.simulate import simulate_plant
+from gcode_fbs.errors import CompensationError
 from gcode_fbs.fbs.core.filtered import truncate_impulse
 from gcode_fbs.fbs.core.lti import LtiWindowSolver
 from gcode_fbs.fbs.core.robust import (
     Band,
     band_corners,
     corner_weights,
+    joint_corners,
     robust_models,
     robust_set,
     scale_hframe,
@@ -101,6 +103,14 @@ def _zero_band(name: str):
     return parse_profile("\n".join(out) + "\n", load_profile(name).path)
 
 
+def test_joint_corners_put_every_mode_at_the_same_end_of_its_own_band():
+    pts = joint_corners([Band(0.1, (0.5, 2.0)), Band(0.2, (1.0, 1.0))])
+    assert pts == [[(0.9, 0.5), (0.8, 1.0)], [(0.9, 2.0), (0.8, 1.0)], [(1.1, 0.5), (1.2, 1.0)], [(1.1, 2.0), (1.2, 1.0)]]
+    assert joint_corners([Band(0.0, (1.0, 1.0))] * 3) == []
+    # no frequency band: the two damping corners once each
+    assert joint_corners([Band(0.0, (0.5, 2.0))]) == [[(1.0, 0.5)], [(1.0, 2.0)]]
+
+
 @pytest.mark.parametrize("name,robust,nominal", [("cartesian_generic", "fbs-robust", "fbs"),
                                                  ("hframe_ender5", "fbs-racking-robust", "fbs-racking")])
 def test_robust_solve_at_zero_uncertainty_equals_the_nominal_one(name, robust, nominal):
@@ -110,6 +120,9 @@ def test_robust_solve_at_zero_uncertainty_equals_the_nominal_one(name, robust, n
         150.0, 3000.0, 1e6, corner_mm=(50.0, 50.0))
     for effort in ("on", "off"):
         assert np.array_equal(run(prof, robust, traj, {"effort": effort}), run(prof, nominal, traj, {"effort": effort}))
+    if prof.kind == "hframe":  # the joint model set is empty too
+        assert np.array_equal(run(prof, robust, traj, {"effort": "off", "robust_corners": "joint"}),
+                              run(prof, nominal, traj, {"effort": "off"}))
 
 
 # --- a plant off by the declared band -------------------------------------------------------------
@@ -134,6 +147,31 @@ def test_hframe_robust_within_the_stated_error_over_the_band(hframe, high_speed)
         worst_n = max(worst_n, max_contour_um(plant, nominal, traj, verts))
     assert worst_r <= HFRAME_BAND_MAX_UM
     assert worst_r < 0.5 * worst_n  # the nominal solve, unbounded, loses to it over the band
+
+
+#: the joint set's stated worst case at the four all-modes corners on the thesis rectangle (measured 36.9 um at
+#: f x0.9 damping x2; the per-mode set 55.2 there, 16.8 / 25.7 um at the nominal plant)
+HFRAME_JOINT_CORNER_MAX_UM = 40.0
+
+
+def test_hframe_joint_corners_lower_the_error_where_every_mode_is_off(hframe, high_speed):
+    traj, verts = high_speed
+    cmds = {c: run(hframe, "fbs-racking-robust", traj, {"robust_corners": c, "effort": "off"}) for c in ("modes", "joint")}
+    worst = dict.fromkeys(cmds, 0.0)
+    for f, s in ((0.9, 2.0), (0.9, 0.5), (1.1, 0.5)):
+        plant = dataclasses.replace(hframe, dynamics=_hframe_off(hframe.dynamics, fx=f, fy=f, fr=f, s=s))
+        for c, cmd in cmds.items():
+            worst[c] = max(worst[c], max_contour_um(plant, cmd, traj, verts))
+    assert worst["joint"] <= HFRAME_JOINT_CORNER_MAX_UM
+    assert worst["joint"] < 0.8 * worst["modes"]
+    # ... and the price: the nominal plant's error rises (the default keeps the per-mode set)
+    nominal = {c: max_contour_um(hframe, cmd, traj, verts) for c, cmd in cmds.items()}
+    assert nominal["modes"] < nominal["joint"] < 2 * nominal["modes"]
+
+
+def test_unknown_robust_corners_is_refused(hframe):
+    with pytest.raises(CompensationError, match="robust_corners must be 'modes' or 'joint'"):
+        compensation.build("fbs-racking-robust", hframe, {"robust_corners": "all"})
 
 
 def test_cartesian_robust_beats_nominal_at_the_band_edge():

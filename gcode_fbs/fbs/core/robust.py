@@ -144,6 +144,21 @@ def band_corners(bands: Sequence[Any], combined: bool = False) -> list[list[tupl
     return out
 
 
+def joint_corners(bands: Sequence[Any]) -> list[list[tuple[float, float]]]:
+    """Factor lists ``[(f_i, s_i) per mode]`` of the four corners where every mode is off at once: each mode
+    at the same end of its own band, frequency ``1 - tol_i`` or ``1 + tol_i`` and damping ``lo_i`` or ``hi_i``
+    (the points ``simulate --mismatch`` scales all plant modes together to; the worst of the per-mode set
+    :func:`band_corners` is one of them).  Corners equal to the nominal are left out, as are repeats."""
+    out: list[list[tuple[float, float]]] = []
+    for sf in (-1.0, 1.0):
+        for side in (0, 1):
+            c = [(1.0 + sf * float(b.freq_tolerance), float(b.damping_scale[side])) for b in bands]
+            if all(v == (1.0, 1.0) for v in c) or c in out:
+                continue
+            out.append(c)
+    return out
+
+
 def corner_weights(corners: Sequence[Sequence[tuple[float, float]]], tilt: float = 0.0) -> list[float]:
     """Relative weight of each band corner: ``prod_i f_i ** -tilt`` over its modes' frequency factors.
 
