@@ -38,7 +38,9 @@ the nominal solves.  The robust modes keep the emitted command within the profil
 default: they stay the thesis's controllers, ``builders.NOMINAL_EFFORT``); options
 ``effort=on|off``, ``robust=on|off`` (override),
 ``robust_weight`` (each band model's weight against the nominal's 1), ``robust_tilt``
-(the corners' weight times ``f ** -tilt``: toward the harder, lower band edge), ``y_reserve``
+(the corners' weight times ``f ** -tilt``: toward the harder, lower band edge), ``robust_corners``
+(H-frame: ``modes``, each mode's band points alone, or ``joint``, the four corners with every mode
+off at once), ``y_reserve``
 (H-frame: the share of a belt's margin x leaves to y), ``effort_axes=on`` (H-frame: bound
 x and y per axis instead of per belt).
 
