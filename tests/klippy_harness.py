@@ -206,6 +206,10 @@ class KlippyRun:
     dump: str                  # parsedump's text of the MCU command stream
     log: str
     returncode: int
+    #: with ``moves=True``: one row per move klippy's toolhead timed (every G1 that moves XYZ or E, in order):
+    #: print time of its start, its duration (accel_t + cruise_t + decel_t), start / cruise / end speed, and 1
+    #: for a kinematic move (0: extrude-only), from ToolHead._process_moves
+    moves: np.ndarray | None = None
 
 
 #: A rest that batch mode needs before the first move (print-time seconds).  klippy's batch
@@ -251,9 +255,11 @@ _ERROR = re.compile(r"^(?:!! .*|.*(?:exceeds|Must home|out of range|[Ee]rror|Unk
 #: serial queue's writer thread put every queued message in the file.  Unpatched, klippy stops that thread at
 #: the end of the input without waiting for it, so on a loaded machine the last messages (the last moves'
 #: steps) were missing from some runs (measured: 4 or 88 of 1480 dump lines lost in 3 of 10 runs of the same
-#: file): the bimodal survival of print2 (0.8905 against 0.92).
+#: file): the bimodal survival of print2 (0.8905 against 0.92).  With $GCODE_FBS_KLIPPY_MOVES set it also
+#: logs each move's timing as toolhead.ToolHead._process_moves queued it (observation only: it calls the
+#: original and reads the moves' fields afterwards).
 _RUNNER = """
-import re, runpy, sys, time
+import os, re, runpy, sys, time
 from klippy import serialhdl
 _disconnect = serialhdl.SerialReader.disconnect
 def _drained_disconnect(self):
@@ -267,14 +273,30 @@ def _drained_disconnect(self):
             time.sleep(0.002)
     _disconnect(self)
 serialhdl.SerialReader.disconnect = _drained_disconnect
+if os.environ.get("GCODE_FBS_KLIPPY_MOVES"):
+    from klippy import toolhead
+    _process_moves = toolhead.ToolHead._process_moves
+    _moves_log = open(os.environ["GCODE_FBS_KLIPPY_MOVES"], "w")
+    def _logged_process_moves(self, moves):
+        _process_moves(self, moves)
+        dur = [m.accel_t + m.cruise_t + m.decel_t for m in moves]
+        t = self.print_time - sum(dur)  # the moves end where print_time is now (_update_move_time)
+        for m, d in zip(moves, dur):
+            _moves_log.write("%r %r %r %r %r %d\\n" % (t, d, m.start_v, m.cruise_v, m.end_v, m.is_kinematic_move))
+            t += d
+        _moves_log.flush()
+    toolhead.ToolHead._process_moves = _logged_process_moves
 sys.argv = ["klippy"] + sys.argv[1:]
 runpy.run_module("klippy.klippy", run_name="__main__", alter_sys=True)
 """
 
 
 def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0, 0.0, 0.0),
-               workdir: str | os.PathLike | None = None) -> KlippyRun:
-    """Run ``gcode`` through klippy in batch mode with ``cfg`` and dump the MCU stream."""
+               workdir: str | os.PathLike | None = None, moves: bool = False) -> KlippyRun:
+    """Run ``gcode`` through klippy in batch mode with ``cfg`` and dump the MCU stream.
+
+    ``moves``: also log how klippy's toolhead timed every move (:attr:`KlippyRun.moves`).
+    """
     why = installed()
     if why:
         raise RuntimeError(why)
@@ -286,6 +308,9 @@ def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0
         shutil.copyfile(cfg, t / "printer.cfg")
         env = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
         env.pop("PYTHONPATH", None)
+        env.pop("GCODE_FBS_KLIPPY_MOVES", None)
+        if moves:
+            env["GCODE_FBS_KLIPPY_MOVES"] = str(t / "moves.txt")
         res = subprocess.run([str(py), "-c", _RUNNER, str(t / "printer.cfg"), "-i", str(t / "in.gcode"),
                               "-o", str(t / "out.serial"), "-d", str(t / "mcu.dict"), "-l", str(t / "klippy.log")],
                              cwd=src, capture_output=True, text=True, timeout=_TIMEOUT_S, env=env,
@@ -299,9 +324,12 @@ def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0
                                cwd=src, capture_output=True, text=True, timeout=_TIMEOUT_S, env=env,
                                stdin=subprocess.DEVNULL)
             dump = d.stdout
+        timed = None
+        if moves and (t / "moves.txt").exists():
+            timed = np.loadtxt(t / "moves.txt", ndmin=2).reshape(-1, 6)
     errors = [e for e in _ERROR.findall(log) if "Traceback" not in e]
     return KlippyRun(errors=errors, print_time_s=float(m[-1]) - BATCH_LEAD_IN_S if m else None, dump=dump, log=log,
-                     returncode=res.returncode)
+                     returncode=res.returncode, moves=timed)
 
 
 # --- klippy's motion, and the comparison with ours ---------------------------------------
@@ -368,6 +396,50 @@ def step_span_s(xyz_mm: np.ndarray, profile) -> float:
     return 0.0 if moved.size == 0 else float(moved[-1] - moved[0]) * profile.sample_period_s
 
 
+#: A G1 counts as re-timed when klippy's time for it differs from its own by more than this (as the
+#: firmware models' rule check, simulation/firmware_check.RETIME_TOLERANCE_S).
+RETIME_TOLERANCE_S = 0.005
+
+
+@dataclasses.dataclass
+class MoveTiming:
+    """Each timed G1's own duration (its length over its F) against the time klippy's toolhead gave it."""
+
+    own_s: np.ndarray          # (n,) per move (klippy's order: every G1 that moves XYZ or E)
+    klippy_s: np.ndarray       # (n,)
+    lines: list                # each move's line in the timed file
+    dwell_s: float             # the file's G4 time
+    file_s: float              # own_s.sum() + dwell_s: the time the file plans
+    klippy_span_s: float       # klippy: first move's start to the last move's end (its dwells and flushes included)
+
+    @property
+    def retimed(self) -> np.ndarray:
+        return np.abs(self.klippy_s - self.own_s) > RETIME_TOLERANCE_S
+
+    def worst(self) -> tuple[int, float, float]:
+        """(line, own s, klippy s) of the move klippy re-times most."""
+        k = int(np.argmax(np.abs(self.klippy_s - self.own_s)))
+        return self.lines[k], float(self.own_s[k]), float(self.klippy_s[k])
+
+
+def move_timing(run: KlippyRun, timed: str | os.PathLike, home_mm=(0.0, 0.0, 0.0)) -> MoveTiming | None:
+    """Compare ``run.moves`` (a run with ``moves=True``) with the G1s of the file ``timed`` it ran; None
+    when klippy timed a different number of moves (it stopped early)."""
+    from gcode_fbs.firmware import timed_dwells, timed_moves  # noqa: PLC0415
+    from gcode_fbs.gcode.reader import read_events  # noqa: PLC0415
+    from gcode_fbs.simulation.firmware_check import own_times_s  # noqa: PLC0415
+
+    events = list(read_events(timed, path=str(timed), home_mm=tuple(home_mm)))
+    moves, start, lines = timed_moves(events)
+    if run.moves is None or run.moves.shape[0] != len(moves):
+        return None
+    own = own_times_s(moves, start)
+    dwell = sum(d for _, d in timed_dwells(events))
+    km = run.moves
+    span = float(km[-1, 0] + km[-1, 1] - km[0, 0]) if km.shape[0] else 0.0
+    return MoveTiming(own, km[:, 1].copy(), lines, float(dwell), float(own.sum() + dwell), span)
+
+
 @dataclasses.dataclass
 class Comparison:
     mode: str
@@ -380,6 +452,7 @@ class Comparison:
     klippy_um: dict | None            # klippy's motion (half-step crossings) through the plant
     klippy_steps_um: dict | None      # klippy's step counts (staircase) through the plant
     step_counts: dict
+    timing: MoveTiming | None = None  # each G1's own time against klippy's (None: klippy stopped early)
 
 
 def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
@@ -395,7 +468,8 @@ def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
     with tempfile.TemporaryDirectory(prefix="gcode-fbs-kcmp-", dir=workdir) as tmp:
         timed = pathlib.Path(tmp) / "timed.gcode"
         summary = process_file(src, timed, profile=timed_profile(profile, "klipper"), compensation=mode, force=True)
-        run = run_klippy(cfg, timed, home_mm=tuple(profile.home_mm), workdir=workdir)
+        run = run_klippy(cfg, timed, home_mm=tuple(profile.home_mm), workdir=workdir, moves=True)
+        timing = move_timing(run, timed, profile.home_mm)
     kl_um = kl_steps_um = None
     motion_s = None
     counts = {}
@@ -408,7 +482,7 @@ def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
             res.append(summarize_um(contour_error_mm(out, segs["start"], segs["end"])).as_dict())
         kl_um, kl_steps_um = res
     return Comparison(mode, run.errors, run.print_time_s, motion_s, step_span_s(cmd, profile),
-                      summary, rep["contour_all_um"], kl_um, kl_steps_um, counts)
+                      summary, rep["contour_all_um"], kl_um, kl_steps_um, counts, timing)
 
 
 def surviving(none: Comparison, comp: Comparison, key: str, which: str = "klippy_um") -> float | None:
