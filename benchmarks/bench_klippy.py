@@ -8,8 +8,13 @@ and its steps are decoded into XYZ at 1 kHz (``gcode_fbs.firmware.klippy_steps``
 Both klippy's motion and our own 1 kHz command go through the plant simulator;
 contour error is the distance from the file's path over all samples.
 
-Printed per file and mode: klippy's errors; its print time (its log) and the span of
-its steps against the span of our command's steps (the same motors' half-step rule);
+Printed per file and mode: klippy's errors; the time klippy's toolhead gave the file's moves
+(first move's start to last move's end, from ToolHead._process_moves) against the file's own
+time (its G1s' times and its G4s: what we planned it to take), and the G1s klippy re-times by
+more than 5 ms; the file's time against the span of ``simulate``'s 1 kHz command (plan_file:
+the planner without the rests ``process`` adds where the firmware stops, so the compensation's
+tail and the next move's lead run one after the other in the file); klippy's print time (its
+log) and the span of its steps;
 contour error RMS / max in um of our command (ideal), of klippy's motion through the
 half-step crossings (what its steps encode) and of its raw step counts (a staircase,
 the motors' resolution); the step-count floor (our own command rounded to whole steps:
@@ -95,7 +100,8 @@ def main(argv=None) -> int:
         raised.write_text(cfg.read_text().replace("[extruder]\n", "[extruder]\nmax_extrude_cross_section: 1000\n"))
         for src in samples:
             print(f"\n{src.name}")
-            print(f"  {'mode':<22} {'klippy log s':>12} {'klippy steps s':>14} {'ours s':>8} {'longer':>7}  "
+            print(f"  {'mode':<22} {'klippy s':>9} {'file s':>9} {'klippy/file':>11} {'re-timed':>8} "
+                  f"{'file/cmd':>8} {'klippy log s':>12} {'klippy steps s':>14} {'cmd s':>8}  "
                   f"{'ideal RMS/max':>15} {'klippy RMS/max':>15} {'staircase':>15} {'step floor':>15}  "
                   f"{'survives RMS/max':>16} {'(staircase)':>12}  wall")
             runs = {}
@@ -115,11 +121,16 @@ def main(argv=None) -> int:
                         fr = (kh.surviving(none, r, "rms_um"), kh.surviving(none, r, "max_um"))
                         fr_s = (kh.surviving(none, r, "rms_um", "klippy_steps_um"),
                                 kh.surviving(none, r, "max_um", "klippy_steps_um"))
-                    longer = "-" if r.klippy_motion_s is None or not r.our_motion_s else \
-                        f"{100 * (r.klippy_motion_s / r.our_motion_s - 1):+.2f}%"
+                    tm = r.timing
+                    kf = "-" if tm is None else f"{100 * (tm.klippy_span_s / tm.file_s - 1):+.2f}%"
+                    fc = "-" if tm is None or not r.our_motion_s else f"{100 * (tm.file_s / r.our_motion_s - 1):+.2f}%"
+                    ksp = "-" if tm is None else f"{tm.klippy_span_s:.3f}"
+                    fs = "-" if tm is None else f"{tm.file_s:.3f}"
+                    rt = "-" if tm is None else str(int(tm.retimed.sum()))
                     pt = "-" if r.klippy_print_time_s is None else f"{r.klippy_print_time_s:.3f}"
                     ks = "-" if r.klippy_motion_s is None else f"{r.klippy_motion_s:.3f}"
-                    print(f"  {label:<22} {pt:>12} {ks:>14} {r.our_motion_s:>8.3f} {longer:>7}  "
+                    print(f"  {label:<22} {ksp:>9} {fs:>9} {kf:>11} {rt:>8} {fc:>8} {pt:>12} {ks:>14} "
+                          f"{r.our_motion_s:>8.3f}  "
                           f"{_f(r.ideal_um, 'rms_um') + '/' + _f(r.ideal_um, 'max_um'):>15} "
                           f"{_f(r.klippy_um, 'rms_um') + '/' + _f(r.klippy_um, 'max_um'):>15} "
                           f"{_f(r.klippy_steps_um, 'rms_um') + '/' + _f(r.klippy_steps_um, 'max_um'):>15} "

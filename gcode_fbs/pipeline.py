@@ -244,7 +244,7 @@ def build_stages(job: Job, compensator: Any, *, count_lines: bool = False) -> St
                          arc_tolerance_mm=job.arc_tolerance_mm, firmware_travel=job.fmt == "gcode")
     events = at_boundaries(refuse_feed_override(events, str(job.src)), 0.0 if job.mode == "none" else job.pad_s,
                            job.normal)
-    if job.fmt == "gcode":  # the firmware limits a move with Z to its Z acceleration (firmware/stages.py)
+    if job.fmt == "gcode" and profile.writer.firmware == "klipper":  # Z moves and G4s at rest (firmware/stages.py)
         from .firmware.stages import z_moves_apart  # noqa: PLC0415
 
         events = z_moves_apart(events, 0.0 if job.mode == "none" else job.pad_s)

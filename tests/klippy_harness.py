@@ -422,9 +422,15 @@ class MoveTiming:
         return self.lines[k], float(self.own_s[k]), float(self.klippy_s[k])
 
 
-def move_timing(run: KlippyRun, timed: str | os.PathLike, home_mm=(0.0, 0.0, 0.0)) -> MoveTiming | None:
+def move_timing(run: KlippyRun, timed: str | os.PathLike, home_mm=(0.0, 0.0, 0.0),
+                trapezoid_accel_mm_s2: tuple[float, float] | None = None) -> MoveTiming | None:
     """Compare ``run.moves`` (a run with ``moves=True``) with the G1s of the file ``timed`` it ran; None
-    when klippy timed a different number of moves (it stopped early)."""
+    when klippy timed a different number of moves (it stopped early).
+
+    A G1's own time is its length over its F; with ``trapezoid_accel_mm_s2`` (Z, E: the profile's limits) a
+    Z-only or E-only G1's is that of the rest-to-rest trapezoid at its F as cruise speed, as the writer
+    times those for Klipper (gcode_fbs/output/trapezoids.py).
+    """
     from gcode_fbs.firmware import timed_dwells, timed_moves  # noqa: PLC0415
     from gcode_fbs.gcode.reader import read_events  # noqa: PLC0415
     from gcode_fbs.simulation.firmware_check import own_times_s  # noqa: PLC0415
@@ -433,7 +439,7 @@ def move_timing(run: KlippyRun, timed: str | os.PathLike, home_mm=(0.0, 0.0, 0.0
     moves, start, lines = timed_moves(events)
     if run.moves is None or run.moves.shape[0] != len(moves):
         return None
-    own = own_times_s(moves, start)
+    own = own_times_s(moves, start, trapezoid_accel_mm_s2)
     dwell = sum(d for _, d in timed_dwells(events))
     km = run.moves
     span = float(km[-1, 0] + km[-1, 1] - km[0, 0]) if km.shape[0] else 0.0
@@ -458,6 +464,7 @@ class Comparison:
 def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
     """Write ``mode``'s timed G-code for Klipper, run it through klippy, measure both through the plant."""
     from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
+    from gcode_fbs.output.step_rules import StepRules  # noqa: PLC0415
     from gcode_fbs.pipeline import DEFAULT_PAD_S, process_file  # noqa: PLC0415
     from gcode_fbs.simulation import evaluate, plan_file, run_mode, simulate  # noqa: PLC0415
     from gcode_fbs.simulation.firmware_check import timed_profile  # noqa: PLC0415
@@ -469,7 +476,9 @@ def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
         timed = pathlib.Path(tmp) / "timed.gcode"
         summary = process_file(src, timed, profile=timed_profile(profile, "klipper"), compensation=mode, force=True)
         run = run_klippy(cfg, timed, home_mm=tuple(profile.home_mm), workdir=workdir, moves=True)
-        timing = move_timing(run, timed, profile.home_mm)
+        rules = StepRules.from_profile(timed_profile(profile, "klipper"))  # what the writer wrote as trapezoids
+        timing = move_timing(run, timed, profile.home_mm,
+                             (rules.trapezoid_accel_z_mm_s2, rules.trapezoid_accel_e_mm_s2))
     kl_um = kl_steps_um = None
     motion_s = None
     counts = {}

@@ -114,14 +114,30 @@ def timed_dwells(events: Iterable[Any]) -> list[tuple[int, float]]:
     return dwells
 
 
-def _move_list(events: Iterable[Any], *, with_e: bool, dwells: list | None = None) -> tuple[list, tuple, list[int]]:
+def timed_corner_velocities(events: Iterable[Any]) -> np.ndarray:
+    """The square corner velocity (mm/s) each :func:`timed_moves` move is made under: the last
+    ``SET_VELOCITY_LIMIT SQUARE_CORNER_VELOCITY`` before it (Klipper: ``toolhead.Move.__init__`` takes the
+    toolhead's junction deviation of that moment); NaN before the file sets one."""
+    scv: list = []
+    _move_list(events, with_e=True, corner=scv)
+    return np.asarray(scv, float)
+
+
+def _move_list(events: Iterable[Any], *, with_e: bool, dwells: list | None = None,
+               corner: list | None = None) -> tuple[list, tuple, list[int]]:
     """``(moves, start_mm, lines)`` of the events with an end, a feed and a start: ``(end, feed, de)``
     per move with ``with_e`` (E-only moves kept), else ``(end, feed)`` (moves without XYZ motion left out).
-    With ``dwells`` (a list), each dwell's ``(moves before it, dwell_s)`` is appended to it."""
+    With ``dwells`` (a list), each dwell's ``(moves before it, dwell_s)`` is appended to it; with ``corner``
+    (a list), each move's square corner velocity (:func:`timed_corner_velocities`)."""
     moves: list = []
     lines: list[int] = []
     start = None
+    scv = float("nan")
     for ev in events:
+        if corner is not None:
+            values = getattr(ev, "values", None)
+            if isinstance(values, dict) and "square_corner_velocity_mm_s" in values:
+                scv = float(values["square_corner_velocity_mm_s"])
         if dwells is not None and getattr(ev, "reason", None) == "dwell":
             dwells.append((len(moves), float(getattr(ev, "dwell_s", 0.0) or 0.0)))
             continue
@@ -138,11 +154,14 @@ def _move_list(events: Iterable[Any], *, with_e: bool, dwells: list | None = Non
         xyz = (float(end[0]), float(end[1]), float(end[2]))
         moves.append((xyz, float(feed), de) if with_e else (xyz, float(feed)))
         lines.append(int(getattr(ev, "line", 0) or 0))
+        if corner is not None:
+            corner.append(scv)
     return moves, (start if start is not None else (0.0, 0.0, 0.0)), lines
 
 
 def plan_moves(firmware: str, moves: Sequence, limits: MotionLimits, *, start_mm: Sequence[float] = (0.0, 0.0, 0.0),
-               dwells: Sequence[tuple[int, float]] = (), **settings: Any) -> tuple[Plan, FirmwareRefusal | None]:
+               dwells: Sequence[tuple[int, float]] = (), corner_velocity_mm_s: np.ndarray | None = None,
+               **settings: Any) -> tuple[Plan, FirmwareRefusal | None]:
     """Plan ``moves`` with a firmware model; a refusal stops the run there.
 
     Returns ``(plan, refusal)``: on a refusal, the plan of what the firmware executed
@@ -154,6 +173,8 @@ def plan_moves(firmware: str, moves: Sequence, limits: MotionLimits, *, start_mm
     try:
         if dwells and isinstance(model, MarlinModel):
             return model.plan(moves, limits, start_mm=start_mm, dwells=dwells), None
+        if corner_velocity_mm_s is not None and isinstance(model, KlipperModel):
+            return model.plan(moves, limits, start_mm=start_mm, corner_velocity_mm_s=corner_velocity_mm_s), None
         return model.plan(moves, limits, start_mm=start_mm), None
     except FirmwareRefusal as ref:
         before = ref.plan if ref.plan is not None else model.plan([], limits, start_mm=start_mm)
@@ -218,7 +239,9 @@ def run_timed_gcode(
     events = list(events)
     moves, start, lines = timed_moves(events)
     dwells = timed_dwells(events)
-    plan, refusal = plan_moves(firmware, moves, limits, start_mm=start, dwells=dwells, **settings)
+    corner = timed_corner_velocities(events) if firmware.lower() == "klipper" else None
+    plan, refusal = plan_moves(firmware, moves, limits, start_mm=start, dwells=dwells, corner_velocity_mm_s=corner,
+                               **settings)
     plan.info["moves"] = len(moves)
     plan.info["lines"] = lines
     if refusal is not None:

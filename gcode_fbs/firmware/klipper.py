@@ -180,10 +180,11 @@ def junction_speed_sq(
     virtual junction deviation is derived (it is fixed per toolhead, not per move).
     """
     cos_t = junction_cos(prev_unit, unit)
+    if cos_t > 0.999999:
+        return 0.0  # a reversal: calc_junction returns, max_start_v2 stays 0
+    cos_t = max(cos_t, -0.999999)  # straight on: as calc_junction clips it (a finite limit, ~0 for a tiny corner speed)
     sin_h = math.sqrt(max(0.5 * (1.0 - cos_t), 0.0))
     cos_h = math.sqrt(max(0.5 * (1.0 + cos_t), 0.0))
-    if 1.0 - sin_h <= 0.0 or cos_h <= 0.0:
-        return math.inf  # straight on: no junction limit
     jd = junction_deviation_mm(square_corner_velocity_mm_s, max_accel_mm_s2)
     r = jd_factor(cos_t)
     quarter_tan = 0.25 * sin_h / cos_h
@@ -282,12 +283,17 @@ class KlipperModel:
         limits: MotionLimits,
         *,
         start_mm: Sequence[float] = (0.0, 0.0, 0.0),
+        corner_velocity_mm_s: np.ndarray | None = None,
     ) -> Plan:
         """Plan the moves with Klipper's rules; return the executed trapezoids.
 
         ``limits``: ``velocity_mm_s`` / ``accel_mm_s2`` are ``max_velocity`` /
         ``max_accel`` (or ``SET_VELOCITY_LIMIT``), per-axis fields the kinematics'
-        limits, ``square_corner_velocity_mm_s`` the corner speed.
+        limits, ``square_corner_velocity_mm_s`` the corner speed.  ``corner_velocity_mm_s``
+        (one per move, NaN: the corner speed above): the square corner velocity each move was
+        made under (``Move.__init__`` keeps the toolhead's junction deviation of that moment,
+        and ``calc_junction`` takes both moves' terms; here the smaller corner velocity of the
+        two stands for both, exact when they are equal or one is 0).
         """
         cfg = self.settings
         moves = list(moves)
@@ -298,6 +304,10 @@ class KlipperModel:
         )
         geom = build_geometry(moves, start_mm, min_move_mm=KLIPPER_MIN_MOVE_MM)
         K = len(geom)
+        scv_k = np.full(K, float(scv))
+        if corner_velocity_mm_s is not None and K:
+            per = np.asarray(corner_velocity_mm_s, float)[np.asarray(geom.source, np.int64)]
+            scv_k = np.where(np.isnan(per), scv_k, per)
         v_cruise, acc = block_speed_and_accel(geom, limits)
         L = geom.length_mm
         eo = geom.extrude_only
@@ -336,7 +346,8 @@ class KlipperModel:
             v2 = min(
                 v2,
                 junction_speed_sq(
-                    geom.unit[i - 1], geom.unit[i], acc[i - 1], acc[i], L[i - 1], L[i], scv, max_accel
+                    geom.unit[i - 1], geom.unit[i], acc[i - 1], acc[i], L[i - 1], L[i], min(scv_k[i - 1], scv_k[i]),
+                    max_accel
                 ),
             )
             max_start_v2[i] = v2

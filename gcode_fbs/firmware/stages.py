@@ -17,6 +17,15 @@ lead of every layer's first move was distorted).  :func:`z_moves_apart` plans a 
 ``rest_s`` between a Z-only move and XY motion on either side, so the compensated XY
 motion is at rest while Z moves.  The writer writes no G1 while the command rests, so the
 rest costs no printing time; the planned (1 kHz) trajectory is longer by it.
+
+A dwell or a barrier (``G4``, ``M400``) stops the firmware where the line is: Klipper flushes its
+look-ahead (``toolhead.dwell`` -> ``_flush_lookahead``; right after an earlier flush, in its
+"Priming" state, ``flush_step_generation`` then restarts the steps ``2 * kin_flush_delay`` = 2 ms
+later) and Marlin waits for its queue to empty (``gcode/G4.cpp``).  The settle the pipeline plans
+before such a line leaves the command at rest up to the line, but the compensated lead of the next
+move starts before it, so the line fell inside the lead (the rectangles' ``G4 P0`` at every corner,
+at up to 16 mm/s): a 2 ms pause in the lead left 300 um of contour error on the high-speed
+rectangle.  :func:`z_moves_apart` also plans ``rest_s`` after each such line, so it runs at rest.
 """
 
 from __future__ import annotations
@@ -38,7 +47,8 @@ def _moves_xy(ev: Move) -> bool:
 
 
 def z_moves_apart(events: Iterable[Any], rest_s: float) -> Iterator[Any]:
-    """``events`` with a ``Stop(line, rest_s, "sync")`` between every Z-only move and XY motion next to it.
+    """``events`` with a ``Stop(line, rest_s, "sync")`` between every Z-only move and XY motion next to it,
+    and after every dwell or barrier that follows XYZ motion.
 
     A rest goes before a Z-only move that follows XY motion, and before XY motion that
     follows a Z-only move; moves without XY or Z (E-only) and every other event leave the
@@ -48,8 +58,16 @@ def z_moves_apart(events: Iterable[Any], rest_s: float) -> Iterator[Any]:
         yield from events
         return
     last = None  # "z": the last move with XYZ motion was Z-only; "xy": it moved XY
+    moved = False  # XYZ motion since the last rest after a dwell or barrier
     for ev in events:
+        if type(ev) is Stop and ev.reason in ("dwell", "barrier"):
+            yield ev
+            if moved:
+                yield Stop(ev.line, rest_s, "sync")
+                moved = False
+            continue
         if type(ev) is Move:
+            moved = moved or _is_z_only(ev) or _moves_xy(ev)
             if _is_z_only(ev):
                 if last == "xy":
                     yield Stop(ev.line, rest_s, "sync")

@@ -33,6 +33,12 @@ RAISE_LINES = {
     ),
     "reprapfirmware": ("M201 X1000000 Y1000000", "M204 P1000000 T1000000", "M203 X60000 Y60000", 'M593 P"none"'),
 }
+#: Klipper, around a Z-only G1 written as one trapezoid (output/trapezoids.py): the G1 made under a square corner
+#: velocity of 0.001 mm/s (a junction deviation of 4e-13 mm at 1e6 mm/s^2) meets both neighbours at under
+#: 0.02 mm/s (toolhead.Move.calc_junction takes both moves' terms; straight on, its clipped cosine gives
+#: R_jd = 4e6), then the raised value again.  Not 0: our reader keeps positive limit values only.
+CORNER_STOP_LINE = b"SET_VELOCITY_LIMIT SQUARE_CORNER_VELOCITY=0.001 ; gcode-fbs: timed segments\n"
+CORNER_RAISE_LINE = b"SET_VELOCITY_LIMIT SQUARE_CORNER_VELOCITY=300 ; gcode-fbs: timed segments\n"
 #: The acceleration (mm/s^2) and feed (mm/s) the raised lines allow.
 INSERTED_ACCEL_MM_S2 = 1.0e6
 INSERTED_VELOCITY_MM_S = 1000.0

@@ -40,6 +40,13 @@ class StepRules:
     max_extrude_ratio: float = 4 * 0.4 ** 2 / (np.pi * 1.75 ** 2 / 4)
     #: ... unless the move's E is at most this (mm)
     tiny_extrude_mm: float = 0.4 * 4 * 0.4 ** 2 / (np.pi * 1.75 ** 2 / 4)
+    #: Klipper: Z-only and E-only moves from rest to rest written as one G1 each, timed by the firmware's
+    #: trapezoid at these limits (max_z_accel, max_extrude_only_accel; output/trapezoids.py); 0: off
+    trapezoid_accel_z_mm_s2: float = 0.0
+    trapezoid_accel_e_mm_s2: float = 0.0
+    #: ... their feeds capped at max_z_velocity, max_extrude_only_velocity (Move.limit_speed would)
+    trapezoid_velocity_z_mm_s: float = np.inf
+    trapezoid_velocity_e_mm_s: float = np.inf
 
     def over_extrusion(self, d_mm: np.ndarray) -> np.ndarray:
         """Segments (rows of xyz-e deltas, mm) Klipper's ``check_move`` would refuse."""
@@ -81,8 +88,11 @@ class StepRules:
         min_steps = int(profile.firmware.min_steps_per_segment) if profile.writer.firmware == "marlin" else 0
         area = np.pi * ext.filament_diameter_mm ** 2 / 4.0
         ratio = ext.max_extrude_cross_section_mm2(profile.firmware) / area
+        lim = profile.limits
+        trap = (float(lim.accel_z_mm_s2), float(lim.accel_e_mm_s2), float(lim.velocity_z_mm_s),
+                float(lim.velocity_e_mm_s)) if profile.writer.firmware == "klipper" else (0.0, 0.0, np.inf, np.inf)
         return cls(kin, np.asarray(kin.steps_per_unit, dtype=float), float(kin.steps_per_mm_e), min_steps,
-                   float(ratio), float(ext.nozzle_diameter_mm * ratio))
+                   float(ratio), float(ext.nozzle_diameter_mm * ratio), *trap)
 
 
 def _max_abs_cols(d: np.ndarray) -> np.ndarray:

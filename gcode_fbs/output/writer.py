@@ -47,6 +47,8 @@ from .atomic import AtomicFile
 from .chunk_writer import RunTotals, WriterStats, WrittenRates
 from .decimate import decimate_rate_capped, max_deviation, second_difference
 from .firmware_lines import (
+    CORNER_RAISE_LINE,
+    CORNER_STOP_LINE,
     INSERTED_ACCEL_MM_S2,
     INSERTED_TAG,
     INSERTED_VELOCITY_MM_S as INSERTED_VELOCITY_MM_S,
@@ -67,6 +69,7 @@ from .step_rules import (
     merge_short_segments,
     settle_edges,
 )
+from .trapezoids import rest_to_rest_stretches, trapezoid_feed_mm_s
 
 MM_PER_INCH = 25.4
 XYZ_DECIMALS = 4  #: mm (0.1 um); one more under G20
@@ -102,6 +105,8 @@ def firmware_notes(firmware: str, accel_mm_s2: float, velocity_mm_s: float, *, i
             f"acceleration limits at or above the planned ones: SET_VELOCITY_LIMIT ACCEL>={a} (max_accel in printer.cfg), VELOCITY>={v}",
             "minimum cruise ratio 0 and a square corner velocity well above the segment-to-segment speed changes",
             "pressure advance smoothing as you tuned it (it does not change the timing)",
+            "max_z_accel and max_extrude_only_accel / _velocity (printer.cfg) as the profile's Z and E limits: each "
+            "Z-only and E-only move is one G1 whose F is the cruise speed of its trapezoid at those limits",
         ]
     elif firmware == "reprapfirmware":
         notes = [
@@ -254,6 +259,9 @@ class TimedGcodeWriter:
         self.record: list[tuple[int, int]] | None = [] if record else None
         self._g0 = 0
         self._first_line = True
+        #: Z-only / E-only moves written as one trapezoid each: start sample -> (end sample, accel mm/s^2, ...)
+        self._trapezoids: dict[int, tuple[int, float, int, float]] = {}  # ... kind (0 Z, 1 E), feed cap mm/s
+        self._corner_owed = False
 
     @classmethod
     def for_profile(
@@ -334,12 +342,74 @@ class TimedGcodeWriter:
             hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)))  # a settle too
             keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
                                            max_samples=int(round(MAX_MERGED_S / ts)))
+        if self.rules is not None and (self.rules.trapezoid_accel_z_mm_s2 > 0 or self.rules.trapezoid_accel_e_mm_s2 > 0):
+            keep = self._trapezoid_moves(pos, keep, forced, g0)
         self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos[:, :3], keep, self.tol, curvature=curv))
         self._emit(pos, resid, keep, chunk.markers, g0, first)
         self._last = pos[-1].copy()
         self._last_resid = np.zeros(3) if resid is None else resid[-1].copy()
         self._last_kind = kind[-1]
         self._last_index = g0 + m - 1
+
+    def _trapezoid_moves(self, pos: np.ndarray, keep: np.ndarray, forced: np.ndarray, g0: int) -> np.ndarray:
+        """One segment per Z-only or E-only move from rest to rest (output/trapezoids.py): its inner points
+        dropped, its F set in :meth:`_lines` to the firmware trapezoid's cruise speed."""
+        a, b, kind = rest_to_rest_stretches(pos, forced)
+        if a.size == 0:
+            return keep
+        r = self.rules
+        acc = np.where(kind == 0, r.trapezoid_accel_z_mm_s2, r.trapezoid_accel_e_mm_s2)
+        vmax = np.where(kind == 0, r.trapezoid_velocity_z_mm_s, r.trapezoid_velocity_e_mm_s)
+        ok = np.isfinite(acc) & (acc > 0)
+        a, b, acc, kind, vmax = a[ok], b[ok], acc[ok], kind[ok], vmax[ok]
+        if a.size == 0:
+            return keep
+        inner = np.zeros(pos.shape[0], dtype=bool)
+        cover = np.zeros(pos.shape[0] + 1, dtype=np.int64)
+        np.add.at(cover, a + 1, 1)
+        np.add.at(cover, b, -1)
+        inner[:] = np.cumsum(cover[:-1]) > 0  # samples a+1 .. b-1 of some stretch
+        mask = np.zeros(pos.shape[0], dtype=bool)
+        mask[keep] = True
+        mask &= ~inner
+        mask[a] = mask[b] = True
+        for i, j, ac, k, vm in zip((a + g0).tolist(), (b + g0).tolist(), acc.tolist(), kind.tolist(), vmax.tolist()):
+            self._trapezoids[i] = (j, ac, k, vm)
+        return np.flatnonzero(mask)
+
+    def _corner_stops(self, block: G1Block, rows: list[int]) -> _WithDwells:
+        """Klipper lines around each Z trapezoid: created under square_corner_velocity 0, its junctions with
+        the G1s before and after it are 0 (toolhead.Move.calc_junction takes the smaller of both moves'
+        junction_deviation), so it runs from rest to rest as its F assumes; the G1 after it is created
+        under the raised value again (written before it, or before the next G1 of the file)."""
+        at, texts = [], []
+        for r in rows:
+            at.append(r)
+            texts.append(CORNER_STOP_LINE)
+            if r + 1 < len(block):
+                at.append(r + 1)
+                texts.append(CORNER_RAISE_LINE)
+            else:
+                self._corner_owed = True
+        return _WithDwells(block, at, texts)
+
+    def _trapezoid_feeds(self, vals: np.ndarray, d: np.ndarray, dist: np.ndarray, t_s: np.ndarray,
+                         unit: float) -> list[int]:
+        """F of each segment :meth:`_trapezoid_moves` made: the cruise speed of the firmware's trapezoid.
+        Returns the rows of the Z-only ones."""
+        idx = np.rint(t_s / self.ts).astype(np.int64).tolist()
+        z_rows = []
+        for r in range(len(idx) - 1):
+            hit = self._trapezoids.pop(idx[r], None)
+            if hit is None or hit[0] != idx[r + 1]:
+                continue
+            length = dist[r] if dist[r] > 0 else abs(d[r, 3])
+            if length > 0:
+                dur = float(t_s[r + 1] - t_s[r])
+                vals[r, 4] = 60.0 * min(trapezoid_feed_mm_s(length * unit, dur, hit[1]), hit[3]) / unit
+                if hit[2] == 0:
+                    z_rows.append(r)
+        return z_rows
 
     def _emit(self, pos: np.ndarray, resid: np.ndarray | None, keep: np.ndarray, markers: list, g0: int, first: bool) -> None:
         rows = np.take(pos, keep, axis=0)  # a row gather by fancy index is ~7x slower
@@ -480,7 +550,12 @@ class TimedGcodeWriter:
         if not text:
             return
         if self.limits is not None:
+            raised = self.limits.raised
             self.fh.write(self.limits.before_g1())
+            if self._corner_owed:  # a Z trapezoid ended the last block: the raised corner velocity again
+                self._corner_owed = False
+                if raised:
+                    self.fh.write(CORNER_RAISE_LINE)
         self.fh.write(text)
         self._after_g1 = self.fh.tell()
 
@@ -547,7 +622,10 @@ class TimedGcodeWriter:
         self._track_rates(d[:, :3] * unit, dur, t_s)
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
+        z_rows = self._trapezoid_feeds(vals, d, dist, t_s, unit) if self._trapezoids else []
         out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS), live=live)
+        if z_rows and self.limits is not None:
+            out = self._corner_stops(out, z_rows)
         if dwells is not None:
             out = _WithDwells(out, *dwells)
             self._written = last_written  # a dropped row's motion is not written yet

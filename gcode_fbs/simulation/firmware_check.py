@@ -65,7 +65,13 @@ def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
         return out
     if fw == "klipper":
         extruder = getattr(profile, "extruder", None)  # the [extruder] section, once profiles have it
-        return {
+        lim = profile.limits
+        # printer.cfg's max_extrude_only_velocity / _accel: the profile's E limits where it has them (the shipped
+        # printer.cfg does so; the writer times E-only G1s as trapezoids at accel_e_mm_s2: output/trapezoids.py)
+        e_only = {k: float(v) for k, v in (("max_extrude_only_velocity_mm_s", lim.velocity_e_mm_s),
+                                            ("max_extrude_only_accel_mm_s2", lim.accel_e_mm_s2))
+                  if np.isfinite(v) and v > 0}
+        return {**e_only,
             "nozzle_diameter_mm": float(getattr(extruder, "nozzle_diameter_mm", 0.4)),
             "filament_diameter_mm": float(getattr(extruder, "filament_diameter_mm", 1.75)),
             "printer_velocity_mm_s": float(profile.limits.velocity_mm_s),
@@ -74,20 +80,36 @@ def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
     raise ValueError(f"unknown firmware {firmware!r}; choose from: {', '.join(INSERTED_SETTINGS)}")
 
 
-def own_times_s(moves: list, start_mm) -> np.ndarray:
-    """Each timed G1's own duration: its XYZ length (|E| for an E-only move) over its feed."""
+def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float] | None = None) -> np.ndarray:
+    """Each timed G1's own duration: its XYZ length (|E| for an E-only move) over its feed.
+
+    ``trapezoid_accel_mm_s2`` (Z, E; 0 for none): a Z-only or E-only G1 is the rest-to-rest
+    trapezoid at that acceleration with its F as cruise speed (the writer's Klipper files:
+    :mod:`gcode_fbs.output.trapezoids`).
+    """
     if not moves:
         return np.zeros(0)
     ends = np.array([m[0] for m in moves], float)
-    pts = np.vstack([np.asarray(start_mm, float)[None, :], ends])
-    xyz = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    e = np.abs(np.array([m[2] if len(m) > 2 else 0.0 for m in moves], float))
+    d = np.diff(np.vstack([np.asarray(start_mm, float)[None, :], ends]), axis=0)
+    xyz = np.linalg.norm(d, axis=1)
+    de = np.array([m[2] if len(m) > 2 else 0.0 for m in moves], float)
+    e = np.abs(de)
     feed = np.array([m[1] for m in moves], float)
-    return np.where(xyz > 0, xyz, e) / feed
+    own = np.where(xyz > 0, xyz, e) / feed
+    if trapezoid_accel_mm_s2 is not None:
+        from ..output.trapezoids import trapezoid_time_s  # noqa: PLC0415
+
+        xy = (d[:, 0] != 0) | (d[:, 1] != 0)
+        for sel, length, acc in ((~xy & (d[:, 2] != 0) & (de == 0), np.abs(d[:, 2]), trapezoid_accel_mm_s2[0]),
+                                 (~xy & (d[:, 2] == 0) & (de != 0), e, trapezoid_accel_mm_s2[1])):
+            if sel.any() and np.isfinite(acc) and acc > 0:
+                own[sel] = trapezoid_time_s(length[sel], feed[sel], acc)
+    return own
 
 
 def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals: list | None = None,
-                line_text: Any = None, tolerance_s: float = RETIME_TOLERANCE_S) -> dict:
+                line_text: Any = None, tolerance_s: float = RETIME_TOLERANCE_S,
+                trapezoid_accel_mm_s2: tuple[float, float] | None = None) -> dict:
     """How the firmware's per-move rules re-time a timed file: the numbers ``simulate --firmware`` reports.
 
     Each queued block is compared with the G1s it executes (Marlin: a dropped move's
@@ -95,7 +117,7 @@ def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals:
     times).  ``refusals``: ``[(move index, message), ...]`` of every move the firmware
     would refuse; ``line_text(line) -> str`` gives a line's text for the worst one.
     """
-    own = own_times_s(moves, start_mm)
+    own = own_times_s(moves, start_mm, trapezoid_accel_mm_s2)
     geom = plan.geometry
     dur = plan.duration_s if len(geom) else np.zeros(0)
     src = np.asarray(geom.source, np.int64)
@@ -171,7 +193,12 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
         from ..firmware.klipper import KlipperSettings, extrusion_refusals  # noqa: PLC0415
 
         refusals = extrusion_refusals(moves, limits, KlipperSettings(**cfg), start_mm=start)
-    plan.info["rules"] = rule_report(plan, moves, start, lines, refusals=refusals, line_text=line_text)
+    from ..output.step_rules import StepRules  # noqa: PLC0415
+
+    rules = StepRules.from_profile(timed_profile(profile, fw))  # the Z / E trapezoids the writer made (Klipper)
+    plan.info["rules"] = rule_report(plan, moves, start, lines, refusals=refusals, line_text=line_text,
+                                     trapezoid_accel_mm_s2=(rules.trapezoid_accel_z_mm_s2,
+                                                            rules.trapezoid_accel_e_mm_s2))
     return np.asarray(xyz, float), plan
 
 

@@ -447,3 +447,23 @@ def test_run_timed_gcode_executes_g4_lines_on_marlin():
     _, _, plain = run_timed_gcode([e for e in events if getattr(e, "reason", None) != "dwell"], "marlin", LIM, **FREE)
     _, _, plan = run_timed_gcode(events, "marlin", LIM, **FREE)
     assert plan.t_end_s > plain.t_end_s + 0.75 - 1e-9  # both dwells, plus the stop at the first
+
+
+def test_klipper_junction_under_a_per_move_corner_velocity():
+    """toolhead.Move.calc_junction: a move made under square_corner_velocity ~0 meets its neighbours at ~0."""
+    from gcode_fbs.firmware.klipper import KlipperModel, KlipperSettings
+    from gcode_fbs.limits import MotionLimits
+
+    lim = MotionLimits(velocity_mm_s=100.0, accel_mm_s2=1000.0, jerk_mm_s3=1e9, square_corner_velocity_mm_s=5.0)
+    moves = [((10.0, 0.0, 0.0), 50.0, 0.0), ((10.0, 10.0, 0.0), 50.0, 0.0), ((10.0, 20.0, 0.0), 50.0, 0.0)]
+    model = KlipperModel(KlipperSettings(minimum_cruise_ratio=0.0))
+    base = model.plan(moves, lim)
+    assert base.v_entry_mm_s[1] == pytest.approx(5.0, rel=1e-6)  # a square corner at the corner velocity
+    assert base.v_entry_mm_s[2] > 40.0  # straight on: no limit but the feeds
+    tiny = model.plan(moves, lim, corner_velocity_mm_s=np.array([np.nan, 0.001, 5.0]))
+    assert tiny.v_entry_mm_s[1] == pytest.approx(0.001, rel=1e-6)  # the corner: the smaller corner velocity
+    # straight on after a move made under 0.001 mm/s: calc_junction clips cos to -0.999999, R_jd ~4e6 times a tiny JD
+    sin_h = math.sqrt(0.5 * (1.0 + 0.999999))
+    jd = 0.001**2 * (math.sqrt(2.0) - 1.0) / 1000.0
+    assert tiny.v_entry_mm_s[2] == pytest.approx(math.sqrt(sin_h / (1.0 - sin_h) * jd * 1000.0), rel=1e-6)
+    assert tiny.duration_s.sum() > base.duration_s.sum()
