@@ -26,6 +26,12 @@ before such a line leaves the command at rest up to the line, but the compensate
 move starts before it, so the line fell inside the lead (the rectangles' ``G4 P0`` at every corner,
 at up to 16 mm/s): a 2 ms pause in the lead left 300 um of contour error on the high-speed
 rectangle.  :func:`z_moves_apart` also plans ``rest_s`` after each such line, so it runs at rest.
+
+E-only moves (retractions, unretractions) get the same rests: Klipper limits a move that
+retracts (``axis_r < 0``) or moves no X/Y to ``max_extrude_only_accel / |axis_r|``
+(``PrinterExtruder.check_move``), so the compensated XY creep that went on during a
+retraction (a micrometre or so each millisecond, more than the writer's hold takes) was
+slowed to the extruder's limit (on the cut PrusaSlicer cube: 981 G1s re-timed, +3.4 s).
 """
 
 from __future__ import annotations
@@ -41,18 +47,24 @@ def _is_z_only(ev: Move) -> bool:
     return s[0] == e[0] and s[1] == e[1] and s[2] != e[2]
 
 
+def _is_limited(ev: Move) -> bool:
+    """A move without XY motion that moves Z or E: Z-only (max_z_accel) or E-only (the extrude-only limits)."""
+    s, e = ev.start, ev.end
+    return s[0] == e[0] and s[1] == e[1] and (s[2] != e[2] or s[3] != e[3])
+
+
 def _moves_xy(ev: Move) -> bool:
     s, e = ev.start, ev.end
     return s[0] != e[0] or s[1] != e[1]
 
 
 def z_moves_apart(events: Iterable[Any], rest_s: float) -> Iterator[Any]:
-    """``events`` with a ``Stop(line, rest_s, "sync")`` between every Z-only move and XY motion next to it,
-    and after every dwell or barrier that follows XYZ motion.
+    """``events`` with a ``Stop(line, rest_s, "sync")`` between every Z-only or E-only move and XY motion
+    next to it, and after every dwell or barrier that follows XYZ motion.
 
-    A rest goes before a Z-only move that follows XY motion, and before XY motion that
-    follows a Z-only move; moves without XY or Z (E-only) and every other event leave the
-    state as it was.  ``rest_s <= 0``: the events unchanged.
+    A rest goes before a Z-only or E-only move that follows XY motion, and before XY motion
+    that follows one; every other event leaves the state as it was.  ``rest_s <= 0``: the
+    events unchanged.
     """
     if rest_s <= 0:
         yield from events
@@ -68,7 +80,7 @@ def z_moves_apart(events: Iterable[Any], rest_s: float) -> Iterator[Any]:
             continue
         if type(ev) is Move:
             moved = moved or _is_z_only(ev) or _moves_xy(ev)
-            if _is_z_only(ev):
+            if _is_limited(ev):
                 if last == "xy":
                     yield Stop(ev.line, rest_s, "sync")
                 last = "z"

@@ -53,15 +53,18 @@ def trapezoid_time_s(length_mm, feed_mm_s, accel_mm_s2):
     return np.where(L >= v * v / a, L / v + v / a, 2.0 * np.sqrt(L / a))
 
 
-def rest_to_rest_stretches(pos: np.ndarray, forced: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rest_to_rest_stretches(pos: np.ndarray, forced: np.ndarray,
+                           max_edge_mm: tuple[float, float] = (np.inf, np.inf)) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The stretches of samples ``pos`` (m, 4: x, y, z, e) that move Z only or E only, one direction each.
 
     Returns ``(start, end, kind)``: sample indices (the stretch moves from ``start`` to
     ``end``) and kind 0 for Z-only, 1 for E-only.  Motion is compared at the written
     resolution; a stretch with a ``forced`` sample inside (a line at that instant), or
-    one that touches the first or last sample (it may go on in the next chunk), is left out.
-    The planner plans every move from rest to rest there (exact stops; with compensation
-    :func:`gcode_fbs.firmware.stages.z_moves_apart` keeps XY at rest around a Z-only move).
+    one that touches the first or last sample (it may go on in the next chunk), is left out,
+    and so is one whose first or last interval moves more than ``max_edge_mm`` (Z, E): it
+    does not start or end at rest (a junction the planner blends; from rest a move covers at
+    most ``2 a ts^2`` in the first whole interval).  With compensation
+    :func:`gcode_fbs.firmware.stages.z_moves_apart` keeps XY at rest around a Z-only move.
     """
     m = pos.shape[0]
     if m < 3:
@@ -81,6 +84,9 @@ def rest_to_rest_stretches(pos: np.ndarray, forced: np.ndarray) -> tuple[np.ndar
         ok = label[np.minimum(a, label.size - 1)] != 0
         a, b = a[ok], b[ok]
         ok = (a >= 1) & (b <= m - 2)
+        a, b = a[ok], b[ok]
+        raw = np.abs(np.diff(pos[:, col]))
+        ok = (raw[a] <= max_edge_mm[kind]) & (raw[b - 1] <= max_edge_mm[kind])
         a, b = a[ok], b[ok]
         if forced is not None and a.size:
             cf = np.concatenate(([0], np.cumsum(forced.astype(np.int64))))

@@ -354,10 +354,11 @@ class TimedGcodeWriter:
     def _trapezoid_moves(self, pos: np.ndarray, keep: np.ndarray, forced: np.ndarray, g0: int) -> np.ndarray:
         """One segment per Z-only or E-only move from rest to rest (output/trapezoids.py): its inner points
         dropped, its F set in :meth:`_lines` to the firmware trapezoid's cruise speed."""
-        a, b, kind = rest_to_rest_stretches(pos, forced)
+        r = self.rules
+        edge = tuple(2.0 * x * self.ts * self.ts for x in (r.trapezoid_accel_z_mm_s2, r.trapezoid_accel_e_mm_s2))
+        a, b, kind = rest_to_rest_stretches(pos, forced, edge)  # an acceleration of 0: none of that kind
         if a.size == 0:
             return keep
-        r = self.rules
         acc = np.where(kind == 0, r.trapezoid_accel_z_mm_s2, r.trapezoid_accel_e_mm_s2)
         vmax = np.where(kind == 0, r.trapezoid_velocity_z_mm_s, r.trapezoid_velocity_e_mm_s)
         ok = np.isfinite(acc) & (acc > 0)

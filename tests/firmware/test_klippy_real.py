@@ -206,7 +206,7 @@ def results(harness, cfg, hframe, tmp_path_factory):
     return get
 
 
-_SURVIVAL = pytest.mark.xfail(strict=True, reason="the max contour error through klippy's steps on baseline: 13.1 um "
+_SURVIVAL = pytest.mark.xfail(strict=True, reason="the max contour error through klippy's steps on baseline: 13.3 um "
                                                  "(0.78 of the 58.6 um reduction survives; RMS 0.88), 1.3 of the H-frame's "
                                                  "10.3 um motor steps; the Klipper model without steps keeps 0.95 of it, "
                                                  "and the Klipper file has no minimum segment (bench_klippy.py)")

@@ -64,7 +64,7 @@ def test_z_moves_apart_rests_between_z_only_and_xy():
            _mv(5, (10, 0, 2, -1), (20, 5, 2, -1))]  # XY
     out = list(z_moves_apart(evs, 0.25))
     kinds = [("stop", e.line, e.dwell_s) if isinstance(e, Stop) else ("move", e.line) for e in out]
-    assert kinds == [("move", 1), ("move", 2), ("stop", 3, 0.25), ("move", 3), ("move", 4), ("stop", 5, 0.25),
+    assert kinds == [("move", 1), ("stop", 2, 0.25), ("move", 2), ("move", 3), ("move", 4), ("stop", 5, 0.25),
                      ("move", 5)]
     assert list(z_moves_apart(evs, 0.0)) == evs
 
@@ -90,16 +90,12 @@ def test_klipper_file_writes_one_trapezoid_per_z_and_e_move(tmp_path):
         text = out.read_text()
         z_lines = re.findall(r"^G1 (?:X\S+ Y\S+ )?Z[-0-9.]+ F[0-9.]+$", text, flags=re.M)
         e_lines = re.findall(r"^G1 E[-0-9.]+ F[0-9.]+$", text, flags=re.M)
-        # (with compensation the retraction falls in the first move's compensated tail: written with that XY motion)
-        assert len(z_lines) == 3 and len(e_lines) == (2 if mode == "none" else 1), (mode, z_lines, e_lines)
+        assert len(z_lines) == 3 and len(e_lines) == 2, (mode, z_lines, e_lines)
         assert text.count("SQUARE_CORNER_VELOCITY=0.001") == 3
         lim = prof.limits
         for ln in z_lines:  # F is the cruise of the 0.4 mm (or 2 mm) trapezoid at accel_z, within velocity_z
             f = float(ln.rsplit("F", 1)[1]) / 60.0
             assert 0 < f <= lim.velocity_z_mm_s * 1.001
-        if mode != "none":
-            continue  # the retraction inside the compensated tail is a retraction with XY: Klipper limits it
-            # by the extrude-only limits over |E per mm| (not what this test is about)
         events = list(read_events(out, path=str(out), home_mm=tuple(prof.home_mm)))
         _, plan = execute_timed(prof, events, "klipper", rest_before_s=0.0)
         assert plan.info["rules"]["retimed"] == 0, plan.info["rules"]["worst"]
