@@ -181,7 +181,10 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     from ..output.writer import INSERTED_VELOCITY_MM_S  # noqa: PLC0415
 
     fw = firmware.lower()
-    limits = firmware_limits(profile.limits, events, velocity_mm_s=INSERTED_VELOCITY_MM_S)
+    limit_events = events
+    if fw == "klipper":  # Klipper has no M201 / M203 / M205 ("Unknown command"): its limits are printer.cfg's
+        limit_events = [ev for ev in events if getattr(ev, "command", None) in (None, "M204", "SET_VELOCITY_LIMIT")]
+    limits = firmware_limits(profile.limits, limit_events, velocity_mm_s=INSERTED_VELOCITY_MM_S)
     if accel_mm_s2 is not None:
         limits = limits.with_values(accel_mm_s2=accel_mm_s2, accel_x_mm_s2=accel_mm_s2, accel_y_mm_s2=accel_mm_s2)
     cfg = {**settings_from_profile(profile, fw), **INSERTED_SETTINGS[fw], **(settings or {})}
