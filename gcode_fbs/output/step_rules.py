@@ -154,25 +154,28 @@ def _window_spread(q: np.ndarray, n: int) -> np.ndarray:
     return hi - lo
 
 
-def settle_edges(xyz_mm: np.ndarray, e_mm: np.ndarray, rules: StepRules, window: int) -> np.ndarray:
+def settle_edges(xyz_mm: np.ndarray, e_mm: np.ndarray, rules: StepRules, window: int,
+                 Q: tuple | None = None) -> np.ndarray:
     """The first and last samples of each settle: a stretch in which the command creeps (every motor
     within :data:`SETTLE_STEPS` over any ``window`` samples of it, E still), as at a stop.
 
     Marlin drops the creep's G1s (under its minimum in steps); a segment end kept where the settle
     starts makes the approach end there, so the dwell written for the dropped G1s happens at the point
     the command settles at and the creep's few steps are not joined to the motion after it (across a
-    corner: a cut).  Returns (m,) bool.
+    corner: a cut).  ``Q``: the motor columns of ``xyz_mm`` (:meth:`StepRules.motor_columns`), if the
+    caller has them.  Returns (m,) bool.
     """
     m = xyz_mm.shape[0]
     out = np.zeros(m, dtype=bool)
     if window < 1 or m <= window:
         return out
-    Q = rules.motor_columns(xyz_mm)
-    quiet = np.ones(m - window, dtype=bool)
+    if Q is None:
+        Q = rules.motor_columns(xyz_mm)
     e = np.asarray(e_mm, dtype=float)
-    for q, tol in ((Q[0], SETTLE_STEPS), (Q[1], SETTLE_STEPS), (Q[2], SETTLE_STEPS), (e, 0.0)):
-        quiet &= _window_spread(np.asarray(q, dtype=float), window + 1) <= tol
-    if not quiet.any():
+    cols = ((np.asarray(Q[0], dtype=float), SETTLE_STEPS), (np.asarray(Q[1], dtype=float), SETTLE_STEPS),
+            (np.asarray(Q[2], dtype=float), SETTLE_STEPS), (e, 0.0))
+    quiet = _quiet_windows(cols, m, window)
+    if quiet is None:
         return out
     cover = np.zeros(m + 1, dtype=np.int64)  # samples inside some quiet window: k .. k + window
     k = np.flatnonzero(quiet)
@@ -184,6 +187,43 @@ def settle_edges(xyz_mm: np.ndarray, e_mm: np.ndarray, rules: StepRules, window:
     out[np.flatnonzero(edge == -1)] = True  # and its last
     out[0] = out[-1] = False
     return out
+
+
+def _quiet_windows(cols: tuple, m: int, window: int) -> np.ndarray | None:
+    """``quiet[k]`` (k < m - window): every column's spread over samples ``k .. k + window`` within its
+    tolerance; None where no window is.  A window's spread bounds each step inside it, so only windows
+    whose ``window`` steps are all within the tolerances are candidates; the spreads are taken over the
+    candidates' samples alone (gathered: a candidate window lies whole inside one gathered stretch, and
+    max - min is exact however it is reduced: the same booleans as over every window)."""
+    nw = m - window
+    ok = np.ones(m - 1, dtype=bool)
+    for q, tol in cols:
+        ok &= np.abs(np.diff(q)) <= tol
+    if not ok.any():
+        return None
+    bad = np.concatenate(([0], np.cumsum(~ok)))  # steps over the tolerance before each sample
+    cand = bad[window : window + nw] == bad[:nw]  # no such step inside the window k .. k + window
+    if not cand.any():
+        return None
+    quiet = np.zeros(nw, dtype=bool)
+    if cand.all():
+        sel = slice(None)
+        kc = slice(None)
+    else:
+        cover = np.zeros(m + 1, dtype=np.int64)  # samples of some candidate window
+        k = np.flatnonzero(cand)
+        cover[k] += 1  # k distinct: plain fancy adds
+        np.add.at(cover, k + window + 1, -1)
+        sel = np.flatnonzero(np.cumsum(cover[:m]) > 0)
+        rank = np.zeros(m, dtype=np.int64)
+        rank[sel] = np.arange(sel.size)
+        kc = rank[k]  # each candidate window's first sample among the gathered ones
+    good = None
+    for q, tol in cols:
+        w = _window_spread(q[sel], window + 1)[kc] <= tol
+        good = w if good is None else good & w
+    quiet[cand] = good
+    return quiet if quiet.any() else None
 
 
 #: An unretraction ends earlier, to leave the command free to pre-actuate, by at most this share of it.
@@ -397,7 +437,7 @@ def _hold_still_short(points: np.ndarray, keep: np.ndarray, q: np.ndarray, qe: n
 
 
 def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarray, hard: np.ndarray,
-                            rules: StepRules, max_samples: int = 0) -> np.ndarray:
+                            rules: StepRules, max_samples: int = 0, Q: tuple | None = None) -> np.ndarray:
     """Move the decimated segment ends so that each segment meets Marlin's minimum in steps, at sample resolution.
 
     Parameters
@@ -410,6 +450,8 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
         Samples that must stay kept (modal-state changes, repositions, E turns, firmware lines).
     max_samples : int
         Longest a lengthened segment may last, in samples (0: no limit).
+    Q : tuple of three (m,) arrays, optional
+        The motor columns of ``xyz_mm`` (:meth:`StepRules.motor_columns`), if the caller has them.
 
     Returns
     -------
@@ -435,7 +477,8 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     K = np.asarray(keep, dtype=np.int64)
     if K.size < 2 or rules.min_steps <= 0:
         return K
-    Q = rules.motor_columns(xyz_mm)
+    if Q is None:
+        Q = rules.motor_columns(xyz_mm)
     qe = np.asarray(e_mm, dtype=float) * rules.steps_per_mm_e
     ok = _meets(Q, qe, K[:-1], K[1:], thr, thr_e)
     if ok.all():
@@ -457,7 +500,7 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     onk = np.zeros(last, dtype=bool)
     onk[K[:-1]] = True
     nxt = K[1:][np.cumsum(onk) - 1]  # the next kept point after each sample
-    direct = _meets(Q, qe, np.arange(last), nxt, thr, thr_e)
+    direct = _meets(Q, qe, slice(0, last), nxt, thr, thr_e)  # from every sample (a slice: no gather)
     direct[K[:-1]] = ok
     ctx.nxt, ctx.direct = nxt, direct
     V, N, absorb, info_h, info_c = _reach_all(ctx, K, hard_idx, direct, ok, m, last)
@@ -649,23 +692,40 @@ class _Walk:
 
 def _first_reach(Q: tuple, qe: np.ndarray, s: np.ndarray, thr: float, thr_e: float, window: int) -> np.ndarray:
     """For each start in ``s``: the offset (1..window) of the first later sample a segment from it may end
-    at under the rule, or window + 1 (vectorised: one pass per offset over the starts still looking)."""
+    at under the rule, or window + 1 (vectorised: one pass per offset over the starts still looking; the
+    starts' own values gathered once, the set still looking compacted when it has shrunk by a third)."""
     m = qe.size
     first = np.full(s.size, window + 1, dtype=np.int64)
     todo = np.arange(s.size)
     st = s
+    q0, q1, q2 = Q
+    a0, a1, a2, ae = q0[st], q1[st], q2[st], qe[st]
+    live = None  # mask over the current arrays of the starts still looking (None: all)
+    n_live = st.size
     for j in range(1, window + 1):
-        if st.size == 0:
+        if n_live == 0:
             break
-        if st[-1] + j >= m:  # starts too near the end have no sample at this offset
+        if live is not None and 3 * n_live < 2 * st.size:  # compact
+            todo, st, a0, a1, a2, ae = todo[live], st[live], a0[live], a1[live], a2[live], ae[live]
+            live = None
+        if st[-1] + j >= m:  # starts too near the end have no sample at this offset: they stop looking
             inb = st + j < m
-            todo, st = todo[inb], st[inb]
+            todo, st, a0, a1, a2, ae = todo[inb], st[inb], a0[inb], a1[inb], a2[inb], ae[inb]
+            if live is not None:
+                live = live[inb]
             if st.size == 0:
                 break
-        g = _meets(Q, qe, st, st + j, thr, thr_e)
+        b = st + j
+        d = np.abs(q0[b] - a0)  # _meets(Q, qe, st, st + j, thr, thr_e), the same operations
+        np.maximum(d, np.abs(q1[b] - a1), out=d)
+        np.maximum(d, np.abs(q2[b] - a2), out=d)
+        e = np.abs(qe[b] - ae)
+        g = (d >= thr) | ((d == 0.0) & ((e >= thr_e) | (e == 0.0)))
+        if live is not None:
+            g &= live
         first[todo[g]] = j
-        g = ~g
-        todo, st = todo[g], st[g]
+        live = ~g if live is None else live & ~g
+        n_live = int(np.count_nonzero(live))
     return first
 
 

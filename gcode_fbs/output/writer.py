@@ -331,9 +331,10 @@ class TimedGcodeWriter:
             e_only = xyz_still & (d[:, 3] != 0.0)
             rest = xyz_still & (d[:, 3] == 0.0)
             hard[1:-1] |= (e_only[1:] != e_only[:-1]) | (rest[1:] != rest[:-1])  # E-only stretches, rests keep their ends
-            hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)))  # a settle too
+            Q = rules.motor_columns(pos[:, :3])  # the motors once per chunk, for both rules
+            hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)), Q=Q)  # a settle too
             keep = lengthen_short_segments(pos[:, :3], pos[:, 3], keep, hard, rules,
-                                           max_samples=int(round(MAX_MERGED_S / ts)))
+                                           max_samples=int(round(MAX_MERGED_S / ts)), Q=Q)
         self.max_deviation_mm = max(self.max_deviation_mm, max_deviation(pos, keep, self.tol, curvature=curv))
         self._emit(pos, resid, keep, chunk.markers, g0, first)
         self._last = pos[-1].copy()
