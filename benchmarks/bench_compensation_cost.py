@@ -111,7 +111,7 @@ def main() -> None:
             lim = comp.core.limiters() if hasattr(comp.core, "limiters") else {}
             ladders.append({ax: (sum(e.rungs.values()), len(e.failures)) for ax, e in lim.items()})
         print(f"  {mode:19s} build {t_build:5.2f} s, rebuild {t_rebuild:5.2f} s; streaming {t_stream:6.2f} s = "
-              f"{n * profile.sample_period_s / t_stream:6.0f}x per CPU-second; windows re-solved by the ladder "
+              f"{n * profile.sample_period_s / t_stream:6.0f}x per CPU-second; windows re-solved under the bound (the bounded solve, its ladder behind it) "
               f"(axis: windows, failures) {ladders}", flush=True)
 
 

@@ -226,9 +226,20 @@ class _Interpreter(MotionMixin):
 
     # ---- one line
 
+    def _refuse_compressed(self, n: int, raw: bytes) -> None:
+        """A gzip file (``.gcode.gz``: magic bytes 1f 8b) is refused by name, not as a corrupt text file;
+        called only for a line that is not plain ASCII, so the check costs nothing on G-code text."""
+        if n == 1 and raw.startswith(b"\x1f\x8b"):
+            raise GcodeError(
+                "this is a gzip-compressed file (.gz), not G-code text: decompress it first "
+                "(gunzip FILE.gz, or gzip -dk FILE.gz to keep the archive) and give gcode-fbs the .gcode",
+                path=self.path, line=n,
+            )
+
     def feed(self, n: int, raw: bytes) -> list[Event]:
         """Events of source line ``n`` (1-based) with raw bytes ``raw``."""
         if b"\0" in raw:
+            self._refuse_compressed(n, raw)
             if n == 1 and raw.startswith(b"GCDE"):
                 raise GcodeError(
                     "this is binary G-code (.bgcode), which gcode-fbs cannot read: switch it off in the slicer "
@@ -244,6 +255,7 @@ class _Interpreter(MotionMixin):
         try:
             s = raw.decode("ascii")
         except UnicodeDecodeError:
+            self._refuse_compressed(n, raw)
             s = self._decode(n, raw, warn)
             if n == 1 and s.startswith(_BOM):
                 s = s[1:]

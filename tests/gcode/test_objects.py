@@ -9,6 +9,7 @@ gcode_fbs.cancellation.
 
 from __future__ import annotations
 
+import gzip
 import io
 import re
 
@@ -96,6 +97,20 @@ def test_binary_gcode_says_how_to_switch_it_off(tmp_path):
         process_file(src, tmp_path / "out.gcode", profile="hframe_ender5", compensation="none")
     assert exc.value.line == 1 and "Binary G-code" in str(exc.value)
     assert not (tmp_path / "out.gcode").exists() and list(tmp_path.iterdir()) == [src]
+
+
+_GZIP = gzip.compress(b"G28\nG1 X10 Y10 F3000\n" * 50)
+
+
+# a real gzip file (line 1 holds a NUL), and a gzip header whose first line holds none (read as bad UTF-8)
+@pytest.mark.parametrize("raw", [_GZIP, b"\x1f\x8b\x08\x01\x01\x02\x03\x04\x02\xff\x8b\n" + _GZIP[10:]], ids=["gzip", "header-without-nul"])
+def test_gzip_input_says_decompress_first(tmp_path, raw):
+    src = tmp_path / "part.gcode.gz"
+    src.write_bytes(raw)
+    with pytest.raises(GcodeError) as exc:
+        process_file(src, tmp_path / "out.gcode", profile="hframe_ender5", compensation="none")
+    assert exc.value.line == 1 and "gzip" in str(exc.value) and "decompress" in str(exc.value)
+    assert list(tmp_path.iterdir()) == [src] and src.read_bytes() == raw
 
 
 def test_speed_override_refused_and_reset(tmp_path):
