@@ -12,7 +12,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import lfilter
 
 
 def _coefficients(plant) -> tuple[np.ndarray, np.ndarray]:
@@ -28,6 +27,8 @@ def impulse_response(plant, n_samples: int) -> np.ndarray:
 
     ``plant`` is an object with ``b`` and ``a`` (e.g. ``DiscreteLTI``) or a tuple ``(b, a)``.
     """
+    from scipy.signal import lfilter  # here, not at import: scipy.signal costs ~2 s of import (issue 16)
+
     b, a = _coefficients(plant)
     u = np.zeros(n_samples)
     if n_samples:

@@ -23,7 +23,6 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-import scipy.signal
 
 from ...dynamics.lti import DiscreteLTI
 
@@ -68,6 +67,8 @@ def scale_modes(model: DiscreteLTI, factors: Sequence[tuple[float, float]]) -> D
         return model
     if model.continuous is None:
         raise ValueError("scaling a mode needs the model's continuous form (modes or continuous)")
+    import scipy.signal  # here, not at import: scipy.signal costs ~2 s of import (issue 16)
+
     num, den = (np.asarray(v, float) for v in model.continuous)
     r, p, k = scipy.signal.residue(num, den)
     pairs = _pairs(p)
