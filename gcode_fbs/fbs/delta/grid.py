@@ -169,7 +169,10 @@ class GridWindows:
         ns = min(tm.shape[0], LC - 1)
         C = np.cumsum(d["prow_inv"][:, :, :ns, None] * tm[None, None, :ns], axis=2)  # (W, R, s, j)
         prow = d["prow_r"][:, :, :LC - 1] + 1j * d["prow_i"][:, :, :LC - 1]  # lam^(rho-1), rho = 1 .. L_C - 1
-        A = prow[..., None] * C[:, :, np.minimum(np.arange(1, LC), ns) - 1]  # (W, R, rho - 1, j)
+        # (W, R, rho - 1, j): C's index min(rho, ns) - 1 is rho - 1 up to ns, then ns - 1 (no gathered copy of C)
+        A = np.empty(prow.shape + (tm.shape[1],), dtype=complex)
+        np.multiply(prow[:, :, :ns, None], C, out=A[:, :, :ns])
+        np.multiply(prow[:, :, ns:, None], C[:, :, ns - 1:ns], out=A[:, :, ns:])
         coef = (d["cw"].transpose(0, 2, 1)[:, :, :, None] * d["b"][:, :, None, :]).reshape(W, R, 9)  # (W, R, (o, i))
         ct = coef.transpose(0, 2, 1)
         A = A.reshape(W, R, -1)
