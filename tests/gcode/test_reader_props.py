@@ -13,7 +13,8 @@ from gcode_fbs.gcode.model import Move, Passthrough, Warning_
 from gcode_fbs.gcode.reader import iter_raw_lines, read_events
 
 #: The only reasons a text file may be refused (a documented GcodeError naming a line).
-REFUSALS = ("CR-only", "usable coordinate", "not a number a move can go to", "machine coordinates", "extra circles")
+REFUSALS = ("CR-only", "usable coordinate", "not a number a move can go to", "machine coordinates", "extra circles",
+            "gzip-compressed")  # the last: line 1 starting with gzip's magic bytes 1f 8b
 
 
 def read_or_refuse(data: bytes, raw: list[bytes], **kw):
