@@ -366,11 +366,10 @@ class TimedGcodeWriter:
         a, b, acc, kind, vmax = a[ok], b[ok], acc[ok], kind[ok], vmax[ok]
         if a.size == 0:
             return keep
-        inner = np.zeros(pos.shape[0], dtype=bool)
         cover = np.zeros(pos.shape[0] + 1, dtype=np.int64)
         np.add.at(cover, a + 1, 1)
         np.add.at(cover, b, -1)
-        inner[:] = np.cumsum(cover[:-1]) > 0  # samples a+1 .. b-1 of some stretch
+        inner = np.cumsum(cover[:-1]) > 0  # samples a+1 .. b-1 of some stretch
         mask = np.zeros(pos.shape[0], dtype=bool)
         mask[keep] = True
         mask &= ~inner

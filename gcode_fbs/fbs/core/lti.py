@@ -124,16 +124,11 @@ def whitened_pinv(model_rows: np.ndarray, rcond: float, qr: tuple[np.ndarray, np
                   ) -> tuple[np.ndarray, np.ndarray]:
     """``pinv(M)`` and ``V S^-1`` of ``M = U S V^T`` (singular values below ``rcond s_max`` dropped), through
     the QR of a tall ``M`` (:func:`model_qr`) if given: ``M = Q R``, ``R = U' S V^T``."""
-    if qr is None:
-        u, sv, vt = scipy.linalg.svd(model_rows, full_matrices=False)
-        keep = sv > rcond * sv[0]
-        white = vt[keep].T / sv[keep]
-        return white @ u[:, keep].T, white
-    q, r = qr
-    u, sv, vt = scipy.linalg.svd(r, full_matrices=False)
+    u, sv, vt = scipy.linalg.svd(model_rows if qr is None else qr[1], full_matrices=False)
     keep = sv > rcond * sv[0]
     white = vt[keep].T / sv[keep]
-    return (white @ u[:, keep].T) @ q.T, white
+    pinv = white @ u[:, keep].T
+    return (pinv if qr is None else pinv @ qr[0].T), white
 
 
 def _model_stack(mats: Sequence[WindowMatrices], weights: Sequence[float]):
