@@ -114,21 +114,14 @@ def timed_dwells(events: Iterable[Any]) -> list[tuple[int, float]]:
     return dwells
 
 
-def timed_corner_velocities(events: Iterable[Any]) -> np.ndarray:
-    """The square corner velocity (mm/s) each :func:`timed_moves` move is made under: the last
-    ``SET_VELOCITY_LIMIT SQUARE_CORNER_VELOCITY`` before it (Klipper: ``toolhead.Move.__init__`` takes the
-    toolhead's junction deviation of that moment); NaN before the file sets one."""
-    scv: list = []
-    _move_list(events, with_e=True, corner=scv)
-    return np.asarray(scv, float)
-
-
 def _move_list(events: Iterable[Any], *, with_e: bool, dwells: list | None = None,
                corner: list | None = None) -> tuple[list, tuple, list[int]]:
     """``(moves, start_mm, lines)`` of the events with an end, a feed and a start: ``(end, feed, de)``
     per move with ``with_e`` (E-only moves kept), else ``(end, feed)`` (moves without XYZ motion left out).
     With ``dwells`` (a list), each dwell's ``(moves before it, dwell_s)`` is appended to it; with ``corner``
-    (a list), each move's square corner velocity (:func:`timed_corner_velocities`)."""
+    (a list), the square corner velocity (mm/s) each move is made under: the last ``SET_VELOCITY_LIMIT
+    SQUARE_CORNER_VELOCITY`` before it (Klipper's ``toolhead.Move.__init__`` takes the toolhead's junction
+    deviation of that moment); NaN before the file sets one."""
     moves: list = []
     lines: list[int] = []
     start = None
@@ -237,9 +230,10 @@ def run_timed_gcode(
     executed by the Marlin model (:meth:`MarlinModel.plan`'s ``dwells``).
     """
     events = list(events)
-    moves, start, lines = timed_moves(events)
-    dwells = timed_dwells(events)
-    corner = timed_corner_velocities(events) if firmware.lower() == "klipper" else None
+    dwells: list[tuple[int, float]] = []
+    scv: list = []
+    moves, start, lines = _move_list(events, with_e=True, dwells=dwells, corner=scv)  # timed_moves, timed_dwells
+    corner = np.asarray(scv, float) if firmware.lower() == "klipper" else None
     plan, refusal = plan_moves(firmware, moves, limits, start_mm=start, dwells=dwells, corner_velocity_mm_s=corner,
                                **settings)
     plan.info["moves"] = len(moves)
