@@ -30,7 +30,7 @@ from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
 _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes",
-                  "robust_corners")
+                  "robust_corners", "robust_rows", "robust_tangent")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -236,6 +236,9 @@ ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
 #: x0.5, 1, 2): modes 22.1 / 73.1 (all f x0.9 damping x2), joint 32.2 / 50.7 (all f x0.9 damping x0.5).  Issue
 #: 16 asks for <= 10 / <= 50: neither meets both, so the default stays the set with the lower nominal error.
 HFRAME_ROBUST_CORNERS = "modes"
+#: the H-frame's robust row weights (option ``robust_rows``): ``uniform`` (every row 1) or ``motion``
+#: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, window by window)
+HFRAME_ROBUST_ROWS = "uniform"
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
 
@@ -451,8 +454,17 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     unc = getattr(profile, "uncertainty", {}) or {}
-    x_models = theta_models = None
+    x_models = theta_models = tangent = None
     if robust:
+        rows = str(extra.get("robust_rows", HFRAME_ROBUST_ROWS))
+        if rows not in ("uniform", "motion"):
+            raise CompensationError(f"robust_rows must be 'uniform' or 'motion', got {rows!r}")
+        if rows == "motion":
+            from .hframe.weighted import TANGENT_WEIGHT  # noqa: PLC0415
+
+            tangent = _positive(extra, "robust_tangent", TANGENT_WEIGHT)
+            if tangent > 1.0:
+                raise CompensationError(f"robust_tangent must be within 0..1, got {tangent!r}")
         corners = str(extra.get("robust_corners", HFRAME_ROBUST_CORNERS))
         if corners not in ("modes", "joint"):
             raise CompensationError(f"robust_corners must be 'modes' or 'joint', got {corners!r}")
@@ -466,12 +478,17 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
         from .core.effort import LADDER, AxisBound  # noqa: PLC0415
 
         xb, yb, y_log, x_log = _belt_bounds(profile, _positive(extra, "y_reserve", Y_RESERVE), _flag(extra, "effort_axes", False))
+        if tangent is not None:  # x within its belt bound wherever y's widened bound may take y's plan
+            from .core.effort import PLAN_WINDOW  # noqa: PLC0415
+            from .hframe.weighted import HeldBeltBound  # noqa: PLC0415
+
+            xb = HeldBeltBound(xb, PLAN_WINDOW)
         eff = (LADDER, xb, yb, y_log, x_log, dt)
         if z_stream is not None:
             z_stream = LtiFbsStream(z_stream.solver, effort=_limiter(z_stream.solver, AxisBound(*act.of("z")), dt))
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
                                     design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff,
-                                    theta_models=theta_models)
+                                    theta_models=theta_models, tangent_weight=tangent)
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
     return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
 

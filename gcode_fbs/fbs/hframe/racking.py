@@ -82,10 +82,14 @@ class DecoupledRackingStream:
 
     def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, theta_ba, pivot_x_mm: float,
                  lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10,
-                 x_models=None, effort=None, theta_models=None):
+                 x_models=None, effort=None, theta_models=None, tangent_weight: float | None = None):
         if lever not in ("command", "desired"):
             raise ValueError(f"lever must be 'command' or 'desired', got {lever!r}")
         self.lever = lever
+        # contour-weighted rows (:mod:`.weighted`): the along-path weight, None for uniform rows
+        self.tangent_weight = None if tangent_weight is None else float(tangent_weight)
+        self._last_xy = None  # the previous planned (x, y) deviation, for the motion's direction
+        self._wy_pending = np.zeros(0)
         self.x_solver, self.y_solver, self.theta_ba = x_solver, y_solver, theta_ba
         self._b = np.atleast_1d(np.asarray(theta_ba[0], float))
         self._a = np.atleast_1d(np.asarray(theta_ba[1], float))
@@ -98,7 +102,13 @@ class DecoupledRackingStream:
         self._xs = self._x_stream(x_solver, y_solver, rcond)
         # with effort bounds the y stream reads (target, planned y): its effort rows hold the command's
         # acceleration near the planned y's, not near the racking-corrected target's
-        self._ys = LtiFbsStream(y_solver, columns=1 if effort is None else 2, effort=self._limiter(y_solver, effort, "y"))
+        if self.tangent_weight is None:
+            self._ys = LtiFbsStream(y_solver, columns=1 if effort is None else 2, effort=self._limiter(y_solver, effort, "y"))
+        else:
+            from .weighted import WeightedAxisStream, loop_solver  # noqa: PLC0415
+
+            ys = loop_solver(y_solver)
+            self._ys = WeightedAxisStream(ys, effort=self._limiter(ys, effort, "y"))
         self._zi = np.zeros(max(self._a.size, self._b.size) - 1)
         # robust: the racking angle predicted as the weighted mean over the model set's Gxθ, ((b, a), w)
         # each (the y solve fits every model's y target at once; with one y plant that is the mean target)
@@ -155,6 +165,11 @@ class DecoupledRackingStream:
         def make(lam):
             return cached_solver(FixedLeverXSolver, *trios, x_solver.settings, self.design_lever_mm, rcond,
                                  weights=weights, effort_weight=lam)
+        if self.tangent_weight is not None:
+            from .weighted import WeightedXStream, loop_solver  # noqa: PLC0415
+
+            sol = loop_solver(sol)
+            return WeightedXStream(sol, effort=self._limiter(sol, self.effort, "x", make))
         return FixedLeverXStream(sol, effort=self._limiter(sol, self.effort, "x", make))
 
     @property
@@ -186,13 +201,17 @@ class DecoupledRackingStream:
             planned_y = self._y_pending[:k]
             target = planned_y - lever * theta
             self._y_pending = self._y_pending[k:]
+            wy = None
+            if self.tangent_weight is not None:
+                wy, self._wy_pending = self._wy_pending[:k], self._wy_pending[k:]
             self._lever_pending = self._lever_pending[k:]
             self._x_out = np.concatenate([self._x_out, cx])
             self._x_last = cx[-1]
             if self.effort is None:
-                return self._ys.push(target)
+                return self._ys.push(target if wy is None else np.column_stack([target, wy]))
             self.effort[4].append(cx)  # the x command, for y's belt bound
-            return self._ys.push(np.column_stack([target, planned_y]))
+            cols = [target, planned_y] + ([] if wy is None else [wy])
+            return self._ys.push(np.column_stack(cols))
         return np.zeros(0)
 
     def _pop(self, cy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -208,8 +227,21 @@ class DecoupledRackingStream:
         self._lever_pending = np.concatenate([self._lever_pending, np.asarray(x_abs, float) - self.pivot_x_mm])
         if self.effort is not None:
             self.effort[3].append(y_dev)  # the planned y, for x's belt bound
+        y_dev = np.asarray(y_dev, float)
+        if self.tangent_weight is not None and x_dev.size:
+            from . import weighted  # noqa: PLC0415
+
+            prev = self._last_xy if self._last_xy is not None else (x_dev[0], y_dev[0])
+            dx = np.diff(np.concatenate([[prev[0]], x_dev]))
+            dy = np.diff(np.concatenate([[prev[1]], y_dev]))
+            self._last_xy = (x_dev[-1], y_dev[-1])
+            wx, wy = weighted.motion_weights(dx, dy, self.tangent_weight, weighted.SLOW_MM)
+            self._wy_pending = np.concatenate([self._wy_pending, wy])
+            if self._xs.columns == 4:
+                cx = self._xs.push(np.column_stack([x_dev, y_dev, wx, wy]))
+                return self._pop(self._feed_y(cx))
         # the x stream reads x (Eq. B.3) or x and y (Eq. C.3 at the design lever): its first `columns`
-        cx = self._xs.push(np.column_stack([x_dev, np.asarray(y_dev, float)])[:, :self._xs.columns])
+        cx = self._xs.push(np.column_stack([x_dev, y_dev])[:, :self._xs.columns])
         return self._pop(self._feed_y(cx))
 
     def finish(self) -> tuple[np.ndarray, np.ndarray]:
@@ -222,6 +254,8 @@ class DecoupledRackingStream:
         tail = y_final - lever_final * theta_tail
         if self.effort is not None:
             tail = np.column_stack([tail, np.full(n_tail, y_final)])
+        if self.tangent_weight is not None:  # past the end: at rest
+            tail = np.column_stack([tail, np.ones(n_tail)])
         cy.append(self._ys.finish(tail=tail))
         return self._pop(np.concatenate(cy))
 
