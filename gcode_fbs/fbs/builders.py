@@ -457,9 +457,9 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     x_models = theta_models = tangent = None
     if robust:
         rows = str(extra.get("robust_rows", HFRAME_ROBUST_ROWS))
-        if rows not in ("uniform", "motion"):
-            raise CompensationError(f"robust_rows must be 'uniform' or 'motion', got {rows!r}")
-        if rows == "motion":
+        if rows not in ("uniform", "motion", "contour"):
+            raise CompensationError(f"robust_rows must be 'uniform', 'motion' or 'contour', got {rows!r}")
+        if rows != "uniform":
             from .hframe.weighted import TANGENT_WEIGHT  # noqa: PLC0415
 
             tangent = _positive(extra, "robust_tangent", TANGENT_WEIGHT)
@@ -488,7 +488,8 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
             z_stream = LtiFbsStream(z_stream.solver, effort=_limiter(z_stream.solver, AxisBound(*act.of("z")), dt))
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
                                     design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff,
-                                    theta_models=theta_models, tangent_weight=tangent)
+                                    theta_models=theta_models, tangent_weight=tangent,
+                                    contour_x_ba=(d.gxx.b, d.gxx.a) if robust and rows == "contour" else None)
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
     return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
 

@@ -82,7 +82,8 @@ class DecoupledRackingStream:
 
     def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, theta_ba, pivot_x_mm: float,
                  lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10,
-                 x_models=None, effort=None, theta_models=None, tangent_weight: float | None = None):
+                 x_models=None, effort=None, theta_models=None, tangent_weight: float | None = None,
+                 contour_x_ba=None):
         if lever not in ("command", "desired"):
             raise ValueError(f"lever must be 'command' or 'desired', got {lever!r}")
         self.lever = lever
@@ -90,6 +91,13 @@ class DecoupledRackingStream:
         self.tangent_weight = None if tangent_weight is None else float(tangent_weight)
         self._last_xy = None  # the previous planned (x, y) deviation, for the motion's direction
         self._wy_pending = np.zeros(0)
+        # contour rows (:func:`.weighted.contour_rows`): Gxx (b, a) predicting the x error the y target follows
+        self._cx_ba = None
+        if contour_x_ba is not None and self.tangent_weight is not None:
+            self._cx_ba = tuple(np.atleast_1d(np.asarray(v, float)) for v in contour_x_ba)
+            self._cx_zi = np.zeros(max(v.size for v in self._cx_ba) - 1)
+            self._c_pending = np.zeros(0)
+            self._xd_pending = np.zeros(0)
         self.x_solver, self.y_solver, self.theta_ba = x_solver, y_solver, theta_ba
         self._b = np.atleast_1d(np.asarray(theta_ba[0], float))
         self._a = np.atleast_1d(np.asarray(theta_ba[1], float))
@@ -204,6 +212,13 @@ class DecoupledRackingStream:
             wy = None
             if self.tangent_weight is not None:
                 wy, self._wy_pending = self._wy_pending[:k], self._wy_pending[k:]
+            if self._cx_ba is not None:
+                # y follows the x error the committed x command leaves (nominal Gxx): the contour form's
+                # best y error given x's (Eq. 2.23's target moved by c e_x)
+                x_out, self._cx_zi = lfilter(self._cx_ba[0], self._cx_ba[1], cx, zi=self._cx_zi)
+                c, self._c_pending = self._c_pending[:k], self._c_pending[k:]
+                xd, self._xd_pending = self._xd_pending[:k], self._xd_pending[k:]
+                target = target + c * (x_out - xd)
             self._lever_pending = self._lever_pending[k:]
             self._x_out = np.concatenate([self._x_out, cx])
             self._x_last = cx[-1]
@@ -235,7 +250,12 @@ class DecoupledRackingStream:
             dx = np.diff(np.concatenate([[prev[0]], x_dev]))
             dy = np.diff(np.concatenate([[prev[1]], y_dev]))
             self._last_xy = (x_dev[-1], y_dev[-1])
-            wx, wy = weighted.motion_weights(dx, dy, self.tangent_weight, weighted.SLOW_MM)
+            if self._cx_ba is None:
+                wx, wy = weighted.motion_weights(dx, dy, self.tangent_weight, weighted.SLOW_MM)
+            else:
+                wx, wy, c = weighted.contour_rows(dx, dy, self.tangent_weight, weighted.SLOW_MM)
+                self._c_pending = np.concatenate([self._c_pending, c])
+                self._xd_pending = np.concatenate([self._xd_pending, x_dev])
             self._wy_pending = np.concatenate([self._wy_pending, wy])
             if self._xs.columns == 4:
                 cx = self._xs.push(np.column_stack([x_dev, y_dev, wx, wy]))

@@ -57,6 +57,29 @@ def motion_weights(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGE
     return 1.0 - k * tx * tx, 1.0 - k * ty * ty
 
 
+def contour_rows(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGENT_WEIGHT,
+                 slow_mm: float = SLOW_MM) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Row weights of the decoupled solves for the contour form ``e^T Q e``, ``Q = n n^T + w_t' t t^T``.
+
+    The y solve runs after x, knowing the x command: for a given x error ``e_x`` the best y error is
+    ``-Q_xy / Q_yy e_x`` at weight ``Q_yy`` (so ``e^T Q e = Q_yy (e_y + Q_xy / Q_yy e_x)^2 + det Q / Q_yy e_x^2``);
+    the x solve then sees its error at the Schur complement ``det Q / Q_yy = w_t' / Q_yy``.  Returns
+    ``(w_x, w_y, c)``: ``w_x = w_t' / Q_yy``, ``w_y = Q_yy`` and ``c = -Q_xy / Q_yy`` (the y target moves by
+    ``c e_x``: on a diagonal, y lags with x instead of leaving the path).  ``w_t'`` as :func:`motion_weights`."""
+    dx, dy = np.asarray(dx, float), np.asarray(dy, float)
+    sp = np.hypot(dx, dy)
+    moving = sp > 0.0
+    tx = np.where(moving, dx / np.where(moving, sp, 1.0), 0.0)
+    ty = np.where(moving, dy / np.where(moving, sp, 1.0), 0.0)
+    wt = float(tangent_weight)
+    if slow_mm > 0.0:
+        wt = wt + (1.0 - wt) * np.exp(-(sp / slow_mm) ** 2)
+    wt = np.broadcast_to(wt, sp.shape)
+    qyy = 1.0 - (1.0 - wt) * ty * ty  # n_y^2 + w_t t_y^2
+    qxy = (wt - 1.0) * tx * ty  # n_x n_y + w_t t_x t_y, n = (-t_y, t_x)
+    return wt / qyy, qyy, -qxy / qyy
+
+
 class WeightedWindowLS:
     """The stacked window least squares of a model set with per-row weights.
 
