@@ -236,8 +236,12 @@ ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
 #: x0.5, 1, 2): modes 22.1 / 73.1 (all f x0.9 damping x2), joint 32.2 / 50.7 (all f x0.9 damping x0.5).  Issue
 #: 16 asks for <= 10 / <= 50: neither meets both, so the default stays the set with the lower nominal error.
 HFRAME_ROBUST_CORNERS = "modes"
-#: the H-frame's robust row weights (option ``robust_rows``): ``uniform`` (every row 1) or ``motion``
-#: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, window by window)
+#: the H-frame's robust row weights (option ``robust_rows``): ``uniform`` (every row 1), ``motion`` or ``contour``
+#: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, solved window by window).  Measured on
+#: the high-speed rectangle sample (max contour error um, nominal / worst over f x0.9..1.1 all modes and each
+#: alone x damping x0.5..2, effort bound on): uniform 21.8 / 73.6, motion 17.3 / 62.6 (w_t 0.01), contour
+#: 10.0 / 47.0 (w_t 0.002; the thesis rectangle 9.1 / 39.6).  contour meets issue 16's targets but costs ~100x
+#: the fixed-gain solve (0.05 -> 1.6 s CPU on the sample, 0.3 -> 79 s on a cut PrusaSlicer cube): not the default.
 HFRAME_ROBUST_ROWS = "uniform"
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
@@ -469,6 +473,8 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
         if corners not in ("modes", "joint"):
             raise CompensationError(f"robust_corners must be 'modes' or 'joint', got {corners!r}")
         x_models, theta_models = memo(_racking_models, d, unc, settings, weight, tilt, corners)
+        if len(x_models[0]) == 1:  # no uncertainty: the nominal solve (the weighted rows serve the model set)
+            tangent = None
         solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x", tilt),
                    "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y", tilt)}
     eff = None
@@ -489,7 +495,7 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
                                     design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff,
                                     theta_models=theta_models, tangent_weight=tangent,
-                                    contour_x_ba=(d.gxx.b, d.gxx.a) if robust and rows == "contour" else None)
+                                    contour_x_ba=(d.gxx.b, d.gxx.a) if tangent is not None and rows == "contour" else None)
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
     return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
 

@@ -1,20 +1,33 @@
-"""Contour-weighted rows for the H-frame's robust window solves (issue 16).
+"""Contour-weighted rows for the H-frame's robust window solves (issue 16; ``robust_rows``).
 
 The robust solves (:mod:`.racking`, :mod:`.xsolve`) fit every model's window rows
-(Eq. B.3 / C.3 stacked over the model set) with one weight per row.  Along-path lag
-costs no contour error, perpendicular error does: with the path's unit tangent
-``t`` and normal ``n`` at a sample, the contour error of an error ``e`` is ``n . e``.
-The decoupled solves fit one axis's rows at a time, so each row gets the per-axis
-weight ``w_axis = n_axis^2 + w_t t_axis^2`` (:func:`motion_weights`; ``w_t << 1``):
-exactly the contour weight where the path is axis-aligned, an approximation
-elsewhere.  At a rest both axes weigh 1, so the window's end still meets the path.
+(Eq. B.3 / C.3 stacked over the model set, the windowed Eq. 2.16 / 2.23) with one
+weight per row.  Along-path lag costs no contour error, perpendicular error does:
+with the path's unit tangent ``t`` and normal ``n`` at a sample, the contour form
+of an error ``e`` is ``e^T Q e``, ``Q = n n^T + w_t t t^T`` (``w_t << 1``).
+
+* ``motion``: each axis's rows weighted ``Q_axis,axis = n_axis^2 + w_t t_axis^2``
+  (:func:`motion_weights`): the contour weight where the path is axis-aligned, an
+  approximation elsewhere.
+* ``contour`` (:func:`contour_rows`): ``Q`` split exactly over the decoupled solves.
+  y is solved after x (Eq. 2.23) and knows the x command, hence (through the nominal
+  ``Gxx``) the x error it leaves; ``e^T Q e = Q_yy (e_y - c e_x)^2 + (det Q / Q_yy) e_x^2``
+  with ``c = -Q_xy / Q_yy``: the y rows target ``y_d + c e_x`` at weight ``Q_yy`` (on a
+  diagonal y lags with x instead of leaving the path) and the x rows weigh the Schur
+  complement ``w_t / Q_yy``.
+
+Near a stop an along-path error of either sign leaves the path (past the corner, or
+behind the next move's start): the along-path weight rises to 1 as the planned speed
+falls (``SLOW_MM``); at a rest both axes weigh 1, so the window's end meets the path.
 
 A window's rows then have their own weights ``W``; the weighted least squares
 ``min sum_m |W^1/2 (A_m p - b_m)|^2`` is solved per window from its Gram
 ``sum_r w_r K_r`` (``K_r = sum_m a_mr a_mr^T``: the window operator is the same in
-every window, so the blocks are summed once per chunk of rows, the weights held
-constant over a chunk) and a Cholesky factor, cached by weight pattern (straight
-stretches and rests repeat theirs).
+every window, so the blocks are summed once per chunk of ``CHUNK_ROWS`` rows, the
+weights held constant over a chunk) and a Cholesky factor, cached by weight pattern
+(straight stretches and rests repeat theirs).  The cost is the models' past columns
+read once per window (the racking x solve's 7904 x 840 on ``hframe_ender5``: ~8 ms):
+about 100x the fixed-gain solve's, so the rows are an option, not ``auto``.
 """
 
 from __future__ import annotations
@@ -27,16 +40,18 @@ from ..core.lti import LtiFbsStream
 from .xsolve import FixedLeverXStream, _WindowStack
 
 #: the weight of the along-path (tangent) error relative to the perpendicular one
-TANGENT_WEIGHT = 0.05
+TANGENT_WEIGHT = 0.002
 #: rows over which a window's weights are held constant (one Gram block per chunk)
-CHUNK_ROWS = 8
+CHUNK_ROWS = 4
+#: the metric of the bounded solve's correction: "weighted" (the window's own rows) or "uniform"
+BOUNDED_METRIC = "weighted"
 #: distinct weight patterns kept (their Cholesky factors)
 CACHE_SIZE = 512
 
 
 #: speed (mm per sample) below which the along-path weight rises back to 1 (near a stop an along-path
 #: error of either sign leaves the path: past the corner, or behind the next move's start)
-SLOW_MM = 0.02
+SLOW_MM = 0.03
 
 
 def motion_weights(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGENT_WEIGHT,
@@ -212,7 +227,10 @@ class _WeightedMixin:
         from ..core.effort import bounded_solve  # noqa: PLC0415
 
         bp, e_c, e_p, _, n_back, n_s = self._rate_parts()
-        p0, white = self._weighted(j, whiten=True)
+        if BOUNDED_METRIC == "uniform":
+            p0, white = self._weighted(j), bp.whiten
+        else:
+            p0, white = self._weighted(j, whiten=True)
         f0 = e_c @ p0[:bp.n_cur] + e_p @ self._coef_seq(j - n_back, j, 0)
         lo, hi = self._rate_limits(j * self._L - 1, n_s)
         z, _ = bounded_solve(e_c @ white[:bp.n_cur], f0, lo, hi)
