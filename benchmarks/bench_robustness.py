@@ -42,6 +42,9 @@ CASES = [  # (profile, sample file)
     ("cartesian_generic", "hframe_rectangle_highspeed.gcode"),
 ]
 DELTA_CASE = ("delta_mp_pro", "delta_square_A.gcode")
+#: option variants shown beside a profile's modes: label -> (mode, options) (the H-frame's contour-weighted rows,
+#: issue 16's targets met at ~100x the compensation cost: an option, see gcode_fbs/fbs/hframe/weighted.py)
+VARIANTS = {"hframe_ender5": {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"})}}
 #: the shapers shown beside the FBS modes (the others with --all-shapers)
 SHAPERS = ("zv", "mzv", "ei", "2hump_ei")
 
@@ -69,10 +72,14 @@ def run_case(profile_name: str, sample: str, modes_arg, args, grid, fine, dampin
     prof = load_profile(profile_name)
     modes = modes_for(prof.kind, args.all_shapers, modes_arg)
     t0 = time.perf_counter()
-    comps = {m: build_mode(prof, m, {}) for m in modes}
+    runs = {m: (m, {}) for m in modes}
+    if not modes_arg:
+        runs.update(VARIANTS.get(profile_name, {}))
+    modes = list(runs)
+    comps = {m: build_mode(prof, *runs[m]) for m in modes}
     traj, planned, segs = plan_file(prof, SAMPLES / sample, pad_for(comps.values()))  # as simulate plans it
     kind = np.asarray(traj.kind)
-    cmds = {m: run_mode(prof, m, planned, {}, comp=comps[m])[0] for m in modes}
+    cmds = {m: run_mode(prof, runs[m][0], planned, runs[m][1], comp=comps[m])[0] for m in modes}
     plant = Plant(prof, prof.name)
     coarse = sweep(plant, cmds, kind, segs, freq_scales=grid, damping_scales=damping, groups=["all"])
     band_grid = sorted(set(fine) | set(grid))

@@ -217,6 +217,15 @@ class _WeightedMixin:
     def _loop_step(self, u, j: int) -> None:
         self._commit_free(j)
 
+    def _solve(self, n_win: int) -> None:
+        if self.effort is None:
+            super()._solve(n_win)
+            return
+        # one window at a time: a batch solved before its check would be solved again from its first
+        # window that breaks the bound (each weighted window costs a solve of its own)
+        for _ in range(n_win):
+            self._solve_bounded(1)
+
     def _rung(self, j: int, k: int) -> None:
         if k == 0:
             self._commit_free(j)
