@@ -162,3 +162,11 @@ def test_contour_rows_within_the_stated_error_over_the_band(hframe, high_speed):
         plants.append(scale_hframe(d, x=[(f[0], s[0])], y=[(f[1], s[1])], racking=(f[2], s[2])))
     worst = max(max_contour_um(dataclasses.replace(hframe, dynamics=p), cmd, traj, verts) for p in plants)
     assert worst <= BAND_MAX_UM
+
+
+def test_contour_rows_do_not_depend_on_how_the_input_is_cut(hframe, high_speed):
+    traj, _ = high_speed
+    a = run(hframe, "fbs-racking-robust", traj, CONTOUR, chunk=2500)
+    b = run(hframe, "fbs-racking-robust", traj, CONTOUR, chunk=313)
+    assert a.shape == traj.shape
+    np.testing.assert_allclose(a, b, atol=1e-9)
