@@ -9,7 +9,9 @@ Options: the FBS settings ``degree``, ``knot_spacing``, ``window_points``,
 ``coefficients``, ``update``, ``impulse_tolerance`` (each may be ``"auto"``: derived).
 Cartesian / H-frame: ``rcond``, ``lever`` (``command`` or ``desired``: ``D_xd`` from
 the x command or from ``x_d``), ``design_lever_mm`` (``fbs-racking``: the fixed lever
-of its x solve, Eq. C.3; 0 solves x by Eq. B.3 alone, the thesis's decoupled controller).
+of its x solve, Eq. C.3; 0 solves x by Eq. B.3 alone, the thesis's decoupled controller);
+``fbs-racking-robust``: ``robust_rows`` (``uniform``, ``motion`` or ``contour``: :mod:`.hframe.weighted`)
+and ``robust_tangent`` (the along-path weight of the weighted rows).
 Delta: see :mod:`.delta.settings` (``switch_coefficients``, ``tail_tol``, ``qr_method``,
 ``baseline_at``).
 """
