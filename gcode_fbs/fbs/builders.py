@@ -9,7 +9,9 @@ Options: the FBS settings ``degree``, ``knot_spacing``, ``window_points``,
 ``coefficients``, ``update``, ``impulse_tolerance`` (each may be ``"auto"``: derived).
 Cartesian / H-frame: ``rcond``, ``lever`` (``command`` or ``desired``: ``D_xd`` from
 the x command or from ``x_d``), ``design_lever_mm`` (``fbs-racking``: the fixed lever
-of its x solve, Eq. C.3; 0 solves x by Eq. B.3 alone, the thesis's decoupled controller).
+of its x solve, Eq. C.3; 0 solves x by Eq. B.3 alone, the thesis's decoupled controller);
+``fbs-racking-robust``: ``robust_rows`` (``uniform``, ``motion`` or ``contour``: :mod:`.hframe.weighted`)
+and ``robust_tangent`` (the along-path weight of the weighted rows).
 Delta: see :mod:`.delta.settings` (``switch_coefficients``, ``tail_tol``, ``qr_method``,
 ``baseline_at``).
 """
@@ -30,7 +32,7 @@ from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
 _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes",
-                  "robust_corners")
+                  "robust_corners", "robust_rows", "robust_tangent")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -236,6 +238,13 @@ ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
 #: x0.5, 1, 2): modes 22.1 / 73.1 (all f x0.9 damping x2), joint 32.2 / 50.7 (all f x0.9 damping x0.5).  Issue
 #: 16 asks for <= 10 / <= 50: neither meets both, so the default stays the set with the lower nominal error.
 HFRAME_ROBUST_CORNERS = "modes"
+#: the H-frame's robust row weights (option ``robust_rows``): ``uniform`` (every row 1), ``motion`` or ``contour``
+#: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, solved window by window).  Measured on
+#: the high-speed rectangle sample (max contour error um, nominal / worst over f x0.9..1.1 all modes and each
+#: alone x damping x0.5..2, effort bound on): uniform 21.8 / 73.6, motion 17.3 / 62.6 (w_t 0.01), contour
+#: 10.0 / 47.0 (w_t 0.002; the thesis rectangle 9.1 / 39.6).  contour meets issue 16's targets but costs ~100x
+#: the fixed-gain solve (0.05 -> 1.6 s CPU on the sample, 0.3 -> 79 s on a cut PrusaSlicer cube): not the default.
+HFRAME_ROBUST_ROWS = "uniform"
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
 
@@ -451,12 +460,23 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     unc = getattr(profile, "uncertainty", {}) or {}
-    x_models = theta_models = None
+    x_models = theta_models = tangent = None
     if robust:
+        rows = str(extra.get("robust_rows", HFRAME_ROBUST_ROWS))
+        if rows not in ("uniform", "motion", "contour"):
+            raise CompensationError(f"robust_rows must be 'uniform', 'motion' or 'contour', got {rows!r}")
+        if rows != "uniform":
+            from .hframe.weighted import TANGENT_WEIGHT  # noqa: PLC0415
+
+            tangent = _positive(extra, "robust_tangent", TANGENT_WEIGHT)
+            if tangent > 1.0:
+                raise CompensationError(f"robust_tangent must be within 0..1, got {tangent!r}")
         corners = str(extra.get("robust_corners", HFRAME_ROBUST_CORNERS))
         if corners not in ("modes", "joint"):
             raise CompensationError(f"robust_corners must be 'modes' or 'joint', got {corners!r}")
         x_models, theta_models = memo(_racking_models, d, unc, settings, weight, tilt, corners)
+        if len(x_models[0]) == 1:  # no uncertainty: the nominal solve (the weighted rows serve the model set)
+            tangent = None
         solvers = {"x": _robust_solver(solvers["x"], d.gxx, unc.get("x", ()), weight, rcond, "x", tilt),
                    "y": _robust_solver(solvers["y"], d.gyy, unc.get("y", ()), weight, rcond, "y", tilt)}
     eff = None
@@ -466,12 +486,18 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
         from .core.effort import LADDER, AxisBound  # noqa: PLC0415
 
         xb, yb, y_log, x_log = _belt_bounds(profile, _positive(extra, "y_reserve", Y_RESERVE), _flag(extra, "effort_axes", False))
+        if tangent is not None:  # x within its belt bound wherever y's widened bound may take y's plan
+            from .core.effort import PLAN_WINDOW  # noqa: PLC0415
+            from .hframe.weighted import HeldBeltBound  # noqa: PLC0415
+
+            xb = HeldBeltBound(xb, PLAN_WINDOW)
         eff = (LADDER, xb, yb, y_log, x_log, dt)
         if z_stream is not None:
             z_stream = LtiFbsStream(z_stream.solver, effort=_limiter(z_stream.solver, AxisBound(*act.of("z")), dt))
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
                                     design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff,
-                                    theta_models=theta_models)
+                                    theta_models=theta_models, tangent_weight=tangent,
+                                    contour_x_ba=(d.gxx.b, d.gxx.a) if tangent is not None and rows == "contour" else None)
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
     return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
 
