@@ -24,9 +24,13 @@ from typing import Any
 from ..errors import OutputError
 
 #: Lines that make the firmware execute the timed segments as written.  Units are each
-#: firmware's own (Marlin M203 mm/s, RepRapFirmware M203 mm/min).
+#: firmware's own (Marlin M203 mm/s, RepRapFirmware M203 mm/min).  Marlin's ``M204 R`` (retract
+#: acceleration) is raised too: ``planner.cpp`` ``_populate_block`` gives a block without XYZ steps
+#: ``settings.retract_acceleration``, and our E-only G1s (a retraction written sample by sample) at a
+#: slicer's R1500 ran 11 % slower than planned (+5 s of 841 s on the PrusaSlicer cube); the E axis's own
+#: ``M201 E`` still caps them.
 RAISE_LINES = {
-    "marlin": ("M201 X1000000 Y1000000", "M204 P1000000 T1000000", "M203 X1000 Y1000", "M205 B0"),
+    "marlin": ("M201 X1000000 Y1000000", "M204 P1000000 R1000000 T1000000", "M203 X1000 Y1000", "M205 B0"),
     "klipper": (
         "SET_VELOCITY_LIMIT VELOCITY=1000 ACCEL=1000000 MINIMUM_CRUISE_RATIO=0 SQUARE_CORNER_VELOCITY=300",
         "SET_INPUT_SHAPER SHAPER_FREQ_X=0 SHAPER_FREQ_Y=0",
@@ -39,6 +43,9 @@ RAISE_LINES = {
 #: R_jd = 4e6), then the raised value again.  Not 0: our reader keeps positive limit values only.
 CORNER_STOP_LINE = b"SET_VELOCITY_LIMIT SQUARE_CORNER_VELOCITY=0.001 ; gcode-fbs: timed segments\n"
 CORNER_RAISE_LINE = b"SET_VELOCITY_LIMIT SQUARE_CORNER_VELOCITY=300 ; gcode-fbs: timed segments\n"
+#: Marlin's ``DEFAULT_RETRACT_ACCELERATION`` (Configuration.h): the ``M204 R`` the normal lines restore (a
+#: source's own M204 R, replayed after them, wins).
+MARLIN_RETRACT_ACCEL_MM_S2 = 3000.0
 #: The acceleration (mm/s^2) and feed (mm/s) the raised lines allow.
 INSERTED_ACCEL_MM_S2 = 1.0e6
 INSERTED_VELOCITY_MM_S = 1000.0
@@ -81,7 +88,7 @@ def normal_lines(firmware: str, normal: Any) -> list[str]:
         return ["M501"]
     if firmware == "reprapfirmware":
         return [f"M201 X{ax:g} Y{ax:g}", f"M204 P{a:g} T{t:g}", f"M203 X{v * 60:g} Y{v * 60:g}"]
-    return [f"M201 X{ax:g} Y{ax:g}", f"M204 P{a:g} T{t:g}", f"M203 X{v:g} Y{v:g}",
+    return [f"M201 X{ax:g} Y{ax:g}", f"M204 P{a:g} R{MARLIN_RETRACT_ACCEL_MM_S2:g} T{t:g}", f"M203 X{v:g} Y{v:g}",
             f"M205 B{normal.min_segment_time_us:g}"]
 
 

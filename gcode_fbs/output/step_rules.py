@@ -47,6 +47,10 @@ class StepRules:
     #: ... their feeds capped at max_z_velocity, max_extrude_only_velocity (Move.limit_speed would)
     trapezoid_velocity_z_mm_s: float = np.inf
     trapezoid_velocity_e_mm_s: float = np.inf
+    #: Marlin's ``M92`` X Y Z (a Cartesian printer's motors; COREXY / an H-bot: X and Y at the motors' steps per
+    #: mm of belt): it times a G1 by the length between its targets rounded to whole steps (None: the exact
+    #: length, as Klipper and Marlin's delta, whose ``hints.millimeters`` is the Cartesian length)
+    axis_steps_per_mm: tuple[float, float, float] | None = None
 
     def over_extrusion(self, d_mm: np.ndarray) -> np.ndarray:
         """Segments (rows of xyz-e deltas, mm) Klipper's ``check_move`` would refuse."""
@@ -91,8 +95,32 @@ class StepRules:
         lim = profile.limits
         trap = (float(lim.accel_z_mm_s2), float(lim.accel_e_mm_s2), float(lim.velocity_z_mm_s),
                 float(lim.velocity_e_mm_s)) if profile.writer.firmware == "klipper" else (0.0, 0.0, np.inf, np.inf)
+        axis = None
+        if profile.writer.firmware == "marlin" and profile.kind in ("cartesian", "hframe"):
+            spu = np.asarray(kin.steps_per_unit, dtype=float)
+            jac = np.abs(np.asarray(kin.jacobian(np.zeros(3)), dtype=float))  # joint units per mm of x, y, z
+            axis = (float(spu[0] * jac[0, 0]), float(spu[1] * jac[1, 1]) if profile.kind == "cartesian"
+                    else float(spu[0] * jac[0, 0]), float(spu[2] * jac[2, 2]))
         return cls(kin, np.asarray(kin.steps_per_unit, dtype=float), float(kin.steps_per_mm_e), min_steps,
-                   float(ratio), float(ext.nozzle_diameter_mm * ratio), *trap)
+                   float(ratio), float(ext.nozzle_diameter_mm * ratio), *trap, axis_steps_per_mm=axis)
+
+    def marlin_length_mm(self, start_mm: np.ndarray, end_mm: np.ndarray) -> np.ndarray:
+        """The XYZ length Marlin times each move by (``planner.cpp`` ``_populate_block``: the targets
+        ``LROUND(pos * steps_per_mm)`` per axis, ``millimeters`` from the rounded X/Y/Z distances; ``start_mm``,
+        ``end_mm`` (n, 3) machine coordinates).  The exact length without :attr:`axis_steps_per_mm`."""
+        a = np.asarray(start_mm, dtype=float)
+        b = np.asarray(end_mm, dtype=float)
+        if self.axis_steps_per_mm is None:
+            d = b - a
+        else:
+            spm = np.asarray(self.axis_steps_per_mm, dtype=float)
+            d = (_lround(b * spm) - _lround(a * spm)) / spm
+        return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
+
+
+def _lround(x: np.ndarray) -> np.ndarray:
+    """C's ``lround`` (Marlin's ``LROUND``): nearest integer, halves away from zero."""
+    return np.copysign(np.floor(np.abs(x) + 0.5), x)
 
 
 def _max_abs_cols(d: np.ndarray) -> np.ndarray:

@@ -116,7 +116,7 @@ def firmware_notes(firmware: str, accel_mm_s2: float, velocity_mm_s: float, *, i
     else:
         notes = [
             "firmware input shaping / FT_MOTION must be off: M593 F0 (or M493 S0)",
-            f"acceleration limits at or above the planned ones: M201 X{a} Y{a} and M204 P{a} T{a} or higher; M203 X{v} Y{v} or higher",
+            f"acceleration limits at or above the planned ones: M201 X{a} Y{a} and M204 P{a} R{a} T{a} or higher; M203 X{v} Y{v} or higher",
             "minimum segment time off: M205 B0 (Marlin slows segments shorter than it)",
         ]
         if inserted:
@@ -621,8 +621,11 @@ class TimedGcodeWriter:
         dist = np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
         dur = np.diff(t_s)
         self._track_rates(d[:, :3] * unit, dur, t_s)
+        dist_f = dist
+        if self.rules is not None and self.rules.min_steps > 0 and self.rules.axis_steps_per_mm is not None:
+            dist_f = self._marlin_lengths(w, d, dist, off, unit)
         with np.errstate(divide="ignore", invalid="ignore"):
-            vals[:, 4] = 60.0 * np.where(dist > 0, dist, np.abs(d[:, 3])) / dur
+            vals[:, 4] = 60.0 * np.where(dist_f > 0, dist_f, np.abs(d[:, 3])) / dur
         z_rows = self._trapezoid_feeds(vals, d, dist, t_s, unit) if self._trapezoids else []
         out = G1Block(vals, changed, (dxyz, dxyz, dxyz, E_DECIMALS, F_DECIMALS), live=live)
         if z_rows and self.limits is not None:
@@ -636,6 +639,27 @@ class TimedGcodeWriter:
             self.record.extend(zip(t_s[:-1][live].tolist(), t_s[1:][live].tolist()))
         self.segments += int(np.count_nonzero(live))
         self.moving_time_s += float(dur[live].sum())
+        return out
+
+    def _marlin_lengths(self, w: np.ndarray, d: np.ndarray, dist: np.ndarray, off: np.ndarray,
+                        unit: float) -> np.ndarray:
+        """The length (file units) Marlin times each row's G1 by: between its targets rounded to whole steps
+        (:meth:`StepRules.marlin_length_mm`), from the position written before it (``w`` then each row's move
+        ``d``, as written).  A row whose XYZ Marlin rounds to no step keeps ``dist`` (it is dropped, or timed
+        by E: :meth:`_marlin_drops`).  Rounding moved the time of a 38 um G1 by 19 % (30 ms planned, 35.6 ms
+        under Marlin's rule), and of the cube's 147597 G1s by -5.5 .. +6.4 s in all."""
+        xyz = np.empty((d.shape[0] + 1, 3))
+        xyz[0] = w[:3]
+        np.cumsum(d[:, :3], axis=0, out=xyz[1:])
+        xyz[1:] += w[:3]
+        xyz = xyz * unit + off[:3]  # machine mm: what Marlin's planner position is in
+        moved = (d[:, 0] != 0.0) | (d[:, 1] != 0.0) | (d[:, 2] != 0.0)
+        out = dist.copy()
+        k = np.flatnonzero(moved)
+        if k.size:
+            length = self.rules.marlin_length_mm(xyz[k], xyz[k + 1]) / unit
+            ok = length > 0.0
+            out[k[ok]] = length[ok]
         return out
 
     def _marlin_drops(self, firm: np.ndarray, w: np.ndarray, off: np.ndarray, unit: float,

@@ -80,18 +80,26 @@ def settings_from_profile(profile: Any, firmware: str) -> dict[str, Any]:
     raise ValueError(f"unknown firmware {firmware!r}; choose from: {', '.join(INSERTED_SETTINGS)}")
 
 
-def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float] | None = None) -> np.ndarray:
+def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float] | None = None,
+                rules: Any = None) -> np.ndarray:
     """Each timed G1's own duration: its XYZ length (|E| for an E-only move) over its feed.
 
     ``trapezoid_accel_mm_s2`` (Z, E; 0 for none): a Z-only or E-only G1 is the rest-to-rest
     trapezoid at that acceleration with its F as cruise speed (the writer's Klipper files:
-    :mod:`gcode_fbs.output.trapezoids`).
+    :mod:`gcode_fbs.output.trapezoids`).  ``rules`` (a ``StepRules`` with ``axis_steps_per_mm``: the
+    writer's Marlin files): the XYZ length between the targets rounded to whole steps, which the writer
+    sets F for, as Marlin times the move (``StepRules.marlin_length_mm``; the exact length where that
+    rounds to no step).
     """
     if not moves:
         return np.zeros(0)
     ends = np.array([m[0] for m in moves], float)
-    d = np.diff(np.vstack([np.asarray(start_mm, float)[None, :], ends]), axis=0)
+    pts = np.vstack([np.asarray(start_mm, float)[None, :], ends])
+    d = np.diff(pts, axis=0)
     xyz = np.linalg.norm(d, axis=1)
+    if rules is not None and getattr(rules, "axis_steps_per_mm", None) is not None:
+        rounded = rules.marlin_length_mm(pts[:-1], pts[1:])
+        xyz = np.where(rounded > 0, rounded, xyz)
     de = np.array([m[2] if len(m) > 2 else 0.0 for m in moves], float)
     e = np.abs(de)
     feed = np.array([m[1] for m in moves], float)
@@ -109,7 +117,7 @@ def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float
 
 def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals: list | None = None,
                 line_text: Any = None, tolerance_s: float = RETIME_TOLERANCE_S,
-                trapezoid_accel_mm_s2: tuple[float, float] | None = None) -> dict:
+                trapezoid_accel_mm_s2: tuple[float, float] | None = None, rules: Any = None) -> dict:
     """How the firmware's per-move rules re-time a timed file: the numbers ``simulate --firmware`` reports.
 
     Each queued block is compared with the G1s it executes (Marlin: a dropped move's
@@ -117,7 +125,7 @@ def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals:
     times).  ``refusals``: ``[(move index, message), ...]`` of every move the firmware
     would refuse; ``line_text(line) -> str`` gives a line's text for the worst one.
     """
-    own = own_times_s(moves, start_mm, trapezoid_accel_mm_s2)
+    own = own_times_s(moves, start_mm, trapezoid_accel_mm_s2, rules)
     geom = plan.geometry
     dur = plan.duration_s if len(geom) else np.zeros(0)
     src = np.asarray(geom.source, np.int64)
@@ -201,7 +209,7 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     rules = StepRules.from_profile(timed_profile(profile, fw))  # the Z / E trapezoids the writer made (Klipper)
     plan.info["rules"] = rule_report(plan, moves, start, lines, refusals=refusals, line_text=line_text,
                                      trapezoid_accel_mm_s2=(rules.trapezoid_accel_z_mm_s2,
-                                                            rules.trapezoid_accel_e_mm_s2))
+                                                            rules.trapezoid_accel_e_mm_s2), rules=rules)
     return np.asarray(xyz, float), plan
 
 

@@ -446,7 +446,7 @@ def test_marlin_runs_the_compensated_rectangles_in_their_planned_time(tmp_path, 
     assert set(np.asarray(plan.info["dropped"]).tolist()) <= {len(moves) - 1} and rules["retimed"] == 0
     g4_s = sum(int(m) for m in re.findall(r"^G4 P(\d+)$", out.read_text(), flags=re.M)) / 1000.0
     assert g4_s == pytest.approx(rules["dwell_s"], abs=1e-9)
-    own = own_times_s(moves, start)
+    own = own_times_s(moves, start, rules=StepRules.from_profile(prof))  # the step-rounded lengths F is set for
     planned_s = float(own.sum()) + g4_s
     src = np.asarray(plan.geometry.source)
     z_moves = plan.geometry.unit[:, 2] != 0.0
@@ -479,3 +479,69 @@ def test_window_spread_equals_the_direct_reduction():
         q = rng.normal(size=m) * rng.choice([1e-3, 1.0, 1e3])
         v = np.lib.stride_tricks.sliding_window_view(q, n)
         assert np.array_equal(_window_spread(q, n), v.max(axis=1) - v.min(axis=1))
+
+
+@pytest.mark.parametrize("name", ["hframe_ender5", "cartesian_generic"])
+def test_marlin_length_is_the_firmware_models_block_length(name):
+    """StepRules.marlin_length_mm (what the writer sets F for) against the Marlin model's own _populate_block
+    (firmware/marlin_steps.py: LROUND per axis, millimeters from the rounded X/Y/Z): equal on a seeded sweep
+    of moves of 8 .. 200 steps, each from where the last ended; a delta keeps the exact length."""
+    from gcode_fbs.firmware.marlin import MarlinSettings, marlin_blocks
+    from gcode_fbs.simulation.firmware_check import settings_from_profile, timed_profile
+
+    prof = timed_profile(load_profile(name), "marlin")
+    rules = StepRules.from_profile(prof)
+    cfg = settings_from_profile(prof, "marlin")
+    assert rules.axis_steps_per_mm == pytest.approx(cfg["steps_per_mm"], rel=1e-12)
+    rng = np.random.default_rng(15)
+    steps = np.asarray(cfg["steps_per_mm"])
+    d = rng.uniform(-1.0, 1.0, (400, 3)) * rng.uniform(7.0, 200.0, (400, 1)) / steps  # at least ~7 steps
+    d[:, 0] = np.copysign(np.maximum(np.abs(d[:, 0]), 8.0 / steps[0]), d[:, 0])  # 8 X steps or more: no block dropped
+    d[::3, 2] = 0.0
+    pts = np.vstack([[50.0, 60.0, 1.0], 50.0 + np.cumsum(d, axis=0)])
+    pts[:, :2] += 50.0
+    blocks = marlin_blocks([(tuple(p), 10.0, 0.0) for p in pts[1:]], MarlinSettings(**cfg), pts[0])
+    assert blocks.dropped.size == 0 and not blocks.e_timed.any()
+    got = rules.marlin_length_mm(pts[:-1], pts[1:])
+    np.testing.assert_allclose(got, blocks.geometry.length_mm, rtol=1e-12, atol=1e-12)
+    exact = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    assert np.abs(got - exact).max() > 1e-3 / steps.max()  # the rounding is there to be matched
+    delta = StepRules.from_profile(timed_profile(load_profile("delta_mp_pro"), "marlin"))
+    assert delta.axis_steps_per_mm is None
+    np.testing.assert_allclose(delta.marlin_length_mm(pts[:-1], pts[1:]), exact, rtol=1e-12)
+
+
+def test_marlin_times_a_slicers_retractions_as_planned(tmp_path):
+    """The first layers of a PrusaSlicer file (M204 P1500 R1500 T1500, retractions) through the Marlin model: its
+    E-only G1s (no XYZ steps: planner.cpp gives them M204 R) run in their own time once the raised lines set R
+    too (at R1500 they took 11 % longer), no G1 re-timed by more than 5 ms, and the whole file within 0.1 % of
+    the writer's planned motion time (step-rounded lengths: the F of a 38 um G1 set for its exact length ran
+    19 % long)."""
+    from gcode_fbs.firmware import timed_moves
+    from gcode_fbs.gcode.reader import read_events
+    from gcode_fbs.simulation.firmware_check import execute_timed, own_times_s, timed_profile
+
+    src = (REPO / "tests" / "data" / "gcode" / "prusaslicer_cube20_marlin2_m83.gcode").read_text().splitlines()
+    cut = tmp_path / "cut.gcode"
+    cut.write_text("\n".join(src[:1400]) + "\n")
+    assert "M204 P1500 R1500 T1500" in cut.read_text() and re.search(r"^G1 E-", cut.read_text(), flags=re.M)
+    for name in ("cartesian_generic", "hframe_ender5"):
+        prof = timed_profile(load_profile(name), "marlin")
+        out = tmp_path / f"{name}.gcode"
+        summary = process_file(cut, out, profile=prof, compensation="none")
+        text = out.read_text()
+        assert re.search(r"^M204 P1000000 R1000000 T1000000 ; gcode-fbs: timed segments$", text, flags=re.M)
+        assert re.search(r"^M204 P[0-9.]+ R3000 T[0-9.]+ ; gcode-fbs: normal limits$", text, flags=re.M)
+        events = list(read_events(out, path=str(out), home_mm=tuple(prof.home_mm)))
+        _, plan = execute_timed(prof, events, "marlin", rest_before_s=0.0)
+        rep = plan.info["rules"]
+        assert rep["retimed"] == 0
+        moves, start, _ = timed_moves(events)
+        own = own_times_s(moves, start, rules=StepRules.from_profile(prof))
+        src_i = np.asarray(plan.geometry.source)
+        e_only = plan.geometry.extrude_only
+        assert e_only.sum() > 20
+        np.testing.assert_allclose(plan.duration_s[e_only].sum(), own[src_i][e_only].sum(), rtol=0.01)
+        moving_s = float(re.search(r"([0-9.]+) s of motion", text).group(1))
+        assert own.sum() == pytest.approx(moving_s, rel=1e-4)
+        assert plan.duration_s.sum() == pytest.approx(moving_s, rel=1e-3), summary
