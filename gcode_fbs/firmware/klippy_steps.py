@@ -85,7 +85,15 @@ def parse_step_commands(lines: Iterable[str], invert_dir: dict[int, bool] | None
             oid, interval, count, add = map(int, m.groups())
             if count == 0:
                 continue
-            ts = queue_step_ticks(last.get(oid, 0), interval, count, add)
+            start = last.get(oid, 0)
+            if count == 1 and start + interval < latest - _CLOCK_WRAP // 2:
+                # a step far after the stepper's last (stepcompress.c stepcompress_flush_far: one step, interval
+                # = abs_step_clock - last_step_clock, 32 bits on the wire, the message held back to its own
+                # clock): the MCU's 32-bit timer takes it modulo 2^32, so the step is the one nearest the
+                # steps of the other steppers sent around it (a Z step after a layer of over 86 s at 50 MHz
+                # came 86 s early per wrap: 5 wraps, 429.5 s, on the Cura prism's second layer)
+                start += (latest - start - interval + _CLOCK_WRAP // 2) // _CLOCK_WRAP * _CLOCK_WRAP
+            ts = queue_step_ticks(start, interval, count, add)
             times.setdefault(oid, []).append(ts)
             dirs.setdefault(oid, []).append(np.full(count, cur_dir.get(oid, 1), np.int8))
             last[oid] = int(ts[-1])

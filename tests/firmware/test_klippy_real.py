@@ -76,6 +76,16 @@ def test_parse_step_commands_directions_blocks_and_clock_wrap():
                                "reset_step_clock oid=1 clock=5", "queue_step oid=1 interval=1 count=1 add=0"])
     assert far[1].ticks.tolist() == [2**33 + 6]  # latest step 8e9: clock 5 unwraps to 2 * 2^32 + 5
     assert far[0].direction.tolist() == [1, 1]   # no set_next_step_dir yet: taken as increasing
+    # stepcompress_flush_far: one step 5 wraps and 300 ticks after the stepper's last, its interval 32 bits on
+    # the wire (300); the other stepper's steps sent around it are at 5 * 2^32: the step is there, not 5 wraps early
+    w = 2**32
+    z = parse_step_commands(["queue_step oid=2 interval=1000 count=1 add=0",
+                             "queue_step oid=0 interval=1000000000 count=21 add=0",  # up to 2.1e10 ~ 4.9 wraps
+                             "queue_step oid=0 interval=1000000 count=1 add=0",
+                             f"queue_step oid=2 interval={(5 * w + 300) % w} count=1 add=0",
+                             "queue_step oid=2 interval=500 count=2 add=0"])
+    assert z[2].ticks.tolist() == [1000, 5 * w + 1300, 5 * w + 1800, 5 * w + 2300]
+    assert z[0].ticks[-1] == 21 * 10**9 + 10**6
 
 
 def test_corexy_inverse_and_step_counts():
