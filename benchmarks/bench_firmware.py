@@ -15,7 +15,9 @@ Contour error is the distance of the simulated nozzle from the file's path (all
 samples: the rectangles do not extrude).  The surviving fraction of a mode is
 ``(E_none_ideal - E_mode_firmware) / (E_none_ideal - E_mode_ideal)`` on the RMS and
 on the maximum contour error (1.0 = everything survives, 0 = nothing, < 0 = worse than
-none; issue 15's target: 0.9 on both).
+none; issue 15's target: 0.9 on both).  The *file* columns are the written G1s as a command of
+their own (each at one speed for its own time, G4s as rests; ``firmware.base.written_plan``)
+through the same plant: what the file itself keeps, before any firmware plans it.
 
 Defaults are what the inserted lines establish (Marlin M205 B0; Klipper
 MINIMUM_CRUISE_RATIO=0 and the file's SQUARE_CORNER_VELOCITY) and the Marlin model's
@@ -51,15 +53,23 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 from gcode_fbs import compensation as comp_table  # noqa: E402
 from gcode_fbs.errors import GcodeFbsError  # noqa: E402
+from gcode_fbs.firmware import timed_dwells, timed_moves  # noqa: E402
+from gcode_fbs.firmware.base import sample_plan, written_plan  # noqa: E402
 from gcode_fbs.gcode.reader import read_events  # noqa: E402
 from gcode_fbs.metrics import contour_error_mm  # noqa: E402
+from gcode_fbs.output.step_rules import StepRules  # noqa: E402
 from gcode_fbs.pipeline import (
     DEFAULT_PAD_S,  # noqa: E402
     process_file,  # noqa: E402
 )
 from gcode_fbs.profiles import load_profile  # noqa: E402
 from gcode_fbs.simulation import build_mode, plan_file, run_mode, simulate, surviving_fraction  # noqa: E402
-from gcode_fbs.simulation.firmware_check import execute_timed, firmware_command, timed_profile  # noqa: E402
+from gcode_fbs.simulation.firmware_check import (  # noqa: E402
+    execute_timed,
+    firmware_command,
+    own_times_s,
+    timed_profile,
+)
 from gcode_fbs.simulation.report import rules_lines  # noqa: E402
 
 
@@ -100,7 +110,21 @@ def _firmware_run(profile, src: pathlib.Path, mode: str, firmware: str, segs: di
     out, _ = simulate(profile, xyz)
     info = {"segments": int(summary["segments"]), "stall_s": float(plan.stall_s),
             "slowed": int(np.sum(plan.info.get("slowed", np.zeros(0, bool)))), "peak_rate_per_s": _peak_rate(plan)}
+    out_f, _ = simulate(profile, _file_command(profile, prof, events, pad_s))
+    info["file"] = _rms_max(contour_error_mm(out_f, segs["start"], segs["end"]))
     return _rms_max(contour_error_mm(out, segs["start"], segs["end"])), info
+
+
+def _file_command(profile, prof, events, pad_s: float) -> np.ndarray:
+    """The written G1s as a command of their own: each G1 at one speed for its own time (its step-rounded
+    length over its F for Marlin, a Z-only / E-only G1's trapezoid for Klipper), each G4 a rest, ``pad_s`` of
+    rest before and after (firmware.base.written_plan): what survives the file before any firmware plans it."""
+    rules = StepRules.from_profile(prof)
+    moves, start, _ = timed_moves(events)
+    own = own_times_s(moves, start, (rules.trapezoid_accel_z_mm_s2, rules.trapezoid_accel_e_mm_s2), rules)
+    _, xyz = sample_plan(written_plan(moves, own, start, timed_dwells(events)), profile.sample_period_s)
+    n = int(round(pad_s / profile.sample_period_s))
+    return np.vstack([np.repeat(xyz[:1], n, axis=0), xyz, np.repeat(xyz[-1:], n, axis=0)])
 
 
 #: (profile, shipped sample) pairs of the rule table: each profile with an extruding sample of its kind.
@@ -179,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
           f"cap {writer_opts.get('max_segments_per_s', profile.writer.max_segments_per_s):g} segments/s")
     print("contour error RMS / max, um (ideal = planned trajectory straight into the plant); surviving RMS / max")
     head = (f"{'sample':<28} {'firmware':<8} {'none ideal':>13} {mode + ' ideal':>18} {'none fw':>13} {mode + ' fw':>15} "
-            f"{'surviving':>11}  notes")
+            f"{'surviving':>11} {mode + ' file':>15} {'(file)':>11}  notes")
     print(head)
     print("-" * len(head))
     worst = math.inf
@@ -192,13 +216,16 @@ def main(argv: list[str] | None = None) -> int:
                 f_mode, info = _firmware_run(profile, src, mode, fw, *run)
                 fr = [surviving_fraction(ideal["none"][k], ideal[mode][k], f_mode[k]) for k in (0, 1)]
                 fr = [float("nan") if v is None else v for v in fr]
+                ff = [surviving_fraction(ideal["none"][k], ideal[mode][k], info["file"][k]) for k in (0, 1)]
+                ff = [float("nan") if v is None else v for v in ff]
                 worst = min(worst, *fr)
                 notes = f"{info['segments']} segs (peak {info['peak_rate_per_s']:.0f}/s), stall {info['stall_s']:.2f} s"
                 if info["slowed"]:
                     notes += f", {info['slowed']} slowed"
                 um = lambda v: f"{v[0] * 1e3:.1f}/{v[1] * 1e3:.1f}"  # noqa: E731
                 print(f"{src.stem:<28} {fw:<8} {um(ideal['none']):>13} {um(ideal[mode]):>18} "
-                      f"{um(f_none):>13} {um(f_mode):>15} {fr[0]:>5.2f}/{fr[1]:<5.2f}  {notes}", flush=True)
+                      f"{um(f_none):>13} {um(f_mode):>15} {fr[0]:>5.2f}/{fr[1]:<5.2f} {um(info['file']):>15} "
+                      f"{ff[0]:>5.2f}/{ff[1]:<5.2f}  {notes}", flush=True)
     print(f"worst surviving fraction: {worst:.2f} (target >= 0.90, RMS and max)")
     rules_table(cases, args.mode, writer_opts)
     return 0

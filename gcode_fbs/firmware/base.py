@@ -290,6 +290,31 @@ def trapezoid_phases(length_mm, v_entry, v_peak, v_exit, accel):
     return t_acc, t_cr, t_dec, d_acc, d_dec
 
 
+def written_plan(moves: Iterable[Sequence], own_s: np.ndarray, start_mm: Sequence[float] = (0.0, 0.0, 0.0),
+                 dwells: Sequence[tuple[int, float]] = ()) -> Plan:
+    """The file's own timing as a plan: every move at one speed for its own time ``own_s`` (s, one per move),
+    one after the other, each ``G4`` (``(moves before it, s)``) a rest: the command a timed file writes
+    before any firmware plans it (what survives the file itself, apart from what its planner does).
+
+    Moves without XYZ length keep their time at rest (an E-only move); zero-length moves take their time too.
+    """
+    geom = build_geometry(moves, start_mm)
+    own = np.asarray(own_s, dtype=np.float64).reshape(-1)
+    n = own.size
+    gap = np.zeros(n + 1)
+    for m, d in dwells:
+        gap[min(max(int(m), 0), n)] += max(float(d), 0.0)
+    start = np.cumsum(gap[:n] + np.concatenate(([0.0], own[:-1]))) if n else np.zeros(0)
+    src = np.asarray(geom.source, np.int64)
+    dur = own[src]
+    v = np.where(dur > 0, geom.length_mm / np.where(dur > 0, dur, 1.0), 0.0)
+    K = len(geom)
+    total = float(gap.sum() + own.sum())
+    after = total - (float(start[src[-1]] + own[src[-1]]) if K else 0.0)
+    info = {"dwell_s": float(gap.sum()), "dwell_after_s": after}
+    return Plan(geom, start[src], v, v, v, np.full(K, 1e30), v, info)  # no acceleration phase to speak of
+
+
 def sample_plan(plan: Plan, dt_s: float = 0.001, t_end_s: float | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Sample a plan's position every ``dt_s`` from t = 0 to the end (inclusive).
 

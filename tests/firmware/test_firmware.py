@@ -369,3 +369,19 @@ def test_run_timed_gcode_and_file_limits():
     assert np.allclose(xyz[:200], 0.0) and np.allclose(xyz[-1], (50, 50, 0))
     assert t.size == xyz.shape[0] and np.allclose(np.diff(t), 0.001)
     assert plan.t_end_s == pytest.approx(KlipperModel().plan([((50, 0, 0), 100.0), ((50, 50, 0), 100.0)], lim).t_end_s)
+
+
+def test_written_plan_runs_each_move_at_its_own_time():
+    """firmware.base.written_plan: the file's own timing (bench_firmware's "file" columns): each move at one speed
+    for its own time, one after the other, a G4 a rest, an E-only move its time at rest; exact at every sample."""
+    from gcode_fbs.firmware.base import sample_plan, written_plan
+
+    moves = [((10.0, 0.0, 0.0), 100.0, 0.0), ((10.0, 0.0, 0.0), 5.0, -1.0), ((10.0, 5.0, 0.0), 50.0, 0.0)]
+    plan = written_plan(moves, np.array([0.1, 0.2, 0.1]), (0.0, 0.0, 0.0), [(2, 0.05), (3, 0.02)])
+    assert plan.t_end_s == pytest.approx(0.47)
+    t, xyz = sample_plan(plan, 0.001)
+    x = np.clip(t / 0.1, 0.0, 1.0) * 10.0  # 100 mm/s for 0.1 s
+    y = np.clip((t - 0.35) / 0.1, 0.0, 1.0) * 5.0  # after the E-only move's 0.2 s and the 50 ms G4
+    np.testing.assert_allclose(xyz[:, 0], x, atol=1e-9)
+    np.testing.assert_allclose(xyz[:, 1], y, atol=1e-9)
+    assert t[-1] == pytest.approx(0.47) and np.all(xyz[:, 2] == 0.0)
