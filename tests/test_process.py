@@ -131,14 +131,23 @@ def test_path_within_tolerance_and_positive_e_preserved(cube_out):
 
 
 def test_implied_durations_add_up_to_the_planned_motion(cube_out):
+    """Each G1's length over its F is its planned time: for Marlin (cartesian_generic's firmware) the length
+    between its targets rounded to whole steps, as planner.cpp _populate_block times it (LROUND per axis,
+    here 80 / 80 / 400 steps per mm, computed here on its own); the exact length would be 0.1 % long."""
     out, summary = cube_out
     got = [m for m in read_events(str(out)) if isinstance(m, Move)]
-    implied = 0.0
+    spm = (80.0, 80.0, 400.0)
+    assert load_profile("cartesian_generic").kinematics.steps_per_unit == pytest.approx(spm)
+    implied = exact = 0.0
     for m in got:
         d = np.subtract(m.end, m.start)
         lxyz = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
-        implied += (lxyz if lxyz > 0 else abs(d[3])) / m.feed_mm_s
+        r = [(math.floor(m.end[c] * spm[c] + 0.5) - math.floor(m.start[c] * spm[c] + 0.5)) / spm[c] for c in range(3)]
+        lr = math.sqrt(r[0] ** 2 + r[1] ** 2 + r[2] ** 2)  # positions >= 0 here: floor(x + 1/2) is lround
+        implied += (lr if lr > 0 else lxyz if lxyz > 0 else abs(d[3])) / m.feed_mm_s
+        exact += (lxyz if lxyz > 0 else abs(d[3])) / m.feed_mm_s
     assert implied == pytest.approx(summary["moving_time_s"], rel=2e-4)
+    assert abs(exact / summary["moving_time_s"] - 1.0) > 5e-4
     assert summary["moving_time_s"] <= summary["duration_s"]
     # Only rests (padding, stops, dwells the file makes itself) are not written as motion.
     assert summary["duration_s"] - summary["moving_time_s"] < 5.0
