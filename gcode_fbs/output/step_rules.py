@@ -96,7 +96,7 @@ class StepRules:
         trap = (float(lim.accel_z_mm_s2), float(lim.accel_e_mm_s2), float(lim.velocity_z_mm_s),
                 float(lim.velocity_e_mm_s)) if profile.writer.firmware == "klipper" else (0.0, 0.0, np.inf, np.inf)
         axis = None
-        if profile.writer.firmware == "marlin" and profile.kind in ("cartesian", "hframe"):
+        if min_steps > 0 and profile.kind in ("cartesian", "hframe"):  # the Marlin model rounds only with its rules on
             spu = np.asarray(kin.steps_per_unit, dtype=float)
             jac = np.abs(np.asarray(kin.jacobian(np.zeros(3)), dtype=float))  # joint units per mm of x, y, z
             axis = (float(spu[0] * jac[0, 0]), float(spu[1] * jac[1, 1]) if profile.kind == "cartesian"
