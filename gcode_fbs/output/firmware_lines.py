@@ -28,14 +28,18 @@ from ..errors import OutputError
 #: acceleration) is raised too: ``planner.cpp`` ``_populate_block`` gives a block without XYZ steps
 #: ``settings.retract_acceleration``, and our E-only G1s (a retraction written sample by sample) at a
 #: slicer's R1500 ran 11 % slower than planned (+5 s of 841 s on the PrusaSlicer cube); the E axis's own
-#: ``M201 E`` still caps them.
+#: ``M201 E`` still caps them.  ``M201 Z`` is raised too: ``_populate_block`` caps the acceleration of every
+#: block with Z steps at ``max_acceleration_mm_per_s2[Z]`` (``LIMIT_ACCEL_LONG(C_AXIS)``, scaled by the block's
+#: Z share), so a layer change written sample by sample (its speed a staircase of its S-curve) at the printer's
+#: M201 Z (the profile's planned Z limit) lagged each step: +0.79 % total time on the printable rectangle.  On
+#: a delta M201 Z is the third tower's limit.  The normal lines restore it (``[firmware] axis_accel_z_mm_s2``).
 RAISE_LINES = {
-    "marlin": ("M201 X1000000 Y1000000", "M204 P1000000 R1000000 T1000000", "M203 X1000 Y1000", "M205 B0"),
+    "marlin": ("M201 X1000000 Y1000000 Z1000000", "M204 P1000000 R1000000 T1000000", "M203 X1000 Y1000", "M205 B0"),
     "klipper": (
         "SET_VELOCITY_LIMIT VELOCITY=1000 ACCEL=1000000 MINIMUM_CRUISE_RATIO=0 SQUARE_CORNER_VELOCITY=300",
         "SET_INPUT_SHAPER SHAPER_FREQ_X=0 SHAPER_FREQ_Y=0",
     ),
-    "reprapfirmware": ("M201 X1000000 Y1000000", "M204 P1000000 T1000000", "M203 X60000 Y60000", 'M593 P"none"'),
+    "reprapfirmware": ("M201 X1000000 Y1000000 Z1000000", "M204 P1000000 T1000000", "M203 X60000 Y60000", 'M593 P"none"'),
 }
 #: Klipper, around a Z-only G1 written as one trapezoid (output/trapezoids.py): the G1 made under a square corner
 #: velocity of 0.001 mm/s (a junction deviation of 4e-13 mm at 1e6 mm/s^2) meets both neighbours at under
@@ -81,14 +85,15 @@ def raise_lines(firmware: str) -> list[str]:
 def normal_lines(firmware: str, normal: Any) -> list[str]:
     """The profile's normal-limit lines (``normal``: a resolved ``FirmwareSettings``), without tag."""
     a, t, ax, v = normal.accel_mm_s2, normal.travel_accel_mm_s2, normal.axis_accel_mm_s2, normal.velocity_mm_s
+    az = normal.axis_accel_z_mm_s2
     if firmware == "klipper":
         return [f"SET_VELOCITY_LIMIT VELOCITY={v:g} ACCEL={a:g} MINIMUM_CRUISE_RATIO="
                 f"{normal.minimum_cruise_ratio:g} SQUARE_CORNER_VELOCITY={normal.square_corner_velocity_mm_s:g}"]
     if firmware == "marlin" and normal.restore == "m501":
         return ["M501"]
     if firmware == "reprapfirmware":
-        return [f"M201 X{ax:g} Y{ax:g}", f"M204 P{a:g} T{t:g}", f"M203 X{v * 60:g} Y{v * 60:g}"]
-    return [f"M201 X{ax:g} Y{ax:g}", f"M204 P{a:g} R{MARLIN_RETRACT_ACCEL_MM_S2:g} T{t:g}", f"M203 X{v:g} Y{v:g}",
+        return [f"M201 X{ax:g} Y{ax:g} Z{az:g}", f"M204 P{a:g} T{t:g}", f"M203 X{v * 60:g} Y{v * 60:g}"]
+    return [f"M201 X{ax:g} Y{ax:g} Z{az:g}", f"M204 P{a:g} R{MARLIN_RETRACT_ACCEL_MM_S2:g} T{t:g}", f"M203 X{v:g} Y{v:g}",
             f"M205 B{normal.min_segment_time_us:g}"]
 
 

@@ -111,12 +111,12 @@ def firmware_notes(firmware: str, accel_mm_s2: float, velocity_mm_s: float, *, i
     elif firmware == "reprapfirmware":
         notes = [
             'firmware input shaping must be off: M593 P"none"',
-            f"acceleration limits at or above the planned ones: M201 X{a} Y{a} and M204 P{a} T{a} or higher; M203 >= {v} mm/s",
+            f"acceleration limits at or above the planned ones: M201 X{a} Y{a} Z{a} and M204 P{a} T{a} or higher; M203 >= {v} mm/s",
         ]
     else:
         notes = [
             "firmware input shaping / FT_MOTION must be off: M593 F0 (or M493 S0)",
-            f"acceleration limits at or above the planned ones: M201 X{a} Y{a} and M204 P{a} R{a} T{a} or higher; M203 X{v} Y{v} or higher",
+            f"acceleration limits at or above the planned ones: M201 X{a} Y{a} Z{a} and M204 P{a} R{a} T{a} or higher; M203 X{v} Y{v} or higher",
             "minimum segment time off: M205 B0 (Marlin slows segments shorter than it)",
         ]
         if inserted:

@@ -481,13 +481,14 @@ def _safety(sec: dict) -> SafetySettings:
 def _firmware(sec: dict, limits: MotionLimits) -> FirmwareSettings:
     """``[firmware]``: the normal limits (none may be below the planned ones) and the per-move rules."""
     w = "firmware"
-    keys = ("accel_mm_s2", "travel_accel_mm_s2", "axis_accel_mm_s2", "velocity_mm_s", "square_corner_velocity_mm_s",
+    keys = ("accel_mm_s2", "travel_accel_mm_s2", "axis_accel_mm_s2", "axis_accel_z_mm_s2", "velocity_mm_s",
+            "square_corner_velocity_mm_s",
             "minimum_cruise_ratio", "min_segment_time_us", "restore", "min_steps_per_segment",
             "max_extrude_cross_section_mm2")
     check_keys(sec, keys, w)
     vals: dict[str, Any] = {}
     for key, unit in (("accel_mm_s2", "mm/s^2"), ("travel_accel_mm_s2", "mm/s^2"), ("axis_accel_mm_s2", "mm/s^2"),
-                      ("velocity_mm_s", "mm/s")):
+                      ("axis_accel_z_mm_s2", "mm/s^2"), ("velocity_mm_s", "mm/s")):
         if key in sec:
             vals[key] = get_float(sec, key, w, min=0.0, min_inclusive=False, max=1e7, unit=unit)
     vals["square_corner_velocity_mm_s"] = get_float(sec, "square_corner_velocity_mm_s", w, min=0.0, max=1e4,

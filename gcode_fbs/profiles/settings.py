@@ -140,6 +140,9 @@ class FirmwareSettings:
         Marlin ``M204 P`` / ``T``, Klipper ``SET_VELOCITY_LIMIT ACCEL``.
     axis_accel_mm_s2 : float or None
         Marlin / RepRapFirmware ``M201 X Y`` (per-axis maximum acceleration).
+    axis_accel_z_mm_s2 : float or None
+        Marlin / RepRapFirmware ``M201 Z``; None: the planned ``accel_z_mm_s2``, or where the
+        profile has no Z limit (a delta: M201 Z is the third tower's) ``axis_accel_mm_s2``.
     velocity_mm_s : float or None
         Marlin ``M203 X Y``, Klipper ``VELOCITY``.
     square_corner_velocity_mm_s : float
@@ -161,6 +164,7 @@ class FirmwareSettings:
     accel_mm_s2: float | None = None
     travel_accel_mm_s2: float | None = None
     axis_accel_mm_s2: float | None = None
+    axis_accel_z_mm_s2: float | None = None
     velocity_mm_s: float | None = None
     square_corner_velocity_mm_s: float = 5.0
     minimum_cruise_ratio: float = 0.5
@@ -173,11 +177,14 @@ class FirmwareSettings:
         """A copy with every unset normal limit taken from the planned ``MotionLimits``."""
         accel = self.accel_mm_s2 if self.accel_mm_s2 is not None else planned.accel_mm_s2
         travel = planned.travel_accel_mm_s2 if planned.travel_accel_mm_s2 < float("inf") else accel
+        axis = self.axis_accel_mm_s2 if self.axis_accel_mm_s2 is not None else max(accel, travel)
+        z = planned.accel_z_mm_s2 if planned.accel_z_mm_s2 < float("inf") else axis
         return replace(
             self,
             accel_mm_s2=accel,
             travel_accel_mm_s2=self.travel_accel_mm_s2 if self.travel_accel_mm_s2 is not None else travel,
-            axis_accel_mm_s2=self.axis_accel_mm_s2 if self.axis_accel_mm_s2 is not None else max(accel, travel),
+            axis_accel_mm_s2=axis,
+            axis_accel_z_mm_s2=self.axis_accel_z_mm_s2 if self.axis_accel_z_mm_s2 is not None else z,
             velocity_mm_s=self.velocity_mm_s if self.velocity_mm_s is not None else planned.velocity_mm_s,
         )
 
