@@ -29,7 +29,7 @@ def _layers(n: int) -> str:
     lines = ["G90", "M83", "G92 E0"]
     for k in range(n):
         x0, x1 = (40, 100) if k % 2 == 0 else (100, 40)
-        lines += [f"G1 Z{0.2 * (k + 1):.1f} F1200", f"G1 X{x1} Y60 E2 F6000", f"G1 Y80 E0.7", f"G1 X{x0} E2"]
+        lines += [f"G1 Z{0.2 * (k + 1):.1f} F1200", f"G1 X{x1} Y60 E2 F6000", "G1 Y80 E0.7", f"G1 X{x0} E2"]
     return "\n".join(["G28", "G1 X40 Y60 F6000"] + lines) + "\n"
 
 

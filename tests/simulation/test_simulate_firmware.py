@@ -51,8 +51,10 @@ def test_racking_fbs_gain_survives_the_firmware_planner(firmware):
     assert res.exit_code == 0, res.output
     modes = {r["mode"]: r for r in json.loads(res.output)["modes"]}
     none, fbs = modes["none"], modes["fbs-racking"]
-    # Uncompensated, the firmware runs the planned timing: its error is the ideal one within 5%.
-    assert none["firmware_run"]["contour_all_um"]["max_um"] == pytest.approx(none["contour_all_um"]["max_um"], rel=0.05)
+    # Uncompensated, the firmware runs the planned timing: its error is the ideal one within 7% (the max of an
+    # uncompensated corner moves with the 1 kHz sampling phase of the firmware's run: the same XY blocks started
+    # 17.8 ms earlier, once M201 Z stopped slowing the Z move before them, sample a max of 602 um instead of 617).
+    assert none["firmware_run"]["contour_all_um"]["max_um"] == pytest.approx(none["contour_all_um"]["max_um"], rel=0.07)
     if firmware == "marlin":
         # Marlin's 6-step minimum segment costs the nominal solve's fine corrections most: fbs-racking
         # keeps 0.78 of its max reduction (0.82 before settles became segment ends, which stopped 10 G1s
