@@ -36,12 +36,16 @@ G1s the firmware re-times by more than 5 ms (Marlin's MIN_STEPS_PER_SEGMENT rule
 E limits; Klipper's extrude-only limits), the worst one, the total time planned (the G1s'
 own times and the G4s the writer puts where Marlin would drop a G1) vs executed and the
 moves Klipper refuses.  ``--rules-samples hframe_ender5=cube.gcode``
-adds files (a real slicer file, for instance).
+adds files (a real slicer file, for instance; a ``.gz`` one is decompressed into a temporary
+folder first).  ``--rules-all`` checks every shipped sample and every slicer file in
+``tests/data/gcode`` on every shipped profile whose writer is Marlin, Marlin only (a file
+outside a profile's travel or reach is reported as not processed).
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import math
 import pathlib
 import sys
@@ -132,24 +136,48 @@ RULE_CASES = [("hframe_ender5", "hframe_rectangle_print.gcode"), ("cartesian_gen
               ("delta_mp_pro", "delta_square_print.gcode")]
 
 
-def rules_table(cases: list[tuple[str, pathlib.Path]], mode: str, writer_opts: dict) -> None:
-    """Print the firmware rule check of each (profile, file) for both firmwares."""
+def _plain(src: pathlib.Path, tmp: str) -> pathlib.Path:
+    """``src``, or a decompressed copy of it in ``tmp`` when it ends in ``.gz``."""
+    if src.suffix != ".gz":
+        return src
+    out = pathlib.Path(tmp) / src.stem
+    if not out.exists():
+        with gzip.open(src, "rb") as f:
+            out.write_bytes(f.read())
+    return out
+
+
+def all_marlin_cases() -> list[tuple[str, pathlib.Path]]:
+    """Every shipped sample and slicer test file on every shipped profile written for Marlin."""
+    files = sorted((ROOT / "sample_gcode").glob("*.gcode")) + sorted((ROOT / "tests" / "data" / "gcode").glob("*.gcode*"))
+    names = sorted(p.stem for p in (ROOT / "profiles").glob("*.toml"))
+    return [(n, f) for f in files for n in names if load_profile(n).writer.firmware == "marlin"]
+
+
+def rules_table(cases: list[tuple[str, pathlib.Path]], mode: str, writer_opts: dict,
+                firmwares: tuple[str, ...] = ("marlin", "klipper")) -> None:
+    """Print the firmware rule check of each (profile, file) for each firmware."""
     print("firmware per-move rules (timed G-code of `process --compensation " + mode + "`):")
-    for prof_name, src in cases:
-        profile = load_profile(prof_name)
+    with tempfile.TemporaryDirectory(prefix="bench-fw-gz-") as tmp:
+        for prof_name, src in cases:
+            _rules_case(prof_name, _plain(src, tmp), mode, writer_opts, firmwares)
+
+
+def _rules_case(prof_name: str, src: pathlib.Path, mode: str, writer_opts: dict, firmwares: tuple[str, ...]) -> None:
+    profile = load_profile(prof_name)
+    try:
+        m = comp_table.resolve(mode, profile.kind)
+    except GcodeFbsError as exc:  # e.g. fbs-racking on a Cartesian profile
+        print(f"  {src.name} on {prof_name}: {exc}", flush=True)
+        return
+    for fw in firmwares:
         try:
-            m = comp_table.resolve(mode, profile.kind)
-        except GcodeFbsError as exc:  # e.g. fbs-racking on a Cartesian profile
-            print(f"  {src.name} on {prof_name}: {exc}", flush=True)
-            continue
-        for fw in ("marlin", "klipper"):
-            try:
-                _, info = firmware_command(profile, src, mode=m, firmware=fw, options=dict(writer_opts))
-            except GcodeFbsError as exc:
-                print(f"  {src.name} on {prof_name} ({m}), {fw}: not processed: {exc}", flush=True)
-                break
-            for ln in rules_lines(f"{src.name} on {prof_name} ({m}), {fw}", info["rules"]):
-                print("  " + ln, flush=True)
+            _, info = firmware_command(profile, src, mode=m, firmware=fw, options=dict(writer_opts))
+        except GcodeFbsError as exc:
+            print(f"  {src.name} on {prof_name} ({m}), {fw}: not processed: {exc}", flush=True)
+            break
+        for ln in rules_lines(f"{src.name} on {prof_name} ({m}), {fw}", info["rules"]):
+            print("  " + ln, flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -169,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-segments-per-s", type=float, default=None, help="writer segment-rate cap (default: profile)")
     ap.add_argument("--samples", nargs="*", default=None)
     ap.add_argument("--rules-only", action="store_true", help="print the firmware rule table only")
+    ap.add_argument("--rules-all", action="store_true",
+                    help="rule table only: every shipped sample and slicer test file on every Marlin profile, Marlin")
     ap.add_argument("--rules-samples", nargs="*", default=[], metavar="PROFILE=FILE",
                     help="more (profile, file) pairs for the rule table")
     args = ap.parse_args(argv)
@@ -184,6 +214,9 @@ def main(argv: list[str] | None = None) -> int:
     for pair in args.rules_samples:
         prof_name, _, path = pair.partition("=")
         cases.append((prof_name, pathlib.Path(path)))
+    if args.rules_all:
+        rules_table(all_marlin_cases() + cases[len(RULE_CASES):], args.mode, writer_opts, ("marlin",))
+        return 0
     if args.rules_only:
         rules_table(cases, args.mode, writer_opts)
         return 0
