@@ -30,7 +30,7 @@ from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
 _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes",
-                  "robust_corners")
+                  "robust_corners", "robust_path", "tangent_weight", "path_effort")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -352,9 +352,70 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     return _wrap(_AxesCore(streams), axes, settings, mode, profile)
 
 
+#: whether ``fbs-robust`` on a Cartesian machine solves x and y jointly with path-coordinate error rows
+#: (:mod:`.core.path`; option ``robust_path``), and its model weight (squared-error weight of each band
+#: corner, option ``robust_weight``: the per-axis solve's row weight is its square root)
+ROBUST_PATH = False
+PATH_ROBUST_WEIGHT = 0.5
+#: ``lambda`` of the path solve's effort rows (:class:`~.core.path.PathWindowSolver`; option ``path_effort``)
+PATH_EFFORT = 1.0
+
+
+def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent_weight: float, effort_weight: float = 0.0):
+    """The joint x/y solver (:class:`~.core.path.PathWindowSolver`) over the x and y solvers' model sets,
+    or None if the two sets do not pair (another number of models)."""
+    from .core.filtered import filtered_kernel  # noqa: PLC0415
+    from .core.lti import past_count, window_matrices  # noqa: PLC0415
+    from .core.path import PathWindowSolver  # noqa: PLC0415
+    from .core.bspline import uniform_kernel  # noqa: PLC0415
+
+    sx, sy = solvers["x"], solvers["y"]
+    if len(sx.impulses) != len(sy.impulses) or len(sx.impulses) == 1:  # unpaired, or no uncertainty: the nominal solve
+        return None
+    row0 = min(sx.row0, sy.row0)
+    kernel = uniform_kernel(settings.degree, settings.knot_spacing)
+    mats = []
+    for sol in (sx, sy):
+        fk = [filtered_kernel(kernel, i) for i in sol.impulses]
+        n_past = max(past_count(f.size, row0, settings.knot_spacing) for f in fk)
+        mats.append([window_matrices(f, settings, row0, n_past) for f in fk])
+    rel = np.asarray(sx.weights, float) / np.where(sx.weights[0] > 0, sx.weights[0], 1.0)
+    w = np.where(np.arange(rel.size) == 0, 1.0, weight * (rel > 0))  # every corner at `weight`
+    return PathWindowSolver(mats[0], mats[1], w, settings, row0, tangent_weight, effort_weight)
+
+
 def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
-    """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS)."""
-    return build_fbs(profile, options, "fbs-robust", robust=True)
+    """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS).
+
+    ``robust_path=on`` (default off, :data:`ROBUST_PATH`; Cartesian, x and y modelled, ``effort=off``):
+    x and y solved jointly, their error rows in path coordinates (:mod:`.core.path`; ``tangent_weight``:
+    the along-path error's weight, ``path_effort``: its effort rows' ``lambda``, ``robust_weight``: each
+    band corner's squared-error weight, default :data:`PATH_ROBUST_WEIGHT`)."""
+    opts, extra = _split_options(dict(options))
+    if profile.kind != "cartesian" or not _flag(extra, "robust_path", ROBUST_PATH) or not _flag(extra, "robust", True):
+        return build_fbs(profile, {k: v for k, v in options.items() if k not in ("robust_path", "tangent_weight", "path_effort")},
+                         "fbs-robust", robust=True)
+    from .core.path import TANGENT_WEIGHT, PathCore, PathFbsStream  # noqa: PLC0415
+
+    base = {k: v for k, v in options.items() if k not in ("robust_path", "tangent_weight", "path_effort", "robust_weight")}
+    _, plants, settings, _, solvers, effort, _, _ = _axis_solves(profile, base, True, True)
+    if 0 not in plants or 1 not in plants:
+        return build_fbs(profile, base, "fbs-robust", robust=True)
+    weight = _positive(extra, "robust_weight", PATH_ROBUST_WEIGHT)
+    tw = _positive(extra, "tangent_weight", TANGENT_WEIGHT)
+    sol = memo(_path_solver, solvers, settings, weight, tw, _positive(extra, "path_effort", PATH_EFFORT))
+    if sol is None:
+        return build_fbs(profile, base, "fbs-robust", robust=True)
+    from .core.effort import AxisBound, EffortLimiter  # noqa: PLC0415
+
+    act = _bounds(profile)
+    dt = profile.sample_period_s
+    lims = tuple(EffortLimiter([None], AxisBound(*act.of(a)), dt) for a in "xy") if effort else None
+    z = None
+    if 2 in plants:
+        z = LtiFbsStream(solvers["z"], effort=_limiter(solvers["z"], AxisBound(*act.of("z")), dt) if effort else None)
+    core = PathCore(PathFbsStream(sol, lims, dt_s=dt), z)
+    return _wrap(core, tuple(sorted(plants)), settings, "fbs-robust", profile)
 
 
 # --- the per-axis solve as a public interface (fbs-payload schedules one axis on it) --------------
