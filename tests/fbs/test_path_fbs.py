@@ -153,7 +153,7 @@ def _max_contour_um(prof, cmd, on, segs, f=1.0, s=1.0):
 
 
 #: the path solve's stated worst case on the cube's first layer over the declared band's corners
-#: (f x0.8, x1.2; damping x0.5, x2), um; measured 19.2 (the per-axis robust solve 40.9, MZV 32.4)
+#: (f x0.8, x1.2; damping x0.5, x2), um; measured 22.5 at f x0.8 damping x0.5 (the per-axis robust solve 55.4, MZV 42.6)
 PATH_BAND_MAX_UM = 25.0
 
 

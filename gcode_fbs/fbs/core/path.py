@@ -117,11 +117,16 @@ class PathWindowSolver:
         self.past = [self._pad_past([m.past for m in mats], npc) for mats, npc in zip((mats_x, mats_y), self.n_past)]
         lc = ax.shape[1]
         # K_i of every row, flattened: k_xx[i] = sum_m w_m a^x_mi a^x_mi^T (n * n)
-        self.k_xx = np.einsum("m,mic,mid->icd", w2, ax, ax).reshape(lc, n * n)
+        # (the symmetric xx and yy blocks by their upper triangle: half the memory a window's sum reads)
+        self._tri = np.triu_indices(n)
+        self.k_xx = np.einsum("m,mic,mid->icd", w2, ax, ax)[:, self._tri[0], self._tri[1]].copy()
         self.k_xy = np.einsum("m,mic,mid->icd", w2, ax, ay).reshape(lc, n * n)
-        self.k_yy = np.einsum("m,mic,mid->icd", w2, ay, ay).reshape(lc, n * n)
-        self.wa = (w2[:, None, None] * ax, w2[:, None, None] * ay)  # (M, L_C, n), for the right-hand side
-        self.abar = (self.wa[0].sum(axis=0), self.wa[1].sum(axis=0))  # sum_m w_m A_m
+        self.k_yy = np.einsum("m,mic,mid->icd", w2, ay, ay)[:, self._tri[0], self._tri[1]].copy()
+        m_count = ax.shape[0]
+        # sum_m w_m A_m^T v_m for the right-hand side as one product: (M L_C, n)
+        self.wa = ((w2[:, None, None] * ax).reshape(m_count * lc, n), (w2[:, None, None] * ay).reshape(m_count * lc, n))
+        self.abar = ((w2[:, None, None] * ax).sum(axis=0), (w2[:, None, None] * ay).sum(axis=0))  # sum_m w_m A_m
+        self.past = [p.reshape(m_count * lc, -1) for p in self.past]  # (M L_C, n_p): every model's past effect at once
         self.sums = (self.k_xx.sum(axis=0), self.k_xy.sum(axis=0), self.k_yy.sum(axis=0))
         self._cache: dict = {}
         # effort rows lambda |D2 (N p - x_C)|^2 per axis (lti.effort_matrices), at lambda = 1: the command's
@@ -157,8 +162,11 @@ class PathWindowSolver:
         else:
             gxx, gxy, gyy = cxx @ self.k_xx, cxy @ self.k_xy, cyy @ self.k_yy
         g = np.empty((2 * n, 2 * n))
-        g[:n, :n] = gxx.reshape(n, n)
-        g[n:, n:] = gyy.reshape(n, n)
+        iu, ju = self._tri
+        g[iu, ju] = gxx
+        g[ju, iu] = gxx
+        g[n + iu, n + ju] = gyy
+        g[n + ju, n + iu] = gyy
         if lam > 0.0:
             g[:n, :n] += lam * self.effort[0][0]
             g[n:, n:] += lam * self.effort[1][0]
@@ -187,13 +195,14 @@ class PathWindowSolver:
         lam = self.effort_weight if lam is None else float(lam)
         fac = self._factor(cxx, cxy, cyy, lam)
         # residual targets of model m: X - N_PC,m p_P (Eq. B.3), weighed by C_i
-        qx = self.past[0] @ past_x  # (M, L_C)
-        qy = self.past[1] @ past_y
+        lc = cxx.size
+        qx = (self.past[0] @ past_x).reshape(-1, lc)  # (M, L_C)
+        qy = (self.past[1] @ past_y).reshape(-1, lc)
         rx = cxx * x_c[:, 0] + cxy * x_c[:, 1]
         ry = cxy * x_c[:, 0] + cyy * x_c[:, 1]
         b = np.empty(2 * n)
-        b[:n] = rx @ self.abar[0] - np.einsum("mi,mic->c", cxx * qx + cxy * qy, self.wa[0])
-        b[n:] = ry @ self.abar[1] - np.einsum("mi,mic->c", cxy * qx + cyy * qy, self.wa[1])
+        b[:n] = rx @ self.abar[0] - (cxx * qx + cxy * qy).ravel() @ self.wa[0]
+        b[n:] = ry @ self.abar[1] - (cxy * qx + cyy * qy).ravel() @ self.wa[1]
         if lam > 0.0:
             (_, ex, epx), (_, ey, epy) = self.effort
             b[:n] += lam * (ex @ x_c[:, 0] - epx @ past_x)
@@ -242,8 +251,8 @@ class PathFbsStream(WindowStream):
             r0 = j * L + self.row0
             x_c = self._rows(r0, r0 + self._LC)
             c = self._weights(r0)
-            px = self._coef_seq(j - npx, j, 0)[::-1]  # J - 1 first, as N_PC's columns
-            py = self._coef_seq(j - npy, j, 1)[::-1]
+            px = self._coef_seq(j - npx, j, 0)[::-1].copy()  # J - 1 first, as N_PC's columns (contiguous: BLAS)
+            py = self._coef_seq(j - npy, j, 1)[::-1].copy()
             p_x, p_y = sol.solve(x_c, c, px, py)
             self._set_coef(j, np.column_stack([p_x[:nup], p_y[:nup]]))
             if self.limiters is not None:
