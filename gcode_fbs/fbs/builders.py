@@ -364,10 +364,10 @@ PATH_EFFORT = 1.0
 def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent_weight: float, effort_weight: float = 0.0):
     """The joint x/y solver (:class:`~.core.path.PathWindowSolver`) over the x and y solvers' model sets,
     or None if the two sets do not pair (another number of models)."""
+    from .core.bspline import uniform_kernel  # noqa: PLC0415
     from .core.filtered import filtered_kernel  # noqa: PLC0415
     from .core.lti import past_count, window_matrices  # noqa: PLC0415
     from .core.path import PathWindowSolver  # noqa: PLC0415
-    from .core.bspline import uniform_kernel  # noqa: PLC0415
 
     sx, sy = solvers["x"], solvers["y"]
     if len(sx.impulses) != len(sy.impulses) or len(sx.impulses) == 1:  # unpaired, or no uncertainty: the nominal solve

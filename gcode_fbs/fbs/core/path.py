@@ -296,17 +296,18 @@ class PathFbsStream(WindowStream):
             return
         nup = self._nup
         base = self.solver.effort_weight
-        rung = 0
-        for rung, lam in enumerate(LADDER[1:], start=2):  # the ladder's rung numbers (1: the bounded solve, not used)
+        used = 0
+        for k, lam in enumerate(LADDER[1:], start=2):  # the ladder's rung numbers (1: the bounded solve, not used)
             if lam <= base:
                 continue
+            used = k
             p_x, p_y = self.solver.solve(x_c, c, px, py, lam)
             self._set_coef(j, np.column_stack([p_x[:nup], p_y[:nup]]))
             bad = self._violations(j)
             if all(v is None for v in bad):
                 break
         for lim in self.limiters:
-            lim.rungs[rung] = lim.rungs.get(rung, 0) + 1
+            lim.rungs[used] = lim.rungs.get(used, 0) + 1
         if any(v is not None for v in bad):
             for lim, v, w in zip(self.limiters, bad, self._violations(j, worst=True)):
                 if v is not None:
