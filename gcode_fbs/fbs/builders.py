@@ -33,6 +33,10 @@ _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robu
                   "robust_corners", "robust_path", "tangent_weight", "path_effort")
 
 
+#: the options of fbs-robust's path solve (:func:`build_fbs_robust`)
+_PATH_OPTIONS = ("robust_path", "tangent_weight", "path_effort")
+
+
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
     """Refuse options not in ``allowed``, naming the allowed ones."""
     unknown = set(options) - set(allowed)
@@ -333,6 +337,9 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     """Standard windowed FBS on each modelled axis (``--compensation fbs``; ``fbs-robust``: the
     multi-model solve over the profile's uncertainty set).  Options ``effort`` (on: the actuator
     bounds by construction, :mod:`.core.effort`), ``robust`` and ``robust_weight``."""
+    path = sorted(set(options) & set(_PATH_OPTIONS))
+    if path:  # build_fbs_robust takes them (and calls this without them)
+        raise CompensationError(f"option(s) {', '.join(path)} apply to fbs-robust only")
     extra, plants, settings, rcond, solvers, effort, robust, weight = _axis_solves(profile, options, robust, True)
     axes = tuple(sorted(plants))
     if not effort:
@@ -387,25 +394,27 @@ def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent
 def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
     """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS).
 
-    ``robust_path=on`` (default off, :data:`ROBUST_PATH`; Cartesian, x and y modelled, ``effort=off``):
-    x and y solved jointly, their error rows in path coordinates (:mod:`.core.path`; ``tangent_weight``:
-    the along-path error's weight, ``path_effort``: its effort rows' ``lambda``, ``robust_weight``: each
-    band corner's squared-error weight, default :data:`PATH_ROBUST_WEIGHT`)."""
+    ``robust_path=on`` (default off, :data:`ROBUST_PATH`; a Cartesian machine with x and y modelled and an
+    uncertainty band): x and y solved jointly, their error rows in path coordinates (:mod:`.core.path`;
+    ``tangent_weight``: the along-path error's weight, ``path_effort``: its effort rows' ``lambda``,
+    ``robust_weight``: each band corner's squared-error weight, default :data:`PATH_ROBUST_WEIGHT`); with
+    ``effort`` on (the default) a window over the actuator bound is solved again along the effort ladder."""
     opts, extra = _split_options(dict(options))
     if profile.kind != "cartesian" or not _flag(extra, "robust_path", ROBUST_PATH) or not _flag(extra, "robust", True):
-        return build_fbs(profile, {k: v for k, v in options.items() if k not in ("robust_path", "tangent_weight", "path_effort")},
+        return build_fbs(profile, {k: v for k, v in options.items() if k not in _PATH_OPTIONS},
                          "fbs-robust", robust=True)
     from .core.path import TANGENT_WEIGHT, PathCore, PathFbsStream  # noqa: PLC0415
 
-    base = {k: v for k, v in options.items() if k not in ("robust_path", "tangent_weight", "path_effort", "robust_weight")}
+    base = {k: v for k, v in options.items() if k not in (*_PATH_OPTIONS, "robust_weight")}
     _, plants, settings, _, solvers, effort, _, _ = _axis_solves(profile, base, True, True)
+    per_axis = {k: v for k, v in options.items() if k not in _PATH_OPTIONS}
     if 0 not in plants or 1 not in plants:
-        return build_fbs(profile, base, "fbs-robust", robust=True)
+        return build_fbs(profile, per_axis, "fbs-robust", robust=True)
     weight = _positive(extra, "robust_weight", PATH_ROBUST_WEIGHT)
     tw = _positive(extra, "tangent_weight", TANGENT_WEIGHT)
     sol = memo(_path_solver, solvers, settings, weight, tw, _positive(extra, "path_effort", PATH_EFFORT))
-    if sol is None:
-        return build_fbs(profile, base, "fbs-robust", robust=True)
+    if sol is None:  # no uncertainty (or unpaired model sets): the per-axis solve, at zero width the nominal one
+        return build_fbs(profile, per_axis, "fbs-robust", robust=True)
     from .core.effort import AxisBound, EffortLimiter  # noqa: PLC0415
 
     act = _bounds(profile)

@@ -135,6 +135,14 @@ def test_path_solve_at_zero_uncertainty_is_the_nominal_one():
         assert np.array_equal(a, b)
 
 
+def test_path_options_are_refused_outside_fbs_robust():
+    from gcode_fbs.errors import CompensationError  # noqa: PLC0415
+
+    prof = load_profile("cartesian_generic")
+    with pytest.raises(CompensationError, match="fbs-robust only"):
+        compensation.build("fbs", prof, {"tangent_weight": 0.1})
+
+
 @pytest.fixture(scope="module")
 def cube_layer(tmp_path_factory):
     """The first ~45 s of the PrusaSlicer cube (skirt, perimeters, first solid infill) planned on cartesian_generic."""
