@@ -16,7 +16,11 @@ x1).  Printed per sample:
 The delta's plant simulation (the frozen LPV model, Sec. 4.3.1) costs ~10 s per run on the
 sample square, so ``--delta`` adds it with a coarse grid only (``--delta-grid``).
 
-Usage: ``python benchmarks/bench_robustness.py [--limit-um 20,50,100] [--delta] [--modes a,b]``
+A mode may carry options as ``name:key=value:...`` (``--modes mzv,fbs-robust,fbs-robust:robust_path=on``),
+and ``--cartesian-file`` runs the Cartesian case on another file (a real slicer print, e.g. a cut of
+tests/data/gcode/prusaslicer_cube20_marlin2_m83.gcode) with the damping grid x0.5, x1, x2.
+
+Usage: ``python benchmarks/bench_robustness.py [--limit-um 20,50,100] [--delta] [--modes a,b] [--cartesian-file F]``
 """
 
 from __future__ import annotations
@@ -49,8 +53,14 @@ SHAPERS = ("zv", "mzv", "ei", "2hump_ei")
 def modes_for(kind: str, all_shapers: bool, only: list[str] | None) -> list[str]:
     names = [s.name for s in compensation.TABLE if kind in s.kinds and s.name not in SLOW_MODES]
     if only:
-        return [compensation.resolve(m, kind) for m in only]
+        return [":".join([compensation.resolve(m.split(":")[0], kind), *m.split(":")[1:]]) for m in only]
     return [m for m in names if m not in SHAPER_NAMES or all_shapers or m in SHAPERS]
+
+
+def _spec(label: str) -> tuple[str, dict]:
+    """``name:key=value:...`` -> (name, options)."""
+    name, *kv = label.split(":")
+    return name, dict(x.split("=", 1) for x in kv)
 
 
 def fmt(v: float) -> str:
@@ -69,10 +79,10 @@ def run_case(profile_name: str, sample: str, modes_arg, args, grid, fine, dampin
     prof = load_profile(profile_name)
     modes = modes_for(prof.kind, args.all_shapers, modes_arg)
     t0 = time.perf_counter()
-    comps = {m: build_mode(prof, m, {}) for m in modes}
+    comps = {m: build_mode(prof, *_spec(m)) for m in modes}
     traj, planned, segs = plan_file(prof, SAMPLES / sample, pad_for(comps.values()))  # as simulate plans it
     kind = np.asarray(traj.kind)
-    cmds = {m: run_mode(prof, m, planned, {}, comp=comps[m])[0] for m in modes}
+    cmds = {m: run_mode(prof, _spec(m)[0], planned, _spec(m)[1], comp=comps[m])[0] for m in modes}
     plant = Plant(prof, prof.name)
     coarse = sweep(plant, cmds, kind, segs, freq_scales=grid, damping_scales=damping, groups=["all"])
     band_grid = sorted(set(fine) | set(grid))
@@ -91,6 +101,10 @@ def run_case(profile_name: str, sample: str, modes_arg, args, grid, fine, dampin
     w = [max(len(r[i]) for r in table) for i in range(len(head))]
     for r in table:
         print("  " + "  ".join(c.ljust(w[i]) if i == 0 else c.rjust(w[i]) for i, c in enumerate(r)))
+    print("  max um at every frequency x damping scale (all plant modes together):")
+    for m in modes:
+        cells = "  ".join(f"f x{f:g}: " + "/".join(fmt(rows[(f, d)][m]["max_um"]) for d in damping) for f in grid)
+        print(f"    {m} (damping {'/'.join(f'x{d:g}' for d in damping)}): {cells}")
     print("  frequency band (scale of the plant's frequencies) within which max error <= limit; "
           "damping x0.5 / x2 at frequency x1 (max um):")
     head = ["mode"] + [f"<= {lim:g} um" for lim in args.limits] + ["damping x0.5", "damping x2"]
@@ -121,11 +135,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--delta", action="store_true", help="also the delta sample (slow: coarse grid)")
     ap.add_argument("--delta-only", action="store_true", help="only the delta sample")
     ap.add_argument("--delta-grid", default="0.9,1.0,1.1", help="frequency scales for the delta (damping x1 only)")
+    ap.add_argument("--cartesian-file", default=None, help="the Cartesian case's file instead of the sample (damping x0.5, x1, x2)")
     args = ap.parse_args(argv)
     args.limits = [float(v) for v in args.limit_um.split(",")]
     only = [m.strip() for m in args.modes.split(",")] if args.modes else None
     print("plant mismatch: each mode's command computed once on the nominal model, run on scaled plants")
     for prof, sample in ([] if args.delta_only else CASES):
+        if args.cartesian_file and prof == "cartesian_generic":
+            sample = pathlib.Path(args.cartesian_file).resolve()
         run_case(prof, sample, only, args, list(DEFAULT_FREQ_SCALES), _scales(args.fine))
     if args.delta or args.delta_only:
         grid = _scales(args.delta_grid)
