@@ -361,10 +361,14 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
 
 #: whether ``fbs-robust`` on a Cartesian machine solves x and y jointly with path-coordinate error rows
 #: (:mod:`.core.path`; option ``robust_path``), and its model weight (squared-error weight of each band
-#: corner, option ``robust_weight``: the per-axis solve's row weight is its square root)
+#: corner, option ``robust_weight``: the per-axis solve's row weight is its square root).  Off: measured on
+#: the cut PrusaSlicer cube (max printing contour error, nominal / worst of f x0.8..1.2 x damping x0.5..2,
+#: as a share of MZV's) it is 0.54 / 0.63 (the per-axis solve 0.42 / 1.30): within MZV everywhere, but
+#: issue 16 also asks for 1/3 of MZV at the nominal model, and it costs ~100x the compensation CPU time
 ROBUST_PATH = False
 PATH_ROBUST_WEIGHT = 0.5
-#: ``lambda`` of the path solve's effort rows (:class:`~.core.path.PathWindowSolver`; option ``path_effort``)
+#: ``lambda`` of the path solve's effort rows (:class:`~.core.path.PathWindowSolver`; option ``path_effort``):
+#: below ~1 its command leaves the bound often and the ladder cannot recover (see :mod:`.core.path`)
 PATH_EFFORT = 1.0
 
 

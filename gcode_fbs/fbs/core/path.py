@@ -20,12 +20,15 @@ past's effect per model.  A window whose rows all share one ``C`` (at rest, a st
 line) reuses a factor (cached by ``C``).  The recursion is time-varying, so windows are
 solved one by one (no unrolled FIR as :class:`~.lti.LtiFbsStream`'s).
 
-Effort: not bounded (``fbs-robust robust_path=on`` needs ``effort=off``).  Measured on the cut
-PrusaSlicer cube: the free path solve's command peaks at 11.6 / 12.8 m/s^2 (x / y; the plan's own
-junction steps 11.2 / 11.0, the per-axis robust solve's command 3.6 / 4.1, the default bound 4.5),
-and holding it within the bound window by window (:func:`~.effort.bounded_solve` on the joint
-problem, no ladder, no step back) left up to 380 um of contour error: the windows after a held
-one could not recover within the bound.
+Effort (:mod:`.effort`): every window carries effort rows ``lambda |D2 (N p - x_C)|^2`` per axis
+(:func:`~.lti.effort_matrices`, ``lambda`` = ``fbs-robust``'s ``path_effort``, default 1), and a window
+whose committed samples break an axis's bound is solved again along :data:`~.effort.LADDER`'s larger
+weights (no bounded least squares, no step back).  Measured on the cut PrusaSlicer cube (the
+first 2000 lines; 306 s of motion): without effort rows the command peaks at 11.6 / 12.8 m/s^2
+(x / y; the default bound 4.5, the plan's own junction steps 11.2 / 11.0) and the ladder, or
+:func:`~.effort.bounded_solve` on the joint problem, then leaves 170-380 um of contour error (the
+windows after a held one cannot recover within the bound); at ``lambda = 0.3`` two windows still
+fail and the error is 42 um; at 1 the peaks are 4.2 / 4.3 m/s^2 and one window climbs the ladder.
 """
 
 from __future__ import annotations
@@ -42,8 +45,10 @@ from .stream import WindowStream
 
 #: along-path error weight of the path-coordinate rows (the normal's is 1).  Measured on the cut
 #: PrusaSlicer cube on cartesian_generic (max printing contour error / MZV's, nominal and worst of
-#: f x0.8..1.2, damping x0.5..2; no effort bound): 1 (the per-axis multi-model solve) 0.44 / 1.30,
-#: 0.1 0.54 / 0.86, 0.02 0.36 / 0.60
+#: f x0.8..1.2, damping x0.5..2 (6 of the 15 points); corner weight 0.5): without effort rows or bound,
+#: 1 (the per-axis multi-model solve) 0.44 / 1.30, 0.1 0.54 / 0.86, 0.02 0.36 / 0.60, 0.005 0.35 / 0.53;
+#: with effort rows lambda 1 and the bound: 0.02 0.54 / 0.63, 0.005 0.61 / 0.68 (corner weight 0.25:
+#: 0.50 / 0.76)
 TANGENT_WEIGHT = 0.02
 #: planned speed (mm/s) below which a sample counts as at rest (``C = I``)
 REST_SPEED_MM_S = 1.0
@@ -51,7 +56,10 @@ REST_SPEED_MM_S = 1.0
 CACHE_SIZE = 64
 
 
-#: samples either side of a sample over which its path direction is compared (a corner: ``C = I``)
+#: samples either side of a sample over which its path direction is compared (a corner: ``C = I``);
+#: 0: no corner rule.  Measured as TANGENT_WEIGHT's figures, no effort bound: 10 samples and 10 degrees
+#: 0.45 / 1.13, 5 samples and 60 degrees 0.50 / 0.67 (and more samples over the bound): the robust
+#: solve's gain is at the junctions, so none
 CORNER_SAMPLES = 0
 #: the direction changing by more than this (degrees) within those samples makes a corner
 CORNER_DEG = 60.0
