@@ -6,29 +6,15 @@ import dataclasses
 
 import numpy as np
 import pytest
+from _compensate import max_contour_um, run
 
 from gcode_fbs import compensation
-from gcode_fbs.dynamics.simulate import simulate_plant
 from gcode_fbs.errors import CompensationError
 from gcode_fbs.fbs.core.robust import scale_hframe
 from gcode_fbs.fbs.hframe.weighted import HeldBeltBound, WeightedWindowLS, contour_rows, motion_weights
-from gcode_fbs.metrics import actuator_positions, contour_error_mm
+from gcode_fbs.metrics import actuator_positions
 
 CONTOUR = {"robust_rows": "contour"}
-
-
-def run(profile, mode, planned, options=None, chunk=2500):
-    comp = compensation.build(mode, profile, dict(options or {}))
-    parts = [comp.push(planned[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
-    parts.append(comp.finish())
-    return np.concatenate(parts)
-
-
-def max_contour_um(profile, cmd, traj, verts):
-    out = simulate_plant(profile, cmd)
-    moving = np.flatnonzero(np.any(np.diff(traj, axis=0) != 0, axis=1))
-    e = contour_error_mm(out[moving[0]:, :2], verts[:-1, :2], verts[1:, :2])
-    return 1e3 * float(e.max())
 
 
 # --- the weighted window least squares ---------------------------------------------------------

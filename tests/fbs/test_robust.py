@@ -6,11 +6,11 @@ import dataclasses
 
 import numpy as np
 import pytest
+from _compensate import max_contour_um, run
 
 from gcode_fbs import compensation
 from gcode_fbs.dynamics.hframe import racking_lti
 from gcode_fbs.dynamics.lti import CartesianDynamics, DiscreteLTI
-from gcode_fbs.dynamics.simulate import simulate_plant
 from gcode_fbs.errors import CompensationError
 from gcode_fbs.fbs.core.filtered import truncate_impulse
 from gcode_fbs.fbs.core.lti import LtiWindowSolver
@@ -25,26 +25,11 @@ from gcode_fbs.fbs.core.robust import (
     scale_modes,
 )
 from gcode_fbs.fbs.core.settings import WindowSettings
-from gcode_fbs.metrics import contour_error_mm
 from gcode_fbs.paths import thesis_rectangle
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.profiles.loader import parse_profile
 
 DT = 1e-3
-
-
-def run(profile, mode, planned, options=None, chunk=2500):
-    comp = compensation.build(mode, profile, dict(options or {}))
-    parts = [comp.push(planned[i:i + chunk]) for i in range(0, planned.shape[0], chunk)]
-    parts.append(comp.finish())
-    return np.concatenate(parts)
-
-
-def max_contour_um(profile, cmd, traj, verts):
-    out = simulate_plant(profile, cmd)
-    moving = np.flatnonzero(np.any(np.diff(traj, axis=0) != 0, axis=1))
-    e = contour_error_mm(out[moving[0]:, :2], verts[:-1, :2], verts[1:, :2])
-    return 1e3 * float(e.max())
 
 
 # --- the model set -----------------------------------------------------------------------------

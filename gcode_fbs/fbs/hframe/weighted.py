@@ -54,12 +54,9 @@ CACHE_SIZE = 512
 SLOW_MM = 0.03
 
 
-def motion_weights(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGENT_WEIGHT,
-                   slow_mm: float = SLOW_MM) -> tuple[np.ndarray, np.ndarray]:
-    """Per-axis row weights ``(w_x, w_y)`` from the path's per-sample motion ``(dx, dy)`` (mm per sample).
-
-    ``w_axis = n_axis^2 + w_t' t_axis^2 = 1 - (1 - w_t') t_axis^2`` with ``t`` the unit tangent of the
-    motion and ``w_t' = w_t + (1 - w_t) exp(-(v / slow_mm)^2)`` (``v`` the speed): 1 on both axes at rest."""
+def _tangent(dx, dy, tangent_weight: float, slow_mm: float):
+    """The unit tangent ``(t_x, t_y)`` of the per-sample motion (0 at rest) and the along-path weight
+    ``w_t' = w_t + (1 - w_t) exp(-(v / slow_mm)^2)`` (``v`` the speed in mm per sample)."""
     dx, dy = np.asarray(dx, float), np.asarray(dy, float)
     sp = np.hypot(dx, dy)
     moving = sp > 0.0
@@ -68,6 +65,16 @@ def motion_weights(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGE
     wt = float(tangent_weight)
     if slow_mm > 0.0:
         wt = wt + (1.0 - wt) * np.exp(-(sp / slow_mm) ** 2)
+    return tx, ty, wt
+
+
+def motion_weights(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGENT_WEIGHT,
+                   slow_mm: float = SLOW_MM) -> tuple[np.ndarray, np.ndarray]:
+    """Per-axis row weights ``(w_x, w_y)`` from the path's per-sample motion ``(dx, dy)`` (mm per sample).
+
+    ``w_axis = n_axis^2 + w_t' t_axis^2 = 1 - (1 - w_t') t_axis^2`` with ``t`` the unit tangent of the
+    motion and ``w_t' = w_t + (1 - w_t) exp(-(v / slow_mm)^2)`` (``v`` the speed): 1 on both axes at rest."""
+    tx, ty, wt = _tangent(dx, dy, tangent_weight, slow_mm)
     k = 1.0 - wt
     return 1.0 - k * tx * tx, 1.0 - k * ty * ty
 
@@ -81,15 +88,8 @@ def contour_rows(dx: np.ndarray, dy: np.ndarray, tangent_weight: float = TANGENT
     the x solve then sees its error at the Schur complement ``det Q / Q_yy = w_t' / Q_yy``.  Returns
     ``(w_x, w_y, c)``: ``w_x = w_t' / Q_yy``, ``w_y = Q_yy`` and ``c = -Q_xy / Q_yy`` (the y target moves by
     ``c e_x``: on a diagonal, y lags with x instead of leaving the path).  ``w_t'`` as :func:`motion_weights`."""
-    dx, dy = np.asarray(dx, float), np.asarray(dy, float)
-    sp = np.hypot(dx, dy)
-    moving = sp > 0.0
-    tx = np.where(moving, dx / np.where(moving, sp, 1.0), 0.0)
-    ty = np.where(moving, dy / np.where(moving, sp, 1.0), 0.0)
-    wt = float(tangent_weight)
-    if slow_mm > 0.0:
-        wt = wt + (1.0 - wt) * np.exp(-(sp / slow_mm) ** 2)
-    wt = np.broadcast_to(wt, sp.shape)
+    tx, ty, wt = _tangent(dx, dy, tangent_weight, slow_mm)
+    wt = np.broadcast_to(wt, tx.shape)
     qyy = 1.0 - (1.0 - wt) * ty * ty  # n_y^2 + w_t t_y^2
     qxy = (wt - 1.0) * tx * ty  # n_x n_y + w_t t_x t_y, n = (-t_y, t_x)
     return wt / qyy, qyy, -qxy / qyy
