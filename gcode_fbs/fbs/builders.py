@@ -37,6 +37,15 @@ _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robu
 
 #: the options of fbs-robust's path solve (:func:`build_fbs_robust`)
 _PATH_OPTIONS = ("robust_path", "tangent_weight", "path_effort")
+#: the options of fbs-racking-robust's weighted rows (:func:`build_fbs_racking`)
+_ROW_OPTIONS = ("robust_rows", "robust_tangent")
+
+
+def _refuse(options: dict, names: tuple[str, ...], mode: str) -> None:
+    """Refuse the options ``names`` (those of another mode), naming the mode they belong to."""
+    given = sorted(set(options) & set(names))
+    if given:
+        raise CompensationError(f"option(s) {', '.join(given)} apply to {mode} only")
 
 
 def check_options(options: dict, allowed: tuple[str, ...], what: str) -> None:
@@ -346,9 +355,8 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     """Standard windowed FBS on each modelled axis (``--compensation fbs``; ``fbs-robust``: the
     multi-model solve over the profile's uncertainty set).  Options ``effort`` (on: the actuator
     bounds by construction, :mod:`.core.effort`), ``robust`` and ``robust_weight``."""
-    path = sorted(set(options) & set(_PATH_OPTIONS))
-    if path:  # build_fbs_robust takes them (and calls this without them)
-        raise CompensationError(f"option(s) {', '.join(path)} apply to fbs-robust only")
+    _refuse(options, _PATH_OPTIONS, "fbs-robust")  # build_fbs_robust takes them (and calls this without them)
+    _refuse(options, _ROW_OPTIONS, "fbs-racking-robust")
     extra, plants, settings, rcond, solvers, effort, robust, weight = _axis_solves(profile, options, robust, True)
     axes = tuple(sorted(plants))
     if not effort:
@@ -528,6 +536,9 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     x and y solved over the profile's uncertainty set).  Options as :func:`build_fbs`'s."""
     from .hframe.racking import DecoupledRackingStream  # noqa: PLC0415
 
+    _refuse(options, _PATH_OPTIONS, "fbs-robust")
+    if not robust:
+        _refuse(options, _ROW_OPTIONS, "fbs-racking-robust")
     d, settings, solvers, rcond, lever, z_stream, extra = _racking_parts(profile, options)
     effort = _flag(extra, "effort", robust or NOMINAL_EFFORT)
     robust = _flag(extra, "robust", robust)

@@ -135,12 +135,20 @@ def test_path_solve_at_zero_uncertainty_is_the_nominal_one():
         assert np.array_equal(a, b)
 
 
-def test_path_options_are_refused_outside_fbs_robust():
+def test_path_and_row_options_are_refused_outside_their_mode():
     from gcode_fbs.errors import CompensationError  # noqa: PLC0415
 
     prof = load_profile("cartesian_generic")
     with pytest.raises(CompensationError, match="fbs-robust only"):
         compensation.build("fbs", prof, {"tangent_weight": 0.1})
+    with pytest.raises(CompensationError, match="fbs-racking-robust only"):
+        compensation.build("fbs-robust", prof, {"robust_rows": "contour"})
+    hframe = load_profile("hframe_ender5")
+    for mode in ("fbs-racking", "fbs-racking-robust"):
+        with pytest.raises(CompensationError, match="fbs-robust only"):
+            compensation.build(mode, hframe, {"robust_path": "on"})
+    with pytest.raises(CompensationError, match="fbs-racking-robust only"):
+        compensation.build("fbs-racking", hframe, {"robust_tangent": 0.01})
 
 
 @pytest.fixture(scope="module")
