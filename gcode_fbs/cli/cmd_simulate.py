@@ -74,7 +74,7 @@ def command(input_path, profile_name, modes_csv, compare, option_pairs, shaper_f
                         keep_curves=bool(plot_path) and not mismatch, written=not no_written)
     doc, results = run.report, run.report["modes"]
     if mismatch:
-        doc["mismatch"] = sweep(plant, run.commands, run.kind, run.segs, freq_scales=grid[0], damping_scales=grid[1],
+        doc["mismatch"] = sweep(run.plant, run.commands, run.kind, run.segs, freq_scales=grid[0], damping_scales=grid[1],
                                 groups=grid[2])
     if plot_path:
         if mismatch:

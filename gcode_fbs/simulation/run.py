@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -241,7 +242,8 @@ class SimulationRun:
     ``report``: the ``simulate --json`` document (``input``, ``profile``, ``plant``, ``samples``,
     ``duration_s``, ``modes``: one report per mode); ``planned`` (N, 3), ``kind`` (N,) and ``segs``
     (the file's path) as measured against; ``commands``: mode -> command (N, 3); ``curves``
-    (with ``keep_curves``): mode -> (simulated nozzle (N, 3), contour error (N,) mm).
+    (with ``keep_curves``): mode -> (simulated nozzle (N, 3), contour error (N,) mm); ``plant``: the
+    plant the commands ran on (on a ``[payload]`` profile carrying the print's deposited mass).
     """
 
     report: dict
@@ -250,6 +252,7 @@ class SimulationRun:
     segs: dict
     commands: dict = field(default_factory=dict)
     curves: dict = field(default_factory=dict)
+    plant: Any = None
 
 
 def simulate_file(profile, input_path, modes: list[str], options: dict, *, firmware: str | None = None,
@@ -270,6 +273,7 @@ def simulate_file(profile, input_path, modes: list[str], options: dict, *, firmw
     payload_kg, pay_doc = payload_schedule(profile, input_path, np.asarray(traj.e_mm), plant)
     if payload_kg is not None and getattr(plant.profile, "payload", None) is not None:
         plant = plant.with_payload(payload_kg)  # the bed carries the print: the mass-varying plant
+    run.plant = plant
     results = []
     for m in modes:
         cmd, dt = run_mode(profile, m, planned, options, comp=comps.pop(m), payload_kg=payload_kg)

@@ -234,3 +234,27 @@ def test_mismatch_plot_written_or_clear_message(tmp_path):
     else:
         plot_mismatch(str(png), doc)
         assert png.stat().st_size > 1000
+
+
+def test_mismatch_on_a_payload_profile_sweeps_the_plant_carrying_the_print(tmp_path):
+    # a bed-slinger ([payload] on y) printing heavy lines: the sweep's nominal point must be the
+    # mass-varying plant the modes' own figures ran on, not the empty bed (they differ by ~1e-3 here)
+    lines = ["G21", "G90", "M83", "G1 X20 Y20 F9000"]
+    for i in range(6):
+        lines += [f"G1 X60 Y20 E{120 + i} F6000", "G1 X60 Y60 E120", "G1 X20 Y60 E120", "G1 X20 Y20 E120"]
+    src = tmp_path / "heavy.gcode"
+    src.write_text("\n".join(lines) + "\n")
+    doc = json.loads(invoke("simulate", str(src), "--profile", "cartesian_generic", "--compensation", "none,fbs",
+                            "--mismatch", "--freq-scales", "1", "--damping-scales", "1", "--plant-modes", "all",
+                            "--json", "--no-written").output)
+    assert doc["payload"]["deposited_kg"] > 0.005
+    key = "contour_printing_um" if doc["mismatch"]["measured"] == "printing" else "contour_all_um"
+    nominal = {m["mode"]: m[key]["max_um"] for m in doc["modes"]}
+    (row,) = doc["mismatch"]["rows"]
+    assert {m: v["max_um"] for m, v in row["modes"].items()} == pytest.approx(nominal, rel=1e-9)
+    empty = load_profile("cartesian_generic")
+    traj, planned, segs = plan_file(empty, src, 0.25)
+    fbs_cmd = run_mode(empty, "fbs", planned, {})[0]
+    on_empty = sweep(Plant(empty, empty.name), {"fbs": fbs_cmd}, np.asarray(traj.kind), segs, freq_scales=(1.0,),
+                     damping_scales=(1.0,), groups=["all"])["rows"][0]["modes"]["fbs"]["max_um"]
+    assert on_empty != pytest.approx(nominal["fbs"], rel=1e-6)
