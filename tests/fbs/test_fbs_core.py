@@ -79,6 +79,29 @@ def test_normalized_basis_clamped_both_ends():
     assert np.allclose(N.sum(axis=1), 1.0) and N[0, 0] == 1.0 and N[-1, -1] == 1.0
 
 
+@pytest.mark.parametrize("m", range(8))
+def test_bases_equal_scipy_bsplines_bit_for_bit(m):
+    """The numpy Cox-de Boor of core.bspline against scipy.interpolate.BSpline: same bytes."""
+    for L in (1, 2, 3, 7, 10, 25, 33):
+        knots = np.arange(m + 2, dtype=float) * L
+        t = np.arange((m + 1) * L + 1, dtype=float)
+        ref = np.nan_to_num(BSpline.basis_element(knots, extrapolate=False)(t), nan=0.0)
+        assert uniform_kernel(m, L).tobytes() == ref.tobytes(), L
+    for nb in range(m + 1, m + 20, 3):
+        for ns in (2, 3, 50, 301):
+            j = np.arange(nb + m + 1)
+            g = np.clip((j - m) / (nb - m), 0.0, 1.0)  # Eq. (2.11), n = nb - 1
+            ref = BSpline.design_matrix(np.linspace(0.0, 1.0, ns), g, m).toarray()
+            assert normalized_basis_matrix(ns, m, nb).tobytes() == ref.tobytes(), (nb, ns)
+    for L, nb, ns in ((1, m + 1, 5), (3, m + 4, 70), (10, m + 9, 200)):
+        knots = open_knots(m, L, nb)
+        t = np.arange(ns, dtype=float)
+        inside = t < knots[nb]
+        ref = np.zeros((ns, nb))
+        ref[inside] = BSpline.design_matrix(t[inside], knots, m).toarray()
+        assert open_basis_matrix(ns, m, L, nb).tobytes() == ref.tobytes(), (L, nb, ns)
+
+
 # --- exact recovery --------------------------------------------------------------------------
 
 @pytest.mark.parametrize("h", [np.array([0.0, 0.0, 0.0, 1.0]),  # pure 3-sample delay

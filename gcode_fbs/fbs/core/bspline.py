@@ -17,13 +17,16 @@ Time is measured in samples (``t = k`` at sample ``k``), so a knot spacing of
 
 The normalised, clamped-at-both-ends knot vector of Eq. (2.11) serves the
 full-preview FBS of Eq. (2.16) with a given number of basis functions.
+
+The basis values come from the Cox-de Boor recursion of :func:`_basis_rows`, the same
+floating-point operations in the same order as ``scipy.interpolate.BSpline`` (whose
+import costs ~0.5 s of every run: tests compare the two bit for bit).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numpy.lib.stride_tricks import as_strided, sliding_window_view
-from scipy.interpolate import BSpline
 
 
 def _check(degree: int, knot_spacing: int) -> None:
@@ -31,6 +34,45 @@ def _check(degree: int, knot_spacing: int) -> None:
         raise ValueError(f"B-spline degree must be an integer >= 0, got {degree!r}")
     if int(knot_spacing) != knot_spacing or knot_spacing < 1:
         raise ValueError(f"knot spacing must be an integer >= 1 sample, got {knot_spacing!r}")
+
+
+def _basis_rows(x: np.ndarray, knots: np.ndarray, degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """The ``degree + 1`` non-zero basis functions at each ``x`` (Cox-de Boor, Eq. 2.10).
+
+    ``x`` must lie in ``[knots[degree], knots[n]]`` with ``n = knots.size - degree - 1``.
+    Returns ``(values (len(x), degree + 1), first (len(x),))``: row ``i`` holds the basis
+    functions ``first[i] .. first[i] + degree``.  The span ``ell`` is the last knot
+    ``<= x`` within ``[degree, n - 1]`` (the right end belongs to the last span), and each
+    step is ``h[i-1] += w (t_b - x)``, ``h[i] = w (x - t_a)`` with ``w = h_old[i-1] / (t_b - t_a)``
+    (``h[i] = 0`` where ``t_b == t_a``): scipy's de Boor evaluation, operation for operation.
+    """
+    x = np.asarray(x, dtype=float)
+    t = np.asarray(knots, dtype=float)
+    n = t.size - degree - 1
+    ell = np.clip(np.searchsorted(t, x, side="right") - 1, degree, n - 1)
+    h = np.zeros((degree + 1, x.size))
+    h[0] = 1.0
+    for j in range(1, degree + 1):
+        hh = h[:j].copy()
+        h[0] = 0.0
+        for i in range(1, j + 1):
+            xb = t[ell + i]
+            xa = t[ell + i - j]
+            same = xb == xa
+            with np.errstate(divide="ignore", invalid="ignore"):
+                w = hh[i - 1] / (xb - xa)
+                h[i - 1] = np.where(same, h[i - 1], h[i - 1] + w * (xb - x))
+                h[i] = np.where(same, 0.0, w * (x - xa))
+    return h.T, ell - degree
+
+
+def _design_matrix(x: np.ndarray, knots: np.ndarray, degree: int, n_basis: int) -> np.ndarray:
+    """Dense ``(len(x), n_basis)`` matrix of the basis functions of ``knots`` at ``x``."""
+    vals, first = _basis_rows(x, knots, degree)
+    out = np.zeros((vals.shape[0], n_basis))
+    rows = np.arange(vals.shape[0])[:, None]
+    out[rows, first[:, None] + np.arange(degree + 1)] = vals
+    return out
 
 
 def open_knots(degree: int, knot_spacing: int, n_basis: int) -> np.ndarray:
@@ -70,7 +112,7 @@ def open_basis_matrix(n_samples: int, degree: int, knot_spacing: int, n_basis: i
     out = np.zeros((n_samples, n_basis))
     inside = t < knots[n_basis]  # the spline is fully defined up to knot n (B.1)
     if inside.any():
-        out[inside] = BSpline.design_matrix(t[inside], knots, degree).toarray()
+        out[inside] = _design_matrix(t[inside], knots, degree, n_basis)
     return out
 
 
@@ -83,10 +125,16 @@ def uniform_kernel(degree: int, knot_spacing: int) -> np.ndarray:
         ``B(k)`` for ``k = 0 .. (m + 1) L``; the end values are 0 for ``m >= 1``.
     """
     _check(degree, knot_spacing)
-    knots = np.arange(degree + 2, dtype=float) * knot_spacing
+    # scipy's BSpline.basis_element: the knots padded by ``degree`` more on each side
+    # (one sample before the first, one after the last), the element's coefficient 1.
+    inner = np.arange(degree + 2, dtype=float) * knot_spacing
+    knots = np.concatenate([np.full(degree, inner[0] - 1.0), inner, np.full(degree, inner[-1] + 1.0)])
     t = np.arange((degree + 1) * knot_spacing + 1, dtype=float)
-    b = BSpline.basis_element(knots, extrapolate=False)(t)
-    return np.nan_to_num(b, nan=0.0)
+    vals, first = _basis_rows(t, knots, degree)
+    # basis ``degree`` of the padded knots is the element; a row's entry for it, else 0
+    col = degree - first
+    inside = (col >= 0) & (col <= degree)
+    return np.where(inside, vals[np.arange(t.size), np.clip(col, 0, degree)], 0.0) + 0.0
 
 
 def uniform_basis_matrix(n_samples: int, degree: int, knot_spacing: int, n_basis: int | None = None) -> np.ndarray:
@@ -173,4 +221,4 @@ def normalized_basis_matrix(n_samples: int, degree: int, n_basis: int) -> np.nda
     j = np.arange(n + degree + 2)
     g = np.clip((j - degree) / (n - degree + 1), 0.0, 1.0)  # Eq. (2.11)
     xi = np.linspace(0.0, 1.0, n_samples)
-    return BSpline.design_matrix(xi, g, degree).toarray()
+    return _design_matrix(xi, g, degree, n_basis)
