@@ -219,3 +219,25 @@ def test_band_corners_with_another_mode_count_run_per_model(tmp_path):
     edges, _ = run(PROFILE, "lpv-robust", planned, {"effort": "off"})
     assert np.all(np.isfinite(band)) and not np.allclose(band, edges)
     assert np.abs(band - planned).max() < 1.0  # within the profile's correction bound
+
+
+def test_floor_shortcut_equals_its_definition():
+    """BoundedWindows._within_floors: every |second difference| <= thr_a and |first difference| <= thr_v,
+    per carriage, NaN failing; one floor for all carriages and one per carriage, on a seeded sweep."""
+    from types import SimpleNamespace
+
+    from gcode_fbs.fbs.delta.effort import BoundedWindows
+
+    rng = np.random.default_rng(16)
+    for k in range(3000):
+        s = 10 ** rng.uniform(-4, 0)
+        c = np.cumsum(rng.normal(size=(112, 3)) * s * 0.01, axis=0)
+        if k % 7 == 0:
+            c[rng.integers(112), rng.integers(3)] = np.nan
+        ta = np.full(3, 10 ** rng.uniform(-6, -2))
+        tv = np.full(3, 10 ** rng.uniform(-4, 0))
+        if k % 2:
+            ta, tv = ta * rng.uniform(0.5, 2.0, 3), tv * rng.uniform(0.5, 2.0, 3)
+        d2 = c[2:] - 2.0 * c[1:-1] + c[:-2]
+        ref = bool(np.all(np.abs(d2) <= ta) and np.all(np.abs(c[2:] - c[1:-1]) <= tv))
+        assert BoundedWindows._within_floors(SimpleNamespace(_thr_a=ta, _thr_v=tv), c) == ref, k

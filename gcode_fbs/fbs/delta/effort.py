@@ -34,6 +34,8 @@ from .solve import _potrf, _potrs, _scale_gram
 
 __all__ = ["BoundedWindows", "CarriageBound", "EffortRows"]
 
+_MAX, _MIN = np.maximum.reduce, np.minimum.reduce  # without ndarray.max's Python wrapper
+
 
 class EffortRows:
     """The effort rows of one window geometry (module doc).
@@ -135,15 +137,8 @@ class BoundedWindows:
         hist = self._history(2)[::-1]  # v[K - 2], v[K - 1]
         c = np.concatenate([hist, new])
         i0 = K - 1
-        if not worst:  # within the limits themselves (the bound is never below them): nothing to check
-            d = c[2:] - c[1:-1]
-            d2 = c[1:-1] * 2.0  # c[2:] - 2 c[1:-1] + c[:-2], in the same order of operations
-            np.subtract(c[2:], d2, out=d2)
-            np.add(d2, c[:-2], out=d2)
-            np.abs(d, out=d)
-            np.abs(d2, out=d2)
-            if (d2 <= self._thr_a).all() and (d <= self._thr_v).all():  # every sample within the floors
-                return []
+        if not worst and self._within_floors(c):  # within the limits themselves (the bound is never below them)
+            return []
         idx = np.arange(i0 - 1 - W, i0 + new.shape[0] + 1 + W)
         plan = self._x[np.clip(idx - self._x0, 0, None), :3] * (idx >= 0)[:, None]
         out = []
@@ -155,6 +150,24 @@ class BoundedWindows:
             if bad is not None:
                 out.append((i, lim.worst(ci, i0, plan[:, i]) if worst else bad))
         return out
+
+    def _within_floors(self, c: np.ndarray) -> bool:
+        """Every difference of the samples ``c`` (n + 2, 3) within the carriages' floors (``_thr_a``, ``_thr_v``:
+        per sample).  The second difference in the order of operations of the limiter's
+        (``c[2:] - 2 c[1:-1] + c[:-2]``); NaN fails.  With one floor for all carriages (the usual case)
+        the test is on the extremes of the whole array (a comparison broadcast over 3 columns is slow)."""
+        d2 = c[1:-1] * 2.0
+        np.subtract(c[2:], d2, out=d2)
+        np.add(d2, c[:-2], out=d2)
+        ta, tv = self._thr_a, self._thr_v
+        if ta[0] == ta[1] == ta[2] and tv[0] == tv[1] == tv[2]:
+            a, v = float(ta[0]), float(tv[0])
+            if not (_MAX(d2, axis=None) <= a and -_MIN(d2, axis=None) <= a):
+                return False
+            d = c[2:] - c[1:-1]
+            return bool(_MAX(d, axis=None) <= v and -_MIN(d, axis=None) <= v)
+        d = c[2:] - c[1:-1]
+        return bool((np.abs(d2) <= ta).all() and (np.abs(d) <= tv).all())
 
     def _excess(self, new: np.ndarray) -> float:
         """The largest |rate| / bound of the samples ``new`` would commit (0 within the bound)."""
