@@ -114,15 +114,22 @@ class GridWindows:
         Fw = np.ascontiguousarray(Fw.transpose(0, 1, 3, 2)).reshape(W, 3 * (LC + 1), 3)
         # each model's columns of K before N_k^T: -(Re, Im) pairs of Phi_k (Re(Phi z) = Re Phi Re z - Im Phi Im z,
         # so the pair of -conj(Phi)), -Psi_k, and for the nominal -M (rows of M: (o, rho))
-        cols = []
-        for d, _ in mlist:
-            phi = d["cw"][:, None, :, :] * (d["prow_r"] + 1j * d["prow_i"]).transpose(0, 2, 1)[:, :, None, :]
-            X = [-np.conj(phi).reshape(W, rows, -1).view(float), -self._tail_responses(d)]
-            cols.append(X)
+        # (written into one buffer per model: the negations are exact, so these are the values of
+        # concatenating -conj(Phi) viewed as floats, -Psi and -M)
         has_r = "M" in batch
-        if has_r:
-            cols[0].append(-batch["M"].reshape(W, 3, LC, 6).transpose(0, 2, 1, 3).reshape(W, rows, 6))
-        cols = [np.concatenate(X, axis=2) for X in cols]
+        cols = []
+        for k, (d, _) in enumerate(mlist):
+            phi = d["cw"][:, None, :, :] * (d["prow_r"] + 1j * d["prow_i"]).transpose(0, 2, 1)[:, :, None, :]
+            phi = phi.reshape(W, rows, -1)
+            psi = self._tail_responses(d)
+            r2, r3 = 2 * phi.shape[2], 2 * phi.shape[2] + psi.shape[2]
+            X = np.empty((W, rows, r3 + (6 if k == 0 and has_r else 0)))
+            np.negative(phi.real, out=X[:, :, 0:r2:2])  # -conj(z) = -Re z + i Im z
+            X[:, :, 1:r2:2] = phi.imag
+            np.negative(psi, out=X[:, :, r2:r3])
+            if r3 < X.shape[2]:
+                np.negative(batch["M"].reshape(W, 3, LC, 6).transpose(0, 2, 1, 3), out=X[:, :, r3:].reshape(W, LC, 3, 6))
+            cols.append(X)
         n_z = sum(X.shape[2] for X in cols) - len(cols) * 3 * m - (6 if has_r else 0)
         ncol = n_z + 3 * m + (6 if has_r else 0)
         out = []
