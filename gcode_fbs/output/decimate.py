@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+_BLOCK = 8192  #: rows per block of the elementwise passes (L2-sized: 8192 x 4 doubles = 256 kB)
+
 
 def second_difference(pos: np.ndarray) -> np.ndarray:
     """``|p[k+1] - 2 p[k] + p[k-1]|`` per sample (0 at both ends): Euclidean over the first
@@ -28,17 +30,22 @@ def second_difference(pos: np.ndarray) -> np.ndarray:
     out = np.zeros(n)
     if n < 3:
         return out
-    d2 = np.multiply(pos[1:-1], 2.0)  # pos[2:] - 2 pos[1:-1] + pos[:-2], in that order, in one buffer
-    np.subtract(pos[2:], d2, out=d2)
-    d2 += pos[:-2]
     kx = min(pos.shape[1], 3)
-    r = d2[:, 0] * d2[:, 0]  # column by column: row reductions of an (n, 4) array are slower
-    for k in range(1, kx):
-        r += d2[:, k] * d2[:, k]
-    np.sqrt(r, out=r)
-    for k in range(kx, pos.shape[1]):
-        np.maximum(r, np.abs(d2[:, k]), out=r)
-    out[1:-1] = r
+    # in blocks of rows that stay in cache (a pass over a whole chunk per operation is memory-bound)
+    buf = np.empty((min(_BLOCK, n - 2), pos.shape[1]))
+    for lo in range(1, n - 1, _BLOCK):
+        hi = min(lo + _BLOCK, n - 1)
+        d2 = buf[:hi - lo]
+        np.multiply(pos[lo:hi], 2.0, out=d2)  # pos[2:] - 2 pos[1:-1] + pos[:-2], in that order, in one buffer
+        np.subtract(pos[lo + 1:hi + 1], d2, out=d2)
+        d2 += pos[lo - 1:hi - 1]
+        r = out[lo:hi]
+        np.multiply(d2[:, 0], d2[:, 0], out=r)  # column by column: row reductions of an (n, 4) array are slower
+        for k in range(1, kx):
+            r += d2[:, k] * d2[:, k]
+        np.sqrt(r, out=r)
+        for k in range(kx, pos.shape[1]):
+            np.maximum(r, np.abs(d2[:, k]), out=r)
     return out
 
 
