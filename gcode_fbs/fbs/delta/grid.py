@@ -174,17 +174,22 @@ class GridWindows:
         tm = self._tail_mat  # (m L, m)
         W, R = d["lam"].shape
         ns = min(tm.shape[0], LC - 1)
+        m = tm.shape[1]
         C = np.cumsum(d["prow_inv"][:, :, :ns, None] * tm[None, None, :ns], axis=2)  # (W, R, s, j)
-        prow = d["prow_r"][:, :, :LC - 1] + 1j * d["prow_i"][:, :, :LC - 1]  # lam^(rho-1), rho = 1 .. L_C - 1
-        # (W, R, rho - 1, j): C's index min(rho, ns) - 1 is rho - 1 up to ns, then ns - 1 (no gathered copy of C)
-        A = np.empty(prow.shape + (tm.shape[1],), dtype=complex)
-        np.multiply(prow[:, :, :ns, None], C, out=A[:, :, :ns])
-        np.multiply(prow[:, :, ns:, None], C[:, :, ns - 1:ns], out=A[:, :, ns:])
         coef = (d["cw"].transpose(0, 2, 1)[:, :, :, None] * d["b"][:, :, None, :]).reshape(W, R, 9)  # (W, R, (o, i))
         ct = coef.transpose(0, 2, 1)
-        A = A.reshape(W, R, -1)
-        psi = np.zeros((W, LC, 3, tm.shape[1], 3))
-        psi[:, 1:] = (ct.real @ A.real - ct.imag @ A.imag).reshape(W, 3, 3, LC - 1, -1).transpose(0, 3, 1, 4, 2)
+        psi = np.zeros((W, LC, 3, m, 3))
+        # one model at a time, in a buffer that stays in cache (the batch's (W, R, L_C, m) products were
+        # tens of MB of fresh memory per batch); per model the same products and the same matrix product
+        A = np.empty((R, LC - 1, m), dtype=complex)
+        Aw = A.reshape(R, -1)
+        for w in range(W):
+            prow = d["prow_r"][w, :, :LC - 1] + 1j * d["prow_i"][w, :, :LC - 1]  # lam^(rho-1), rho = 1 .. L_C - 1
+            # (R, rho - 1, j): C's index min(rho, ns) - 1 is rho - 1 up to ns, then ns - 1 (no gathered copy of C)
+            np.multiply(prow[:, :ns, None], C[w], out=A[:, :ns])
+            np.multiply(prow[:, ns:, None], C[w, :, ns - 1:ns], out=A[:, ns:])
+            x = ct[w].real @ Aw.real - ct[w].imag @ Aw.imag
+            psi[w, 1:] = x.reshape(3, 3, LC - 1, m).transpose(2, 0, 3, 1)
         return psi.reshape(W, 3 * LC, -1)
 
     def _state_tables(self, models: dict, w: int, stacked: bool) -> list[dict]:
