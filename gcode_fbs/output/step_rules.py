@@ -731,24 +731,25 @@ class _Walk:
 def _first_reach(Q: tuple, qe: np.ndarray, s: np.ndarray, thr: float, thr_e: float, window: int) -> np.ndarray:
     """For each start in ``s``: the offset (1..window) of the first later sample a segment from it may end
     at under the rule, or window + 1 (vectorised: one pass per offset over the starts still looking; the
-    starts' own values gathered once, the set still looking compacted when it has shrunk by a third)."""
+    starts' own motor values gathered once, E only where no motor moves, the set still looking compacted
+    when it has shrunk by a third)."""
     m = qe.size
     first = np.full(s.size, window + 1, dtype=np.int64)
     todo = np.arange(s.size)
     st = s
     q0, q1, q2 = Q
-    a0, a1, a2, ae = q0[st], q1[st], q2[st], qe[st]
+    a0, a1, a2 = q0[st], q1[st], q2[st]
     live = None  # mask over the current arrays of the starts still looking (None: all)
     n_live = st.size
     for j in range(1, window + 1):
         if n_live == 0:
             break
         if live is not None and 3 * n_live < 2 * st.size:  # compact
-            todo, st, a0, a1, a2, ae = todo[live], st[live], a0[live], a1[live], a2[live], ae[live]
+            todo, st, a0, a1, a2 = todo[live], st[live], a0[live], a1[live], a2[live]
             live = None
         if st[-1] + j >= m:  # starts too near the end have no sample at this offset: they stop looking
             inb = st + j < m
-            todo, st, a0, a1, a2, ae = todo[inb], st[inb], a0[inb], a1[inb], a2[inb], ae[inb]
+            todo, st, a0, a1, a2 = todo[inb], st[inb], a0[inb], a1[inb], a2[inb]
             if live is not None:
                 live = live[inb]
             if st.size == 0:
@@ -757,8 +758,11 @@ def _first_reach(Q: tuple, qe: np.ndarray, s: np.ndarray, thr: float, thr_e: flo
         d = np.abs(q0[b] - a0)  # _meets(Q, qe, st, st + j, thr, thr_e), the same operations
         np.maximum(d, np.abs(q1[b] - a1), out=d)
         np.maximum(d, np.abs(q2[b] - a2), out=d)
-        e = np.abs(qe[b] - ae)
-        g = (d >= thr) | ((d == 0.0) & ((e >= thr_e) | (e == 0.0)))
+        g = d >= thr
+        z = np.flatnonzero(d == 0.0)  # E decides only where no motor moves (few samples: E gathered there only)
+        if z.size:
+            e = np.abs(qe[b[z]] - qe[st[z]])
+            g[z] = (e >= thr_e) | (e == 0.0)
         if live is not None:
             g &= live
         first[todo[g]] = j
