@@ -676,8 +676,14 @@ def _meets(Q: tuple, qe: np.ndarray, a: np.ndarray, b: np.ndarray, thr: float, t
     """Does the segment from sample ``a`` to ``b`` meet the rule (enough steps on a motor; or XYZ still and
     enough E steps, or nothing moving)?"""
     d = _motion(Q, a, b)
-    e = np.abs(qe[b] - qe[a])
-    return (d >= thr) | ((d == 0.0) & ((e >= thr_e) | (e == 0.0)))
+    g = d >= thr
+    z = np.flatnonzero(d == 0.0)  # E decides only where no motor moves (E gathered there only)
+    if z.size:
+        za = z + (a.start or 0) if isinstance(a, slice) else np.asarray(a)[z]
+        zb = z + (b.start or 0) if isinstance(b, slice) else np.asarray(b)[z]
+        e = np.abs(qe[zb] - qe[za])
+        g[z] = (e >= thr_e) | (e == 0.0)
+    return g
 
 
 class _Walk:
@@ -741,6 +747,7 @@ def _first_reach(Q: tuple, qe: np.ndarray, s: np.ndarray, thr: float, thr_e: flo
     a0, a1, a2 = q0[st], q1[st], q2[st]
     live = None  # mask over the current arrays of the starts still looking (None: all)
     n_live = st.size
+    b_buf, d_buf, t_buf = np.empty(st.size, np.int64), np.empty(st.size), np.empty(st.size)
     for j in range(1, window + 1):
         if n_live == 0:
             break
@@ -754,10 +761,15 @@ def _first_reach(Q: tuple, qe: np.ndarray, s: np.ndarray, thr: float, thr_e: flo
                 live = live[inb]
             if st.size == 0:
                 break
-        b = st + j
-        d = np.abs(q0[b] - a0)  # _meets(Q, qe, st, st + j, thr, thr_e), the same operations
-        np.maximum(d, np.abs(q1[b] - a1), out=d)
-        np.maximum(d, np.abs(q2[b] - a2), out=d)
+        n = st.size
+        b = np.add(st, j, out=b_buf[:n])
+        # _meets(Q, qe, st, st + j, thr, thr_e), the same operations, into buffers (b < m: clip never clips)
+        d, t = d_buf[:n], t_buf[:n]
+        np.abs(np.subtract(np.take(q0, b, out=d, mode="clip"), a0, out=d), out=d)
+        np.abs(np.subtract(np.take(q1, b, out=t, mode="clip"), a1, out=t), out=t)
+        np.maximum(d, t, out=d)
+        np.abs(np.subtract(np.take(q2, b, out=t, mode="clip"), a2, out=t), out=t)
+        np.maximum(d, t, out=d)
         g = d >= thr
         z = np.flatnonzero(d == 0.0)  # E decides only where no motor moves (few samples: E gathered there only)
         if z.size:
