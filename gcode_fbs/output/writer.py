@@ -695,9 +695,7 @@ class TimedGcodeWriter:
         cand = live & (de == 0.0) & (np.maximum(dq_max, de) < ms)
         xyz_moves = changed[:, 0] | changed[:, 1] | changed[:, 2]
         cand |= xyz_moves & (dq_max < ms) & (de >= ms)  # Marlin would time it by E
-        if len(keep_rows):
-            cand[np.asarray(keep_rows, dtype=np.int64)] = False
-        if not cand.any():
+        if not cand.any():  # a kept row Marlin drops counts: it gets its G4 below
             return None
         keep_set = set(keep_rows)
         written = live.copy()

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..firmware import firmware_limits, run_timed_gcode, timed_moves
+from ..firmware import firmware_limits, run_timed_gcode, timed_dwells, timed_moves
 
 #: A G1 counts as re-timed when the firmware's time for it differs from its own by more than this.
 RETIME_TOLERANCE_S = 0.005
@@ -117,15 +117,23 @@ def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float
 
 def rule_report(plan: Any, moves: list, start_mm, lines: list[int], *, refusals: list | None = None,
                 line_text: Any = None, tolerance_s: float = RETIME_TOLERANCE_S,
-                trapezoid_accel_mm_s2: tuple[float, float] | None = None, rules: Any = None) -> dict:
+                trapezoid_accel_mm_s2: tuple[float, float] | None = None, rules: Any = None,
+                dwells: Any = ()) -> dict:
     """How the firmware's per-move rules re-time a timed file: the numbers ``simulate --firmware`` reports.
 
     Each queued block is compared with the G1s it executes (Marlin: a dropped move's
     distance joins the next block, so the block is compared with both moves' own
     times).  ``refusals``: ``[(move index, message), ...]`` of every move the firmware
     would refuse; ``line_text(line) -> str`` gives a line's text for the worst one.
+    ``dwells`` (``(moves before it, s)`` per G4): a move Marlin drops right after a G4 is the
+    writer's kept G1 to a point a line needs, whose time that G4 already holds
+    (``TimedGcodeWriter._marlin_drops``, ``keep_rows``): it counts no time of its own.
     """
     own = own_times_s(moves, start_mm, trapezoid_accel_mm_s2, rules)
+    dropped = np.asarray(plan.info.get("dropped", ()), np.int64)
+    if dropped.size and len(dwells):
+        after_g4 = np.isin(dropped, np.asarray([int(m) for m, _ in dwells], np.int64))
+        own[dropped[after_g4]] = 0.0
     geom = plan.geometry
     dur = plan.duration_s if len(geom) else np.zeros(0)
     src = np.asarray(geom.source, np.int64)
@@ -199,6 +207,7 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     _, xyz, plan = run_timed_gcode(events, fw, limits, dt_s=profile.sample_period_s, rest_before_s=rest_before_s,
                                    **cfg)
     moves, start, lines = timed_moves(events)
+    dwells = timed_dwells(events) if fw == "marlin" else ()
     refusals = None
     if fw == "klipper":
         from ..firmware.klipper import KlipperSettings, extrusion_refusals  # noqa: PLC0415
@@ -209,7 +218,8 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     rules = StepRules.from_profile(timed_profile(profile, fw))  # the Z / E trapezoids the writer made (Klipper)
     plan.info["rules"] = rule_report(plan, moves, start, lines, refusals=refusals, line_text=line_text,
                                      trapezoid_accel_mm_s2=(rules.trapezoid_accel_z_mm_s2,
-                                                            rules.trapezoid_accel_e_mm_s2), rules=rules)
+                                                            rules.trapezoid_accel_e_mm_s2), rules=rules,
+                                     dwells=dwells)
     return np.asarray(xyz, float), plan
 
 

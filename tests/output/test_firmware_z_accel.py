@@ -136,3 +136,69 @@ def test_normal_z_acceleration_from_the_firmware_section(tmp_path):
         load_profile(str(bad))
     assert "axis_accel_z_mm_s2" in str(exc.value)
     assert exc.value.line == body.count("\n") + 3
+
+
+def _two_objects() -> str:
+    lines = ["G28", "G90", "M83", "G92 E0", "G1 Z0.2 F1200", "G1 X40 Y60 F9000"]
+    for k, (x0, y0) in enumerate(((40, 60), (110, 60), (40, 60))):
+        oid = k % 2
+        lines += [f"; printing object part{oid}.stl id:{oid} copy 0", f"G1 X{x0} Y{y0} F9000",
+                  f"G1 X{x0 + 30} Y{y0} E1.5 F6000", f"G1 X{x0 + 30} Y{y0 + 30} E1.5",
+                  f"G1 X{x0} Y{y0 + 30} E1.5", f"G1 X{x0} Y{y0} E1.5", f"; stop printing object part{oid}.stl id:{oid} copy 0"]
+    return "\n".join(lines) + "\n"
+
+
+def test_a_kept_g1_marlin_drops_after_its_g4_counts_no_time_twice(tmp_path):
+    """At an object boundary the compensated command comes to rest: the writer writes the dropped creep's
+    time as ``G4 P<ms>`` and keeps one sub-step G1 to the exact point the boundary needs, its time in that G4
+    (``TimedGcodeWriter._marlin_drops``); Marlin drops it (planner.cpp: under MIN_STEPS_PER_SEGMENT steps on
+    every motor and E).  The rule check must not count its time again: no re-timed G1, total within 0.5 %."""
+    from gcode_fbs.gcode.reader import read_events
+
+    prof = load_profile("hframe_ender5")
+    src = tmp_path / "two.gcode"
+    src.write_text(_two_objects())
+    out = tmp_path / "timed.gcode"
+    process_file(src, out, profile=prof, compensation="fbs-racking")
+    lines = out.read_text().splitlines()
+    pairs = [i for i in range(len(lines) - 1) if lines[i].startswith("G4 P") and lines[i + 1].startswith("G1 ")]
+    assert pairs, "no G4 followed by a kept G1: the case is not exercised"
+    events = list(read_events(out, path=str(out), home_mm=tuple(prof.home_mm)))
+    _, plan = execute_timed(prof, events, "marlin", rest_before_s=0.0)
+    rules = plan.info["rules"]
+    assert rules["dropped"] >= 1
+    # and the writer gives every G1 Marlin drops its G4 (a kept one with no other drop before it too)
+    from gcode_fbs.firmware import timed_dwells  # noqa: PLC0415
+
+    after_g4 = {m for m, _ in timed_dwells(events)}
+    assert set(np.asarray(plan.info["dropped"]).tolist()) <= after_g4
+    assert rules["retimed"] == 0, rules["worst"]
+    # moving time and G4s (the model's serial-link stall of this short file aside)
+    assert rules["firmware_moving_s"] + rules["dwell_s"] == pytest.approx(rules["planned_total_s"], rel=5e-3)
+
+
+def test_the_labelled_plate_runs_as_timed_under_marlin(tmp_path):
+    """The committed PrusaSlicer plate (two labelled objects, M600; its first 8 object boundaries): at each
+    boundary the compensated command rests and the kept G1 to the boundary's point is sub-step; with no other
+    drop before it, it had no G4 (its ~0.24 s lost under Marlin, 20 times on the whole plate).  Every G1 Marlin drops has its G4; no G1 is re-timed
+    by more than 5 ms; the total within 0.5 % (issue 15)."""
+    import gzip  # noqa: PLC0415
+
+    from gcode_fbs.firmware import timed_dwells  # noqa: PLC0415
+    from gcode_fbs.gcode.reader import read_events  # noqa: PLC0415
+
+    data = pathlib.Path(__file__).resolve().parents[1] / "data" / "gcode" / "prusaslicer_plate2_hframe_labels_m600.gcode.gz"
+    src = tmp_path / "plate.gcode"
+    lines = gzip.decompress(data.read_bytes()).splitlines(keepends=True)
+    cut = [i for i, ln in enumerate(lines) if ln.startswith(b"; stop printing object")][7]  # 8 boundaries
+    src.write_bytes(b"".join(lines[: cut + 1]))
+    prof = load_profile("hframe_ender5")
+    out = tmp_path / "timed.gcode"
+    process_file(src, out, profile=prof, compensation="fbs-racking")
+    events = list(read_events(out, path=str(out), home_mm=tuple(prof.home_mm)))
+    _, plan = execute_timed(prof, events, "marlin", rest_before_s=0.0)
+    rules = plan.info["rules"]
+    assert rules["dropped"] >= 4
+    assert set(np.asarray(plan.info["dropped"]).tolist()) <= {m for m, _ in timed_dwells(events)}
+    assert rules["retimed"] == 0, rules["worst"]
+    assert rules["firmware_total_s"] == pytest.approx(rules["planned_total_s"], rel=5e-3)
