@@ -227,7 +227,8 @@ def run_timed_gcode(
     ``plan.info['slowed']`` for Marlin, ...).  If the firmware refuses a move, the
     run stops there: ``plan.info['refused']`` is ``{"index", "line", "message"}``
     (the trajectory then holds still at the last executed point).  The file's ``G4`` lines are
-    executed by the Marlin model (:meth:`MarlinModel.plan`'s ``dwells``).
+    executed by the Marlin model (:meth:`MarlinModel.plan`'s ``dwells``; ``plan.info['dwells']``, as
+    :func:`timed_dwells`).
     """
     events = list(events)
     dwells: list[tuple[int, float]] = []
@@ -238,6 +239,8 @@ def run_timed_gcode(
                                **settings)
     plan.info["moves"] = len(moves)
     plan.info["lines"] = lines
+    plan.info["dwells"] = dwells
+    plan.info["timed_moves"] = (moves, start)  # :func:`timed_moves`' list and start, with ``lines`` above
     if refusal is not None:
         plan.info["refused"] = {"index": refusal.index, "line": lines[refusal.index] if lines else None,
                                 "message": refusal.message}

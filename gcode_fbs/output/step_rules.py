@@ -104,17 +104,17 @@ class StepRules:
         return cls(kin, np.asarray(kin.steps_per_unit, dtype=float), float(kin.steps_per_mm_e), min_steps,
                    float(ratio), float(ext.nozzle_diameter_mm * ratio), *trap, axis_steps_per_mm=axis)
 
-    def marlin_length_mm(self, start_mm: np.ndarray, end_mm: np.ndarray) -> np.ndarray:
-        """The XYZ length Marlin times each move by (``planner.cpp`` ``_populate_block``: the targets
-        ``LROUND(pos * steps_per_mm)`` per axis, ``millimeters`` from the rounded X/Y/Z distances; ``start_mm``,
-        ``end_mm`` (n, 3) machine coordinates).  The exact length without :attr:`axis_steps_per_mm`."""
-        a = np.asarray(start_mm, dtype=float)
-        b = np.asarray(end_mm, dtype=float)
+    def marlin_lengths_mm(self, points_mm: np.ndarray) -> np.ndarray:
+        """The XYZ length Marlin times each move between consecutive ``points_mm`` ((n + 1, 3) machine
+        coordinates) by (``planner.cpp`` ``_populate_block``: the targets ``LROUND(pos * steps_per_mm)`` per
+        axis, ``millimeters`` from the rounded X/Y/Z distances); (n,).  The exact lengths without
+        :attr:`axis_steps_per_mm`.  Each point is rounded once."""
+        pts = np.asarray(points_mm, dtype=float)
         if self.axis_steps_per_mm is None:
-            d = b - a
+            d = np.diff(pts, axis=0)
         else:
             spm = np.asarray(self.axis_steps_per_mm, dtype=float)
-            d = (_lround(b * spm) - _lround(a * spm)) / spm
+            d = np.diff(_lround(pts * spm), axis=0) / spm
         return np.sqrt(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] + d[:, 2] * d[:, 2])
 
 

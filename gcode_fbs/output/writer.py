@@ -644,7 +644,7 @@ class TimedGcodeWriter:
     def _marlin_lengths(self, w: np.ndarray, d: np.ndarray, dist: np.ndarray, off: np.ndarray,
                         unit: float) -> np.ndarray:
         """The length (file units) Marlin times each row's G1 by: between its targets rounded to whole steps
-        (:meth:`StepRules.marlin_length_mm`), from the position written before it (``w`` then each row's move
+        (:meth:`StepRules.marlin_lengths_mm`), from the position written before it (``w`` then each row's move
         ``d``, as written).  A row whose XYZ Marlin rounds to no step keeps ``dist`` (it is dropped, or timed
         by E: :meth:`_marlin_drops`).  Rounding moved the time of a 38 um G1 by 19 % (30 ms planned, 35.6 ms
         under Marlin's rule), and of the cube's 147597 G1s by -5.5 .. +6.4 s in all."""
@@ -657,7 +657,7 @@ class TimedGcodeWriter:
         out = dist.copy()
         k = np.flatnonzero(moved)
         if k.size:
-            length = self.rules.marlin_length_mm(xyz[k], xyz[k + 1]) / unit
+            length = self.rules.marlin_lengths_mm(xyz)[k] / unit
             ok = length > 0.0
             out[k[ok]] = length[ok]
         return out

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from ..firmware import firmware_limits, run_timed_gcode, timed_dwells, timed_moves
+from ..firmware import firmware_limits, run_timed_gcode
 
 #: A G1 counts as re-timed when the firmware's time for it differs from its own by more than this.
 RETIME_TOLERANCE_S = 0.005
@@ -88,7 +88,7 @@ def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float
     trapezoid at that acceleration with its F as cruise speed (the writer's Klipper files:
     :mod:`gcode_fbs.output.trapezoids`).  ``rules`` (a ``StepRules`` with ``axis_steps_per_mm``: the
     writer's Marlin files): the XYZ length between the targets rounded to whole steps, which the writer
-    sets F for, as Marlin times the move (``StepRules.marlin_length_mm``; the exact length where that
+    sets F for, as Marlin times the move (``StepRules.marlin_lengths_mm``; the exact length where that
     rounds to no step).
     """
     if not moves:
@@ -98,7 +98,7 @@ def own_times_s(moves: list, start_mm, trapezoid_accel_mm_s2: tuple[float, float
     d = np.diff(pts, axis=0)
     xyz = np.linalg.norm(d, axis=1)
     if rules is not None and getattr(rules, "axis_steps_per_mm", None) is not None:
-        rounded = rules.marlin_length_mm(pts[:-1], pts[1:])
+        rounded = rules.marlin_lengths_mm(pts)
         xyz = np.where(rounded > 0, rounded, xyz)
     de = np.array([m[2] if len(m) > 2 else 0.0 for m in moves], float)
     e = np.abs(de)
@@ -206,8 +206,8 @@ def execute_timed(profile: Any, events: list, firmware: str, *, rest_before_s: f
     cfg = {**settings_from_profile(profile, fw), **INSERTED_SETTINGS[fw], **(settings or {})}
     _, xyz, plan = run_timed_gcode(events, fw, limits, dt_s=profile.sample_period_s, rest_before_s=rest_before_s,
                                    **cfg)
-    moves, start, lines = timed_moves(events)
-    dwells = timed_dwells(events) if fw == "marlin" else ()
+    (moves, start), lines = plan.info["timed_moves"], plan.info["lines"]  # as timed_moves(events) gives them
+    dwells = plan.info["dwells"] if fw == "marlin" else ()
     refusals = None
     if fw == "klipper":
         from ..firmware.klipper import KlipperSettings, extrusion_refusals  # noqa: PLC0415

@@ -483,7 +483,7 @@ def test_window_spread_equals_the_direct_reduction():
 
 @pytest.mark.parametrize("name", ["hframe_ender5", "cartesian_generic"])
 def test_marlin_length_is_the_firmware_models_block_length(name):
-    """StepRules.marlin_length_mm (what the writer sets F for) against the Marlin model's own _populate_block
+    """StepRules.marlin_lengths_mm (what the writer sets F for) against the Marlin model's own _populate_block
     (firmware/marlin_steps.py: LROUND per axis, millimeters from the rounded X/Y/Z): equal on a seeded sweep
     of moves of 8 .. 200 steps, each from where the last ended; a delta keeps the exact length."""
     from gcode_fbs.firmware.marlin import MarlinSettings, marlin_blocks
@@ -502,13 +502,13 @@ def test_marlin_length_is_the_firmware_models_block_length(name):
     pts[:, :2] += 50.0
     blocks = marlin_blocks([(tuple(p), 10.0, 0.0) for p in pts[1:]], MarlinSettings(**cfg), pts[0])
     assert blocks.dropped.size == 0 and not blocks.e_timed.any()
-    got = rules.marlin_length_mm(pts[:-1], pts[1:])
+    got = rules.marlin_lengths_mm(pts)
     np.testing.assert_allclose(got, blocks.geometry.length_mm, rtol=1e-12, atol=1e-12)
     exact = np.linalg.norm(np.diff(pts, axis=0), axis=1)
     assert np.abs(got - exact).max() > 1e-3 / steps.max()  # the rounding is there to be matched
     delta = StepRules.from_profile(timed_profile(load_profile("delta_mp_pro"), "marlin"))
     assert delta.axis_steps_per_mm is None
-    np.testing.assert_allclose(delta.marlin_length_mm(pts[:-1], pts[1:]), exact, rtol=1e-12)
+    np.testing.assert_allclose(delta.marlin_lengths_mm(pts), exact, rtol=1e-12)
 
 
 def test_marlin_times_a_slicers_retractions_as_planned(tmp_path):
