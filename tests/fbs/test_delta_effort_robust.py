@@ -226,7 +226,7 @@ def test_floor_shortcut_equals_its_definition():
     per carriage, NaN failing; one floor for all carriages and one per carriage, on a seeded sweep."""
     from types import SimpleNamespace
 
-    from gcode_fbs.fbs.delta.effort import BoundedWindows
+    from gcode_fbs.fbs.delta.effort import BoundedWindows, one_floor
 
     rng = np.random.default_rng(16)
     for k in range(3000):
@@ -240,4 +240,4 @@ def test_floor_shortcut_equals_its_definition():
             ta, tv = ta * rng.uniform(0.5, 2.0, 3), tv * rng.uniform(0.5, 2.0, 3)
         d2 = c[2:] - 2.0 * c[1:-1] + c[:-2]
         ref = bool(np.all(np.abs(d2) <= ta) and np.all(np.abs(c[2:] - c[1:-1]) <= tv))
-        assert BoundedWindows._within_floors(SimpleNamespace(_thr_a=ta, _thr_v=tv), c) == ref, k
+        assert BoundedWindows._within_floors(SimpleNamespace(_thr_a=ta, _thr_v=tv, _thr_one=one_floor(ta, tv)), c) == ref, k

@@ -32,7 +32,7 @@ from ..core.bspline import uniform_kernel
 from ..core.effort import LADDER, PLAN_WINDOW
 from .solve import _potrf, _potrs, _scale_gram
 
-__all__ = ["BoundedWindows", "CarriageBound", "EffortRows"]
+__all__ = ["BoundedWindows", "CarriageBound", "EffortRows", "one_floor"]
 
 _MAX, _MIN = np.maximum.reduce, np.minimum.reduce  # without ndarray.max's Python wrapper
 
@@ -122,6 +122,13 @@ class CarriageBound:
         return -a, a, -v, v
 
 
+def one_floor(thr_a: np.ndarray, thr_v: np.ndarray) -> tuple[float, float] | None:
+    """The floors ``(a, v)`` as floats when the three carriages share them (:meth:`BoundedWindows._within_floors`'s
+    shortcut), else None."""
+    ta, tv = thr_a, thr_v
+    return (float(ta[0]), float(tv[0])) if ta[0] == ta[1] == ta[2] and tv[0] == tv[1] == tv[2] else None
+
+
 class BoundedWindows:
     """The effort ladder of :class:`~.lpv.DeltaLpvStream`'s windows (module doc), a mixin: it reads the
     stream's ``_limiters`` and ``_eff`` (:class:`EffortRows`), its command history and its plan."""
@@ -153,21 +160,21 @@ class BoundedWindows:
 
     def _within_floors(self, c: np.ndarray) -> bool:
         """Every difference of the samples ``c`` (n + 2, 3) within the carriages' floors (``_thr_a``, ``_thr_v``:
-        per sample).  The second difference in the order of operations of the limiter's
+        per sample; ``_thr_one``: the pair of floats when every carriage has the same).  The second difference in the order of operations of the limiter's
         (``c[2:] - 2 c[1:-1] + c[:-2]``); NaN fails.  With one floor for all carriages (the usual case)
         the test is on the extremes of the whole array (a comparison broadcast over 3 columns is slow)."""
         d2 = c[1:-1] * 2.0
         np.subtract(c[2:], d2, out=d2)
         np.add(d2, c[:-2], out=d2)
-        ta, tv = self._thr_a, self._thr_v
-        if ta[0] == ta[1] == ta[2] and tv[0] == tv[1] == tv[2]:
-            a, v = float(ta[0]), float(tv[0])
+        one = self._thr_one
+        if one is not None:
+            a, v = one
             if not (_MAX(d2, axis=None) <= a and -_MIN(d2, axis=None) <= a):
                 return False
             d = c[2:] - c[1:-1]
             return bool(_MAX(d, axis=None) <= v and -_MIN(d, axis=None) <= v)
         d = c[2:] - c[1:-1]
-        return bool((np.abs(d2) <= ta).all() and (np.abs(d) <= tv).all())
+        return bool((np.abs(d2) <= self._thr_a).all() and (np.abs(d) <= self._thr_v).all())
 
     def _excess(self, new: np.ndarray) -> float:
         """The largest |rate| / bound of the samples ``new`` would commit (0 within the bound)."""

@@ -34,6 +34,8 @@ import numpy as np
 from ...errors import CompensationError
 from .solve import _potrs
 
+_ADD = np.add.reduce  # ndarray.sum without its Python wrapper
+
 __all__ = ["GridWindows"]
 
 
@@ -58,6 +60,9 @@ class GridWindows:
         st = self._xpad.strides
         self._xhank = np.lib.stride_tricks.as_strided(self._xpad, shape=(n, 3, LC + 1), strides=(L * st[1], st[0], st[1]),
                                                       writeable=False)
+        self._hank = np.empty((n, 3 * (LC + 1)))  # the correlation's rows, contiguous (a copy of _xhank per window)
+        self._hank3 = self._hank.reshape(n, 3, LC + 1)
+        self._switching = self.mode in ("lpv-switch", "lpv")
         adv = self.geom.advance
         if self._nf:  # zeta += sum_k lam_e^(adv-1-k) v[K + k]: (Re, Im) rows per carriage, columns (k, i)
             ce = np.zeros((3, adv, 3), dtype=complex)
@@ -210,8 +215,9 @@ class GridWindows:
             # by side: U is a complex view), then the sum over the blocks a
             wt = np.ascontiguousarray(_interleaved(wgt.reshape(nm, -1).T, 1))  # (B 3, 2 R_m)
             pw = np.ascontiguousarray((pwf_ri[:nm] + 1j * pwf_ri[nm:]).T)  # (nb, R_m)
-            out.append({"M": M, "R": R, "bfix": np.ascontiguousarray(b[:, :nf]), "wgtT": wt, "pwf": pw,
-                        "bg": np.ascontiguousarray((b[:, nf:] * geo_n[..., None]).reshape(nm, 3))})
+            # (M, R, bfix, wgtT, pwf, bg): a tuple, read once per window
+            out.append((M, R, np.ascontiguousarray(b[:, :nf]), wt, pw,
+                        np.ascontiguousarray((b[:, nf:] * geo_n[..., None]).reshape(nm, 3))))
         return out
 
     def _nominal_tables(self, models: dict, w: int) -> dict:
@@ -235,25 +241,30 @@ class GridWindows:
 
     # ---- one window --------------------------------------------------------------------------
     def _solve_grid_window(self, tab: dict, prep: dict) -> None:
-        LC, L, J, m, nf = self._LC, self._L, self._J, self._m, self._nf
-        k0 = J * L + self.geom.row0
+        """One window on its grid point's operators (module doc).  The committed samples are computed into
+        the command history's free rows (``_cmd[hi:]``, beyond ``K``: scratch until :meth:`_advance`), so the
+        effort check reads them with the two samples before as one view."""
+        LC, L, J, m, nf, nup = self._LC, self._L, self._J, self._m, self._nf, self._nup
+        k0 = J * L + self.row0
         i0 = k0 - self._x0
         self._xpad[:, 1:LC + 1] = self._x[i0:i0 + LC, :3].T
-        nt = (self._xhank.reshape(self._n, -1) @ prep["Fw"]).ravel()  # (sum_k w_k^2 N_k)^T x_d, (c, i)
+        np.copyto(self._hank3, self._xhank)
+        nt = (self._hank @ prep["Fw"]).ravel()  # (sum_k w_k^2 N_k)^T x_d, (c, i)
         K = prep["K"]
         v = np.empty(K.shape[1])
         # modal states at the window start (_modal_past's history sums), as (Re, Im) pairs in v
+        cmd = self._cmd
         hi = self._K - self._c0
-        H = self._cmd[hi - self._n_taps:hi].reshape(self._nblk, self._blk * 3)
-        last = self._cmd[hi - 1]
+        H = cmd[hi - self._n_taps:hi].reshape(self._nblk, self._blk * 3)
+        last = cmd[hi - 1]
+        zeta = self._zeta
         col = 0
-        for g in prep["groups"]:
-            M, R = g["M"], g["R"]
+        for M, R, bfix, wgtT, pwf, bg in prep["groups"]:
             z = v[col:col + 2 * M * R].view(complex).reshape(M, R)
             if nf:
-                z[:, :nf] = g["bfix"] @ self._zeta
-            U = (H @ g["wgtT"]).view(complex)  # (nb, M R_m): sum_q H[a, q] lam_r^(B-1-b) b[r, i], q = (b, i)
-            z[:, nf:] = ((U * g["pwf"]).sum(axis=0) + g["bg"] @ last).reshape(M, R - nf)
+                z[:, :nf] = bfix @ zeta
+            U = (H @ wgtT).view(complex)  # (nb, M R_m): sum_q H[a, q] lam_r^(B-1-b) b[r, i], q = (b, i)
+            z[:, nf:] = (_ADD(U * pwf, axis=0) + bg @ last).reshape(M, R - nf)
             col += 2 * M * R
         cp = self._coef(J - m, J)
         v[col:col + 3 * m] = cp.ravel()
@@ -265,31 +276,35 @@ class GridWindows:
             if prev is None:
                 v[col:] = 0.0
             else:
-                u = np.empty(2 * R0 + 3)
-                u[:2 * R0] = v[:2 * R0]
-                u[2 * R0:] = tail[0]
-                up = np.empty(2 * prev["R"] + 3)
-                zp = up[:-3].view(complex)
+                t0 = tail[0]
+                u = np.concatenate((v[:2 * R0], t0))
                 if nf:
-                    zp[:nf] = prev["bfix"] @ self._zeta
-                zp[nf:] = prev["zm"]
-                up[-3:] = tail[0]
+                    zp = np.concatenate((prev["bfix"] @ zeta, prev["zm"]))
+                else:
+                    zp = prev["zm"]
+                up = np.concatenate((zp.view(float), t0))
                 r = v[col:]
-                r[:] = prev["B6"] @ up - tab["B6"] @ u
+                np.subtract(prev["B6"] @ up, tab["B6"] @ u, out=r)
                 r0, r1, r2 = r[:3].tolist()
                 self.switch_mismatch_mm.append(max(abs(r0), abs(r1), abs(r2)))
         nt += K @ v
-        p = (prep["X"] @ nt).reshape(self._nup, 3)  # Eq. 4.28-4.29 (or 4.22), pre-inverted
-        if self._eff is not None:
-            p, new = self._bounded(p, prep, nt, tail, k0)
-        else:
-            new = self._candidate(p)
+        p = (prep["X"] @ nt).reshape(nup, 3)  # Eq. 4.28-4.29 (or 4.22), pre-inverted
+        # the committed samples (_candidate's), computed into the history's next rows
+        n = nup * L
+        if hi + n > cmd.shape[0]:
+            cmd = self._cmd = np.concatenate([cmd, np.zeros((max(n, cmd.shape[0]), 3))])
+        new = cmd[hi:hi + n]
+        self._set_coef(J, p)
+        np.matmul(self._commit_mat, self._coef(J - m, J + nup), out=new)
+        if self._eff is not None and not self._within_floors(cmd[hi - 2:hi + n]):
+            # outside the floors: the full check and the effort ladder (BoundedWindows._bounded)
+            p, new[...] = self._bounded(p, prep, nt, tail, k0)
         # carry the states over the committed samples: zeta exactly; the nominal's mechanical state for the
         # next window's switching compensation (z <- lam^n z + sum_k lam^(n-1-k) b v[K + k], as _commit)
         dz = (tab["cm"] @ new.ravel()).view(complex)
         if nf:
-            self._zeta = self._lam_e_adv * self._zeta + dz[:3]
-        if self.mode in ("lpv-switch", "lpv"):
+            self._zeta = self._lam_e_adv * zeta + dz[:3]
+        if self._switching:
             zm = v[2 * nf:2 * R0].view(complex)  # the nominal's mechanical modes (the first group's first model)
             self._prev = dict(tab, zm=tab["lam_adv"] * zm + dz[3 if nf else 0:])
-        self._append(new)
+        self._advance(n)

@@ -52,7 +52,7 @@ from ...errors import CompensationError
 from ..core.bspline import evaluate_uniform
 from ..core.effort import LADDER, EffortLimiter
 from ..core.stream import WindowStream
-from .effort import BoundedWindows, EffortRows
+from .effort import BoundedWindows, EffortRows, one_floor
 from .factor import WindowFactors
 from .grid import GridWindows
 from .models import WindowModels, direct_impulse_batch, impulse_taps, workspace_grid
@@ -189,6 +189,7 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowFactors, 
             self._floor_v = np.array([getattr(b, "velocity_mm_s", 0.0) for b in bounds])
             dt = self._limiters[0].dt_s  # the floors per sample (what _check compares the differences with)
             self._thr_a, self._thr_v = self._floor_a * (dt * dt), self._floor_v * dt
+            self._thr_one = one_floor(self._thr_a, self._thr_v)
         if self._fast_grid:
             self._grid_init()
 
@@ -284,6 +285,10 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowFactors, 
         if hi + n > self._cmd.shape[0]:
             self._cmd = np.concatenate([self._cmd, np.zeros((max(n, self._cmd.shape[0]), 3))])
         self._cmd[hi:hi + n] = new
+        self._advance(n)
+
+    def _advance(self, n: int) -> None:
+        """``n`` more committed samples (already in the history's rows ``K ..``): advance ``K`` and ``J``."""
         self._K += n
         self._J += self._nup
         # trim history
