@@ -266,7 +266,9 @@ class GridWindows:
             U = (H @ wgtT).view(complex)  # (nb, M R_m): sum_q H[a, q] lam_r^(B-1-b) b[r, i], q = (b, i)
             z[:, nf:] = (_ADD(U * pwf, axis=0) + bg @ last).reshape(M, R - nf)
             col += 2 * M * R
-        cp = self._coef(J - m, J)
+        c = self._c  # the coefficient buffer: coefficient j at row j + o - J (WindowStream._coef)
+        o = J + self._pad - self._coff
+        cp = c[o - m:o]
         v[col:col + 3 * m] = cp.ravel()
         col += 3 * m
         tail = self._tail_mat @ cp
@@ -294,8 +296,8 @@ class GridWindows:
         if hi + n > cmd.shape[0]:
             cmd = self._cmd = np.concatenate([cmd, np.zeros((max(n, cmd.shape[0]), 3))])
         new = cmd[hi:hi + n]
-        self._set_coef(J, p)
-        np.matmul(self._commit_mat, self._coef(J - m, J + nup), out=new)
+        c[o:o + nup] = p  # WindowStream._set_coef
+        np.matmul(self._commit_mat, c[o - m:o + nup], out=new)
         if self._eff is not None and not self._within_floors(cmd[hi - 2:hi + n]):
             # outside the floors: the full check and the effort ladder (BoundedWindows._bounded)
             p, new[...] = self._bounded(p, prep, nt, tail, k0)

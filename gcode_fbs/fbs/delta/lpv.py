@@ -168,6 +168,7 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowFactors, 
 
         # streaming state beyond the base's: the committed command (the models' input history)
         hist = max(self._n_taps, self._n_h) + 2
+        self._keep = hist + 8 * self._L  # history rows kept when trimmed (_advance)
         self._cmd = np.zeros((hist + 1 + 8192, 3))  # committed command, absolute index _c0 .. (rows < _K - _c0 valid)
         self._c0 = -hist  # samples before 0 are at rest (0)
         self._K = 1  # committed samples: 0 .. K - 1
@@ -292,7 +293,7 @@ class DeltaLpvStream(BoundedWindows, GridWindows, RobustWindows, WindowFactors, 
         self._K += n
         self._J += self._nup
         # trim history
-        keep = max(self._n_taps, self._n_h) + 2 + 8 * self._L
+        keep = self._keep
         drop = min((self._K - self._c0) - keep, self._n_out - self._c0)
         if drop > 4096:
             rest = self._K - self._c0 - drop
