@@ -124,14 +124,15 @@ class GridWindows:
         has_r = "M" in batch
         cols = []
         for k, (d, _) in enumerate(mlist):
-            phi = d["cw"][:, None, :, :] * (d["prow_r"] + 1j * d["prow_i"]).transpose(0, 2, 1)[:, :, None, :]
-            phi = phi.reshape(W, rows, -1)
-            psi = self._tail_responses(d)
-            r2, r3 = 2 * phi.shape[2], 2 * phi.shape[2] + psi.shape[2]
+            R = d["lam"].shape[1]
+            r2, r3 = 2 * R, 2 * R + 3 * m
             X = np.empty((W, rows, r3 + (6 if k == 0 and has_r else 0)))
-            np.negative(phi.real, out=X[:, :, 0:r2:2])  # -conj(z) = -Re z + i Im z
-            X[:, :, 1:r2:2] = phi.imag
-            np.negative(psi, out=X[:, :, r2:r3])
+            # Phi (W, (rho, o), r) into X's first 2 R columns seen as complex, then -conj: the real parts negated
+            phi = X[:, :, :r2].view(complex).reshape(W, LC, 3, R)
+            np.multiply(d["cw"][:, None, :, :], (d["prow_r"] + 1j * d["prow_i"]).transpose(0, 2, 1)[:, :, None, :], out=phi)
+            re = X[:, :, 0:r2:2]
+            np.negative(re, out=re)  # -conj(z) = -Re z + i Im z
+            self._tail_responses(d, out=X[:, :, r2:r3])  # -Psi
             if r3 < X.shape[2]:
                 np.negative(batch["M"].reshape(W, 3, LC, 6).transpose(0, 2, 1, 3), out=X[:, :, r3:].reshape(W, LC, 3, 6))
             cols.append(X)
@@ -170,11 +171,12 @@ class GridWindows:
             out.append((self._nominal_tables(models, w), prep))
         return out
 
-    def _tail_responses(self, d: dict) -> np.ndarray:
+    def _tail_responses(self, d: dict, out: np.ndarray | None = None) -> np.ndarray:
         """``Psi`` of the module doc for a batch of models ``d``, (W, 3 L_C, 3 m): rows ``(rho, o)``, columns
         ``(j, i)`` (coefficient ``J - m + j`` of carriage ``i``): the forced response to the tail, in the form
         :meth:`_modal_past` evaluates it: ``Re sum_r cw[o, r] b[r, i] lam^(rho-1) sum_(s < min(rho, m L))
-        lam^-s tail_mat[s, j]``."""
+        lam^-s tail_mat[s, j]``.  ``out`` (W, 3 L_C, 3 m), a view: ``-Psi`` is written there instead (the
+        negation exact: the values of ``np.negative(psi)``)."""
         LC = self._LC
         tm = self._tail_mat  # (m L, m)
         W, R = d["lam"].shape
@@ -183,7 +185,11 @@ class GridWindows:
         C = np.cumsum(d["prow_inv"][:, :, :ns, None] * tm[None, None, :ns], axis=2)  # (W, R, s, j)
         coef = (d["cw"].transpose(0, 2, 1)[:, :, :, None] * d["b"][:, :, None, :]).reshape(W, R, 9)  # (W, R, (o, i))
         ct = coef.transpose(0, 2, 1)
-        psi = np.zeros((W, LC, 3, m, 3))
+        if out is None:
+            psi = np.zeros((W, LC, 3, m, 3))
+        else:
+            psi = out.reshape(W, LC, 3, m, 3)
+            psi[:, 0] = -0.0  # np.negative of the zeros of row 0
         # one model at a time, in a buffer that stays in cache (the batch's (W, R, L_C, m) products were
         # tens of MB of fresh memory per batch); per model the same products and the same matrix product
         A = np.empty((R, LC - 1, m), dtype=complex)
@@ -194,8 +200,12 @@ class GridWindows:
             np.multiply(prow[:, :ns, None], C[w], out=A[:, :ns])
             np.multiply(prow[:, ns:, None], C[w, :, ns - 1:ns], out=A[:, ns:])
             x = ct[w].real @ Aw.real - ct[w].imag @ Aw.imag
-            psi[w, 1:] = x.reshape(3, 3, LC - 1, m).transpose(2, 0, 3, 1)
-        return psi.reshape(W, 3 * LC, -1)
+            xt = x.reshape(3, 3, LC - 1, m).transpose(2, 0, 3, 1)
+            if out is None:
+                psi[w, 1:] = xt
+            else:
+                np.negative(xt, out=psi[w, 1:])
+        return psi.reshape(W, 3 * LC, -1) if out is None else out
 
     def _state_tables(self, models: dict, w: int, stacked: bool) -> list[dict]:
         """Grid point ``w``'s tables of the modal states' history sums, one group of models per call
