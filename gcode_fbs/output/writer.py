@@ -670,8 +670,8 @@ class TimedGcodeWriter:
         ``MIN_STEPS_PER_SEGMENT`` steps on every motor and E from the planner's position is "queued
         and done" without moving, and that position stays where the last executed block ended.
         Only rows without an E step are dropped here (the creep of a settling command; a sub-step E
-        goes with the motion into the next G1); a move with E steps under the minimum stays a G1, as
-        before (an E turn of a wipe keeps its point).  ``firm`` (n, 4) are the positions the G1s write (file units,
+        goes with the motion into the next G1); a move with E steps under the minimum stays a G1 (an E
+        turn of a wipe keeps its point), and, as Marlin drops it, a G4 gets its time.  ``firm`` (n, 4) are the positions the G1s write (file units,
         logical), ``w`` the last one written.  Steps: ``LROUND(pos * steps_per_mm)`` of the profile's motor
         coordinates (:meth:`StepRules.motor_steps`; for an H-bot Marlin rounds X and Y, not the motors:
         the counts may differ by one at a boundary).  The rows ``keep_rows`` (a line that must run at its
@@ -692,7 +692,7 @@ class TimedGcodeWriter:
         de = np.abs(np.diff(QE))
         live = changed[:, 0] | changed[:, 1] | changed[:, 2] | changed[:, 3]
         dq_max = np.maximum(np.maximum(dq[:, 0], dq[:, 1]), dq[:, 2])
-        cand = live & (de == 0.0) & (np.maximum(dq_max, de) < ms)
+        cand = live & (np.maximum(dq_max, de) < ms)  # dropped by Marlin, E steps or not
         xyz_moves = changed[:, 0] | changed[:, 1] | changed[:, 2]
         cand |= xyz_moves & (dq_max < ms) & (de >= ms)  # Marlin would time it by E
         if not cand.any():  # a kept row Marlin drops counts: it gets its G4 below
@@ -727,10 +727,11 @@ class TimedGcodeWriter:
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], 0.0)
                     wref = list(p)
                     dropped.append(k)
-                else:  # with E steps (or a line after it): written as before (Marlin drops it too, and joins it
-                    # to the next block)
+                else:  # with E steps under the minimum: the G1 stays (its E point), Marlin drops it too and joins
+                    # it to the next block, so its time goes into a G4 as a kept row's does
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
                     wref = list(p)
+                    dropped.append(k)
                 continue
             if k not in keep_set and m < ms and (p[0] != wref[0] or p[1] != wref[1] or p[2] != wref[2]):
                 # too few XYZ steps for Marlin, enough E steps: it would time the move by E (its F, set for the

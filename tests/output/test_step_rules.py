@@ -545,3 +545,25 @@ def test_marlin_times_a_slicers_retractions_as_planned(tmp_path):
         moving_s = float(re.search(r"([0-9.]+) s of motion", text).group(1))
         assert own.sum() == pytest.approx(moving_s, rel=1e-4)
         assert plan.duration_s.sum() == pytest.approx(moving_s, rel=1e-3), summary
+
+
+def test_a_g1_with_e_steps_but_under_the_minimum_keeps_its_point_and_its_time_goes_into_a_g4(tmp_path):
+    """planner.cpp counts E in a block's step_event_count: 0.03 mm of X (2 steps at 80/mm) with 0.03 mm of E
+    (3 steps at 93/mm) is under MIN_STEPS_PER_SEGMENT on every axis, so Marlin drops it and joins it to the next
+    block, which runs at its own F: the row's 30 ms were lost (the Cura prism, line 1135632 of its `auto`
+    output: 30 ms planned, 7.1 ms under Marlin).  The G1 stays (its E point), and a G4 before it keeps the time."""
+    w = _writer(tmp_path)
+    rows = np.array([[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.0], [10.03, 0.0, 0.0, 0.03], [20.0, 0.0, 0.0, 0.03]])
+    t = np.array([0.0, 0.1, 0.13, 0.23])
+    text = w._lines(rows, t).text().decode()
+    w.abort()
+    lines = text.splitlines()
+    assert lines[1] == "G4 P30" and lines[2].startswith("G1 X10.0300 E0.03000") and len(lines) == 4
+    assert w.dwells == 1 and w.dwell_time_s == pytest.approx(0.03)
+    path = tmp_path / "e_under.gcode"
+    path.write_text("G90\nM82\n" + text)
+    checked = marlin_check(written_moves(path), cartesian, (80.0, 80.0, 400.0), 93.0)
+    assert [fw for _, _, fw, _ in checked][1] == 0.0  # Marlin drops the G1 ...
+    # ... and the G1s Marlin runs (the dropped 0.03 mm with the next: 10 mm at its F) and the G4 take the rows' time
+    g1_s = checked[0][2] + 10.0 / (float(lines[3].split("F")[1]) / 60.0)
+    assert g1_s + 0.03 == pytest.approx(t[-1], abs=0.001)
