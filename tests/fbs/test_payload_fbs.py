@@ -10,6 +10,7 @@ import pytest
 
 from gcode_fbs import compensation
 from gcode_fbs.errors import CompensationError
+from gcode_fbs.fbs.payload.builder import ROBUST_WEIGHT
 from gcode_fbs.profiles import load_profile
 
 
@@ -50,19 +51,23 @@ def test_auto_picks_it_on_a_profile_with_payload(prof):
 
 
 NOMINAL = {"robust": 0, "effort": 0}  # the nominal schedule: each level the fixed-model fbs solve
+W = {"robust_weight": ROBUST_WEIGHT}  # the robust schedule's corner weight (below fbs-robust's default)
 
 
 def test_nothing_deposited_is_the_fixed_model_solve(prof):
-    """Nothing deposited: the default (auto) is fbs-robust's robust bounded solve, the nominal schedule fbs's."""
+    """Nothing deposited: the default (auto) is fbs-robust's robust bounded solve (at the schedule's corner
+    weight), the nominal schedule fbs's."""
     xyz = _path(1)
     a = _run(compensation.build("fbs", prof), xyz)
     b = _run(compensation.build("fbs-payload", prof, NOMINAL), xyz, np.zeros(xyz.shape[0]), chunk=3001)
     np.testing.assert_allclose(b, a, rtol=0, atol=1e-11)
     assert np.abs(a - xyz).max() > 1e-3  # it does compensate
-    r = _run(compensation.build("fbs-robust", prof), xyz)
+    r = _run(compensation.build("fbs-robust", prof, W), xyz)
     d = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]), chunk=3001)
     np.testing.assert_allclose(d, r, rtol=0, atol=1e-11)
     assert np.abs(r - a).max() > 1e-4  # a different solve
+    r5 = _run(compensation.build("fbs-robust", prof), xyz)
+    assert np.abs(r5 - r).max() > 1e-5  # the weight matters (fbs-robust's default 0.5)
 
 
 @pytest.mark.parametrize(("payload_kg", "mode", "options"), [(0.05, "fbs", NOMINAL), (0.124, "fbs", NOMINAL),
@@ -82,7 +87,8 @@ def test_a_constant_payload_is_fbs_on_the_levels_model(prof, payload_kg, mode, o
     xyz = _path(2)
     ref = _run(compensation.build(mode, dataclasses.replace(prof, dynamics=dyn, payload=None),
                                   {"window_points": comp.settings.window_points, "update": comp.settings.update,
-                                   **{k: v for k, v in options.items() if k != "robust"}}), xyz)
+                                   **{k: v for k, v in options.items() if k != "robust"},
+                                   **(W if mode == "fbs-robust" else {})}), xyz)
     got = _run(comp, xyz, np.full(xyz.shape[0], payload_kg))
     np.testing.assert_allclose(got[:, 1], ref[:, 1], rtol=0, atol=1e-9)
 
@@ -190,7 +196,7 @@ def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     src = _heavy_print(tmp_path)
     res = process_file(src, tmp_path / "auto.npz", profile=prof, compensation="auto", fmt="samples")
     assert res["compensation"] == "fbs-payload"
-    process_file(src, tmp_path / "fbs.npz", profile=prof, compensation="fbs-robust", fmt="samples")
+    process_file(src, tmp_path / "fbs.npz", profile=prof, compensation="fbs-robust", fmt="samples", options=W)
     with np.load(tmp_path / "auto.npz") as z:
         auto = np.column_stack([z["x_mm"], z["y_mm"], z["e_mm"]])
     with np.load(tmp_path / "fbs.npz") as z:
@@ -208,7 +214,7 @@ def test_the_pipeline_passes_the_deposited_mass(prof, tmp_path):
     # (the pre-actuation before the first move from y = 0 is clamped onto the travel by the pipeline)
     np.testing.assert_allclose(auto[:n, 1], np.maximum(ref[:n, 1], 0.0), rtol=0, atol=1e-9)
     np.testing.assert_array_equal(auto[:, 0], fbs[:, 0])  # x: the same (robust, bounded) solve
-    assert np.abs(auto[:, 1] - fbs[:, 1]).max() > 1e-3  # y: 13 g on the bed is another model
+    assert np.abs(auto[:, 1] - fbs[:, 1]).max() > 5e-4  # y: 13 g on the bed is another model (0.96 um)
 
 
 def test_a_mass_past_the_schedule_names_file_and_line(prof, tmp_path, capsys):
@@ -256,7 +262,7 @@ def test_the_bound_holds_on_every_level(prof):
     dyn = dataclasses.replace(tight.dynamics, axes={**tight.dynamics.axes, "y": type(tight.dynamics.axes["y"]).from_modes(
         [(f_lev, 0.1 * f_lev / 42.5, 1.0)], 1e-3)})
     ref_comp = compensation.build("fbs-robust", dataclasses.replace(tight, dynamics=dyn, payload=None),
-                                  {"window_points": comp.settings.window_points, "update": comp.settings.update})
+                                  {"window_points": comp.settings.window_points, "update": comp.settings.update, **W})
     ref = _run(ref_comp, traj)
     got = _run(comp, traj, np.full(traj.shape[0], 0.1))
     assert sum(ref_comp.core.limiters()["y"].rungs.values()) > 0  # windows re-solved up the ladder

@@ -2,11 +2,13 @@
 
 The default (``auto`` on a profile with ``[payload]``) is robust and effort-bounded as the rest of
 ``auto`` is (issues 16, 19): every level and every other axis solved over the profile's declared
-uncertainty set (``fbs-robust``'s multi-model solve, :mod:`..core.robust`) and each window kept
+uncertainty set (``fbs-robust``'s multi-model solve, :mod:`..core.robust`, its corners at a lower weight:
+:data:`ROBUST_WEIGHT`) and each window kept
 within the ``[actuators]`` limits by its effort ladder (:mod:`..core.effort`).  ``robust=off``
 and ``effort=off`` give the nominal schedule (each level the fixed-model ``fbs`` solve).
 
-Options: the FBS settings, ``rcond``, ``robust``, ``robust_weight``, ``effort`` (as ``fbs-robust``);
+Options: the FBS settings, ``rcond``, ``robust``, ``robust_weight`` (default :data:`ROBUST_WEIGHT`, below
+``fbs-robust``'s), ``effort`` (as ``fbs-robust``);
 ``freq_step`` (relative frequency step between the mass levels, default :data:`ROBUST_FREQ_STEP`
 robust, :data:`~.levels.FREQ_STEP` nominal); ``max_payload_kg`` (the heaviest payload the schedule
 covers, default the axis's empty mass: its frequency then down by 1/sqrt(2)).
@@ -34,6 +36,13 @@ ROBUST = True
 #: the robust schedule's default level step: the robust solve's error is flat over its band
 #: (+-20 % on cartesian_generic), so a level covers a wider mass range (see the README's table)
 ROBUST_FREQ_STEP = 0.01
+#: the robust schedule's default ``robust_weight`` (every axis; ``fbs-robust``'s is 0.5): each band corner's
+#: squared-error weight.  Issue 19 asks the late print to stay within half of fbs's and a third of MZV's
+#: error on the mass-following plant; measured on the PrusaSlicer block (benchmarks/bench_payload.py, max
+#: printing contour error early / late, um): 0.5 9.63 / 11.17, 0.1 6.23 / 6.41 (the nominal schedule
+#: 5.73 / 5.74, fbs 13.43 late, MZV 21.33).  Less corner weight is less margin off the declared band
+#: (measured on the cut cube in the README's payload paragraph)
+ROBUST_WEIGHT = 0.1
 
 
 class _PayloadCore(AxesCore):
@@ -84,6 +93,8 @@ def build_fbs_payload(profile: Any, options: dict) -> PayloadCompensator:
                                 f"{profile.name!r} has {'none' if pay is None else 'a ' + profile.kind + ' kind'}")
     extra_p = {k: options.pop(k) for k in OPTIONS if k in options}
     check_options(options, SETTING_NAMES + ("rcond", "robust", "robust_weight", "effort"), "fbs-payload")
+    if "robust_weight" not in options:
+        options["robust_weight"] = ROBUST_WEIGHT
     parts = lti_axes(profile, options, robust=ROBUST)
     k_axis = "xyz".index(pay.axis)
     if k_axis not in parts.plants:
