@@ -32,11 +32,11 @@ from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
 _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes",
-                  "robust_corners", "robust_rows", "robust_tangent", "robust_path", "tangent_weight", "path_effort")
+                  "robust_corners", "robust_rows", "robust_tangent", "robust_path", "tangent_weight", "path_effort", "path_slow_mm_s")
 
 
 #: the options of fbs-robust's path solve (:func:`build_fbs_robust`)
-_PATH_OPTIONS = ("robust_path", "tangent_weight", "path_effort")
+_PATH_OPTIONS = ("robust_path", "tangent_weight", "path_effort", "path_slow_mm_s")
 #: the options of fbs-racking-robust's weighted rows (:func:`build_fbs_racking`)
 _ROW_OPTIONS = ("robust_rows", "robust_tangent")
 
@@ -387,9 +387,17 @@ PATH_ROBUST_WEIGHT = 0.5
 #: ``lambda`` of the path solve's effort rows (:class:`~.core.path.PathWindowSolver`; option ``path_effort``):
 #: below ~1 its command leaves the bound often and the ladder cannot recover (see :mod:`.core.path`)
 PATH_EFFORT = 1.0
+#: planned speed (mm/s) below which the path solve's along-path weight rises to 1 (option ``path_slow_mm_s``,
+#: :func:`~.core.path.path_weights`'s ``slow_mm``; 0: none).  The H-frame contour rows' ramp
+#: (:mod:`.hframe.weighted`), measured on the cut cube (max um, nominal / f x0.8 damping x0.5; MZV 23.0 / 42.6):
+#: none 12.7 / 25.5, 30 mm/s with tangent_weight 0.002 11.0 / 49.3, with 0.02 11.0 / 49.4, 30 mm/s, 0.002 and
+#: no effort rows 43.0 / 50.2 (one window over the bound): the slow stretches weighed per axis lose the
+#: robustness the path rows give, so none by default
+PATH_SLOW_MM_S = 0.0
 
 
-def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent_weight: float, effort_weight: float = 0.0):
+def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent_weight: float, effort_weight: float = 0.0,
+                 slow_mm: float = 0.0):
     """The joint x/y solver (:class:`~.core.path.PathWindowSolver`) over the x and y solvers' model sets,
     or None if the two sets do not pair (another number of models)."""
     from .core.bspline import uniform_kernel  # noqa: PLC0415
@@ -409,7 +417,7 @@ def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent
         mats.append([window_matrices(f, settings, row0, n_past) for f in fk])
     rel = np.asarray(sx.weights, float) / np.where(sx.weights[0] > 0, sx.weights[0], 1.0)
     w = np.where(np.arange(rel.size) == 0, 1.0, weight * (rel > 0))  # every corner at `weight`
-    return PathWindowSolver(mats[0], mats[1], w, settings, row0, tangent_weight, effort_weight)
+    return PathWindowSolver(mats[0], mats[1], w, settings, row0, tangent_weight, effort_weight, slow_mm)
 
 
 def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
@@ -433,7 +441,8 @@ def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
         return build_fbs(profile, per_axis, "fbs-robust", robust=True)
     weight = _positive(extra, "robust_weight", PATH_ROBUST_WEIGHT)
     tw = _positive(extra, "tangent_weight", TANGENT_WEIGHT)
-    sol = memo(_path_solver, solvers, settings, weight, tw, _positive(extra, "path_effort", PATH_EFFORT))
+    slow = _positive(extra, "path_slow_mm_s", PATH_SLOW_MM_S) * profile.sample_period_s  # mm per sample
+    sol = memo(_path_solver, solvers, settings, weight, tw, _positive(extra, "path_effort", PATH_EFFORT), slow)
     if sol is None:  # no uncertainty (or unpaired model sets): the per-axis solve, at zero width the nominal one
         return build_fbs(profile, per_axis, "fbs-robust", robust=True)
     from .core.effort import AxisBound, EffortLimiter  # noqa: PLC0415

@@ -189,3 +189,28 @@ def test_path_solve_within_the_stated_error_off_by_the_band_and_within_the_bound
     wide = np.maximum.reduce([np.roll(plan_acc, k, axis=0) for k in range(-2, 3)])
     bound = 1.5 * prof.limits.accel_mm_s2
     assert np.all(acc <= np.maximum(bound, wide) * (1 + 1e-9) + 1e-6)
+
+
+def test_slow_ramp_raises_the_tangent_weight_to_one_as_the_plan_slows():
+    # seeded speeds from rest to 20x the ramp's speed along random directions: C t = w' t with
+    # w' = w + (1 - w) exp(-(v / slow)^2) (v: the central difference's speed per sample), C n = n
+    rng = np.random.default_rng(11)
+    slow, w = 0.03, 0.002
+    v = np.concatenate([[0.0], rng.uniform(0.0, 20 * slow, 60)])
+    ang = rng.uniform(0, 2 * np.pi)
+    xy = np.cumsum(np.column_stack([np.cos(ang) * v, np.sin(ang) * v]), axis=0)
+    cxx, cxy, cyy = path_weights(xy, w, 1e-9, corner=0, slow_mm=slow)
+    base = path_weights(xy, w, 1e-9, corner=0)
+    t = np.array([np.cos(ang), np.sin(ang)])
+    nrm = np.array([-t[1], t[0]])
+    for i in range(cxx.size):
+        c = np.array([[cxx[i], cxy[i]], [cxy[i], cyy[i]]])
+        sp = 0.5 * (v[i + 1] + v[i + 2])
+        if sp <= 5e-10:
+            assert np.array_equal(c, np.eye(2))
+            continue
+        want = w + (1 - w) * np.exp(-(sp / slow) ** 2)
+        assert np.allclose(c @ t, want * t, atol=1e-12) and np.allclose(c @ nrm, nrm, atol=1e-12)
+        if sp > 10 * slow:  # fast: the ramp is gone (exp(-100))
+            b = np.array([[base[0][i], base[1][i]], [base[1][i], base[2][i]]])
+            assert np.allclose(c, b, atol=1e-12)

@@ -66,12 +66,15 @@ CORNER_DEG = 60.0
 
 
 def path_weights(xy: np.ndarray, tangent_weight: float, rest_step_mm: float, corner: int = CORNER_SAMPLES,
-                 corner_deg: float = CORNER_DEG) -> tuple[np.ndarray, ...]:
+                 corner_deg: float = CORNER_DEG, slow_mm: float = 0.0) -> tuple[np.ndarray, ...]:
     """``(c_xx, c_xy, c_yy)`` of ``C_i = n n^T + w_t t t^T`` at rows ``corner + 1 .. len(xy) - corner - 2``
     of ``xy`` (``t`` from the central difference).  ``C = I`` at rest (a step below ``rest_step_mm``)
     and near a corner (the direction ``corner`` samples before and after differing by more than
     ``corner_deg``, or one of them at rest): a junction is met in both coordinates, as the per-axis
-    solve meets it (the path rows alone would turn the command sharply there, lagging up to it)."""
+    solve meets it (the path rows alone would turn the command sharply there, lagging up to it).
+    ``slow_mm`` > 0 (mm per sample): the along-path weight rises to 1 as the planned speed ``v`` falls,
+    ``w_t' = w_t + (1 - w_t) exp(-(v / slow_mm)^2)`` (the H-frame's contour rows' ramp,
+    :func:`~..hframe.weighted.motion_weights`): a junction's slow-down is met in both coordinates."""
     d = xy[2:] - xy[:-2]
     sp = np.hypot(d[:, 0], d[:, 1])
     moving = sp > rest_step_mm
@@ -85,6 +88,8 @@ def path_weights(xy: np.ndarray, tangent_weight: float, rest_step_mm: float, cor
         moving = moving[mid] & (cos >= np.cos(np.radians(corner_deg)))
         tx, ty = tx[mid], ty[mid]
     w = float(tangent_weight)
+    if slow_mm > 0.0:
+        w = w + (1.0 - w) * np.exp(-(0.5 * sp[mid] / float(slow_mm)) ** 2)  # sp: two samples' step
     # n = (-ty, tx): n n^T + w t t^T
     cxx = np.where(moving, ty * ty + w * tx * tx, 1.0)
     cyy = np.where(moving, tx * tx + w * ty * ty, 1.0)
@@ -110,11 +115,13 @@ class PathWindowSolver:
     """
 
     def __init__(self, mats_x: Sequence[WindowMatrices], mats_y: Sequence[WindowMatrices], weights: Sequence[float],
-                 settings: WindowSettings, row0: int, tangent_weight: float = TANGENT_WEIGHT, effort_weight: float = 0.0):
+                 settings: WindowSettings, row0: int, tangent_weight: float = TANGENT_WEIGHT, effort_weight: float = 0.0,
+                 slow_mm: float = 0.0):
         if len(mats_x) != len(mats_y) or len(weights) != len(mats_x) or not mats_x:
             raise ValueError("the path solve needs one weight and one x and y model per model")
         self.settings, self.row0 = settings, int(row0)
         self.tangent_weight = float(tangent_weight)
+        self.slow_mm = float(slow_mm)
         w2 = np.asarray(weights, float)
         # the columns any model's rows see (the last basis functions start past the window: zero columns)
         n = max(int(np.flatnonzero(np.abs(m.current).max(axis=0) > 0)[-1]) + 1 for m in (*mats_x, *mats_y))
@@ -249,7 +256,7 @@ class PathFbsStream(WindowStream):
         if lo < 0:  # before the first row: at rest
             xy = np.concatenate([np.zeros((-lo, 2)), xy])
         xy = np.concatenate([xy, np.repeat(xy[-1:], h + 1, axis=0)])
-        return path_weights(xy, self.solver.tangent_weight, self._rest_step, h)
+        return path_weights(xy, self.solver.tangent_weight, self._rest_step, h, slow_mm=self.solver.slow_mm)
 
     def _solve(self, n_win: int) -> None:
         sol, L, nup = self.solver, self._L, self._nup
