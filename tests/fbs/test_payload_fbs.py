@@ -288,3 +288,43 @@ def test_the_bound_holds_on_every_level(prof):
     lv = comp.levels
     assert lv.built >= 8 and len(lv._limiters) >= 8 and sum(lv.rungs.values()) > 0
     assert comp.core.limiters()["y"].failures is lv.failures
+
+
+#: the default schedule's stated worst case (max printing contour error, um) on the PrusaSlicer cube's first
+#: layer with nothing deposited, the plant at the declared band's corners (f x0.8, x1.2; damping x0.5, x2);
+#: measured 69.5 at f x0.8 damping x0.5 (the nominal schedule 71.3, robust_weight 0.5 55.4, MZV 42.6): at
+#: ROBUST_WEIGHT the corners hold the schedule's accuracy at the nominal model (issue 19) more than its margin
+PAYLOAD_BAND_MAX_UM = 75.0
+
+
+def test_a_plant_off_by_the_band_stays_within_the_stated_error(prof, tmp_path):
+    import pathlib
+
+    from gcode_fbs.dynamics.lti import CartesianDynamics
+    from gcode_fbs.dynamics.simulate import simulate_plant
+    from gcode_fbs.fbs.core.robust import scale_modes
+    from gcode_fbs.metrics import contour_error_mm
+    from gcode_fbs.simulation import plan_file
+    from gcode_fbs.simulation.run import EXTRUDE
+
+    cube = pathlib.Path(__file__).resolve().parents[1] / "data" / "gcode" / "prusaslicer_cube20_marlin2_m83.gcode"
+    src = tmp_path / "layer.gcode"
+    src.write_text("".join(cube.read_text().splitlines(keepends=True)[:200]))
+    traj, planned, segs = plan_file(prof, src, 0.4)
+    on, pr = np.asarray(traj.kind) == EXTRUDE, segs["printing"]
+
+    def worst(options):
+        cmd = _run(compensation.build("fbs-payload", prof, options), planned, np.zeros(planned.shape[0]), chunk=65536)
+        out = {}
+        for f, s in ((1.0, 1.0), (0.8, 0.5), (0.8, 2.0), (1.2, 0.5), (1.2, 2.0)):
+            d = CartesianDynamics(axes={k: (scale_modes(v, [(f, s)]) if v is not None else None)
+                                        for k, v in prof.dynamics.axes.items()})
+            nozzle = simulate_plant(dataclasses.replace(prof, dynamics=d), cmd)
+            out[(f, s)] = 1e3 * float(contour_error_mm(nozzle[on], segs["start"][pr], segs["end"][pr]).max())
+        return out
+
+    auto, nominal = worst({}), worst(NOMINAL)
+    band = [k for k in auto if k != (1.0, 1.0)]
+    assert max(auto[k] for k in band) <= PAYLOAD_BAND_MAX_UM, auto
+    assert max(auto[k] for k in band) < max(nominal[k] for k in band)  # the corners still pay off the model
+    assert auto[(1.0, 1.0)] <= 1.1 * nominal[(1.0, 1.0)]  # and cost little at it (5.99 vs 5.68 um)
