@@ -328,3 +328,27 @@ def test_a_plant_off_by_the_band_stays_within_the_stated_error(prof, tmp_path):
     assert max(auto[k] for k in band) <= PAYLOAD_BAND_MAX_UM, auto
     assert max(auto[k] for k in band) < max(nominal[k] for k in band)  # the corners still pay off the model
     assert auto[(1.0, 1.0)] <= 1.1 * nominal[(1.0, 1.0)]  # and cost little at it (5.99 vs 5.68 um)
+
+
+def test_the_robust_schedule_at_zero_uncertainty_is_the_nominal_one(prof):
+    """Every band of zero width: the robust schedule (its corners at ROBUST_WEIGHT) is the nominal one, level by
+    level, on a payload ramp through several levels (the same level step)."""
+    from gcode_fbs.profiles.loader import parse_profile
+
+    out = []
+    for line in prof.path.read_text().splitlines():
+        if line.strip().startswith(("freq_tolerance", "damping_scale")):
+            continue
+        out.append(line)
+        if line.startswith("[dynamics."):
+            out += ["freq_tolerance = 0.0", "damping_scale = [1.0, 1.0]"]
+    zero = parse_profile("\n".join(out) + "\n", prof.path)
+    xyz = _path(4, 12_000)
+    pay = np.linspace(0.0, 0.06, xyz.shape[0])
+    comp = compensation.build("fbs-payload", zero, {"effort": 0, "freq_step": 0.0025})
+    got = _run(comp, xyz, pay)
+    ref = _run(compensation.build("fbs-payload", zero, NOMINAL), xyz, pay)
+    assert comp.levels.built > 3  # the ramp crosses levels
+    np.testing.assert_array_equal(got, ref)
+    robust = _run(compensation.build("fbs-payload", prof, {"effort": 0, "freq_step": 0.0025}), xyz, pay)
+    assert np.abs(robust - ref).max() > 1e-5  # with the declared band the corners change the command
