@@ -381,9 +381,13 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
 #: corner, option ``robust_weight``: the per-axis solve's row weight is its square root).  Off: measured on
 #: the cut PrusaSlicer cube (max printing contour error, nominal / worst of f x0.8..1.2 x damping x0.5..2,
 #: as a share of MZV's) it is 0.54 / 0.63 (the per-axis solve 0.42 / 1.30): within MZV everywhere, but
-#: issue 16 also asks for 1/3 of MZV at the nominal model, and it costs ~100x the compensation CPU time
+#: issue 16 also asks for 1/3 of MZV at the nominal model, and it costs ~100x the compensation CPU time.
+#: The corner weight, measured the same way (max um, MZV 23.0 at the model): 0.5 12.7 nominal, worst 0.63 of
+#: MZV's (f x0.8 damping x0.5 25.5); 0.2 10.2, worst 0.72 (f x0.9 damping x0.5 14.0, f x0.8 x0.5 26.3; all 15
+#: points within MZV); 0.1 9.1 nominal, f x0.8 x0.5 31.3; the per-axis solve at 0.1 6.0 nominal but f x0.8
+#: x0.5 69.2: 0.2 (none reaches 1/3 of MZV at the model with the bound held: the effort rows cost it)
 ROBUST_PATH = False
-PATH_ROBUST_WEIGHT = 0.5
+PATH_ROBUST_WEIGHT = 0.2
 #: ``lambda`` of the path solve's effort rows (:class:`~.core.path.PathWindowSolver`; option ``path_effort``):
 #: below ~1 its command leaves the bound often and the ladder cannot recover (see :mod:`.core.path`)
 PATH_EFFORT = 1.0
