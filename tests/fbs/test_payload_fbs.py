@@ -51,7 +51,7 @@ def test_auto_picks_it_on_a_profile_with_payload(prof):
 
 
 NOMINAL = {"robust": 0, "effort": 0}  # the nominal schedule: each level the fixed-model fbs solve
-W = {"robust_weight": ROBUST_WEIGHT}  # the robust schedule's corner weight (below fbs-robust's default)
+W = {"robust_weight": ROBUST_WEIGHT}  # the robust schedule's corner weight (fbs-robust's default)
 
 
 def test_nothing_deposited_is_the_fixed_model_solve(prof):
@@ -66,8 +66,8 @@ def test_nothing_deposited_is_the_fixed_model_solve(prof):
     d = _run(compensation.build("fbs-payload", prof), xyz, np.zeros(xyz.shape[0]), chunk=3001)
     np.testing.assert_allclose(d, r, rtol=0, atol=1e-11)
     assert np.abs(r - a).max() > 1e-4  # a different solve
-    r5 = _run(compensation.build("fbs-robust", prof), xyz)
-    assert np.abs(r5 - r).max() > 1e-5  # the weight matters (fbs-robust's default 0.5)
+    r1 = _run(compensation.build("fbs-payload", prof, {"robust_weight": 0.1}), xyz, np.zeros(xyz.shape[0]), chunk=3001)
+    assert np.abs(r1 - r).max() > 1e-5  # the option reaches the schedule's solve
 
 
 @pytest.mark.parametrize(("payload_kg", "mode", "options"), [(0.05, "fbs", NOMINAL), (0.124, "fbs", NOMINAL),
@@ -292,9 +292,8 @@ def test_the_bound_holds_on_every_level(prof):
 
 #: the default schedule's stated worst case (max printing contour error, um) on the PrusaSlicer cube's first
 #: layer with nothing deposited, the plant at the declared band's corners (f x0.8, x1.2; damping x0.5, x2);
-#: measured 69.5 at f x0.8 damping x0.5 (the nominal schedule 71.3, robust_weight 0.5 55.4, MZV 42.6): at
-#: ROBUST_WEIGHT the corners hold the schedule's accuracy at the nominal model (issue 19) more than its margin
-PAYLOAD_BAND_MAX_UM = 75.0
+#: measured 55.4 at f x0.8 damping x0.5 (the nominal schedule 71.3, robust_weight 0.1 69.5, MZV 42.6)
+PAYLOAD_BAND_MAX_UM = 60.0
 
 
 def test_a_plant_off_by_the_band_stays_within_the_stated_error(prof, tmp_path):
@@ -327,7 +326,7 @@ def test_a_plant_off_by_the_band_stays_within_the_stated_error(prof, tmp_path):
     band = [k for k in auto if k != (1.0, 1.0)]
     assert max(auto[k] for k in band) <= PAYLOAD_BAND_MAX_UM, auto
     assert max(auto[k] for k in band) < max(nominal[k] for k in band)  # the corners still pay off the model
-    assert auto[(1.0, 1.0)] <= 1.1 * nominal[(1.0, 1.0)]  # and cost little at it (5.99 vs 5.68 um)
+    assert auto[(1.0, 1.0)] <= 1.7 * nominal[(1.0, 1.0)]  # at a cost at it (9.21 vs 5.68 um)
 
 
 def test_the_robust_schedule_at_zero_uncertainty_is_the_nominal_one(prof):

@@ -2,12 +2,12 @@
 
 The default (``auto`` on a profile with ``[payload]``) is robust and effort-bounded as the rest of
 ``auto`` is (issues 16, 19): every level and every other axis solved over the profile's declared
-uncertainty set (``fbs-robust``'s multi-model solve, :mod:`..core.robust`, its corners at a lower weight:
+uncertainty set (``fbs-robust``'s multi-model solve, :mod:`..core.robust`, its corners at
 :data:`ROBUST_WEIGHT`) and each window kept
 within the ``[actuators]`` limits by its effort ladder (:mod:`..core.effort`).  ``robust=off``
 and ``effort=off`` give the nominal schedule (each level the fixed-model ``fbs`` solve).
 
-Options: the FBS settings, ``rcond``, ``robust``, ``robust_weight`` (default :data:`ROBUST_WEIGHT`, below
+Options: the FBS settings, ``rcond``, ``robust``, ``robust_weight`` (default :data:`ROBUST_WEIGHT`,
 ``fbs-robust``'s), ``effort`` (as ``fbs-robust``);
 ``freq_step`` (relative frequency step between the mass levels, default :data:`ROBUST_FREQ_STEP`
 robust, :data:`~.levels.FREQ_STEP` nominal); ``max_payload_kg`` (the heaviest payload the schedule
@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import CompensationError
+from ..builders import ROBUST_WEIGHT as ROBUST_WEIGHT_DEFAULT
 from ..builders import AxesCore, check_options, lti_axes
 from ..compensator import FbsCompensator, IdentityMap
 from ..core.settings import SETTING_NAMES
@@ -36,13 +37,13 @@ ROBUST = True
 #: the robust schedule's default level step: the robust solve's error is flat over its band
 #: (+-20 % on cartesian_generic), so a level covers a wider mass range (see the README's table)
 ROBUST_FREQ_STEP = 0.01
-#: the robust schedule's default ``robust_weight`` (every axis; ``fbs-robust``'s is 0.5): each band corner's
-#: squared-error weight.  Issue 19 asks the late print to stay within half of fbs's and a third of MZV's
-#: error on the mass-following plant; measured on the PrusaSlicer block (benchmarks/bench_payload.py, max
-#: printing contour error early / late, um): 0.5 9.63 / 11.17, 0.1 6.23 / 6.41 (the nominal schedule
-#: 5.73 / 5.74, fbs 13.43 late, MZV 21.33).  Less corner weight is less margin off the declared band
-#: (measured on the cut cube in the README's payload paragraph)
-ROBUST_WEIGHT = 0.1
+#: the robust schedule's default ``robust_weight`` (every axis): ``fbs-robust``'s, so the schedule is robust to
+#: the declared band as the rest of ``auto`` is.  Measured on the PrusaSlicer block (benchmarks/bench_payload.py,
+#: max printing contour error early / late, um, on the mass-following plant): 0.5 9.63 / 11.17, 0.1 6.23 / 6.41
+#: (the nominal schedule 5.73 / 5.74, fbs 13.43 late, MZV 21.33); but at 0.1 the cube's first layer off the band
+#: (f x0.8, damping x0.5) gives 69.5 um, nearly the nominal schedule's 71.3 (0.5: 55.4, MZV 42.6): the lower
+#: weight buys the accuracy at the model with the margin the band asks for, so it is an option, not the default
+ROBUST_WEIGHT = ROBUST_WEIGHT_DEFAULT
 
 
 class _PayloadCore(AxesCore):
