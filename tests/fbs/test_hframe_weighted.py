@@ -11,7 +11,15 @@ from _compensate import max_contour_um, run
 from gcode_fbs import compensation
 from gcode_fbs.errors import CompensationError
 from gcode_fbs.fbs.core.robust import scale_hframe
-from gcode_fbs.fbs.hframe.weighted import HeldBeltBound, WeightedWindowLS, contour_rows, motion_weights
+from gcode_fbs.fbs.hframe import weighted
+from gcode_fbs.fbs.hframe.weighted import (
+    HeldBeltBound,
+    PastKernels,
+    RunningPast,
+    WeightedWindowLS,
+    contour_rows,
+    motion_weights,
+)
 from gcode_fbs.metrics import actuator_positions
 
 CONTOUR = {"robust_rows": "contour"}
@@ -53,6 +61,70 @@ def test_row_weights_are_averaged_over_each_chunk():
     held = np.repeat(rw.reshape(4, 4).mean(axis=1), 4)
     t, past = rng.normal(size=16), rng.normal(size=2)
     np.testing.assert_allclose(ls.solve(rw, t, past), ls.solve(np.round(held, 3), t, past), rtol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gram_from_the_weight_changes_is_the_weighted_sum_of_the_chunks(seed):
+    """The Gram built from the chunks where the weight changes against sum_c w_c A_c^T A_c (each model's
+    rows of the chunk), runs of equal weights and single changes mixed, two parts."""
+    rng = np.random.default_rng(seed)
+    m, r, n, chunk = 3, 48, 9, 4
+    a = rng.normal(size=(m * r, n))
+    ls = WeightedWindowLS(a, rng.normal(size=(m * r, 2)), [1.0, 0.5, 0.3], parts=2, chunk=chunk)
+    n_ch = r // chunk
+    cw = np.round(rng.uniform(0.002, 1.0, n_ch), 3)
+    cw[2:6] = cw[1]  # a run
+    cw[n_ch // 2:n_ch // 2 + 3] = 0.002  # a run at the second part's start
+    ref = np.zeros((n, n))
+    for c in range(n_ch):
+        rows = np.concatenate([k * r + np.arange(c * chunk, (c + 1) * chunk) for k in range(m)])
+        ref += cw[c] * a[rows].T @ a[rows]
+    got = ls.gram(cw)
+    iu = np.triu_indices(n)
+    ref[np.diag_indices(n)] += ls._ridge
+    np.testing.assert_allclose(got[iu], ref[iu], rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+    assert np.all(np.tril(got, -1) == 0.0)  # the factor reads the upper triangle only
+
+
+def _lti_past(rng, m, parts, seqs, lc, n_p, knot):
+    """Past columns of an LTI window operator: column (s, q) of row part k at row r is g[k, s, r + q L], the
+    responses ending before n_p L (coefficient J - 1 - n_p would not reach the window)."""
+    g = rng.normal(size=(m * parts, seqs, lc + (n_p - 1) * knot))
+    g[:, :, n_p * knot:] = 0.0
+    p = np.empty((m * parts, lc, seqs, n_p))
+    for q in range(n_p):
+        p[:, :, :, q] = np.moveaxis(g[:, :, q * knot:q * knot + lc], 2, 1)
+    return g, p.reshape(m * parts * lc, seqs * n_p)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_running_past_is_the_past_columns_product(seed):
+    """The running free response against the dense ``P p_P`` of every window (an independent computation),
+    with the stored coefficients revised after they were added (a step back), and stale values stored at and
+    after the window (which it must not see)."""
+    rng = np.random.default_rng(seed)
+    m, parts, seqs, lc, n_p, knot, nup = 3, 2, 2, 20, 9, 2, 4
+    g, past = _lti_past(rng, m, parts, seqs, lc, n_p, knot)
+    kern = PastKernels(past, m, parts, seqs, knot, nup)
+    np.testing.assert_array_equal(kern.g, g[:, :, :n_p * knot])
+    run_past = RunningPast(kern)
+    coef = np.zeros((400, seqs))  # coefficient k at row k (before 0: at rest)
+    j, seen_back = 0, 0
+    for _ in range(60):
+        coef[j:j + 3 * nup] = rng.normal(size=(3 * nup, seqs))  # the window's own and stale ones after it
+        if j >= 2 * nup and rng.uniform() < 0.3:  # a step back: the window before again, revised
+            j -= nup
+            seen_back += 1
+            coef[j:j + nup] = rng.normal(size=(nup, seqs))
+        got = run_past.rows(j, lambda k0, k1: coef[k0:k1])
+        pv = np.zeros((n_p, seqs))
+        for q in range(n_p):  # column q: coefficient j - 1 - q
+            if j - 1 - q >= 0:
+                pv[q] = coef[j - 1 - q]
+        ref = past @ pv.T.ravel()
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-11 * max(1.0, np.abs(ref).max()))
+        j += nup
+    assert seen_back > 5
 
 
 # --- the row weights ----------------------------------------------------------------------------
@@ -156,3 +228,24 @@ def test_contour_rows_do_not_depend_on_how_the_input_is_cut(hframe, high_speed):
     b = run(hframe, "fbs-racking-robust", traj, CONTOUR, chunk=313)
     assert a.shape == traj.shape
     np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_contour_stream_past_rows_are_the_dense_product(hframe, high_speed, monkeypatch):
+    """Every window of the contour streams (effort bound on: windows stepped back and solved again) reads the
+    past's effect off the running free response equal to the models' past columns times the coefficients."""
+    worst, back = [], []
+    orig = weighted._WeightedMixin._weighted
+
+    def check(self, j, whiten=False):
+        got = self._past.rows(j, self._coef)
+        ref = self._wls.p @ self._past_vector(j)
+        worst.append(float(np.abs(got - ref).max() / max(1.0, np.abs(ref).max())))
+        back.append(j < getattr(self, "_last_j", -1))
+        self._last_j = j
+        return orig(self, j, whiten)
+
+    monkeypatch.setattr(weighted._WeightedMixin, "_weighted", check)
+    traj, _ = high_speed
+    run(hframe, "fbs-racking-robust", traj, CONTOUR)
+    assert len(worst) > 50 and max(worst) < 1e-12
+    assert any(back)

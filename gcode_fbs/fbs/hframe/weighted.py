@@ -33,6 +33,7 @@ about 100x the fixed-gain solve's, so the rows are an option, not ``auto``.
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft
 import scipy.linalg
 
 from ..core.cache import shared
@@ -139,9 +140,21 @@ class WeightedWindowLS:
         for c, (i0, i1) in enumerate(edges):
             s = a[:, i0:i1].reshape(-1, n)
             self.blocks[c] = s.T @ s
-        self._flat = self.blocks.reshape(len(edges), n * n)
         scale = float(np.trace(self.blocks.sum(axis=0))) / n
         self._ridge = 1e-12 * scale
+        # the Gram from the weights' changes: sum_c w_c K_c = sum_c (w_c - w_(c-1)) T_c with T_c the sum of a
+        # part's blocks from c on (w_(c-1) = 0 at a part's first chunk): a window's weights change at few
+        # chunks (on a straight move at speed: none within a part), so a Gram costs a few blocks, not all
+        first = np.zeros(len(edges), bool)
+        starts = [int(self.chunk_of_row[k * self.per_part]) for k in range(parts)]
+        first[starts] = True
+        self._first = first
+        self._upper = np.triu_indices(n)  # the Cholesky factor reads the upper triangle only: half the reads
+        tail = np.empty((len(edges), self._upper[0].size))
+        for c0, c1 in zip(starts, starts[1:] + [len(edges)]):
+            tail[c0:c1] = self.blocks[c0:c1][::-1][:, self._upper[0], self._upper[1]].cumsum(axis=0)[::-1]
+        self._tails = tail
+        self.blocks = None  # in the tails
         self._cache: dict = {}
 
     def chunk_weights(self, row_weights: np.ndarray) -> np.ndarray:
@@ -149,17 +162,31 @@ class WeightedWindowLS:
         cw = np.add.reduceat(row_weights, [e[0] for e in self.edges]) / np.array([e[1] - e[0] for e in self.edges])
         return np.round(cw, 3)
 
-    def factor(self, cw: np.ndarray):
-        """The Cholesky factor (upper) of the Gram at chunk weights ``cw`` (cached by pattern)."""
+    def gram(self, cw: np.ndarray) -> np.ndarray:
+        """The upper triangle of ``sum_c cw_c K_c`` (n, n; zeros below), from the chunks where the weight changes
+        (and a ridge on the diagonal)."""
+        step = np.diff(cw, prepend=0.0)
+        step[self._first] = cw[self._first]
+        nz = np.flatnonzero(step)
+        # few changes: those chunks' sums gathered; many: every chunk's read in place (the gather copies)
+        vals = step[nz] @ self._tails[nz] if 3 * nz.size < step.size else step @ self._tails
+        g = np.zeros((self.n, self.n))
+        g[self._upper] = vals
+        g[np.diag_indices(self.n)] += self._ridge
+        return g  # the upper triangle
+
+    def factor(self, cw: np.ndarray, whiten: bool = False):
+        """The Cholesky factor (upper) of the Gram at chunk weights ``cw`` (cached by pattern), and ``U^-1``
+        if ``whiten`` (cached with it)."""
         key = cw.tobytes()
         f = self._cache.get(key)
         if f is None:
-            g = (cw @ self._flat).reshape(self.n, self.n)
-            g[np.diag_indices(self.n)] += self._ridge
-            f = scipy.linalg.cholesky(g, lower=False, check_finite=False)
+            f = [scipy.linalg.cholesky(self.gram(cw), lower=False, check_finite=False), None]
             if len(self._cache) >= CACHE_SIZE:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = f
+        if whiten and f[1] is None:
+            f[1] = scipy.linalg.solve_triangular(f[0], np.eye(self.n), lower=False, check_finite=False)
         return f
 
     def solve(self, row_weights: np.ndarray, target: np.ndarray, past: np.ndarray, whiten: bool = False):
@@ -168,17 +195,125 @@ class WeightedWindowLS:
 
         ``row_weights`` (R,): per-row weights (averaged per chunk); ``target`` (R,); ``past`` (n_p,):
         the past coefficients in the past columns' order."""
+        pe = self.p @ past if past.size else np.zeros(self.m * self.rows)
+        return self.solve_rows(row_weights, target, pe, whiten)
+
+    def solve_rows(self, row_weights: np.ndarray, target: np.ndarray, past_rows: np.ndarray, whiten: bool = False):
+        """:meth:`solve` with the past's effect on every model's rows given, ``P_m p_P`` stacked (M R,)
+        (:class:`RunningPast` keeps it as a running free response)."""
         cw = self.chunk_weights(row_weights)
         rw = cw[self.chunk_of_row]
-        u = self.factor(cw)
+        u, white = self.factor(cw, whiten)
         rhs = self.abar.T @ (rw * target)
-        if past.size:
-            pe = (self.p @ past).reshape(self.m, self.rows) * rw
-            rhs -= self.a.T @ pe.ravel()
+        pe = past_rows.reshape(self.m, self.rows) * rw
+        rhs -= self.a.T @ pe.ravel()
         p = scipy.linalg.cho_solve((u, False), rhs, check_finite=False)
-        if not whiten:
-            return p
-        return p, scipy.linalg.solve_triangular(u, np.eye(self.n), lower=False, check_finite=False)
+        return (p, white) if whiten else p
+
+
+class PastKernels:
+    """Every model's response to one past coefficient, read off the past columns (read-only, shared).
+
+    The window operator is LTI: past column ``q`` of a model's row part ``o`` and coefficient sequence ``s``,
+    at window row ``r``, is one response ``g_mos`` at the offset ``d = r + q L`` (``L`` samples after the
+    coefficient's own first window row; Eq. B.2's ``N_PC``).  ``g`` holds them ``(M parts, seqs, D)`` and
+    their spectra at the FFT size of a block of ``block`` coefficients."""
+
+    def __init__(self, past_rows: np.ndarray, m: int, parts: int, seqs: int, knot_spacing: int, block: int):
+        r_all, n_p_all = past_rows.shape
+        L = int(knot_spacing)
+        lc = r_all // (m * parts)
+        n_p = n_p_all // seqs
+        self.m, self.parts, self.seqs, self.L, self.lc, self.n_p = m, parts, seqs, L, lc, n_p
+        g = np.zeros((m * parts, seqs, max(lc + (n_p - 1) * L, 1)))
+        d = np.add.outer(np.arange(lc), np.arange(n_p) * L)  # (LC, n_P): the offset of row r, column q
+        pr = past_rows.reshape(m * parts, lc, seqs, n_p)
+        for k in range(m * parts):
+            for sq in range(seqs):
+                g[k, sq, d] = pr[k, :, sq, :]  # equal entries on one offset (an LTI operator): any of them
+        # n_P past columns (:func:`~..core.lti.past_count`): coefficient J - 1 - n_P does not reach row 0, so
+        # every response ends before the offset n_P L (the columns count only then as a truncated LTI operator)
+        self.span = span = max(min(g.shape[-1], n_p * L), 1)
+        if np.any(g[..., span:] != 0.0):
+            raise ValueError("past columns whose responses outlast n_past knots are not a running free response")
+        self.g = g = np.ascontiguousarray(g[..., :span])
+        self.block = int(block)
+        self.nfft = scipy.fft.next_fast_len(self.block * L + g.shape[-1], real=True)
+        self.gf = scipy.fft.rfft(g, self.nfft, axis=-1)
+
+
+class RunningPast:
+    """The past coefficients' effect on a window's rows as a running free response (Eq. B.2's ``N_PC p_P``).
+
+    ``P_m p_P`` read from the models' past columns costs ``M R x n_P`` per window (the racking x solve's
+    7904 x 840 on ``hframe_ender5``); instead each coefficient adds its responses (:class:`PastKernels`)
+    to a buffer by absolute sample once, when a window first sees it as past (an FFT convolution per
+    block of coefficients), and a window reads its rows off the buffer.  The buffer holds exactly the
+    coefficients before the window asked for: coefficients revised since they were added (the effort
+    ladder's step back) are corrected by their change, and those at or after the window taken out."""
+
+    def __init__(self, kernels: PastKernels):
+        self.k = kernels
+        self._buf = np.zeros((kernels.g.shape[0], 4096))  # sample u (row u + row0) at column u - _u0
+        self._u0 = 0
+        self._added = np.zeros((0, kernels.seqs))  # the coefficients the buffer holds, from _k0
+        self._k0 = 0
+        self._front = 0  # coefficients < _front are in the buffer
+
+    def _add(self, k0: int, c: np.ndarray) -> None:
+        """Add the responses of coefficients ``k0 .. k0 + len(c) - 1`` (rows of ``c``, one column per sequence)."""
+        kk, L = self.k, self.k.L
+        for i0 in range(0, c.shape[0], kk.block):
+            blk = c[i0:i0 + kk.block]
+            up = np.zeros((kk.seqs, kk.nfft))
+            up[:, :blk.shape[0] * L:L] = blk.T
+            f = scipy.fft.rfft(up, axis=-1)
+            acc = kk.gf[:, 0] * f[0]
+            for sq in range(1, kk.seqs):
+                acc += kk.gf[:, sq] * f[sq]
+            y = scipy.fft.irfft(acc, kk.nfft, axis=-1)
+            n = (blk.shape[0] - 1) * L + kk.span
+            u = (k0 + i0 + 1) * L - self._u0  # coefficient k's first past row: window k + 1's first
+            self._room(u + n)
+            self._buf[:, u:u + n] += y[:, :n]
+
+    def _room(self, end: int) -> None:
+        if end > self._buf.shape[1]:
+            grow = max(end - self._buf.shape[1], self._buf.shape[1])
+            self._buf = np.concatenate([self._buf, np.zeros((self._buf.shape[0], grow))], axis=1)
+
+    def rows(self, j: int, coef) -> np.ndarray:
+        """``P_m p_P`` of window ``j`` stacked (M R,): ``coef(k0, k1)`` the stored coefficients ``k0 .. k1 - 1``
+        ``(k1 - k0, seqs)``."""
+        kk = self.k
+        # the coefficients that reach window j's rows (older ones: none) and those held beyond it (taken
+        # out); from the front at most (the buffer then holds every coefficient before lo)
+        lo = max(min(j - kk.n_p, self._front), self._k0)
+        hi = max(self._front, j)
+        want = np.zeros((hi - lo, kk.seqs))
+        want[:j - lo] = coef(lo, j)
+        have = np.zeros_like(want)
+        a0, a1 = lo - self._k0, min(hi, self._k0 + self._added.shape[0]) - self._k0
+        have[:a1 - a0] = self._added[a0:a1]
+        diff = np.flatnonzero(np.any(want != have, axis=1))
+        if diff.size:
+            self._add(lo + diff[0], want[diff[0]:diff[-1] + 1] - have[diff[0]:diff[-1] + 1])
+        self._front = j
+        # keep the coefficients a later window may read (a step back: one window) and the buffer from there
+        keep = max(lo - 2 * kk.block, self._k0)
+        self._added = np.concatenate([self._added[keep - self._k0:lo - self._k0], want[:j - lo]])
+        self._k0 = keep
+        u = j * kk.L - self._u0
+        out = self._buf[:, u:u + kk.lc]
+        if out.shape[1] < kk.lc:
+            self._room(u + kk.lc)
+            out = self._buf[:, u:u + kk.lc]
+        res = out.ravel()  # a copy (a strided slice)
+        cut = (keep + 1) * kk.L - self._u0 - kk.lc  # rows no window from `keep` on reads
+        if cut > 4096:
+            self._buf = self._buf[:, cut:].copy()
+            self._u0 += cut
+        return res
 
 
 class _NoFir:
@@ -208,7 +343,7 @@ class _WeightedMixin:
 
     def _weighted(self, j: int, whiten: bool = False):
         target, weights = self._window_rows(j)
-        return self._wls.solve(weights, target, self._past_vector(j), whiten=whiten)
+        return self._wls.solve_rows(weights, target, self._past.rows(j, self._coef), whiten=whiten)
 
     def _commit_free(self, j: int) -> None:
         p = self._weighted(j)
@@ -258,6 +393,7 @@ class WeightedAxisStream(_WeightedMixin, LtiFbsStream):
         a = np.vstack([wi * m.current for wi, m in zip(w, mats)])
         pm = np.vstack([wi * m.past for wi, m in zip(w, mats)])
         self._wls = WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS)
+        self._past = RunningPast(PastKernels(pm, len(w), 1, 1, self._L, self._nup))
         self._committed = np.arange(self._nup)
 
     @property
@@ -284,6 +420,7 @@ class WeightedXStream(_WeightedMixin, FixedLeverXStream):
         LtiFbsStream.__init__(self, solver, width=2, columns=4, effort=effort)
         rows, pasts, _ = shared(_WindowStack, *solver._stack_args).stacked()
         self._wls = WeightedWindowLS(rows, pasts, solver._weights, parts=2, chunk=CHUNK_ROWS)
+        self._past = RunningPast(PastKernels(pasts, len(solver._weights), 2, 2, self._L, self._nup))
         s = solver.settings
         self._committed = np.r_[0:s.update, s.coefficients:s.coefficients + s.update]
 
