@@ -8,7 +8,7 @@ many windows re-solved) or, with ``--print``, on the ~5-hour tiled print's plann
 
 Usage::
 
-    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_compensation_cost.py [--reps 100] [--print [--copies 2]]
+    OPENBLAS_NUM_THREADS=1 python benchmarks/bench_compensation_cost.py [--reps 100] [--print [--copies 2]] [--modes a,b]
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
 MODES = ("fbs", "fbs-racking", "fbs-robust", "fbs-racking-robust")
+#: option variants timed beside them: label -> (mode, options) (the H-frame's contour-weighted rows, an option:
+#: gcode_fbs/fbs/hframe/weighted.py)
+VARIANTS = {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"})}
 
 
 def cpu(f, *args):
@@ -87,6 +90,7 @@ def main() -> None:
     ap.add_argument("--reps", type=int, default=100, help="copies of the high-speed rectangle (default 100)")
     ap.add_argument("--print", dest="use_print", action="store_true", help="stream the tiled print's trajectory")
     ap.add_argument("--copies", type=float, default=2.0, help="copies of the cube in the tiled print (default 2)")
+    ap.add_argument("--modes", default=None, help="comma-separated labels to time (default: every mode and variant)")
     args = ap.parse_args()
     profile = load_profile("hframe_ender5")
     if args.use_print:
@@ -98,19 +102,22 @@ def main() -> None:
         what = f"the high-speed rectangle x{args.reps}"
     n = sum(p.shape[0] for p in parts)
     print(f"Compensation cost on {what}: {n * profile.sample_period_s:.0f} s of motion, CPU seconds, one core")
-    for mode in MODES:
-        comp, t_build = cpu(compensation.build, mode, profile, {})
-        _, t_rebuild = cpu(compensation.build, mode, profile, {})
+    runs = [(m, m, {}) for m in MODES] + [(label, m, o) for label, (m, o) in VARIANTS.items()]
+    if args.modes:
+        runs = [r for r in runs if r[0] in args.modes.split(",")]
+    for label, mode, opts in runs:
+        comp, t_build = cpu(compensation.build, mode, profile, dict(opts))
+        _, t_rebuild = cpu(compensation.build, mode, profile, dict(opts))
         t_stream = 0.0
         ladders = []
         for k, part in enumerate(parts):
             if k:
-                comp = compensation.build(mode, profile, {})
+                comp = compensation.build(mode, profile, dict(opts))
             _, t = cpu(stream, comp, part)
             t_stream += t
             lim = comp.core.limiters() if hasattr(comp.core, "limiters") else {}
             ladders.append({ax: (sum(e.rungs.values()), len(e.failures)) for ax, e in lim.items()})
-        print(f"  {mode:19s} build {t_build:5.2f} s, rebuild {t_rebuild:5.2f} s; streaming {t_stream:6.2f} s = "
+        print(f"  {label:27s} build {t_build:5.2f} s, rebuild {t_rebuild:5.2f} s; streaming {t_stream:6.2f} s = "
               f"{n * profile.sample_period_s / t_stream:6.0f}x per CPU-second; windows re-solved under the bound (the bounded solve, its ladder behind it) "
               f"(axis: windows, failures) {ladders}", flush=True)
 

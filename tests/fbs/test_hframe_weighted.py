@@ -86,6 +86,25 @@ def test_gram_from_the_weight_changes_is_the_weighted_sum_of_the_chunks(seed):
     assert np.all(np.tril(got, -1) == 0.0)  # the factor reads the upper triangle only
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_projection_by_fft_is_the_current_columns_product(seed):
+    """``A^T v`` by correlation with each row part's responses against the product (an LTI operator: column
+    i of part k, sequence s at row r is h[k, s, r + (n_C - 1 - i) L]); columns that are not LTI: None."""
+    rng = np.random.default_rng(seed)
+    kp, seqs, lc, n_c, knot = 6, 2, 24, 7, 2
+    h = rng.normal(size=(kp, seqs, lc + (n_c - 1) * knot))
+    a = np.empty((kp, lc, seqs, n_c))
+    for i in range(n_c):
+        a[:, :, :, i] = np.moveaxis(h[:, :, (n_c - 1 - i) * knot:(n_c - 1 - i) * knot + lc], 2, 1)
+    a = a.reshape(kp * lc, seqs * n_c)
+    proj = weighted._CurrentKernels.of(a, kp, seqs, knot)
+    v = rng.normal(size=kp * lc)
+    np.testing.assert_allclose(proj.project(v), a.T @ v, rtol=0, atol=1e-12 * np.abs(a.T @ v).max())
+    bent = a.copy()
+    bent[3, 2] += 1e-9
+    assert weighted._CurrentKernels.of(bent, kp, seqs, knot) is None
+
+
 def _lti_past(rng, m, parts, seqs, lc, n_p, knot):
     """Past columns of an LTI window operator: column (s, q) of row part k at row r is g[k, s, r + q L], the
     responses ending before n_p L (coefficient J - 1 - n_p would not reach the window)."""
@@ -232,14 +251,18 @@ def test_contour_rows_do_not_depend_on_how_the_input_is_cut(hframe, high_speed):
 
 def test_contour_stream_past_rows_are_the_dense_product(hframe, high_speed, monkeypatch):
     """Every window of the contour streams (effort bound on: windows stepped back and solved again) reads the
-    past's effect off the running free response equal to the models' past columns times the coefficients."""
-    worst, back = [], []
+    past's effect off the running free response equal to the models' past columns times the coefficients,
+    and projects it onto the current columns as their product does."""
+    worst, back, proj = [], [], []
     orig = weighted._WeightedMixin._weighted
 
     def check(self, j, whiten=False):
         got = self._past.rows(j, self._coef)
         ref = self._wls.p @ self._past_vector(j)
         worst.append(float(np.abs(got - ref).max() / max(1.0, np.abs(ref).max())))
+        dense = self._wls.a.T @ ref  # the projection the solve takes of them (by FFT for the x solve's stack)
+        proj.append((self._wls._proj is not None, float(np.abs(self._wls.project(ref) - dense).max()
+                                                        / max(1.0, np.abs(dense).max()))))
         back.append(j < getattr(self, "_last_j", -1))
         self._last_j = j
         return orig(self, j, whiten)
@@ -249,3 +272,4 @@ def test_contour_stream_past_rows_are_the_dense_product(hframe, high_speed, monk
     run(hframe, "fbs-racking-robust", traj, CONTOUR)
     assert len(worst) > 50 and max(worst) < 1e-12
     assert any(back)
+    assert any(by_fft for by_fft, _ in proj) and max(e for _, e in proj) < 1e-12

@@ -48,6 +48,8 @@ CHUNK_ROWS = 4
 BOUNDED_METRIC = "weighted"
 #: distinct weight patterns kept (their Cholesky factors)
 CACHE_SIZE = 512
+#: entries of the models' current columns from which a window's projection runs by FFT (:class:`_CurrentKernels`)
+PROJECT_FFT_SIZE = 500_000
 
 
 #: speed (mm per sample) below which the along-path weight rises back to 1 (near a stop an along-path
@@ -117,7 +119,7 @@ class WeightedWindowLS:
     """
 
     def __init__(self, model_rows: np.ndarray, past_rows: np.ndarray, model_weights, parts: int = 1,
-                 chunk: int = CHUNK_ROWS):
+                 chunk: int = CHUNK_ROWS, seqs: int = 1, knot_spacing: int | None = None):
         w = np.asarray(model_weights, float)
         m = w.size
         r_all, n = model_rows.shape
@@ -156,6 +158,16 @@ class WeightedWindowLS:
         self._tails = tail
         self.blocks = None  # in the tails
         self._cache: dict = {}
+        # a large stack projected by FFT (the racking x solve's; a small one's product is as cheap)
+        self._proj = (None if knot_spacing is None or model_rows.size < PROJECT_FFT_SIZE else
+                      _CurrentKernels.of(model_rows, m * parts, seqs, int(knot_spacing)))
+
+    def project(self, v: np.ndarray) -> np.ndarray:
+        """``A^T v`` (n,) of a vector ``v`` over every model's rows (M R,): as correlations with the current
+        columns' responses (an FFT per row part) if the operator is LTI, else the product."""
+        if self._proj is None:
+            return self.a.T @ v
+        return self._proj.project(v)
 
     def chunk_weights(self, row_weights: np.ndarray) -> np.ndarray:
         """The weight of each chunk: the mean of its rows' (a pattern, rounded for the cache)."""
@@ -206,9 +218,46 @@ class WeightedWindowLS:
         u, white = self.factor(cw, whiten)
         rhs = self.abar.T @ (rw * target)
         pe = past_rows.reshape(self.m, self.rows) * rw
-        rhs -= self.a.T @ pe.ravel()
+        rhs -= self.project(pe.ravel())
         p = scipy.linalg.cho_solve((u, False), rhs, check_finite=False)
         return (p, white) if whiten else p
+
+
+class _CurrentKernels:
+    """``A^T v`` for an LTI window operator: column ``i`` of row part ``k``, sequence ``s`` is one response
+    ``h_ks`` at rows ``r`` by offset ``e = r + (n_C - 1 - i) L`` (Eq. B.2's ``N_C``), so
+    ``(A^T v)_si = sum_k sum_r h_ks[r + (n_C - 1 - i) L] v_k[r]``: a correlation, summed over the row parts in
+    the frequency domain (one inverse transform per sequence instead of reading ``A``: 7904 x 218 for
+    the racking x solve's model set)."""
+
+    def __init__(self, h: np.ndarray, lc: int, n_c: int, knot_spacing: int):
+        self.kp, self.seqs, span = h.shape
+        self.lc, self.n_c, self.L = lc, n_c, knot_spacing
+        self.nfft = scipy.fft.next_fast_len(span, real=True)  # c[tau], tau + r < span: no wrap
+        self.hf = scipy.fft.rfft(h, self.nfft, axis=-1)  # (K, seqs, F)
+        self.idx = (n_c - 1 - np.arange(n_c)) * knot_spacing
+
+    @classmethod
+    def of(cls, model_rows: np.ndarray, kp: int, seqs: int, knot_spacing: int):
+        """From the current columns (rows: ``kp`` row parts of equal length), or None if they are not LTI."""
+        r_all, n = model_rows.shape
+        lc, n_c, L = r_all // kp, n // seqs, knot_spacing
+        if lc * kp != r_all or n_c * seqs != n:
+            return None
+        e = np.add.outer(np.arange(lc), (n_c - 1 - np.arange(n_c)) * L)  # (LC, n_C)
+        cur = model_rows.reshape(kp, lc, seqs, n_c)
+        h = np.zeros((kp, seqs, lc + (n_c - 1) * L))
+        for k in range(kp):
+            for sq in range(seqs):
+                h[k, sq, e] = cur[k, :, sq, :]
+        if not np.array_equal(np.moveaxis(h[:, :, e], 1, 2), cur):
+            return None  # not one response per column shifted by L: the plain product
+        return cls(h, lc, n_c, L)
+
+    def project(self, v: np.ndarray) -> np.ndarray:
+        vf = scipy.fft.rfft(v.reshape(self.kp, self.lc), self.nfft, axis=-1)
+        acc = np.einsum("kf,ksf->sf", vf.conj(), self.hf)
+        return scipy.fft.irfft(acc, self.nfft, axis=-1)[:, self.idx].ravel()
 
 
 class PastKernels:
@@ -392,7 +441,7 @@ class WeightedAxisStream(_WeightedMixin, LtiFbsStream):
         mats, w = solver._all_mats, solver.weights
         a = np.vstack([wi * m.current for wi, m in zip(w, mats)])
         pm = np.vstack([wi * m.past for wi, m in zip(w, mats)])
-        self._wls = WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS)
+        self._wls = WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS, knot_spacing=self._L)
         self._past = RunningPast(PastKernels(pm, len(w), 1, 1, self._L, self._nup))
         self._committed = np.arange(self._nup)
 
@@ -419,7 +468,8 @@ class WeightedXStream(_WeightedMixin, FixedLeverXStream):
         solver = loop_solver(solver)
         LtiFbsStream.__init__(self, solver, width=2, columns=4, effort=effort)
         rows, pasts, _ = shared(_WindowStack, *solver._stack_args).stacked()
-        self._wls = WeightedWindowLS(rows, pasts, solver._weights, parts=2, chunk=CHUNK_ROWS)
+        self._wls = WeightedWindowLS(rows, pasts, solver._weights, parts=2, chunk=CHUNK_ROWS, seqs=2,
+                                     knot_spacing=self._L)
         self._past = RunningPast(PastKernels(pasts, len(solver._weights), 2, 2, self._L, self._nup))
         s = solver.settings
         self._committed = np.r_[0:s.update, s.coefficients:s.coefficients + s.update]
