@@ -47,7 +47,8 @@ CASES = [  # (profile, sample file)
 ]
 DELTA_CASE = ("delta_mp_pro", "delta_square_A.gcode")
 #: option variants shown beside a profile's modes: label -> (mode, options) (the H-frame's contour-weighted rows,
-#: issue 16's targets met at ~100x the compensation cost: an option, see gcode_fbs/fbs/hframe/weighted.py)
+#: issue 16's targets met at ~5x the streaming cost on the tiled rectangle, ~7x a slicer cube's whole process:
+#: an option, see gcode_fbs/fbs/hframe/weighted.py)
 VARIANTS = {"hframe_ender5": {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"})},
             "cartesian_generic": {"fbs-robust[path]": ("fbs-robust", {"robust_path": "on"})}}
 #: the shapers shown beside the FBS modes (the others with --all-shapers)

@@ -255,8 +255,9 @@ HFRAME_ROBUST_CORNERS = "modes"
 #: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, solved window by window).  Measured on
 #: the high-speed rectangle sample (max contour error um, nominal / worst over f x0.9..1.1 all modes and each
 #: alone x damping x0.5..2, effort bound on): uniform 21.8 / 73.6, motion 17.3 / 62.6 (w_t 0.01), contour
-#: 10.0 / 47.0 (w_t 0.002; the thesis rectangle 9.1 / 39.6).  contour meets issue 16's targets but costs ~100x
-#: the fixed-gain solve (0.05 -> 1.6 s CPU on the sample, 0.3 -> 79 s on a cut PrusaSlicer cube): not the default.
+#: 10.0 / 47.0 (w_t 0.002; the thesis rectangle 9.1 / 39.6).  contour meets issue 16's targets but solves every
+#: window on its own: streaming the high-speed rectangle x30, 1.66 -> 7.9 s CPU (4.8x; 15.6 s before its running
+#: past and FFT projection), a cut PrusaSlicer cube's whole process 6.8 -> 48 s CPU (94.7 s before): not the default.
 HFRAME_ROBUST_ROWS = "uniform"
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5

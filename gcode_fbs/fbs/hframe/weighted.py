@@ -22,12 +22,19 @@ falls (``SLOW_MM``); at a rest both axes weigh 1, so the window's end meets the 
 
 A window's rows then have their own weights ``W``; the weighted least squares
 ``min sum_m |W^1/2 (A_m p - b_m)|^2`` is solved per window from its Gram
-``sum_r w_r K_r`` (``K_r = sum_m a_mr a_mr^T``: the window operator is the same in
-every window, so the blocks are summed once per chunk of ``CHUNK_ROWS`` rows, the
-weights held constant over a chunk) and a Cholesky factor, cached by weight pattern
-(straight stretches and rests repeat theirs).  The cost is the models' past columns
-read once per window (the racking x solve's 7904 x 840 on ``hframe_ender5``: ~8 ms):
-about 100x the fixed-gain solve's, so the rows are an option, not ``auto``.
+``sum_c w_c K_c`` (``K_c = sum_m A_mc^T A_mc`` over a chunk of ``CHUNK_ROWS`` rows, the
+weights held constant over a chunk: the window operator is the same in every window, so
+the blocks are summed once), built from the chunks where the weight changes
+(:meth:`WeightedWindowLS.gram`), and a Cholesky factor cached by weight pattern (straight
+stretches and rests repeat theirs).  The past coefficients' effect on the rows (Eq. B.2's
+``N_PC p_P``) is a running free response (:class:`RunningPast`: a block of coefficients adds
+its responses once, when a window first sees it as past) and is projected onto the current
+columns by correlation (:class:`_CurrentKernels`, the racking x solve's stack): the models'
+past and current columns (7904 x 840 and 7904 x 218 on ``hframe_ender5``) are no longer read
+per window.  Still a weighted solve per window, where the fixed-gain (uniform) solve costs
+two small products: ~4.8x its streaming cost on the tiled high-speed rectangle (was ~8.8x),
+and most of a cut PrusaSlicer cube's windows need a Gram and factor of their own (their
+weights rarely repeat): the rows are an option, not ``auto``.
 """
 
 from __future__ import annotations
@@ -116,6 +123,11 @@ class WeightedWindowLS:
         solve: x rows then y rows; 1 for one axis).
     chunk : int
         Rows per chunk (weights held constant over it).
+    seqs : int
+        Coefficient sequences in the columns (2 for the racking x solve: x, then the shadow y).
+    knot_spacing : int, optional
+        ``L``: given, a large stack's projections run by FFT (:class:`_CurrentKernels`; the
+        columns checked to be one response per sequence shifted by ``L``).
     """
 
     def __init__(self, model_rows: np.ndarray, past_rows: np.ndarray, model_weights, parts: int = 1,
