@@ -398,9 +398,10 @@ def loop_solver(solver) -> _NoFir:
 class _WeightedMixin:
     """Window-by-window weighted solves over an :class:`~..core.lti.LtiFbsStream`'s buffers.
 
-    A subclass sets ``_wls`` (:class:`WeightedWindowLS`) and implements :meth:`_window_rows`
-    (targets and row weights of window ``j``) and :meth:`_past_vector`.  Rung 0 and the bounded
-    solve (rung 1) are the weighted ones; higher rungs are the ladder's fixed solvers."""
+    A subclass sets ``_wls`` (:class:`WeightedWindowLS`) and ``_past`` (:class:`RunningPast`) and implements
+    :meth:`_window_rows` (targets and row weights of window ``j``) and :meth:`_past_vector` (the past
+    coefficients in the past columns' order: the dense form the running past equals, for checks).  Rung 0
+    and the bounded solve (rung 1) are the weighted ones; higher rungs are the ladder's fixed solvers."""
 
     def _weighted(self, j: int, whiten: bool = False):
         target, weights = self._window_rows(j)
