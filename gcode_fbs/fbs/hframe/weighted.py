@@ -53,8 +53,10 @@ TANGENT_WEIGHT = 0.002
 CHUNK_ROWS = 4
 #: the metric of the bounded solve's correction: "weighted" (the window's own rows) or "uniform"
 BOUNDED_METRIC = "weighted"
-#: distinct weight patterns kept (their Cholesky factors)
+#: distinct weight patterns kept (their Cholesky factors; 380 kB each for the racking x solve)
 CACHE_SIZE = 512
+#: of them, the inverse factors kept (the bounded solve's whitening)
+WHITE_CACHE_SIZE = 32
 #: entries of the models' current columns from which a window's projection runs by FFT (:class:`_CurrentKernels`)
 PROJECT_FFT_SIZE = 500_000
 
@@ -170,6 +172,7 @@ class WeightedWindowLS:
         self._tails = tail
         self.blocks = None  # in the tails
         self._cache: dict = {}
+        self._white: dict = {}
         # a large stack projected by FFT (the racking x solve's; a small one's product is as cheap)
         self._proj = (None if knot_spacing is None or model_rows.size < PROJECT_FFT_SIZE else
                       _CurrentKernels.of(model_rows, m * parts, seqs, int(knot_spacing)))
@@ -201,17 +204,24 @@ class WeightedWindowLS:
 
     def factor(self, cw: np.ndarray, whiten: bool = False):
         """The Cholesky factor (upper) of the Gram at chunk weights ``cw`` (cached by pattern), and ``U^-1``
-        if ``whiten`` (cached with it)."""
+        if ``whiten`` (the last :data:`WHITE_CACHE_SIZE` kept: a window the effort ladder steps back to
+        asks it again), else None."""
         key = cw.tobytes()
-        f = self._cache.get(key)
-        if f is None:
-            f = [scipy.linalg.cholesky(self.gram(cw), lower=False, check_finite=False), None]
+        u = self._cache.get(key)
+        if u is None:
+            u = scipy.linalg.cholesky(self.gram(cw), lower=False, check_finite=False)
             if len(self._cache) >= CACHE_SIZE:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[key] = f
-        if whiten and f[1] is None:
-            f[1] = scipy.linalg.solve_triangular(f[0], np.eye(self.n), lower=False, check_finite=False)
-        return f
+            self._cache[key] = u
+        if not whiten:
+            return u, None
+        white = self._white.get(key)
+        if white is None:
+            white = scipy.linalg.solve_triangular(u, np.eye(self.n), lower=False, check_finite=False)
+            if len(self._white) >= WHITE_CACHE_SIZE:
+                self._white.pop(next(iter(self._white)))
+            self._white[key] = white
+        return u, white
 
     def solve(self, row_weights: np.ndarray, target: np.ndarray, past: np.ndarray, whiten: bool = False):
         """The window's weighted least-squares solution ``p`` (n,) (and ``U^-1``, ``G = U^T U``, if ``whiten``:
