@@ -22,17 +22,25 @@ falls (``SLOW_MM``); at a rest both axes weigh 1, so the window's end meets the 
 
 A window's rows then have their own weights ``W``; the weighted least squares
 ``min sum_m |W^1/2 (A_m p - b_m)|^2`` is solved per window from its Gram
-``sum_r w_r K_r`` (``K_r = sum_m a_mr a_mr^T``: the window operator is the same in
-every window, so the blocks are summed once per chunk of ``CHUNK_ROWS`` rows, the
-weights held constant over a chunk) and a Cholesky factor, cached by weight pattern
-(straight stretches and rests repeat theirs).  The cost is the models' past columns
-read once per window (the racking x solve's 7904 x 840 on ``hframe_ender5``: ~8 ms):
-about 100x the fixed-gain solve's, so the rows are an option, not ``auto``.
+``sum_c w_c K_c`` (``K_c = sum_m A_mc^T A_mc`` over a chunk of ``CHUNK_ROWS`` rows, the
+weights held constant over a chunk: the window operator is the same in every window, so
+the blocks are summed once), built from the chunks where the weight changes
+(:meth:`WeightedWindowLS.gram`), and a Cholesky factor cached by weight pattern (straight
+stretches and rests repeat theirs).  The past coefficients' effect on the rows (Eq. B.2's
+``N_PC p_P``) is a running free response (:class:`RunningPast`: a block of coefficients adds
+its responses once, when a window first sees it as past) and is projected onto the current
+columns by correlation (:class:`_CurrentKernels`, the racking x solve's stack): the models'
+past and current columns (7904 x 840 and 7904 x 218 on ``hframe_ender5``) are no longer read
+per window.  Still a weighted solve per window, where the fixed-gain (uniform) solve costs
+two small products: ~4.8x its streaming cost on the tiled high-speed rectangle (was ~8.8x),
+and most of a cut PrusaSlicer cube's windows need a Gram and factor of their own (their
+weights rarely repeat): the rows are an option, not ``auto``.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.fft
 import scipy.linalg
 
 from ..core.cache import shared
@@ -45,8 +53,12 @@ TANGENT_WEIGHT = 0.002
 CHUNK_ROWS = 4
 #: the metric of the bounded solve's correction: "weighted" (the window's own rows) or "uniform"
 BOUNDED_METRIC = "weighted"
-#: distinct weight patterns kept (their Cholesky factors)
+#: distinct weight patterns kept (their Cholesky factors; 380 kB each for the racking x solve)
 CACHE_SIZE = 512
+#: of them, the inverse factors kept (the bounded solve's whitening)
+WHITE_CACHE_SIZE = 32
+#: entries of the models' current columns from which a window's projection runs by FFT (:class:`_CurrentKernels`)
+PROJECT_FFT_SIZE = 500_000
 
 
 #: speed (mm per sample) below which the along-path weight rises back to 1 (near a stop an along-path
@@ -113,10 +125,15 @@ class WeightedWindowLS:
         solve: x rows then y rows; 1 for one axis).
     chunk : int
         Rows per chunk (weights held constant over it).
+    seqs : int
+        Coefficient sequences in the columns (2 for the racking x solve: x, then the shadow y).
+    knot_spacing : int, optional
+        ``L``: given, a large stack's projections run by FFT (:class:`_CurrentKernels`; the
+        columns checked to be one response per sequence shifted by ``L``).
     """
 
     def __init__(self, model_rows: np.ndarray, past_rows: np.ndarray, model_weights, parts: int = 1,
-                 chunk: int = CHUNK_ROWS):
+                 chunk: int = CHUNK_ROWS, seqs: int = 1, knot_spacing: int | None = None):
         w = np.asarray(model_weights, float)
         m = w.size
         r_all, n = model_rows.shape
@@ -139,28 +156,72 @@ class WeightedWindowLS:
         for c, (i0, i1) in enumerate(edges):
             s = a[:, i0:i1].reshape(-1, n)
             self.blocks[c] = s.T @ s
-        self._flat = self.blocks.reshape(len(edges), n * n)
         scale = float(np.trace(self.blocks.sum(axis=0))) / n
         self._ridge = 1e-12 * scale
+        # the Gram from the weights' changes: sum_c w_c K_c = sum_c (w_c - w_(c-1)) T_c with T_c the sum of a
+        # part's blocks from c on (w_(c-1) = 0 at a part's first chunk): a window's weights change at few
+        # chunks (on a straight move at speed: none within a part), so a Gram costs a few blocks, not all
+        first = np.zeros(len(edges), bool)
+        starts = [int(self.chunk_of_row[k * self.per_part]) for k in range(parts)]
+        first[starts] = True
+        self._first = first
+        self._upper = np.triu_indices(n)  # the Cholesky factor reads the upper triangle only: half the reads
+        tail = np.empty((len(edges), self._upper[0].size))
+        for c0, c1 in zip(starts, starts[1:] + [len(edges)]):
+            tail[c0:c1] = self.blocks[c0:c1][::-1][:, self._upper[0], self._upper[1]].cumsum(axis=0)[::-1]
+        self._tails = tail
+        self.blocks = None  # in the tails
         self._cache: dict = {}
+        self._white: dict = {}
+        # a large stack projected by FFT (the racking x solve's; a small one's product is as cheap)
+        self._proj = (None if knot_spacing is None or model_rows.size < PROJECT_FFT_SIZE else
+                      _CurrentKernels.of(model_rows, m * parts, seqs, int(knot_spacing)))
+
+    def project(self, v: np.ndarray) -> np.ndarray:
+        """``A^T v`` (n,) of a vector ``v`` over every model's rows (M R,): as correlations with the current
+        columns' responses (an FFT per row part) if the operator is LTI, else the product."""
+        if self._proj is None:
+            return self.a.T @ v
+        return self._proj.project(v)
 
     def chunk_weights(self, row_weights: np.ndarray) -> np.ndarray:
         """The weight of each chunk: the mean of its rows' (a pattern, rounded for the cache)."""
         cw = np.add.reduceat(row_weights, [e[0] for e in self.edges]) / np.array([e[1] - e[0] for e in self.edges])
         return np.round(cw, 3)
 
-    def factor(self, cw: np.ndarray):
-        """The Cholesky factor (upper) of the Gram at chunk weights ``cw`` (cached by pattern)."""
+    def gram(self, cw: np.ndarray) -> np.ndarray:
+        """The upper triangle of ``sum_c cw_c K_c`` (n, n; zeros below), from the chunks where the weight changes
+        (and a ridge on the diagonal)."""
+        step = np.diff(cw, prepend=0.0)
+        step[self._first] = cw[self._first]
+        nz = np.flatnonzero(step)
+        # few changes: those chunks' sums gathered; many: every chunk's read in place (the gather copies)
+        vals = step[nz] @ self._tails[nz] if 3 * nz.size < step.size else step @ self._tails
+        g = np.zeros((self.n, self.n))
+        g[self._upper] = vals
+        g[np.diag_indices(self.n)] += self._ridge
+        return g  # the upper triangle
+
+    def factor(self, cw: np.ndarray, whiten: bool = False):
+        """The Cholesky factor (upper) of the Gram at chunk weights ``cw`` (cached by pattern), and ``U^-1``
+        if ``whiten`` (the last :data:`WHITE_CACHE_SIZE` kept: a window the effort ladder steps back to
+        asks it again), else None."""
         key = cw.tobytes()
-        f = self._cache.get(key)
-        if f is None:
-            g = (cw @ self._flat).reshape(self.n, self.n)
-            g[np.diag_indices(self.n)] += self._ridge
-            f = scipy.linalg.cholesky(g, lower=False, check_finite=False)
+        u = self._cache.get(key)
+        if u is None:
+            u = scipy.linalg.cholesky(self.gram(cw), lower=False, check_finite=False)
             if len(self._cache) >= CACHE_SIZE:
                 self._cache.pop(next(iter(self._cache)))
-            self._cache[key] = f
-        return f
+            self._cache[key] = u
+        if not whiten:
+            return u, None
+        white = self._white.get(key)
+        if white is None:
+            white = scipy.linalg.solve_triangular(u, np.eye(self.n), lower=False, check_finite=False)
+            if len(self._white) >= WHITE_CACHE_SIZE:
+                self._white.pop(next(iter(self._white)))
+            self._white[key] = white
+        return u, white
 
     def solve(self, row_weights: np.ndarray, target: np.ndarray, past: np.ndarray, whiten: bool = False):
         """The window's weighted least-squares solution ``p`` (n,) (and ``U^-1``, ``G = U^T U``, if ``whiten``:
@@ -168,17 +229,162 @@ class WeightedWindowLS:
 
         ``row_weights`` (R,): per-row weights (averaged per chunk); ``target`` (R,); ``past`` (n_p,):
         the past coefficients in the past columns' order."""
+        pe = self.p @ past if past.size else np.zeros(self.m * self.rows)
+        return self.solve_rows(row_weights, target, pe, whiten)
+
+    def solve_rows(self, row_weights: np.ndarray, target: np.ndarray, past_rows: np.ndarray, whiten: bool = False):
+        """:meth:`solve` with the past's effect on every model's rows given, ``P_m p_P`` stacked (M R,)
+        (:class:`RunningPast` keeps it as a running free response)."""
         cw = self.chunk_weights(row_weights)
         rw = cw[self.chunk_of_row]
-        u = self.factor(cw)
+        u, white = self.factor(cw, whiten)
         rhs = self.abar.T @ (rw * target)
-        if past.size:
-            pe = (self.p @ past).reshape(self.m, self.rows) * rw
-            rhs -= self.a.T @ pe.ravel()
+        pe = past_rows.reshape(self.m, self.rows) * rw
+        rhs -= self.project(pe.ravel())
         p = scipy.linalg.cho_solve((u, False), rhs, check_finite=False)
-        if not whiten:
-            return p
-        return p, scipy.linalg.solve_triangular(u, np.eye(self.n), lower=False, check_finite=False)
+        return (p, white) if whiten else p
+
+
+class _CurrentKernels:
+    """``A^T v`` for an LTI window operator: column ``i`` of row part ``k``, sequence ``s`` is one response
+    ``h_ks`` at rows ``r`` by offset ``e = r + (n_C - 1 - i) L`` (Eq. B.2's ``N_C``), so
+    ``(A^T v)_si = sum_k sum_r h_ks[r + (n_C - 1 - i) L] v_k[r]``: a correlation, summed over the row parts in
+    the frequency domain (one inverse transform per sequence instead of reading ``A``: 7904 x 218 for
+    the racking x solve's model set)."""
+
+    def __init__(self, h: np.ndarray, lc: int, n_c: int, knot_spacing: int):
+        self.kp, self.seqs, span = h.shape
+        self.lc, self.n_c, self.L = lc, n_c, knot_spacing
+        self.nfft = scipy.fft.next_fast_len(span, real=True)  # c[tau], tau + r < span: no wrap
+        self.hf = scipy.fft.rfft(h, self.nfft, axis=-1)  # (K, seqs, F)
+        self.idx = (n_c - 1 - np.arange(n_c)) * knot_spacing
+
+    @classmethod
+    def of(cls, model_rows: np.ndarray, kp: int, seqs: int, knot_spacing: int):
+        """From the current columns (rows: ``kp`` row parts of equal length), or None if they are not LTI."""
+        r_all, n = model_rows.shape
+        lc, n_c, L = r_all // kp, n // seqs, knot_spacing
+        if lc * kp != r_all or n_c * seqs != n:
+            return None
+        e = np.add.outer(np.arange(lc), (n_c - 1 - np.arange(n_c)) * L)  # (LC, n_C)
+        cur = model_rows.reshape(kp, lc, seqs, n_c)
+        h = np.zeros((kp, seqs, lc + (n_c - 1) * L))
+        for k in range(kp):
+            for sq in range(seqs):
+                h[k, sq, e] = cur[k, :, sq, :]
+        if not np.array_equal(np.moveaxis(h[:, :, e], 1, 2), cur):
+            return None  # not one response per column shifted by L: the plain product
+        return cls(h, lc, n_c, L)
+
+    def project(self, v: np.ndarray) -> np.ndarray:
+        vf = scipy.fft.rfft(v.reshape(self.kp, self.lc), self.nfft, axis=-1)
+        acc = np.einsum("kf,ksf->sf", vf.conj(), self.hf)
+        return scipy.fft.irfft(acc, self.nfft, axis=-1)[:, self.idx].ravel()
+
+
+class PastKernels:
+    """Every model's response to one past coefficient, read off the past columns (read-only, shared).
+
+    The window operator is LTI: past column ``q`` of a model's row part ``o`` and coefficient sequence ``s``,
+    at window row ``r``, is one response ``g_mos`` at the offset ``d = r + q L`` (``L`` samples after the
+    coefficient's own first window row; Eq. B.2's ``N_PC``).  ``g`` holds them ``(M parts, seqs, D)`` and
+    their spectra at the FFT size of a block of ``block`` coefficients."""
+
+    def __init__(self, past_rows: np.ndarray, m: int, parts: int, seqs: int, knot_spacing: int, block: int):
+        r_all, n_p_all = past_rows.shape
+        L = int(knot_spacing)
+        lc = r_all // (m * parts)
+        n_p = n_p_all // seqs
+        self.m, self.parts, self.seqs, self.L, self.lc, self.n_p = m, parts, seqs, L, lc, n_p
+        g = np.zeros((m * parts, seqs, max(lc + (n_p - 1) * L, 1)))
+        d = np.add.outer(np.arange(lc), np.arange(n_p) * L)  # (LC, n_P): the offset of row r, column q
+        pr = past_rows.reshape(m * parts, lc, seqs, n_p)
+        for k in range(m * parts):
+            for sq in range(seqs):
+                g[k, sq, d] = pr[k, :, sq, :]  # equal entries on one offset (an LTI operator): any of them
+        # n_P past columns (:func:`~..core.lti.past_count`): coefficient J - 1 - n_P does not reach row 0, so
+        # every response ends before the offset n_P L (the columns count only then as a truncated LTI operator)
+        self.span = span = max(min(g.shape[-1], n_p * L), 1)
+        if np.any(g[..., span:] != 0.0):
+            raise ValueError("past columns whose responses outlast n_past knots are not a running free response")
+        self.g = g = np.ascontiguousarray(g[..., :span])
+        self.block = int(block)
+        self.nfft = scipy.fft.next_fast_len(self.block * L + g.shape[-1], real=True)
+        self.gf = scipy.fft.rfft(g, self.nfft, axis=-1)
+
+
+class RunningPast:
+    """The past coefficients' effect on a window's rows as a running free response (Eq. B.2's ``N_PC p_P``).
+
+    ``P_m p_P`` read from the models' past columns costs ``M R x n_P`` per window (the racking x solve's
+    7904 x 840 on ``hframe_ender5``); instead each coefficient adds its responses (:class:`PastKernels`)
+    to a buffer by absolute sample once, when a window first sees it as past (an FFT convolution per
+    block of coefficients), and a window reads its rows off the buffer.  The buffer holds exactly the
+    coefficients before the window asked for: coefficients revised since they were added (the effort
+    ladder's step back) are corrected by their change, and those at or after the window taken out."""
+
+    def __init__(self, kernels: PastKernels):
+        self.k = kernels
+        self._buf = np.zeros((kernels.g.shape[0], 4096))  # sample u (row u + row0) at column u - _u0
+        self._u0 = 0
+        self._added = np.zeros((0, kernels.seqs))  # the coefficients the buffer holds, from _k0
+        self._k0 = 0
+        self._front = 0  # coefficients < _front are in the buffer
+
+    def _add(self, k0: int, c: np.ndarray) -> None:
+        """Add the responses of coefficients ``k0 .. k0 + len(c) - 1`` (rows of ``c``, one column per sequence)."""
+        kk, L = self.k, self.k.L
+        for i0 in range(0, c.shape[0], kk.block):
+            blk = c[i0:i0 + kk.block]
+            up = np.zeros((kk.seqs, kk.nfft))
+            up[:, :blk.shape[0] * L:L] = blk.T
+            f = scipy.fft.rfft(up, axis=-1)
+            acc = kk.gf[:, 0] * f[0]
+            for sq in range(1, kk.seqs):
+                acc += kk.gf[:, sq] * f[sq]
+            y = scipy.fft.irfft(acc, kk.nfft, axis=-1)
+            n = (blk.shape[0] - 1) * L + kk.span
+            u = (k0 + i0 + 1) * L - self._u0  # coefficient k's first past row: window k + 1's first
+            self._room(u + n)
+            self._buf[:, u:u + n] += y[:, :n]
+
+    def _room(self, end: int) -> None:
+        if end > self._buf.shape[1]:
+            grow = max(end - self._buf.shape[1], self._buf.shape[1])
+            self._buf = np.concatenate([self._buf, np.zeros((self._buf.shape[0], grow))], axis=1)
+
+    def rows(self, j: int, coef) -> np.ndarray:
+        """``P_m p_P`` of window ``j`` stacked (M R,): ``coef(k0, k1)`` the stored coefficients ``k0 .. k1 - 1``
+        ``(k1 - k0, seqs)``."""
+        kk = self.k
+        # the coefficients that reach window j's rows (older ones: none) and those held beyond it (taken
+        # out); from the front at most (the buffer then holds every coefficient before lo)
+        lo = max(min(j - kk.n_p, self._front), self._k0)
+        hi = max(self._front, j)
+        want = np.zeros((hi - lo, kk.seqs))
+        want[:j - lo] = coef(lo, j)
+        have = np.zeros_like(want)
+        a0, a1 = lo - self._k0, min(hi, self._k0 + self._added.shape[0]) - self._k0
+        have[:a1 - a0] = self._added[a0:a1]
+        diff = np.flatnonzero(np.any(want != have, axis=1))
+        if diff.size:
+            self._add(lo + diff[0], want[diff[0]:diff[-1] + 1] - have[diff[0]:diff[-1] + 1])
+        self._front = j
+        # keep the coefficients a later window may read (a step back: one window) and the buffer from there
+        keep = max(lo - 2 * kk.block, self._k0)
+        self._added = np.concatenate([self._added[keep - self._k0:lo - self._k0], want[:j - lo]])
+        self._k0 = keep
+        u = j * kk.L - self._u0
+        out = self._buf[:, u:u + kk.lc]
+        if out.shape[1] < kk.lc:
+            self._room(u + kk.lc)
+            out = self._buf[:, u:u + kk.lc]
+        res = out.ravel()  # a copy (a strided slice)
+        cut = (keep + 1) * kk.L - self._u0 - kk.lc  # rows no window from `keep` on reads
+        if cut > 4096:
+            self._buf = self._buf[:, cut:].copy()
+            self._u0 += cut
+        return res
 
 
 class _NoFir:
@@ -202,13 +408,14 @@ def loop_solver(solver) -> _NoFir:
 class _WeightedMixin:
     """Window-by-window weighted solves over an :class:`~..core.lti.LtiFbsStream`'s buffers.
 
-    A subclass sets ``_wls`` (:class:`WeightedWindowLS`) and implements :meth:`_window_rows`
-    (targets and row weights of window ``j``) and :meth:`_past_vector`.  Rung 0 and the bounded
-    solve (rung 1) are the weighted ones; higher rungs are the ladder's fixed solvers."""
+    A subclass sets ``_wls`` (:class:`WeightedWindowLS`) and ``_past`` (:class:`RunningPast`) and implements
+    :meth:`_window_rows` (targets and row weights of window ``j``) and :meth:`_past_vector` (the past
+    coefficients in the past columns' order: the dense form the running past equals, for checks).  Rung 0
+    and the bounded solve (rung 1) are the weighted ones; higher rungs are the ladder's fixed solvers."""
 
     def _weighted(self, j: int, whiten: bool = False):
         target, weights = self._window_rows(j)
-        return self._wls.solve(weights, target, self._past_vector(j), whiten=whiten)
+        return self._wls.solve_rows(weights, target, self._past.rows(j, self._coef), whiten=whiten)
 
     def _commit_free(self, j: int) -> None:
         p = self._weighted(j)
@@ -257,7 +464,8 @@ class WeightedAxisStream(_WeightedMixin, LtiFbsStream):
         mats, w = solver._all_mats, solver.weights
         a = np.vstack([wi * m.current for wi, m in zip(w, mats)])
         pm = np.vstack([wi * m.past for wi, m in zip(w, mats)])
-        self._wls = WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS)
+        self._wls = WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS, knot_spacing=self._L)
+        self._past = RunningPast(PastKernels(pm, len(w), 1, 1, self._L, self._nup))
         self._committed = np.arange(self._nup)
 
     @property
@@ -283,7 +491,9 @@ class WeightedXStream(_WeightedMixin, FixedLeverXStream):
         solver = loop_solver(solver)
         LtiFbsStream.__init__(self, solver, width=2, columns=4, effort=effort)
         rows, pasts, _ = shared(_WindowStack, *solver._stack_args).stacked()
-        self._wls = WeightedWindowLS(rows, pasts, solver._weights, parts=2, chunk=CHUNK_ROWS)
+        self._wls = WeightedWindowLS(rows, pasts, solver._weights, parts=2, chunk=CHUNK_ROWS, seqs=2,
+                                     knot_spacing=self._L)
+        self._past = RunningPast(PastKernels(pasts, len(solver._weights), 2, 2, self._L, self._nup))
         s = solver.settings
         self._committed = np.r_[0:s.update, s.coefficients:s.coefficients + s.update]
 
