@@ -199,3 +199,32 @@ def test_the_zoh_discretisation_is_scipys_bit_for_bit():
             b1, a1 = _zoh_tf(np.asarray(num, float), np.asarray(den, float), dt)
         assert np.shape(b1) == np.shape(b0) and np.shape(a1) == np.shape(a0)
         assert np.array_equal(b1, b0) and np.array_equal(a1, a0)
+
+
+def test_impulse_response_is_lfilters_bit_for_bit():
+    """The pulse response without scipy.signal equals lfilter's to the last bit: seeded random stable
+    filters (real and complex poles, a[0] != 1, b shorter and longer than a) and the shipped models."""
+    from gcode_fbs.dynamics.lti import impulse_response
+    from gcode_fbs.profiles import load_profile
+
+    rng = np.random.default_rng(0)
+    for trial in range(400):
+        na, nb = int(rng.integers(2, 8)), int(rng.integers(1, 9))
+        r, th = rng.uniform(0.2, 0.999, na - 1), rng.uniform(0.0, math.pi, na - 1)
+        a = np.real(np.poly(r * np.exp(1j * th) if trial % 2 else r)) * (rng.uniform(0.5, 2.0) if trial % 3 == 0 else 1.0)
+        b = rng.normal(size=nb) * 10.0 ** rng.uniform(-6, 2)
+        n = int(rng.integers(1, 400))
+        u = np.zeros(n)
+        u[0] = 1.0
+        assert impulse_response(b, a, n).tobytes() == signal.lfilter(b, a, u).tobytes(), trial
+    models = 0
+    for name in ("cartesian_generic", "hframe_ender5", "delta_mp_pro"):
+        dyn = load_profile(name).dynamics
+        for m in (getattr(dyn, k) for k in dir(dyn) if not k.startswith("_")):
+            if isinstance(m, DiscreteLTI):
+                u = np.zeros(3000)
+                u[0] = 1.0
+                assert impulse_response(m.b, m.a, 3000).tobytes() == signal.lfilter(m.b, m.a, u).tobytes(), name
+                models += 1
+    assert models >= 4
+    assert impulse_response([0.5, 0.25], [1.0, -0.5], 3).tolist() == [0.5, 0.5, 0.25]  # by hand: y = x/2 + x'/4 + y'/2

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...dynamics.lti import impulse_response as _impulse_response
+
 
 def _coefficients(plant) -> tuple[np.ndarray, np.ndarray]:
     try:
@@ -27,9 +29,11 @@ def impulse_response(plant, n_samples: int) -> np.ndarray:
 
     ``plant`` is an object with ``b`` and ``a`` (e.g. ``DiscreteLTI``) or a tuple ``(b, a)``.
     """
-    from scipy.signal import lfilter  # here, not at import: scipy.signal costs ~2 s of import (issue 16)
-
     b, a = _coefficients(plant)
+    if a.size > 1:  # lfilter's numbers without importing scipy.signal (~0.2-0.3 s; issue 16)
+        return _impulse_response(b, a, n_samples)
+    from scipy.signal import lfilter  # noqa: PLC0415  (an FIR plant: lfilter's own path)
+
     u = np.zeros(n_samples)
     if n_samples:
         u[0] = 1.0
