@@ -56,22 +56,6 @@ def _harness():
 kh = _harness()
 
 
-def _floor_um(profile, src, mode):
-    """Our own command with each motor rounded to whole steps, through the plant (contour all, um)."""
-    from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
-    from gcode_fbs.pipeline import DEFAULT_PAD_S  # noqa: PLC0415
-    from gcode_fbs.simulation import plan_file, run_mode, simulate  # noqa: PLC0415
-
-    _, planned, segs = plan_file(profile, src, DEFAULT_PAD_S)
-    cmd, _ = run_mode(profile, mode, planned, {})
-    spm = profile.kinematics.steps_per_rad / profile.kinematics.pulley_radius_mm
-    a = np.floor((cmd[:, 0] + cmd[:, 1]) * spm + 0.5) / spm
-    b = np.floor((cmd[:, 0] - cmd[:, 1]) * spm + 0.5) / spm
-    z = np.floor(cmd[:, 2] * profile.kinematics.steps_per_mm_z + 0.5) / profile.kinematics.steps_per_mm_z
-    out, _ = simulate(profile, np.column_stack([(a + b) / 2, (a - b) / 2, z]))
-    return summarize_um(contour_error_mm(out, segs["start"], segs["end"])).as_dict()
-
-
 def _f(d, key):
     return "-" if d is None else f"{d[key]:.2f}"
 
@@ -80,10 +64,23 @@ def _frac(v):
     return "-" if v is None else f"{v:.2f}"
 
 
+def _pair(d) -> str:
+    return "-" if d is None else f"{d['rms_um']:.2f}/{d['max_um']:.2f}"
+
+
+def _surv(none, r, which: str) -> str:
+    if none is None or getattr(r, which) is None:
+        return "-"
+    fr = [kh.surviving(none, r, k, which) for k in ("rms_um", "max_um")]
+    return "/".join(_frac(v) for v in fr)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", nargs="*", type=pathlib.Path, default=None)
     ap.add_argument("--raise-extrusion", action="store_true")
+    ap.add_argument("--mode", default="fbs-racking")
+    ap.add_argument("--tolerance-mm", type=float, default=None, help="writer decimation tolerance (default: profile)")
     args = ap.parse_args(argv)
     from gcode_fbs.profiles import load_profile  # noqa: PLC0415
 
@@ -94,50 +91,48 @@ def main(argv=None) -> int:
     profile = load_profile("hframe_ender5")
     cfg = kh.CONFIG_DIR / f"{profile.name}.cfg"
     samples = args.samples or sorted((ROOT / "sample_gcode").glob("hframe_rectangle_*.gcode"))
-    print(f"klippy {kh.KLIPPY_PACKAGE}=={kh.KLIPPY_VERSION}; config {cfg.relative_to(ROOT)}; profile {profile.name}")
+    wopts = {} if args.tolerance_mm is None else {"tolerance_mm": args.tolerance_mm}
+    print(f"klippy {kh.KLIPPY_PACKAGE}=={kh.KLIPPY_VERSION}; config {cfg.relative_to(ROOT)}; profile {profile.name}; "
+          f"writer options {wopts or 'the profile'}s")
+    print("contour error RMS/max um through the plant: ideal = our 1 kHz command; floor = it stepped at its "
+          "half-step crossings (Klipper's itersolve) and decoded as klippy's steps are; kcmd = klippy's commanded "
+          "motion (its move table: our G1s in its planner), not stepped; kcmd+steps = that stepped exactly; klippy = "
+          "its real steps (step compression included). Fractions: (none ideal - X) / (none ideal - mode ideal).")
     with tempfile.TemporaryDirectory(prefix="bench-klippy-") as tmp:
         raised = pathlib.Path(tmp) / "raised.cfg"
         raised.write_text(cfg.read_text().replace("[extruder]\n", "[extruder]\nmax_extrude_cross_section: 1000\n"))
         for src in samples:
             print(f"\n{src.name}")
-            print(f"  {'mode':<22} {'klippy s':>9} {'file s':>9} {'klippy/file':>11} {'re-timed':>8} "
-                  f"{'file/cmd':>8} {'klippy log s':>12} {'klippy steps s':>14} {'cmd s':>8}  "
-                  f"{'ideal RMS/max':>15} {'klippy RMS/max':>15} {'staircase':>15} {'step floor':>15}  "
-                  f"{'survives RMS/max':>16} {'(staircase)':>12}  wall")
+            print(f"  {'mode':<20} {'klippy s':>9} {'file s':>9} {'klippy/file':>11} {'re-timed':>8} {'log-span s':>10}  "
+                  f"{'ideal':>11} {'floor':>11} {'kcmd':>11} {'kcmd+steps':>11} {'klippy':>11}  "
+                  f"{'floor frac':>10} {'kcmd frac':>10} {'+steps':>10} {'klippy':>10}  {'step offsets us A|B|Z':<30} wall")
             runs = {}
-            for mode in ("none", "fbs-racking"):
+            for mode in ("none", args.mode):
                 variants = [(mode, cfg)]
                 for label, c in variants:
                     t0 = time.perf_counter()
-                    r = kh.compare(profile, src, mode, c)
+                    r = kh.compare(profile, src, mode, c, decompose=True, writer_options=wopts)
                     runs[label] = r
                     if (label == mode and args.raise_extrusion
                             and any("maximum extrusion" in e for e in r.errors)):
                         variants.append((mode + " (raised)", raised))  # runs next, in this loop
-                    floor = _floor_um(profile, src, mode)
-                    none = runs.get("none")
-                    fr = fr_s = None
-                    if none is not None and mode != "none":
-                        fr = (kh.surviving(none, r, "rms_um"), kh.surviving(none, r, "max_um"))
-                        fr_s = (kh.surviving(none, r, "rms_um", "klippy_steps_um"),
-                                kh.surviving(none, r, "max_um", "klippy_steps_um"))
+                    none = runs.get("none") if mode != "none" else None
                     tm = r.timing
                     kf = "-" if tm is None else f"{100 * (tm.klippy_span_s / tm.file_s - 1):+.2f}%"
-                    fc = "-" if tm is None or not r.our_motion_s else f"{100 * (tm.file_s / r.our_motion_s - 1):+.2f}%"
                     ksp = "-" if tm is None else f"{tm.klippy_span_s:.3f}"
                     fs = "-" if tm is None else f"{tm.file_s:.3f}"
                     rt = "-" if tm is None else str(int(tm.retimed.sum()))
-                    pt = "-" if r.klippy_print_time_s is None else f"{r.klippy_print_time_s:.3f}"
-                    ks = "-" if r.klippy_motion_s is None else f"{r.klippy_motion_s:.3f}"
-                    print(f"  {label:<22} {ksp:>9} {fs:>9} {kf:>11} {rt:>8} {fc:>8} {pt:>12} {ks:>14} "
-                          f"{r.our_motion_s:>8.3f}  "
-                          f"{_f(r.ideal_um, 'rms_um') + '/' + _f(r.ideal_um, 'max_um'):>15} "
-                          f"{_f(r.klippy_um, 'rms_um') + '/' + _f(r.klippy_um, 'max_um'):>15} "
-                          f"{_f(r.klippy_steps_um, 'rms_um') + '/' + _f(r.klippy_steps_um, 'max_um'):>15} "
-                          f"{_f(floor, 'rms_um') + '/' + _f(floor, 'max_um'):>15}  "
-                          f"{'-' if fr is None else _frac(fr[0]) + '/' + _frac(fr[1]):>16} "
-                          f"{'-' if fr_s is None else _frac(fr_s[0]) + '/' + _frac(fr_s[1]):>12}  "
-                          f"{time.perf_counter() - t0:.0f} s")
+                    lg = ("-" if tm is None or r.klippy_print_time_s is None
+                          else f"{r.klippy_print_time_s - tm.klippy_span_s:.3f}")
+                    offs = "-" if r.step_offsets_us is None else "|".join(
+                        (f"{v[0]:.0f}..{v[2]:.0f}" if isinstance(v[0], float) else f"n {v[0]}/{v[1]}")
+                        for v in r.step_offsets_us.values())
+                    print(f"  {label:<20} {ksp:>9} {fs:>9} {kf:>11} {rt:>8} {lg:>10}  "
+                          f"{_pair(r.ideal_um):>11} {_pair(r.floor_um):>11} {_pair(r.klippy_cmd_um):>11} "
+                          f"{_pair(r.klippy_cmd_steps_um):>11} {_pair(r.klippy_um):>11}  "
+                          f"{_surv(none, r, 'floor_um'):>10} {_surv(none, r, 'klippy_cmd_um'):>10} "
+                          f"{_surv(none, r, 'klippy_cmd_steps_um'):>10} {_surv(none, r, 'klippy_um'):>10}  "
+                          f"{offs:<30} {time.perf_counter() - t0:.0f} s", flush=True)
                     for e in r.errors[:2]:
                         print(f"    klippy: {e}")
     return 0

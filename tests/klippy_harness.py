@@ -52,6 +52,9 @@ _DROP = re.compile(rb"^[ \t]*(?:M104|M109|M140|M190|M600|PAUSE)(?![0-9A-Za-z_])"
 #: Batch mode has no endstops: G28 becomes SET_KINEMATIC_POSITION at the profile's home ([force_move]).
 _G28 = re.compile(rb"^[ \t]*G28(?![0-9.])[^\r\n;]*", re.IGNORECASE)
 _TIMEOUT_S = 600
+#: The move table's columns (see KlippyRun.moves).
+MOVE_COLUMNS = ("t_s", "duration_s", "start_v", "cruise_v", "end_v", "kinematic", "accel_t", "cruise_t",
+                "decel_t", "x0", "y0", "z0", "rx", "ry", "rz")
 
 
 def root() -> pathlib.Path:
@@ -207,8 +210,9 @@ class KlippyRun:
     log: str
     returncode: int
     #: with ``moves=True``: one row per move klippy's toolhead timed (every G1 that moves XYZ or E, in order):
-    #: print time of its start, its duration (accel_t + cruise_t + decel_t), start / cruise / end speed, and 1
-    #: for a kinematic move (0: extrude-only), from ToolHead._process_moves
+    #: print time of its start, its duration (accel_t + cruise_t + decel_t), start / cruise / end speed, 1
+    #: for a kinematic move (0: extrude-only), its accel / cruise / decel times, start XYZ and unit direction
+    #: XYZ (gcode_fbs.firmware.klippy_steps.MOVE_COLUMNS), from ToolHead._process_moves
     moves: np.ndarray | None = None
 
 
@@ -282,7 +286,9 @@ if os.environ.get("GCODE_FBS_KLIPPY_MOVES"):
         dur = [m.accel_t + m.cruise_t + m.decel_t for m in moves]
         t = self.print_time - sum(dur)  # the moves end where print_time is now (_update_move_time)
         for m, d in zip(moves, dur):
-            _moves_log.write("%r %r %r %r %r %d\\n" % (t, d, m.start_v, m.cruise_v, m.end_v, m.is_kinematic_move))
+            _moves_log.write("%r %r %r %r %r %d %r %r %r %r %r %r %r %r %r\\n" % (
+                (t, d, m.start_v, m.cruise_v, m.end_v, m.is_kinematic_move, m.accel_t, m.cruise_t, m.decel_t)
+                + tuple(m.start_pos[:3]) + tuple(m.axes_r[:3])))
             t += d
         _moves_log.flush()
     toolhead.ToolHead._process_moves = _logged_process_moves
@@ -326,7 +332,7 @@ def run_klippy(cfg: str | os.PathLike, gcode: str | os.PathLike, *, home_mm=(0.0
             dump = d.stdout
         timed = None
         if moves and (t / "moves.txt").exists():
-            timed = np.loadtxt(t / "moves.txt", ndmin=2).reshape(-1, 6)
+            timed = np.loadtxt(t / "moves.txt", ndmin=2).reshape(-1, len(MOVE_COLUMNS))
     errors = [e for e in _ERROR.findall(log) if "Traceback" not in e]
     return KlippyRun(errors=errors, print_time_s=float(m[-1]) - BATCH_LEAD_IN_S if m else None, dump=dump, log=log,
                      returncode=res.returncode, moves=timed)
@@ -352,13 +358,7 @@ class KlippyMotion:
 
 def klippy_motion(run: KlippyRun, profile, *, pad_s: float = 0.25) -> KlippyMotion:
     """Decode ``run``'s steps into XYZ at the profile's sample period, with ``pad_s`` of rest around."""
-    from gcode_fbs.firmware.klippy_steps import (  # noqa: PLC0415
-        corexy_xy_mm,
-        crossing_positions_at,
-        parse_step_commands,
-        sample_times_s,
-        step_counts_at,
-    )
+    from gcode_fbs.firmware.klippy_steps import decode_corexy, parse_step_commands, sample_times_s  # noqa: PLC0415
 
     steppers = parse_step_commands(run.dump.splitlines())
     by_pin = {s.step_pin: s for s in steppers.values()}
@@ -370,15 +370,34 @@ def klippy_motion(run: KlippyRun, profile, *, pad_s: float = 0.25) -> KlippyMoti
     t1 = max(int(s.ticks[-1]) for s in moving) / MCU_CLOCK_HZ
     t = sample_times_s(t0 - pad_s, t1 + pad_s, profile.sample_period_s)
     ticks = np.round(t * MCU_CLOCK_HZ).astype(np.int64)
-    spm_xy = profile.kinematics.steps_per_rad * 1.0 / profile.kinematics.pulley_radius_mm
-    spm_z = profile.kinematics.steps_per_mm_z
-    home = tuple(profile.home_mm)
-    out = []
-    for fn in (crossing_positions_at, step_counts_at):
-        a, b, z = (fn(st[k], ticks) for k in "xyz")
-        xy = corexy_xy_mm(a, b, spm_xy, home[:2])
-        out.append(np.column_stack([xy, home[2] + np.asarray(z, float) / spm_z]))
-    return KlippyMotion(t, out[0], out[1], t0, t1, {k: s.net_steps for k, s in st.items()})
+    spm_xy, spm_z = _steps_per_mm(profile)
+    cross, stair = decode_corexy(st["x"], st["y"], st["z"], ticks, spm_xy, spm_z, tuple(profile.home_mm))
+    return KlippyMotion(t, cross, stair, t0, t1, {k: s.net_steps for k, s in st.items()})
+
+
+def _steps_per_mm(profile) -> tuple[float, float]:
+    """Steps per mm of A = X + Y (and of B) and of Z."""
+    return (profile.kinematics.steps_per_rad / profile.kinematics.pulley_radius_mm,
+            float(profile.kinematics.steps_per_mm_z))
+
+
+#: The sample period at which klippy's commanded motion (its trapq) is evaluated before it is stepped
+#: (klippy_command_steps): step instants within ~0.1 us of the exact half-step crossings.
+TRAPQ_PERIOD_S = 1e-5
+
+
+def klippy_command_steps(run: KlippyRun, profile, home_mm=None) -> tuple[np.ndarray, list]:
+    """klippy's commanded motion (its move table, gcode_fbs.firmware.klippy_steps.trapq_positions_mm) at
+    :data:`TRAPQ_PERIOD_S`, and the corexy steps of A, B, Z it makes when stepped exactly (no step
+    compression).  Returns (sample times s, [StepperSteps A, B, Z])."""
+    from gcode_fbs.firmware.klippy_steps import corexy_motor_steps, quantise_steps, trapq_positions_mm  # noqa: PLC0415
+
+    home = tuple(profile.home_mm if home_mm is None else home_mm)
+    mv = run.moves
+    t = np.arange(mv[0, 0] - TRAPQ_PERIOD_S, mv[-1, 0] + mv[-1, 1] + 2 * TRAPQ_PERIOD_S, TRAPQ_PERIOD_S)
+    xyz = trapq_positions_mm(mv, t, home)
+    spm_xy, spm_z = _steps_per_mm(profile)
+    return t, quantise_steps(t, corexy_motor_steps(xyz, spm_xy, spm_z, home), MCU_CLOCK_HZ)
 
 
 def step_span_s(xyz_mm: np.ndarray, profile) -> float:
@@ -459,10 +478,20 @@ class Comparison:
     klippy_steps_um: dict | None      # klippy's step counts (staircase) through the plant
     step_counts: dict
     timing: MoveTiming | None = None  # each G1's own time against klippy's (None: klippy stopped early)
+    # with ``decompose=True`` (else None): where klippy's error comes from, each through the plant
+    floor_um: dict | None = None            # our command stepped at its half-step crossings (the step floor)
+    floor_steps_um: dict | None = None      # the same steps as counts (a staircase)
+    klippy_cmd_um: dict | None = None       # klippy's commanded motion (its move table), not stepped
+    klippy_cmd_steps_um: dict | None = None  # that motion stepped exactly (klippy's steps less step compression)
+    step_offsets_us: dict | None = None     # klippy's step instants less the exact ones, per motor (min, mean, max)
 
 
-def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
-    """Write ``mode``'s timed G-code for Klipper, run it through klippy, measure both through the plant."""
+def compare(profile, src, mode: str, cfg, *, workdir=None, decompose: bool = False, writer_options=None) -> Comparison:
+    """Write ``mode``'s timed G-code for Klipper, run it through klippy, measure both through the plant.
+
+    ``decompose``: also the step floor (our command stepped as Klipper steps), klippy's commanded motion
+    (what our G1s became in its planner) unstepped and stepped exactly, and its step compression.
+    ``writer_options``: process_file's options (e.g. tolerance_mm)."""
     from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
     from gcode_fbs.output.step_rules import StepRules  # noqa: PLC0415
     from gcode_fbs.pipeline import DEFAULT_PAD_S, process_file  # noqa: PLC0415
@@ -474,7 +503,8 @@ def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
     rep, _, _ = evaluate(profile, planned, np.asarray(traj.kind), segs, cmd)
     with tempfile.TemporaryDirectory(prefix="gcode-fbs-kcmp-", dir=workdir) as tmp:
         timed = pathlib.Path(tmp) / "timed.gcode"
-        summary = process_file(src, timed, profile=timed_profile(profile, "klipper"), compensation=mode, force=True)
+        summary = process_file(src, timed, profile=timed_profile(profile, "klipper"), compensation=mode, force=True,
+                               options=dict(writer_options or {}))
         run = run_klippy(cfg, timed, home_mm=tuple(profile.home_mm), workdir=workdir, moves=True)
         rules = StepRules.from_profile(timed_profile(profile, "klipper"))  # what the writer wrote as trapezoids
         timing = move_timing(run, timed, profile.home_mm,
@@ -490,8 +520,50 @@ def compare(profile, src, mode: str, cfg, *, workdir=None) -> Comparison:
             out, _ = simulate(profile, xyz)
             res.append(summarize_um(contour_error_mm(out, segs["start"], segs["end"])).as_dict())
         kl_um, kl_steps_um = res
-    return Comparison(mode, run.errors, run.print_time_s, motion_s, step_span_s(cmd, profile),
-                      summary, rep["contour_all_um"], kl_um, kl_steps_um, counts, timing)
+    out = Comparison(mode, run.errors, run.print_time_s, motion_s, step_span_s(cmd, profile),
+                     summary, rep["contour_all_um"], kl_um, kl_steps_um, counts, timing)
+    if decompose:
+        _decompose(out, profile, cmd, segs, run)
+    return out
+
+
+def _decompose(c: Comparison, profile, cmd: np.ndarray, segs: dict, run: KlippyRun) -> None:
+    from gcode_fbs.firmware.klippy_steps import (  # noqa: PLC0415
+        decode_corexy,
+        klipper_step_floor,
+        parse_step_commands,
+        sample_times_s,
+        trapq_positions_mm,
+    )
+    from gcode_fbs.metrics import contour_error_mm, summarize_um  # noqa: PLC0415
+    from gcode_fbs.simulation import simulate  # noqa: PLC0415
+
+    def um(xyz):
+        out, _ = simulate(profile, xyz)
+        return summarize_um(contour_error_mm(out, segs["start"], segs["end"])).as_dict()
+
+    spm_xy, spm_z = _steps_per_mm(profile)
+    home = tuple(profile.home_mm)
+    cross, stair = klipper_step_floor(cmd, profile.sample_period_s, spm_xy, spm_z, home, MCU_CLOCK_HZ)
+    c.floor_um, c.floor_steps_um = um(cross), um(stair)
+    if run.moves is None or not run.moves.shape[0]:
+        return
+    mv = run.moves
+    pad = 0.25
+    t = sample_times_s(mv[0, 0] - pad, mv[-1, 0] + mv[-1, 1] + pad, profile.sample_period_s)
+    c.klippy_cmd_um = um(trapq_positions_mm(mv, t, home))
+    _, exact = klippy_command_steps(run, profile)
+    ticks = np.round(t * MCU_CLOCK_HZ).astype(np.int64)
+    c.klippy_cmd_steps_um = um(decode_corexy(*exact, ticks, spm_xy, spm_z, home)[0])
+    by_pin = {s.step_pin: s for s in parse_step_commands(run.dump.splitlines()).values()}
+    c.step_offsets_us = {}
+    for name, e in zip("xyz", exact):
+        real = by_pin.get(STEP_PINS[name])
+        if real is not None and real.ticks.size == e.ticks.size and real.ticks.size:
+            d = (real.ticks - e.ticks) / MCU_CLOCK_HZ * 1e6
+            c.step_offsets_us[name] = (float(d.min()), float(d.mean()), float(d.max()))
+        else:  # klippy's itersolve skipped a brief excursion over a half step (or made one we did not)
+            c.step_offsets_us[name] = (real.ticks.size if real is not None else 0, e.ticks.size)
 
 
 def surviving(none: Comparison, comp: Comparison, key: str, which: str = "klippy_um") -> float | None:

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["StepperSteps", "parse_step_commands", "queue_step_ticks", "step_counts_at", "crossing_positions_at",
-           "corexy_xy_mm", "sample_times_s"]
+           "corexy_xy_mm", "sample_times_s", "corexy_motor_steps", "quantise_steps", "decode_corexy",
+           "trapq_positions_mm", "MOVE_COLUMNS"]
 
 _CLOCK_WRAP = 1 << 32
 _QUEUE = re.compile(r"queue_step oid=(\d+) interval=(\d+) count=(\d+) add=(-?\d+)")
@@ -168,3 +169,107 @@ def sample_times_s(start_s: float, end_s: float, period_s: float = 1e-3) -> np.n
     """Sample instants from ``start_s`` through ``end_s`` at ``period_s`` (inclusive ends)."""
     n = int(np.floor((end_s - start_s) / period_s + 1e-9)) + 1
     return start_s + period_s * np.arange(max(n, 1))
+
+
+# --- the step floor: a command stepped as Klipper steps it -------------------------------
+
+def corexy_motor_steps(xyz_mm: np.ndarray, steps_per_mm_xy: float, steps_per_mm_z: float,
+                       home_mm=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """Klipper's corexy motor positions (N, 3) in steps, counted from the home position: A = X + Y,
+    B = X - Y, Z.  klippy's SET_KINEMATIC_POSITION puts each motor's half-step points at the home
+    position plus (k + 1/2) steps (itersolve_set_position keeps the exact position), as here."""
+    d = np.asarray(xyz_mm, float) - np.asarray(home_mm, float)[None, :]
+    return np.column_stack([(d[:, 0] + d[:, 1]) * steps_per_mm_xy, (d[:, 0] - d[:, 1]) * steps_per_mm_xy,
+                            d[:, 2] * steps_per_mm_z])
+
+
+def quantise_steps(t_s: np.ndarray, u_steps: np.ndarray, clock_hz: float) -> list[StepperSteps]:
+    """The steps a motion makes when stepped as Klipper's itersolve steps it: one step where a motor's
+    position (``u_steps`` (N, J), linear in time between the samples ``t_s``) crosses a half-step point,
+    on the MCU clock (ticks rounded to the nearest).  Klipper's step compression (``max_stepper_error``,
+    each step up to 25 us early) is not applied: this is the exact stepping of the motion.  The motion
+    must start within half a step of count 0 (the decoders count from there)."""
+    from ..output.steps import joint_trajectory_to_steps  # noqa: PLC0415
+
+    u = np.asarray(u_steps, float)
+    times, dirs, init = joint_trajectory_to_steps(np.asarray(t_s, float), u, np.ones(u.shape[1]))
+    if np.any(init != 0):
+        raise ValueError(f"the motion starts at step counts {init.tolist()}, not 0")
+    return [StepperSteps(-1, f"m{j}", np.round(tj * clock_hz).astype(np.int64), dj)
+            for j, (tj, dj) in enumerate(zip(times, dirs))]
+
+
+def decode_corexy(a: StepperSteps, b: StepperSteps, z: StepperSteps, ticks: np.ndarray, steps_per_mm_xy: float,
+                  steps_per_mm_z: float, home_mm=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+    """XYZ (N, 3) at ``ticks`` from corexy steps: through the half-step crossings
+    (:func:`crossing_positions_at`) and as the raw step counts (:func:`step_counts_at`, a staircase)."""
+    out = []
+    for fn in (crossing_positions_at, step_counts_at):
+        ua, ub, uz = (np.asarray(fn(s, ticks), float) for s in (a, b, z))
+        xy = corexy_xy_mm(ua, ub, steps_per_mm_xy, tuple(home_mm[:2]))
+        out.append(np.column_stack([xy, home_mm[2] + uz / steps_per_mm_z]))
+    return out[0], out[1]
+
+
+#: Columns of the move table klippy's toolhead timed (tests/klippy_harness.py logs it from
+#: ToolHead._process_moves): print time of the move's start, its duration, start / cruise / end speed,
+#: 1 for a kinematic move, accel / cruise / decel time, the start position XYZ and the unit direction XYZ.
+MOVE_COLUMNS = ("t_s", "duration_s", "start_v", "cruise_v", "end_v", "kinematic", "accel_t", "cruise_t",
+                "decel_t", "x0", "y0", "z0", "rx", "ry", "rz")
+
+
+def trapq_positions_mm(moves: np.ndarray, t_s: np.ndarray, start_mm=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """klippy's commanded XYZ (N, 3) at ``t_s`` (print time) from its move table (:data:`MOVE_COLUMNS`):
+    each move an accel / cruise / decel phase along its direction, as trapq.c evaluates it
+    (``move_get_coord``: distance ``v0 t + a t^2 / 2`` in a phase); at rest between moves and before the
+    first (at ``start_mm``)."""
+    m = np.asarray(moves, float)
+    t = np.asarray(t_s, float)
+    kin = m[:, 5] > 0
+    m = m[kin]
+    if m.shape[0] == 0:
+        return np.repeat(np.asarray(start_mm, float)[None, :], t.size, axis=0)
+    t0, v0, vc, v1, ta, tc, td = m[:, 0], m[:, 2], m[:, 3], m[:, 4], m[:, 6], m[:, 7], m[:, 8]
+    p0, r = m[:, 9:12], m[:, 12:15]
+    length = (v0 + vc) / 2 * ta + vc * tc + (vc + v1) / 2 * td
+    k = np.searchsorted(t0, t, side="right") - 1
+    before = k < 0
+    k = np.maximum(k, 0)
+    tau = np.clip(t - t0[k], 0.0, (ta + tc + td)[k])
+    a_acc = np.divide(vc - v0, ta, out=np.zeros_like(ta), where=ta > 0)[k]
+    a_dec = np.divide(vc - v1, td, out=np.zeros_like(td), where=td > 0)[k]
+    ta_k, tc_k = ta[k], tc[k]
+    s_acc = np.minimum(tau, ta_k)
+    s = v0[k] * s_acc + 0.5 * a_acc * s_acc * s_acc
+    s_cr = np.clip(tau - ta_k, 0.0, tc_k)
+    s += vc[k] * s_cr
+    s_de = np.maximum(tau - ta_k - tc_k, 0.0)
+    s += vc[k] * s_de - 0.5 * a_dec * s_de * s_de
+    s = np.minimum(s, length[k])
+    out = p0[k] + r[k] * s[:, None]
+    out[before] = np.asarray(start_mm, float)
+    return out
+
+
+def klipper_step_floor(xyz_mm: np.ndarray, sample_period_s: float, steps_per_mm_xy: float, steps_per_mm_z: float,
+                       home_mm=(0.0, 0.0, 0.0), clock_hz: float = 50e6) -> tuple[np.ndarray, np.ndarray]:
+    """A sampled corexy command (N, 3) stepped as Klipper steps a motion, decoded back as klippy's steps are.
+
+    The command (linear in time between its samples) is stepped at every half-step crossing of
+    each motor, counted from ``home_mm`` (:func:`quantise_steps`), and decoded at the same sample
+    instants through the crossings and as the counts (:func:`decode_corexy`): the best any command
+    Klipper steps can do, before its G-code or klippy's planner is involved.  Returns
+    (crossing XYZ, staircase XYZ), both (N, 3).
+    """
+    xyz = np.asarray(xyz_mm, float)
+    t = np.arange(xyz.shape[0]) * float(sample_period_s)
+    u = corexy_motor_steps(xyz, steps_per_mm_xy, steps_per_mm_z, home_mm)
+    n0 = np.floor(u[0] + 0.5)
+    a, b, z = quantise_steps(t, u - n0, clock_hz)
+    ticks = np.round(t * clock_hz).astype(np.int64)
+    out = []
+    for fn in (crossing_positions_at, step_counts_at):
+        m = np.column_stack([np.asarray(fn(s, ticks), float) for s in (a, b, z)]) + n0
+        xy = corexy_xy_mm(m[:, 0], m[:, 1], steps_per_mm_xy, tuple(home_mm[:2]))
+        out.append(np.column_stack([xy, home_mm[2] + m[:, 2] / steps_per_mm_z]))
+    return out[0], out[1]

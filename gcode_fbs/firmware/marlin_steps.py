@@ -182,3 +182,65 @@ def marlin_speed_and_accel(blocks: MarlinBlocks, limits: MotionLimits,
     no_xyz = ~np.any(blocks.motor_steps[:, :3] > 0, axis=1)  # !XYZ_HAS_STEPS: a retract / recover move
     a = np.where(no_xyz, float(retract), a)
     return v, a
+
+
+def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_steps_per_segment: int,
+                      kinematics: str = "corexy") -> np.ndarray:
+    """A sampled command (N, 3) as Marlin's block rules let any G1s carry it: the step floor.
+
+    Each sample is a candidate G1 end, its target rounded to whole steps per axis
+    (``LROUND(pos * steps_per_mm)``, ``_populate_block``); a block is kept where some XYZ
+    motor (COREXY: A = X + Y, B = X - Y) makes at least ``min_steps_per_segment`` steps since
+    the last kept end, as Marlin drops shorter ones and joins their distance to the next.
+    Kept ends are taken greedily, except that a rest (the first of a run of samples on one
+    rounded target, and the last sample) is always reached: earlier kept ends within fewer steps of it are
+    given up, so the command stops where the step grid puts it and not short of it.  Between
+    kept ends the motion is linear in time (one G1 at one speed, the writer's model of a
+    block), starting at the last sample that is still on the previous end's target (a G4).
+    E steps are not counted: a block with enough E steps but fewer XYZ ones is timed by |E|
+    (``!XYZ_HAS_ENOUGH_STEPS``), not by its path.
+    """
+    if kinematics not in ("corexy", "cartesian"):
+        raise ValueError(f"step floor: kinematics {kinematics!r} not modelled (corexy, cartesian)")
+    xyz = np.asarray(xyz_mm, float)
+    n = xyz.shape[0]
+    if n == 0:
+        return xyz.copy()
+    spm = np.asarray(steps_per_mm, float).reshape(3)
+    tgt = _lround(xyz * spm[None, :])
+    mot = (np.column_stack([tgt[:, 0] + tgt[:, 1], tgt[:, 0] - tgt[:, 1], tgt[:, 2]]) if kinematics == "corexy"
+           else tgt)
+    same_next = np.concatenate([np.all(tgt[1:] == tgt[:-1], axis=1), [False]])
+    rest = same_next.copy()  # the first sample of a run of equal targets (a rest), and the last sample
+    rest[1:] &= ~same_next[:-1]
+    rest[-1] = True
+    M = mot.tolist()
+    need = max(int(min_steps_per_segment), 1)
+
+    def far(i: int, j: int) -> bool:
+        a, b = M[i], M[j]
+        return max(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(a[2] - b[2])) >= need
+
+    keep = [0]
+    for k in range(1, n):
+        if rest[k]:
+            if M[k] == M[keep[-1]]:
+                continue
+            while len(keep) > 1 and not far(keep[-1], k):
+                keep.pop()
+            keep.append(k)
+        elif far(keep[-1], k):
+            keep.append(k)
+    idx = np.asarray(keep, np.int64)
+    # each block leaves its start at the last sample still on the start's target
+    change = np.concatenate([[0], np.cumsum(np.any(tgt[1:] != tgt[:-1], axis=1))])  # index of a run of equal targets
+    last_of_run = np.searchsorted(change, change, side="right") - 1
+    leave = np.minimum(last_of_run[idx[:-1]], idx[1:] - 1) if idx.size > 1 else np.zeros(0, np.int64)
+    knots_t = np.concatenate([[idx[0]], np.column_stack([leave, idx[1:]]).ravel()]).astype(float)
+    pos = tgt[idx] / spm[None, :]
+    vals = np.empty((2 * idx.size - 1, 3))
+    vals[0] = pos[0]
+    vals[1::2] = pos[:-1]
+    vals[2::2] = pos[1:]
+    q = np.arange(n, dtype=float)
+    return np.column_stack([np.interp(q, knots_t, vals[:, j]) for j in range(3)])
