@@ -185,33 +185,35 @@ def marlin_speed_and_accel(blocks: MarlinBlocks, limits: MotionLimits,
 
 
 def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_steps_per_segment: int,
-                      kinematics: str = "corexy") -> np.ndarray:
+                      kinematics: str = "corexy", *, return_ends: bool = False):
     """A sampled command (N, 3) as Marlin's block rules let any G1s carry it: the step floor.
 
     Each sample is a candidate G1 end, its target rounded to whole steps per axis
     (``LROUND(pos * steps_per_mm)``, ``_populate_block``); a block is kept where some XYZ
     motor (COREXY: A = X + Y, B = X - Y) makes at least ``min_steps_per_segment`` steps since
     the last kept end, as Marlin drops shorter ones and joins their distance to the next.
-    Kept ends are taken greedily, except that a rest (the first of a run of samples on one
-    rounded target, and the last sample) is always reached: earlier kept ends within fewer steps of it are
-    given up, so the command stops where the step grid puts it and not short of it.  Between
-    kept ends the motion is linear in time (one G1 at one speed, the writer's model of a
-    block), starting at the last sample that is still on the previous end's target (a G4).
+    Kept ends are taken greedily, except that a rest (the first of a run of samples where the
+    command stays, and the last sample) is always reached: earlier kept ends within fewer steps
+    of it are given up, so the command stops where the step grid puts it and not short of it.
+    Between kept ends the motion is linear in time (one G1 at one speed, the writer's model of
+    a block); a block from a rest leaves it at the rest's last sample (a G4 before it).
     E steps are not counted: a block with enough E steps but fewer XYZ ones is timed by |E|
-    (``!XYZ_HAS_ENOUGH_STEPS``), not by its path.
+    (``!XYZ_HAS_ENOUGH_STEPS``), not by its path.  Returns the floor (N, 3); with ``return_ends``
+    also the kept ends' sample indices (K,).
     """
     if kinematics not in ("corexy", "cartesian"):
         raise ValueError(f"step floor: kinematics {kinematics!r} not modelled (corexy, cartesian)")
     xyz = np.asarray(xyz_mm, float)
     n = xyz.shape[0]
     if n == 0:
-        return xyz.copy()
+        return (xyz.copy(), np.zeros(0, np.int64)) if return_ends else xyz.copy()
     spm = np.asarray(steps_per_mm, float).reshape(3)
     tgt = _lround(xyz * spm[None, :])
     mot = (np.column_stack([tgt[:, 0] + tgt[:, 1], tgt[:, 0] - tgt[:, 1], tgt[:, 2]]) if kinematics == "corexy"
            else tgt)
-    same_next = np.concatenate([np.all(tgt[1:] == tgt[:-1], axis=1), [False]])
-    rest = same_next.copy()  # the first sample of a run of equal targets (a rest), and the last sample
+    # at rest: the command itself stays (within 1e-9 mm) until the next sample
+    same_next = np.concatenate([np.all(np.abs(np.diff(xyz, axis=0)) <= 1e-9, axis=1), [False]])
+    rest = same_next.copy()  # the first sample of a rest, and the last sample
     rest[1:] &= ~same_next[:-1]
     rest[-1] = True
     M = mot.tolist()
@@ -232,8 +234,8 @@ def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_ste
         elif far(keep[-1], k):
             keep.append(k)
     idx = np.asarray(keep, np.int64)
-    # each block leaves its start at the last sample still on the start's target
-    change = np.concatenate([[0], np.cumsum(np.any(tgt[1:] != tgt[:-1], axis=1))])  # index of a run of equal targets
+    # each block leaves its start at the rest's last sample (a kept end in motion: at once)
+    change = np.concatenate([[0], np.cumsum(~same_next[:-1])])  # index of a run of samples at rest
     last_of_run = np.searchsorted(change, change, side="right") - 1
     leave = np.minimum(last_of_run[idx[:-1]], idx[1:] - 1) if idx.size > 1 else np.zeros(0, np.int64)
     knots_t = np.concatenate([[idx[0]], np.column_stack([leave, idx[1:]]).ravel()]).astype(float)
@@ -243,4 +245,5 @@ def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_ste
     vals[1::2] = pos[:-1]
     vals[2::2] = pos[1:]
     q = np.arange(n, dtype=float)
-    return np.column_stack([np.interp(q, knots_t, vals[:, j]) for j in range(3)])
+    out = np.column_stack([np.interp(q, knots_t, vals[:, j]) for j in range(3)])
+    return (out, idx) if return_ends else out

@@ -177,6 +177,32 @@ def test_single_moves_decode_to_the_exact_trapezoid(harness, cfg, hframe, tmp_pa
     assert 0.0 <= gap < 5e-3, gap
 
 
+def test_exact_stepping_of_klippys_moves_is_its_steps(harness, cfg, hframe, tmp_path):
+    """klippy's own commanded motion (its move table) stepped by gcode_fbs.firmware.klippy_steps.quantise_steps
+    at every half-step crossing makes klippy's steps: the same count and direction of every step of every
+    motor, each step at most max_stepper_error (25 us) early and never late (stepcompress.c keeps each step in
+    [t - max_error, t]).  The moves: diagonals (A and B at different rates), a corner taken at speed, a
+    reversal of B, a dwell, a slow move, Z."""
+    from gcode_fbs.firmware.klippy_steps import MOVE_COLUMNS  # noqa: PLC0415
+
+    assert MOVE_COLUMNS == harness.MOVE_COLUMNS
+    src = tmp_path / "moves.gcode"
+    src.write_text("G28\nSET_VELOCITY_LIMIT VELOCITY=150 ACCEL=5000 ACCEL_TO_DECEL=5000 SQUARE_CORNER_VELOCITY=5\n"
+                   "G1 X20 Y5 F6000\nG1 X25 Y15 F3000\nG1 X10 Y12 F4800\nG4 P100\nG1 X0.31 Y0.77 F600\n"
+                   "G1 Z0.4 F300\nG1 X3 Y1 Z0.2 F1200\nM400\n")
+    run = harness.run_klippy(cfg, src, home_mm=tuple(hframe.home_mm), moves=True)
+    assert run.errors == [] and run.moves is not None and run.moves.shape[1] == len(MOVE_COLUMNS)
+    _, exact = harness.klippy_command_steps(run, hframe)
+    real = {s.step_pin: s for s in parse_step_commands(run.dump.splitlines()).values()}
+    for name, mine in zip("xyz", exact):
+        got = real[harness.STEP_PINS[name]]
+        assert got.ticks.size == mine.ticks.size > 0, name
+        assert (got.direction == mine.direction).all(), name
+        early_us = (mine.ticks - got.ticks) / harness.MCU_CLOCK_HZ * 1e6
+        assert early_us.min() >= -0.05 and early_us.max() <= 25.05, (name, early_us.min(), early_us.max())
+    assert (np.diff(exact[1].direction) != 0).any()  # B reverses on the way
+
+
 def _short_print(tmp: pathlib.Path) -> pathlib.Path:
     """The first two layers of the printable rectangle (extruding, with a prime and a z hop per layer)."""
     lines = (REPO / "sample_gcode" / "hframe_rectangle_print.gcode").read_text().splitlines(keepends=True)
