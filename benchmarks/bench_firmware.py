@@ -96,11 +96,40 @@ def _ideal(profile, src: pathlib.Path, modes: list[str]):
     pad_s = max([DEFAULT_PAD_S] + [float(getattr(c, "pad_s", 0.0) or 0.0) for c in comps.values()])
     _, planned, segs = plan_file(profile, src, pad_s)
     err = {}
+    floor = {}
     for m in modes:
         cmd, _ = run_mode(profile, m, planned, {}, comp=comps[m])
         out, _ = simulate(profile, cmd)
         err[m] = _rms_max(contour_error_mm(out, segs["start"], segs["end"]))
-    return err, segs, pad_s
+        for fw, xyz in _step_floors(profile, cmd).items():
+            out, _ = simulate(profile, xyz)
+            floor[m, fw] = _rms_max(contour_error_mm(out, segs["start"], segs["end"]))
+    return err, segs, pad_s, floor
+
+
+def _step_floors(profile, cmd: np.ndarray) -> dict:
+    """The mode's ideal command as each firmware's steps can carry it (the step floor, no G1s written):
+    Marlin: each sample a candidate block, targets rounded to whole steps, blocks of fewer than
+    MIN_STEPS_PER_SEGMENT XYZ motor steps dropped (firmware.marlin_steps.marlin_step_floor); Klipper: each motor
+    stepped at its half-step crossings and decoded through them, as klippy's steps are
+    (firmware.klippy_steps.klipper_step_floor; corexy only)."""
+    from gcode_fbs.firmware.klippy_steps import klipper_step_floor  # noqa: PLC0415
+    from gcode_fbs.firmware.marlin import MarlinSettings  # noqa: PLC0415
+    from gcode_fbs.firmware.marlin_steps import marlin_step_floor  # noqa: PLC0415
+    from gcode_fbs.simulation.firmware_check import settings_from_profile  # noqa: PLC0415
+
+    st = settings_from_profile(profile, "marlin")
+    min_steps = int(getattr(profile.firmware, "min_steps_per_segment", MarlinSettings.min_steps_per_segment))
+    spm = np.asarray(st["steps_per_mm"], float)
+    out = {"marlin": marlin_step_floor(cmd, spm, min_steps, st["kinematics"]),
+           # what sets it: the same with blocks of one step (no MIN_STEPS_PER_SEGMENT), and with 4x finer steps
+           "marlin 1 step": marlin_step_floor(cmd, spm, 1, st["kinematics"]),
+           "marlin steps/4": marlin_step_floor(cmd, 4 * spm, min_steps, st["kinematics"])}
+    if st["kinematics"] == "corexy":
+        out["klipper"] = klipper_step_floor(cmd, profile.sample_period_s, spm[0], spm[2], tuple(profile.home_mm))[0]
+        out["klipper steps/4"] = klipper_step_floor(cmd, profile.sample_period_s, 4 * spm[0], 4 * spm[2],
+                                                    tuple(profile.home_mm))[0]
+    return out
 
 
 def _firmware_run(profile, src: pathlib.Path, mode: str, firmware: str, segs: dict, pad_s: float, tmp: str,
@@ -129,6 +158,12 @@ def _file_command(profile, prof, events, pad_s: float) -> np.ndarray:
     _, xyz = sample_plan(written_plan(moves, own, start, timed_dwells(events)), profile.sample_period_s)
     n = int(round(pad_s / profile.sample_period_s))
     return np.vstack([np.repeat(xyz[:1], n, axis=0), xyz, np.repeat(xyz[-1:], n, axis=0)])
+
+
+def _floor_frac(ideal: dict, mode: str, v) -> list[float]:
+    """Surviving fractions (RMS, max) of a floor ``v`` (nan where there is none or no reduction)."""
+    fr = [None if v is None else surviving_fraction(ideal["none"][k], ideal[mode][k], v[k]) for k in (0, 1)]
+    return [float("nan") if x is None else x for x in fr]
 
 
 #: (profile, shipped sample) pairs of the rule table: each profile with an extruding sample of its kind.
@@ -197,6 +232,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-segments-per-s", type=float, default=None, help="writer segment-rate cap (default: profile)")
     ap.add_argument("--samples", nargs="*", default=None)
     ap.add_argument("--rules-only", action="store_true", help="print the firmware rule table only")
+    ap.add_argument("--no-rules", action="store_true", help="leave the firmware rule table out")
     ap.add_argument("--rules-all", action="store_true",
                     help="rule table only: every shipped sample and slicer test file on every Marlin profile, Marlin")
     ap.add_argument("--rules-samples", nargs="*", default=[], metavar="PROFILE=FILE",
@@ -235,14 +271,18 @@ def main(argv: list[str] | None = None) -> int:
           f"writer tolerance {writer_opts.get('tolerance_mm', profile.writer.tolerance_mm):g} mm, "
           f"cap {writer_opts.get('max_segments_per_s', profile.writer.max_segments_per_s):g} segments/s")
     print("contour error RMS / max, um (ideal = planned trajectory straight into the plant); surviving RMS / max")
-    head = (f"{'sample':<28} {'firmware':<8} {'none ideal':>13} {mode + ' ideal':>18} {'none fw':>13} {mode + ' fw':>15} "
+    print("step floor: the mode's ideal command as the firmware's steps carry it, no G1s written (Marlin: whole-step "
+          "targets, blocks of >= MIN_STEPS_PER_SEGMENT motor steps; Klipper: half-step crossings, decoded as "
+          "klippy's steps); its fraction is the best any file can keep")
+    head = (f"{'sample':<28} {'firmware':<8} {'none ideal':>13} {mode + ' ideal':>18} {'step floor':>13} {'(floor)':>11} "
+            f"{'none fw':>13} {mode + ' fw':>15} "
             f"{'surviving':>11} {mode + ' file':>15} {'(file)':>11}  notes")
     print(head)
     print("-" * len(head))
     worst = math.inf
     with tempfile.TemporaryDirectory(prefix="bench-fw-") as tmp:
         for src in files:
-            ideal, segs, pad_s = _ideal(profile, src, ["none", mode])
+            ideal, segs, pad_s, floor = _ideal(profile, src, ["none", mode])
             for fw in ("marlin", "klipper"):
                 run = (segs, pad_s, tmp, writer_opts, fw_settings[fw], args.accel_mm_s2)
                 f_none, _ = _firmware_run(profile, src, "none", fw, *run)
@@ -252,15 +292,23 @@ def main(argv: list[str] | None = None) -> int:
                 ff = [surviving_fraction(ideal["none"][k], ideal[mode][k], info["file"][k]) for k in (0, 1)]
                 ff = [float("nan") if v is None else v for v in ff]
                 worst = min(worst, *fr)
-                notes = f"{info['segments']} segs (peak {info['peak_rate_per_s']:.0f}/s), stall {info['stall_s']:.2f} s"
+                fl = floor.get((mode, fw))
+
+                flf = _floor_frac(ideal, mode, fl)
+                detail = "; ".join(f"floor {k.split(' ', 1)[1]} {'%.2f/%.2f' % tuple(_floor_frac(ideal, mode, v))}"
+                                   for (m_, k), v in floor.items() if m_ == mode and k.startswith(fw + " "))
+                notes = (f"{info['segments']} segs (peak {info['peak_rate_per_s']:.0f}/s), stall {info['stall_s']:.2f} s"
+                         + (f"; {detail}" if detail else ""))
                 if info["slowed"]:
                     notes += f", {info['slowed']} slowed"
                 um = lambda v: f"{v[0] * 1e3:.1f}/{v[1] * 1e3:.1f}"  # noqa: E731
                 print(f"{src.stem:<28} {fw:<8} {um(ideal['none']):>13} {um(ideal[mode]):>18} "
+                      f"{'-' if fl is None else um(fl):>13} {flf[0]:>5.2f}/{flf[1]:<5.2f} "
                       f"{um(f_none):>13} {um(f_mode):>15} {fr[0]:>5.2f}/{fr[1]:<5.2f} {um(info['file']):>15} "
                       f"{ff[0]:>5.2f}/{ff[1]:<5.2f}  {notes}", flush=True)
     print(f"worst surviving fraction: {worst:.2f} (target >= 0.90, RMS and max)")
-    rules_table(cases, args.mode, writer_opts)
+    if not args.no_rules:
+        rules_table(cases, args.mode, writer_opts)
     return 0
 
 

@@ -8,20 +8,29 @@ and its steps are decoded into XYZ at 1 kHz (``gcode_fbs.firmware.klippy_steps``
 Both klippy's motion and our own 1 kHz command go through the plant simulator;
 contour error is the distance from the file's path over all samples.
 
-Printed per file and mode: klippy's errors; the time klippy's toolhead gave the file's moves
-(first move's start to last move's end, from ToolHead._process_moves) against the file's own
-time (its G1s' times and its G4s: what we planned it to take), and the G1s klippy re-times by
-more than 5 ms; the file's time against the span of ``simulate``'s 1 kHz command (plan_file:
-the planner without the rests ``process`` adds where the firmware stops, so the compensation's
-tail and the next move's lead run one after the other in the file); klippy's print time (its
-log) and the span of its steps;
-contour error RMS / max in um of our command (ideal), of klippy's motion through the
-half-step crossings (what its steps encode) and of its raw step counts (a staircase,
-the motors' resolution); the step-count floor (our own command rounded to whole steps:
-what any firmware's steps would add); and the surviving fraction of the ideal error
-reduction ``(none_ideal - klippy) / (none_ideal - mode_ideal)`` for RMS and max.
+Printed per file and mode (none and ``--mode``, default fbs-racking): the time klippy's toolhead gave
+the file's moves (first move's start to last move's end, from ToolHead._process_moves) against the
+file's own time (its G1s' times and its G4s: what we planned), the G1s klippy re-times by more than
+5 ms, and klippy's logged print time less that span (its buffer_time_start, 0.25 s, before the
+first move, plus any dwell after the last); contour error RMS / max in um through the plant of:
 
-    python benchmarks/bench_klippy.py [--raise-extrusion] [--samples FILE ...]
+- ideal: our 1 kHz command;
+- floor: that command stepped as Klipper steps a motion (a step at each half-step crossing of each
+  motor, ``klippy_steps.klipper_step_floor``) and decoded as klippy's steps are: the best any
+  file can do through Klipper's steps (steps/4: the same with 4x finer steps, what the step
+  size costs);
+- kcmd: klippy's commanded motion, rebuilt from its move table (``trapq_positions_mm``): our G1s
+  as its planner timed them, not stepped (the loss of the G1 writing and of klippy's planning);
+- kcmd+steps: that motion stepped exactly (``trapq_steps``), without step compression;
+- klippy: its real steps (``max_stepper_error`` 25 us step compression included);
+
+and the surviving fraction of the ideal error reduction ``(none_ideal - X) / (none_ideal -
+mode_ideal)`` of each, RMS and max (issue 15's target: 0.9).  The step offsets are klippy's
+step instants less the exact ones per motor (min..max us), or the two step counts where klippy's
+itersolve skipped a brief excursion over a half step (its search steps over it).
+
+    python benchmarks/bench_klippy.py [--mode M] [--tolerance-mm T] [--max-segments-per-s R]
+        [--raise-extrusion] [--samples FILE ...]
 
 ``--raise-extrusion`` also runs, where klippy stopped with "Move exceeds maximum
 extrusion", a copy of the config with ``max_extrude_cross_section: 1000`` (what a user
@@ -35,8 +44,6 @@ import pathlib
 import sys
 import tempfile
 import time
-
-import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -81,6 +88,7 @@ def main(argv=None) -> int:
     ap.add_argument("--raise-extrusion", action="store_true")
     ap.add_argument("--mode", default="fbs-racking")
     ap.add_argument("--tolerance-mm", type=float, default=None, help="writer decimation tolerance (default: profile)")
+    ap.add_argument("--max-segments-per-s", type=float, default=None, help="writer segment-rate cap (default: profile)")
     args = ap.parse_args(argv)
     from gcode_fbs.profiles import load_profile  # noqa: PLC0415
 
@@ -91,11 +99,13 @@ def main(argv=None) -> int:
     profile = load_profile("hframe_ender5")
     cfg = kh.CONFIG_DIR / f"{profile.name}.cfg"
     samples = args.samples or sorted((ROOT / "sample_gcode").glob("hframe_rectangle_*.gcode"))
-    wopts = {} if args.tolerance_mm is None else {"tolerance_mm": args.tolerance_mm}
+    wopts = {k: v for k, v in (("tolerance_mm", args.tolerance_mm), ("max_segments_per_s", args.max_segments_per_s))
+             if v is not None}
     print(f"klippy {kh.KLIPPY_PACKAGE}=={kh.KLIPPY_VERSION}; config {cfg.relative_to(ROOT)}; profile {profile.name}; "
-          f"writer options {wopts or 'the profile'}s")
+          f"writer options {wopts or 'the profile' + chr(39) + 's'}")
     print("contour error RMS/max um through the plant: ideal = our 1 kHz command; floor = it stepped at its "
-          "half-step crossings (Klipper's itersolve) and decoded as klippy's steps are; kcmd = klippy's commanded "
+          "half-step crossings (Klipper's itersolve) and decoded as klippy's steps are (steps/4: with 4x finer motor "
+          "steps); kcmd = klippy's commanded "
           "motion (its move table: our G1s in its planner), not stepped; kcmd+steps = that stepped exactly; klippy = "
           "its real steps (step compression included). Fractions: (none ideal - X) / (none ideal - mode ideal).")
     with tempfile.TemporaryDirectory(prefix="bench-klippy-") as tmp:
@@ -105,7 +115,7 @@ def main(argv=None) -> int:
             print(f"\n{src.name}")
             print(f"  {'mode':<20} {'klippy s':>9} {'file s':>9} {'klippy/file':>11} {'re-timed':>8} {'log-span s':>10}  "
                   f"{'ideal':>11} {'floor':>11} {'kcmd':>11} {'kcmd+steps':>11} {'klippy':>11}  "
-                  f"{'floor frac':>10} {'kcmd frac':>10} {'+steps':>10} {'klippy':>10}  {'step offsets us A|B|Z':<30} wall")
+                  f"{'floor frac':>10} {'steps/4':>10} {'kcmd frac':>10} {'+steps':>10} {'klippy':>10}  {'step offsets us A|B|Z':<30} wall")
             runs = {}
             for mode in ("none", args.mode):
                 variants = [(mode, cfg)]
@@ -130,7 +140,8 @@ def main(argv=None) -> int:
                     print(f"  {label:<20} {ksp:>9} {fs:>9} {kf:>11} {rt:>8} {lg:>10}  "
                           f"{_pair(r.ideal_um):>11} {_pair(r.floor_um):>11} {_pair(r.klippy_cmd_um):>11} "
                           f"{_pair(r.klippy_cmd_steps_um):>11} {_pair(r.klippy_um):>11}  "
-                          f"{_surv(none, r, 'floor_um'):>10} {_surv(none, r, 'klippy_cmd_um'):>10} "
+                          f"{_surv(none, r, 'floor_um'):>10} {_surv(none, r, 'floor_fine_um'):>10} "
+                          f"{_surv(none, r, 'klippy_cmd_um'):>10} "
                           f"{_surv(none, r, 'klippy_cmd_steps_um'):>10} {_surv(none, r, 'klippy_um'):>10}  "
                           f"{offs:<30} {time.perf_counter() - t0:.0f} s", flush=True)
                     for e in r.errors[:2]:

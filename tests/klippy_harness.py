@@ -386,18 +386,14 @@ def _steps_per_mm(profile) -> tuple[float, float]:
 TRAPQ_PERIOD_S = 1e-5
 
 
-def klippy_command_steps(run: KlippyRun, profile, home_mm=None) -> tuple[np.ndarray, list]:
-    """klippy's commanded motion (its move table, gcode_fbs.firmware.klippy_steps.trapq_positions_mm) at
-    :data:`TRAPQ_PERIOD_S`, and the corexy steps of A, B, Z it makes when stepped exactly (no step
-    compression).  Returns (sample times s, [StepperSteps A, B, Z])."""
-    from gcode_fbs.firmware.klippy_steps import corexy_motor_steps, quantise_steps, trapq_positions_mm  # noqa: PLC0415
+def klippy_command_steps(run: KlippyRun, profile, home_mm=None) -> list:
+    """The corexy steps [A, B, Z] of klippy's commanded motion (its move table) stepped exactly, no step
+    compression (gcode_fbs.firmware.klippy_steps.trapq_steps at :data:`TRAPQ_PERIOD_S`)."""
+    from gcode_fbs.firmware.klippy_steps import trapq_steps  # noqa: PLC0415
 
     home = tuple(profile.home_mm if home_mm is None else home_mm)
-    mv = run.moves
-    t = np.arange(mv[0, 0] - TRAPQ_PERIOD_S, mv[-1, 0] + mv[-1, 1] + 2 * TRAPQ_PERIOD_S, TRAPQ_PERIOD_S)
-    xyz = trapq_positions_mm(mv, t, home)
     spm_xy, spm_z = _steps_per_mm(profile)
-    return t, quantise_steps(t, corexy_motor_steps(xyz, spm_xy, spm_z, home), MCU_CLOCK_HZ)
+    return trapq_steps(run.moves, spm_xy, spm_z, home, period_s=TRAPQ_PERIOD_S, clock_hz=MCU_CLOCK_HZ)
 
 
 def step_span_s(xyz_mm: np.ndarray, profile) -> float:
@@ -481,6 +477,7 @@ class Comparison:
     # with ``decompose=True`` (else None): where klippy's error comes from, each through the plant
     floor_um: dict | None = None            # our command stepped at its half-step crossings (the step floor)
     floor_steps_um: dict | None = None      # the same steps as counts (a staircase)
+    floor_fine_um: dict | None = None       # the step floor with 4x finer motor steps (what the step size costs)
     klippy_cmd_um: dict | None = None       # klippy's commanded motion (its move table), not stepped
     klippy_cmd_steps_um: dict | None = None  # that motion stepped exactly (klippy's steps less step compression)
     step_offsets_us: dict | None = None     # klippy's step instants less the exact ones, per motor (min, mean, max)
@@ -546,13 +543,14 @@ def _decompose(c: Comparison, profile, cmd: np.ndarray, segs: dict, run: KlippyR
     home = tuple(profile.home_mm)
     cross, stair = klipper_step_floor(cmd, profile.sample_period_s, spm_xy, spm_z, home, MCU_CLOCK_HZ)
     c.floor_um, c.floor_steps_um = um(cross), um(stair)
+    c.floor_fine_um = um(klipper_step_floor(cmd, profile.sample_period_s, 4 * spm_xy, 4 * spm_z, home, MCU_CLOCK_HZ)[0])
     if run.moves is None or not run.moves.shape[0]:
         return
     mv = run.moves
     pad = 0.25
     t = sample_times_s(mv[0, 0] - pad, mv[-1, 0] + mv[-1, 1] + pad, profile.sample_period_s)
     c.klippy_cmd_um = um(trapq_positions_mm(mv, t, home))
-    _, exact = klippy_command_steps(run, profile)
+    exact = klippy_command_steps(run, profile)
     ticks = np.round(t * MCU_CLOCK_HZ).astype(np.int64)
     c.klippy_cmd_steps_um = um(decode_corexy(*exact, ticks, spm_xy, spm_z, home)[0])
     by_pin = {s.step_pin: s for s in parse_step_commands(run.dump.splitlines()).values()}

@@ -273,3 +273,29 @@ def klipper_step_floor(xyz_mm: np.ndarray, sample_period_s: float, steps_per_mm_
         xy = corexy_xy_mm(m[:, 0], m[:, 1], steps_per_mm_xy, tuple(home_mm[:2]))
         out.append(np.column_stack([xy, home_mm[2] + m[:, 2] / steps_per_mm_z]))
     return out[0], out[1]
+
+
+def trapq_steps(moves: np.ndarray, steps_per_mm_xy: float, steps_per_mm_z: float, home_mm=(0.0, 0.0, 0.0), *,
+                period_s: float = 1e-5, clock_hz: float = 50e6, chunk: int = 400_000) -> list[StepperSteps]:
+    """The corexy steps (A, B, Z) klippy's commanded motion (its move table, :func:`trapq_positions_mm`)
+    makes when stepped exactly at its half-step crossings (:func:`quantise_steps`, no step compression),
+    the motion evaluated every ``period_s`` from the first move to the last, ``chunk`` samples at a time."""
+    from ..output.steps import StepEncoder  # noqa: PLC0415
+
+    mv = np.asarray(moves, float)
+    t_end = mv[-1, 0] + mv[-1, 1] + 2 * period_s
+    n = int(np.ceil((t_end - mv[0, 0] + period_s) / period_s))
+    enc = StepEncoder(np.ones(3))
+    times: list[list[np.ndarray]] = [[], [], []]
+    dirs: list[list[np.ndarray]] = [[], [], []]
+    for i0 in range(0, n, chunk):
+        t = mv[0, 0] - period_s + period_s * np.arange(i0, min(i0 + chunk, n))
+        u = corexy_motor_steps(trapq_positions_mm(mv, t, home_mm), steps_per_mm_xy, steps_per_mm_z, home_mm)
+        if i0 == 0 and np.any(np.floor(u[0] + 0.5) != 0):
+            raise ValueError("klippy's motion does not start at the home position")
+        ts, ds = enc.push(t, u)
+        for j in range(3):
+            times[j].append(ts[j])
+            dirs[j].append(ds[j])
+    return [StepperSteps(-1, f"m{j}", np.round(np.concatenate(times[j]) * clock_hz).astype(np.int64),
+                         np.concatenate(dirs[j]).astype(np.int8)) for j in range(3)]

@@ -185,30 +185,46 @@ def marlin_speed_and_accel(blocks: MarlinBlocks, limits: MotionLimits,
 
 
 def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_steps_per_segment: int,
-                      kinematics: str = "corexy", *, return_ends: bool = False):
+                      kinematics: str = "corexy", *, ends: str = "crossings", return_ends: bool = False):
     """A sampled command (N, 3) as Marlin's block rules let any G1s carry it: the step floor.
 
-    Each sample is a candidate G1 end, its target rounded to whole steps per axis
-    (``LROUND(pos * steps_per_mm)``, ``_populate_block``); a block is kept where some XYZ
-    motor (COREXY: A = X + Y, B = X - Y) makes at least ``min_steps_per_segment`` steps since
-    the last kept end, as Marlin drops shorter ones and joins their distance to the next.
-    Kept ends are taken greedily, except that a rest (the first of a run of samples where the
-    command stays, and the last sample) is always reached: earlier kept ends within fewer steps
-    of it are given up, so the command stops where the step grid puts it and not short of it.
-    Between kept ends the motion is linear in time (one G1 at one speed, the writer's model of
-    a block); a block from a rest leaves it at the rest's last sample (a G4 before it).
-    E steps are not counted: a block with enough E steps but fewer XYZ ones is timed by |E|
-    (``!XYZ_HAS_ENOUGH_STEPS``), not by its path.  Returns the floor (N, 3); with ``return_ends``
-    also the kept ends' sample indices (K,).
+    Candidate G1 ends are the instants where an axis's command crosses a whole step (``ends=
+    "crossings"``, linear between samples: there that axis's target is exact) and every sample
+    (``ends="samples"`` takes the samples only, as a G1 per sample would).  Each end's target is
+    rounded to whole steps per axis (``LROUND(pos * steps_per_mm)``, ``_populate_block``); a block is
+    kept where some XYZ motor (COREXY: A = X + Y, B = X - Y) makes at least
+    ``min_steps_per_segment`` steps since the last kept end, as Marlin drops shorter ones and
+    joins their distance to the next.  Kept ends are taken greedily, except that a rest (the
+    first of a run of samples where the command stays, and the last sample) is always reached:
+    earlier kept ends within fewer steps of it are given up, so the command stops where the
+    step grid puts it and not short of it.  Between kept ends the motion is linear in time: one
+    block at one speed, whose Bresenham steps (``stepper.cpp``, centred: the k-th of n at
+    (k - 1/2) / n of the block) are its half-step crossings, so the line is what the steps
+    encode, as the Klipper floor's decoding (``klippy_steps.crossing_positions_at``) takes them; a
+    block from a rest leaves it at the rest's last sample (a G4 before it).  Marlin's trapezoid
+    within a block (its acceleration at the block's ends) is left out.  E steps are not counted: a
+    block with enough E steps but fewer XYZ ones is timed by |E| (``!XYZ_HAS_ENOUGH_STEPS``), not by
+    its path.  Returns the floor (N, 3); with ``return_ends`` also the kept ends' times (in
+    samples, fractional) and positions (K, 3).
     """
     if kinematics not in ("corexy", "cartesian"):
         raise ValueError(f"step floor: kinematics {kinematics!r} not modelled (corexy, cartesian)")
+    if ends not in ("crossings", "samples"):
+        raise ValueError(f"step floor: ends {ends!r} (crossings, samples)")
     xyz = np.asarray(xyz_mm, float)
     n = xyz.shape[0]
     if n == 0:
-        return (xyz.copy(), np.zeros(0, np.int64)) if return_ends else xyz.copy()
+        return (xyz.copy(), np.zeros(0), np.zeros((0, 3))) if return_ends else xyz.copy()
     spm = np.asarray(steps_per_mm, float).reshape(3)
-    tgt = _lround(xyz * spm[None, :])
+    q = np.arange(n, dtype=float)
+    cand = q
+    if ends == "crossings" and n > 1:
+        from ..output.steps import joint_trajectory_to_steps  # noqa: PLC0415
+
+        times, _, _ = joint_trajectory_to_steps(q, xyz * spm[None, :] + 0.5, np.ones(3))  # whole-step crossings
+        cand = np.unique(np.concatenate([q, *times]))
+    pos = np.column_stack([np.interp(cand, q, xyz[:, j]) for j in range(3)])
+    tgt = _lround(pos * spm[None, :])
     mot = (np.column_stack([tgt[:, 0] + tgt[:, 1], tgt[:, 0] - tgt[:, 1], tgt[:, 2]]) if kinematics == "corexy"
            else tgt)
     # at rest: the command itself stays (within 1e-9 mm) until the next sample
@@ -216,7 +232,11 @@ def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_ste
     rest = same_next.copy()  # the first sample of a rest, and the last sample
     rest[1:] &= ~same_next[:-1]
     rest[-1] = True
+    on_sample = cand == np.round(cand)
+    rest_c = np.zeros(cand.size, bool)
+    rest_c[on_sample] = rest[cand[on_sample].astype(np.int64)]
     M = mot.tolist()
+    R = rest_c.tolist()
     need = max(int(min_steps_per_segment), 1)
 
     def far(i: int, j: int) -> bool:
@@ -224,26 +244,28 @@ def marlin_step_floor(xyz_mm: np.ndarray, steps_per_mm: Sequence[float], min_ste
         return max(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(a[2] - b[2])) >= need
 
     keep = [0]
-    for k in range(1, n):
-        if rest[k]:
-            if M[k] == M[keep[-1]]:
-                continue
-            while len(keep) > 1 and not far(keep[-1], k):
-                keep.pop()
-            keep.append(k)
+    for k in range(1, cand.size):
+        if R[k]:
+            if M[k] != M[keep[-1]]:
+                while len(keep) > 1 and not far(keep[-1], k):
+                    keep.pop()
+            keep.append(k)  # on the last end's target: no block, a G4 until the rest ends
         elif far(keep[-1], k):
             keep.append(k)
     idx = np.asarray(keep, np.int64)
-    # each block leaves its start at the rest's last sample (a kept end in motion: at once)
+    t_end = cand[idx]
+    # each block leaves its start at once, or from a rest at the rest's last sample
     change = np.concatenate([[0], np.cumsum(~same_next[:-1])])  # index of a run of samples at rest
-    last_of_run = np.searchsorted(change, change, side="right") - 1
-    leave = np.minimum(last_of_run[idx[:-1]], idx[1:] - 1) if idx.size > 1 else np.zeros(0, np.int64)
-    knots_t = np.concatenate([[idx[0]], np.column_stack([leave, idx[1:]]).ravel()]).astype(float)
-    pos = tgt[idx] / spm[None, :]
+    last_of_run = (np.searchsorted(change, change, side="right") - 1).astype(float)
+    t_leave = t_end[:-1].copy()
+    from_rest = rest_c[idx[:-1]]
+    t_leave[from_rest] = last_of_run[t_end[:-1][from_rest].astype(np.int64)]
+    t_leave = np.minimum(t_leave, t_end[1:])
+    knots_t = np.concatenate([t_end[:1], np.column_stack([t_leave, t_end[1:]]).ravel()])
+    end_mm = tgt[idx] / spm[None, :]
     vals = np.empty((2 * idx.size - 1, 3))
-    vals[0] = pos[0]
-    vals[1::2] = pos[:-1]
-    vals[2::2] = pos[1:]
-    q = np.arange(n, dtype=float)
+    vals[0] = end_mm[0]
+    vals[1::2] = end_mm[:-1]
+    vals[2::2] = end_mm[1:]
     out = np.column_stack([np.interp(q, knots_t, vals[:, j]) for j in range(3)])
-    return (out, idx) if return_ends else out
+    return (out, t_end, end_mm) if return_ends else out

@@ -192,7 +192,7 @@ def test_exact_stepping_of_klippys_moves_is_its_steps(harness, cfg, hframe, tmp_
                    "G1 Z0.4 F300\nG1 X3 Y1 Z0.2 F1200\nM400\n")
     run = harness.run_klippy(cfg, src, home_mm=tuple(hframe.home_mm), moves=True)
     assert run.errors == [] and run.moves is not None and run.moves.shape[1] == len(MOVE_COLUMNS)
-    _, exact = harness.klippy_command_steps(run, hframe)
+    exact = harness.klippy_command_steps(run, hframe)
     real = {s.step_pin: s for s in parse_step_commands(run.dump.splitlines()).values()}
     for name, mine in zip("xyz", exact):
         got = real[harness.STEP_PINS[name]]

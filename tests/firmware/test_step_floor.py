@@ -95,7 +95,7 @@ def test_marlin_floor_hand_case():
     # X: 0 -> 1 mm in 10 samples, a rest, back to 0.6 mm; 10 steps/mm, at least 3 steps per block
     x = np.r_[np.linspace(0, 1, 11), np.ones(4), np.linspace(1, 0.6, 5)]
     xyz = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
-    got = marlin_step_floor(xyz, (10, 10, 10), 3, "cartesian")[:, 0]
+    got = marlin_step_floor(xyz, (10, 10, 10), 3, "cartesian", ends="samples")[:, 0]
     # kept ends: samples 0, 3, 6 (3 steps each), the rest at 10 (9 is given up: 1 step short of it), the end 19;
     # the block to 19 leaves the rest at its last sample, 15
     want = np.r_[np.linspace(0, 1, 11), np.ones(5), 0.9, 0.8, 0.7, 0.6]
@@ -103,11 +103,25 @@ def test_marlin_floor_hand_case():
     # a rest at 0.74 mm (7 steps): the kept end at sample 6 (6 steps) is 1 step short of it and given up, so
     # the block from sample 3 runs to the rest, at 7 steps: 0.7 mm
     x = np.r_[np.arange(0, 7) * 0.1, np.full(3, 0.74)]
-    got = marlin_step_floor(np.column_stack([x, 0 * x, 0 * x]), (10, 10, 10), 3, "cartesian")[:, 0]
+    got = marlin_step_floor(np.column_stack([x, 0 * x, 0 * x]), (10, 10, 10), 3, "cartesian", ends="samples")[:, 0]
     np.testing.assert_allclose(got, np.r_[np.arange(0, 7) * 0.1, np.full(3, 0.7)], atol=1e-12)
 
 
-def test_marlin_floor_blocks_obey_the_rule_seeded():
+def test_marlin_floor_ends_at_whole_step_crossings_hand_case():
+    # X 0 -> 0.95 mm within one sample, then at rest; 10 steps/mm, at least 3 steps per block: candidate ends
+    # where X crosses 1..9 steps (at k / 9.5 of the sample) and the samples; kept: 0, 3 and 6 steps, then the
+    # rest (0.95 mm rounds to 10 steps), which gives up the end at 9 steps
+    xyz = np.column_stack([[0.0, 0.95, 0.95], np.zeros(3), np.zeros(3)])
+    out, t_end, end_mm = marlin_step_floor(xyz, (10, 10, 10), 3, "cartesian", return_ends=True)
+    np.testing.assert_allclose(t_end, [0.0, 3 / 9.5, 6 / 9.5, 1.0, 2.0], atol=1e-12)  # 2: the last sample (a G4)
+    np.testing.assert_allclose(end_mm[:, 0], [0.0, 0.3, 0.6, 1.0, 1.0], atol=1e-12)
+    np.testing.assert_allclose(out[:, 0], [0.0, 1.0, 1.0], atol=1e-12)
+    with pytest.raises(ValueError, match="not modelled"):
+        marlin_step_floor(xyz, (10, 10, 10), 3, "delta")
+
+
+@pytest.mark.parametrize("ends", ["crossings", "samples"])
+def test_marlin_floor_blocks_obey_the_rule_seeded(ends):
     rng = np.random.default_rng(6)
     spm = np.array([97.087, 97.087, 800.0])
     for _ in range(5):
@@ -116,17 +130,18 @@ def test_marlin_floor_blocks_obey_the_rule_seeded():
         w = rng.uniform(0.5, 3.0, 2)
         xyz = np.column_stack([20 * np.sin(w[0] * t) ** 2, 5 * np.sin(w[1] * t), np.zeros(n)])
         xyz[2000:2300] = xyz[2000]  # a rest
-        out, ends = marlin_step_floor(xyz, spm, 6, "corexy", return_ends=True)
-        steps = out[ends] * spm
+        out, t_end, end_mm = marlin_step_floor(xyz, spm, 6, "corexy", ends=ends, return_ends=True)
+        steps = end_mm * spm
         np.testing.assert_allclose(steps, np.round(steps), atol=1e-9)  # the kept ends: on the step grid
+        at = np.column_stack([np.interp(t_end, np.arange(n), xyz[:, j]) for j in range(3)])
+        assert np.max(np.abs(steps - at * spm)) <= 0.5 + 1e-9  # the command there, rounded
         mot = np.round(steps)
         mot = np.column_stack([mot[:, 0] + mot[:, 1], mot[:, 0] - mot[:, 1], mot[:, 2]])
         d = np.max(np.abs(np.diff(mot, axis=0)), axis=1)
-        assert np.all(d >= 6)  # every kept block makes at least 6 steps on some motor
+        assert np.all((d >= 6) | (d == 0))  # every block makes at least 6 steps on some motor (0: a rest, a G4)
         rest = np.round(xyz[2000] * spm) / spm
         np.testing.assert_allclose(out[2000:2300], np.repeat(rest[None, :], 300, axis=0), atol=1e-12)  # reached
         np.testing.assert_allclose(out[-1], np.round(xyz[-1] * spm) / spm, atol=1e-12)
-        np.testing.assert_allclose(out[ends], np.round(xyz[ends] * spm) / spm, atol=1e-12)  # the ends: rounded
         # between ends the floor stays within a block of the command on each motor: under 6 steps, half a step of
         # rounding, and one sample's motion (the next end is the first sample 6 steps on)
         def motors(p):
