@@ -108,16 +108,21 @@ def _ideal(profile, src: pathlib.Path, modes: list[str]):
 
 
 def _step_floors(profile, cmd: np.ndarray) -> dict:
-    """The mode's ideal command as each firmware's steps can carry it (the step floor, no G1s written):
-    Marlin: each sample a candidate block, targets rounded to whole steps, blocks of fewer than
+    """The mode's ideal command, clamped onto the travel, as each firmware's steps can carry it (the step
+    floor, no G1s written):
+    Marlin: block ends where an axis crosses a whole step, targets rounded to whole steps, blocks of fewer than
     MIN_STEPS_PER_SEGMENT XYZ motor steps dropped (firmware.marlin_steps.marlin_step_floor); Klipper: each motor
     stepped at its half-step crossings and decoded through them, as klippy's steps are
     (firmware.klippy_steps.klipper_step_floor; corexy only)."""
     from gcode_fbs.firmware.klippy_steps import klipper_step_floor  # noqa: PLC0415
     from gcode_fbs.firmware.marlin import MarlinSettings  # noqa: PLC0415
     from gcode_fbs.firmware.marlin_steps import marlin_step_floor  # noqa: PLC0415
+    from gcode_fbs.safety import clamp_to_travel  # noqa: PLC0415
     from gcode_fbs.simulation.firmware_check import settings_from_profile  # noqa: PLC0415
 
+    # onto the travel as the writer clamps it (safety.guard_chunk): no file can command outside it
+    cmd, _ = clamp_to_travel(cmd, profile.travel_min_mm, profile.travel_max_mm,
+                             epsilon_mm=float(profile.safety.max_correction_mm))
     st = settings_from_profile(profile, "marlin")
     min_steps = int(getattr(profile.firmware, "min_steps_per_segment", MarlinSettings.min_steps_per_segment))
     spm = np.asarray(st["steps_per_mm"], float)
@@ -271,8 +276,8 @@ def main(argv: list[str] | None = None) -> int:
           f"writer tolerance {writer_opts.get('tolerance_mm', profile.writer.tolerance_mm):g} mm, "
           f"cap {writer_opts.get('max_segments_per_s', profile.writer.max_segments_per_s):g} segments/s")
     print("contour error RMS / max, um (ideal = planned trajectory straight into the plant); surviving RMS / max")
-    print("step floor: the mode's ideal command as the firmware's steps carry it, no G1s written (Marlin: whole-step "
-          "targets, blocks of >= MIN_STEPS_PER_SEGMENT motor steps; Klipper: half-step crossings, decoded as "
+    print("step floor: the mode's ideal command (clamped onto the travel) as the firmware's steps carry it, no G1s "
+          "written (Marlin: whole-step targets, blocks of >= MIN_STEPS_PER_SEGMENT motor steps; Klipper: half-step crossings, decoded as "
           "klippy's steps); its fraction is the best any file can keep")
     head = (f"{'sample':<28} {'firmware':<8} {'none ideal':>13} {mode + ' ideal':>18} {'step floor':>13} {'(floor)':>11} "
             f"{'none fw':>13} {mode + ' fw':>15} "

@@ -15,6 +15,8 @@ file's own time (its G1s' times and its G4s: what we planned), the G1s klippy re
 first move, plus any dwell after the last); contour error RMS / max in um through the plant of:
 
 - ideal: our 1 kHz command;
+- clamped: that command clamped onto the travel as the writer clamps it (``safety.clamp_to_travel``:
+  a start at home, on the travel's corner, loses the part of the compensation's lead outside it);
 - floor: that command stepped as Klipper steps a motion (a step at each half-step crossing of each
   motor, ``klippy_steps.klipper_step_floor``) and decoded as klippy's steps are: the best any
   file can do through Klipper's steps (steps/4: the same with 4x finer steps, what the step
@@ -114,8 +116,8 @@ def main(argv=None) -> int:
         for src in samples:
             print(f"\n{src.name}")
             print(f"  {'mode':<20} {'klippy s':>9} {'file s':>9} {'klippy/file':>11} {'re-timed':>8} {'log-span s':>10}  "
-                  f"{'ideal':>11} {'floor':>11} {'kcmd':>11} {'kcmd+steps':>11} {'klippy':>11}  "
-                  f"{'floor frac':>10} {'steps/4':>10} {'kcmd frac':>10} {'+steps':>10} {'klippy':>10}  {'step offsets us A|B|Z':<30} wall")
+                  f"{'ideal':>11} {'clamped':>11} {'floor':>11} {'kcmd':>11} {'kcmd+steps':>11} {'klippy':>11}  "
+                  f"{'clamp frac':>10} {'floor frac':>10} {'steps/4':>10} {'kcmd frac':>10} {'+steps':>10} {'klippy':>10}  {'step offsets us A|B|Z':<30} wall")
             runs = {}
             for mode in ("none", args.mode):
                 variants = [(mode, cfg)]
@@ -138,9 +140,10 @@ def main(argv=None) -> int:
                         (f"{v[0]:.0f}..{v[2]:.0f}" if isinstance(v[0], float) else f"n {v[0]}/{v[1]}")
                         for v in r.step_offsets_us.values())
                     print(f"  {label:<20} {ksp:>9} {fs:>9} {kf:>11} {rt:>8} {lg:>10}  "
-                          f"{_pair(r.ideal_um):>11} {_pair(r.floor_um):>11} {_pair(r.klippy_cmd_um):>11} "
+                          f"{_pair(r.ideal_um):>11} {_pair(r.clamped_um):>11} {_pair(r.floor_um):>11} {_pair(r.klippy_cmd_um):>11} "
                           f"{_pair(r.klippy_cmd_steps_um):>11} {_pair(r.klippy_um):>11}  "
-                          f"{_surv(none, r, 'floor_um'):>10} {_surv(none, r, 'floor_fine_um'):>10} "
+                          f"{_surv(none, r, 'clamped_um'):>10} {_surv(none, r, 'floor_um'):>10} "
+                          f"{_surv(none, r, 'floor_fine_um'):>10} "
                           f"{_surv(none, r, 'klippy_cmd_um'):>10} "
                           f"{_surv(none, r, 'klippy_cmd_steps_um'):>10} {_surv(none, r, 'klippy_um'):>10}  "
                           f"{offs:<30} {time.perf_counter() - t0:.0f} s", flush=True)

@@ -475,7 +475,8 @@ class Comparison:
     step_counts: dict
     timing: MoveTiming | None = None  # each G1's own time against klippy's (None: klippy stopped early)
     # with ``decompose=True`` (else None): where klippy's error comes from, each through the plant
-    floor_um: dict | None = None            # our command stepped at its half-step crossings (the step floor)
+    clamped_um: dict | None = None          # our command clamped to the travel as the writer clamps it, not stepped
+    floor_um: dict | None = None            # that command stepped at its half-step crossings (the step floor)
     floor_steps_um: dict | None = None      # the same steps as counts (a staircase)
     floor_fine_um: dict | None = None       # the step floor with 4x finer motor steps (what the step size costs)
     klippy_cmd_um: dict | None = None       # klippy's commanded motion (its move table), not stepped
@@ -524,6 +525,17 @@ def compare(profile, src, mode: str, cfg, *, workdir=None, decompose: bool = Fal
     return out
 
 
+def travel_clamped(cmd: np.ndarray, profile) -> np.ndarray:
+    """``cmd`` clamped onto the travel where the compensation pushes it past by at most the correction bound, as
+    the pipeline's guard_chunk does before writing (a start at home, on the travel's corner, loses the part of
+    the compensation's lead that lies outside)."""
+    from gcode_fbs.safety import clamp_to_travel  # noqa: PLC0415
+
+    out, _ = clamp_to_travel(cmd, profile.travel_min_mm, profile.travel_max_mm,
+                             epsilon_mm=float(profile.safety.max_correction_mm))
+    return out
+
+
 def _decompose(c: Comparison, profile, cmd: np.ndarray, segs: dict, run: KlippyRun) -> None:
     from gcode_fbs.firmware.klippy_steps import (  # noqa: PLC0415
         decode_corexy,
@@ -541,6 +553,8 @@ def _decompose(c: Comparison, profile, cmd: np.ndarray, segs: dict, run: KlippyR
 
     spm_xy, spm_z = _steps_per_mm(profile)
     home = tuple(profile.home_mm)
+    cmd = travel_clamped(cmd, profile)
+    c.clamped_um = um(cmd)
     cross, stair = klipper_step_floor(cmd, profile.sample_period_s, spm_xy, spm_z, home, MCU_CLOCK_HZ)
     c.floor_um, c.floor_steps_um = um(cross), um(stair)
     c.floor_fine_um = um(klipper_step_floor(cmd, profile.sample_period_s, 4 * spm_xy, 4 * spm_z, home, MCU_CLOCK_HZ)[0])

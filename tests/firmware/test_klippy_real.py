@@ -244,8 +244,9 @@ def results(harness, cfg, hframe, tmp_path_factory):
 
 _SURVIVAL = pytest.mark.xfail(strict=True, reason="the max contour error through klippy's steps on baseline: 13.3 um "
                                                  "(0.78 of the 58.6 um reduction survives; RMS 0.88), 1.3 of the H-frame's "
-                                                 "10.3 um motor steps; the Klipper model without steps keeps 0.95 of it, "
-                                                 "and the Klipper file has no minimum segment (bench_klippy.py)")
+                                                 "10.3 um motor steps; the step floor (our own command stepped as Klipper "
+                                                 "steps, no G1s) keeps 0.88 of the max itself, 0.79..0.93 as the path moves "
+                                                 "by under 1 um on the step grid (bench_klippy.py)")
 CASES = [pytest.param("baseline", "none", id="baseline-none"),
          pytest.param("baseline", "fbs-racking", id="baseline-fbs-racking"),
          pytest.param("highspeed", "none", id="highspeed-none"),
