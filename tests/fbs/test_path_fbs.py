@@ -7,6 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
+from _compensate import zero_band_profile
 
 from gcode_fbs import compensation
 from gcode_fbs.dynamics.lti import CartesianDynamics, DiscreteLTI
@@ -105,17 +106,7 @@ def test_the_command_does_not_depend_on_the_chunking():
 
 
 def _zero_band_profile():
-    from gcode_fbs.profiles.loader import parse_profile  # noqa: PLC0415
-
-    prof = load_profile("cartesian_generic")
-    out = []
-    for line in prof.path.read_text().splitlines():
-        if line.strip().startswith(("freq_tolerance", "damping_scale")):
-            continue
-        out.append(line)
-        if line.startswith("[dynamics."):
-            out += ["freq_tolerance = 0.0", "damping_scale = [1.0, 1.0]"]
-    return parse_profile("\n".join(out) + "\n", prof.path)
+    return zero_band_profile(load_profile("cartesian_generic"))
 
 
 def _compensate(prof, mode, planned, options):

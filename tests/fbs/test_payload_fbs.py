@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from _compensate import zero_band_profile
 
 from gcode_fbs import compensation
 from gcode_fbs.errors import CompensationError
@@ -332,16 +333,7 @@ def test_a_plant_off_by_the_band_stays_within_the_stated_error(prof, tmp_path):
 def test_the_robust_schedule_at_zero_uncertainty_is_the_nominal_one(prof):
     """Every band of zero width: the robust schedule (its corners at ROBUST_WEIGHT) is the nominal one, level by
     level, on a payload ramp through several levels (the same level step)."""
-    from gcode_fbs.profiles.loader import parse_profile
-
-    out = []
-    for line in prof.path.read_text().splitlines():
-        if line.strip().startswith(("freq_tolerance", "damping_scale")):
-            continue
-        out.append(line)
-        if line.startswith("[dynamics."):
-            out += ["freq_tolerance = 0.0", "damping_scale = [1.0, 1.0]"]
-    zero = parse_profile("\n".join(out) + "\n", prof.path)
+    zero = zero_band_profile(prof)
     xyz = _path(4, 12_000)
     pay = np.linspace(0.0, 0.06, xyz.shape[0])
     comp = compensation.build("fbs-payload", zero, {"effort": 0, "freq_step": 0.0025})
