@@ -511,12 +511,10 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     successors is found by pointer doubling (numpy); only those few starts are visited in
     Python, in order.
 
-    The successors are computed for more starts than the walk visits (the 5-hour H-frame print,
-    ``--compensation none``, its first 40 chunks: 689 k starts not direct to the next kept point,
-    142 k of them on the walk), and that is on purpose: on slow motion the walk hops a few samples
-    at a time, and which samples it lands on is known only by walking.  The closure of the
-    successors from the kept and hard samples alone still holds 495 k of them and needs ~22
-    rounds per chunk (829 calls of :func:`_first_reach` instead of 40): 1.21 s CPU against 0.99 s.
+    The successors are computed for more starts than the walk visits, on purpose: on slow
+    motion the walk hops a few samples at a time, and which samples it lands on is known only by
+    walking; the closure from the kept and hard samples alone needs many rounds of
+    :func:`_first_reach` per chunk and measured slower (commit ffbb6a5).
     """
     thr, thr_e = rules.xyz_threshold, rules.e_threshold
     K = np.asarray(keep, dtype=np.int64)
