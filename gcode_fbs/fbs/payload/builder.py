@@ -24,8 +24,7 @@ from typing import Any
 import numpy as np
 
 from ...errors import CompensationError
-from ..builders import ROBUST_WEIGHT as ROBUST_WEIGHT_DEFAULT
-from ..builders import AxesCore, check_options, lti_axes
+from ..builders import ROBUST_WEIGHT as ROBUST_WEIGHT_DEFAULT, AxesCore, check_options, lti_axes
 from ..compensator import FbsCompensator, IdentityMap
 from ..core.settings import SETTING_NAMES
 from .levels import FREQ_STEP, MassLevels
