@@ -32,7 +32,7 @@ its responses once, when a window first sees it as past) and is projected onto t
 columns by correlation (:class:`_CurrentKernels`, the racking x solve's stack): the models'
 past and current columns (7904 x 840 and 7904 x 218 on ``hframe_ender5``) are no longer read
 per window.  Still a weighted solve per window, where the fixed-gain (uniform) solve costs
-two small products: ~4.8x its streaming cost on the tiled high-speed rectangle (was ~8.8x),
+two small products: ~4.8x its streaming cost on the tiled high-speed rectangle,
 and most of a cut PrusaSlicer cube's windows need a Gram and factor of their own (their
 weights rarely repeat): the rows are an option, not ``auto``.
 """
