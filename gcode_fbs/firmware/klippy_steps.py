@@ -200,12 +200,15 @@ def quantise_steps(t_s: np.ndarray, u_steps: np.ndarray, clock_hz: float) -> lis
 
 
 def decode_corexy(a: StepperSteps, b: StepperSteps, z: StepperSteps, ticks: np.ndarray, steps_per_mm_xy: float,
-                  steps_per_mm_z: float, home_mm=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
+                  steps_per_mm_z: float, home_mm=(0.0, 0.0, 0.0),
+                  offset_steps=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     """XYZ (N, 3) at ``ticks`` from corexy steps: through the half-step crossings
-    (:func:`crossing_positions_at`) and as the raw step counts (:func:`step_counts_at`, a staircase)."""
+    (:func:`crossing_positions_at`) and as the raw step counts (:func:`step_counts_at`, a staircase);
+    ``offset_steps`` (A, B, Z) added to the counts (the motors' count at ``home_mm`` when the steps start
+    elsewhere)."""
     out = []
     for fn in (crossing_positions_at, step_counts_at):
-        ua, ub, uz = (np.asarray(fn(s, ticks), float) for s in (a, b, z))
+        ua, ub, uz = (np.asarray(fn(s, ticks), float) + off for s, off in zip((a, b, z), offset_steps))
         xy = corexy_xy_mm(ua, ub, steps_per_mm_xy, tuple(home_mm[:2]))
         out.append(np.column_stack([xy, home_mm[2] + uz / steps_per_mm_z]))
     return out[0], out[1]
@@ -267,12 +270,7 @@ def klipper_step_floor(xyz_mm: np.ndarray, sample_period_s: float, steps_per_mm_
     n0 = np.floor(u[0] + 0.5)
     a, b, z = quantise_steps(t, u - n0, clock_hz)
     ticks = np.round(t * clock_hz).astype(np.int64)
-    out = []
-    for fn in (crossing_positions_at, step_counts_at):
-        m = np.column_stack([np.asarray(fn(s, ticks), float) for s in (a, b, z)]) + n0
-        xy = corexy_xy_mm(m[:, 0], m[:, 1], steps_per_mm_xy, tuple(home_mm[:2]))
-        out.append(np.column_stack([xy, home_mm[2] + m[:, 2] / steps_per_mm_z]))
-    return out[0], out[1]
+    return decode_corexy(a, b, z, ticks, steps_per_mm_xy, steps_per_mm_z, home_mm, offset_steps=n0)
 
 
 def trapq_steps(moves: np.ndarray, steps_per_mm_xy: float, steps_per_mm_z: float, home_mm=(0.0, 0.0, 0.0), *,

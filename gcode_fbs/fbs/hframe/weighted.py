@@ -245,6 +245,18 @@ class WeightedWindowLS:
         return (p, white) if whiten else p
 
 
+def _by_offset(cols: np.ndarray, offset: np.ndarray, span: int) -> np.ndarray:
+    """An LTI operator's columns as one response per row part and sequence: ``cols`` (K, LC, seqs, n) with
+    entry ``[k, r, s, i]`` at offset ``offset[r, i]`` of response ``(k, s)``; returns ``(K, seqs, span)``
+    (equal entries on one offset, as an LTI operator has them: any of them is kept)."""
+    kp, _, seqs, _ = cols.shape
+    h = np.zeros((kp, seqs, span))
+    for k in range(kp):
+        for sq in range(seqs):
+            h[k, sq, offset] = cols[k, :, sq, :]
+    return h
+
+
 class _CurrentKernels:
     """``A^T v`` for an LTI window operator: column ``i`` of row part ``k``, sequence ``s`` is one response
     ``h_ks`` at rows ``r`` by offset ``e = r + (n_C - 1 - i) L`` (Eq. B.2's ``N_C``), so
@@ -268,10 +280,7 @@ class _CurrentKernels:
             return None
         e = np.add.outer(np.arange(lc), (n_c - 1 - np.arange(n_c)) * L)  # (LC, n_C)
         cur = model_rows.reshape(kp, lc, seqs, n_c)
-        h = np.zeros((kp, seqs, lc + (n_c - 1) * L))
-        for k in range(kp):
-            for sq in range(seqs):
-                h[k, sq, e] = cur[k, :, sq, :]
+        h = _by_offset(cur, e, lc + (n_c - 1) * L)
         if not np.array_equal(np.moveaxis(h[:, :, e], 1, 2), cur):
             return None  # not one response per column shifted by L: the plain product
         return cls(h, lc, n_c, L)
@@ -296,12 +305,8 @@ class PastKernels:
         lc = r_all // (m * parts)
         n_p = n_p_all // seqs
         self.m, self.parts, self.seqs, self.L, self.lc, self.n_p = m, parts, seqs, L, lc, n_p
-        g = np.zeros((m * parts, seqs, max(lc + (n_p - 1) * L, 1)))
         d = np.add.outer(np.arange(lc), np.arange(n_p) * L)  # (LC, n_P): the offset of row r, column q
-        pr = past_rows.reshape(m * parts, lc, seqs, n_p)
-        for k in range(m * parts):
-            for sq in range(seqs):
-                g[k, sq, d] = pr[k, :, sq, :]  # equal entries on one offset (an LTI operator): any of them
+        g = _by_offset(past_rows.reshape(m * parts, lc, seqs, n_p), d, max(lc + (n_p - 1) * L, 1))
         # n_P past columns (:func:`~..core.lti.past_count`): coefficient J - 1 - n_P does not reach row 0, so
         # every response ends before the offset n_P L (the columns count only then as a truncated LTI operator)
         self.span = span = max(min(g.shape[-1], n_p * L), 1)
