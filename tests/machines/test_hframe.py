@@ -124,7 +124,7 @@ def test_jacobian_matches_finite_differences(kin):
 
 
 def test_steps_resolution_matches_thesis(profile):
-    # 2 mrad per step through r = 5.15 mm: 20.6 um per step along a belt
+    # 2 mrad per step through r = 5.15 mm: 10.3 um per step along a belt
     k = profile.kinematics
     assert k.pulley_radius_mm / k.steps_per_rad * 1000 == pytest.approx(10.3)
     assert 2e-3 * k.pulley_radius_mm * 1000 == pytest.approx(10.3)  # r * dphi
