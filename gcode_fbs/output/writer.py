@@ -723,8 +723,9 @@ class TimedGcodeWriter:
                     written[k] = False
                     d[k] = 0.0
                     dropped.append(k)
-                elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time
-                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], 0.0)
+                elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time;
+                    # its sub-step E with it (relative E: the next row moves from its point)
+                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
                     wref = list(p)
                     dropped.append(k)
                 else:  # with E steps under the minimum: the G1 stays (its E point), Marlin drops it too and joins

@@ -14,6 +14,7 @@ firmware's rule as the firmware source states it, independently of gcode_fbs.out
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import pathlib
 import re
@@ -567,3 +568,19 @@ def test_a_g1_with_e_steps_but_under_the_minimum_keeps_its_point_and_its_time_go
     # ... and the G1s Marlin runs (the dropped 0.03 mm with the next: 10 mm at its F) and the G4 take the rows' time
     g1_s = checked[0][2] + 10.0 / (float(lines[3].split("F")[1]) / 60.0)
     assert g1_s + 0.03 == pytest.approx(t[-1], abs=0.001)
+
+
+def test_a_kept_row_under_the_minimum_keeps_its_sub_step_e_in_relative_e(tmp_path):
+    """M83: a kept row (a line must run at its point) with E under one step and no XYZ step is written as a G1;
+    its E is written with it, so the file's relative E adds up to the rows' (it was lost: the row's E went into
+    the written position but not into the G1)."""
+    w = _writer(tmp_path)
+    w.state = dataclasses.replace(w.state, absolute_e=False)
+    rows = np.array([[0.0, 0.0, 0.0, 0.0], [10.0, 0.0, 0.0, 0.6], [10.001, 0.0, 0.0, 0.602], [20.0, 0.0, 0.0, 1.0]])
+    t = np.array([0.0, 0.1, 0.11, 0.21])
+    text = w._lines(rows, t, keep_rows=[1]).text().decode()
+    w.abort()
+    e = [float(m) for m in re.findall(r"E(-?[0-9.]+)", text)]
+    assert len(text.splitlines()) == 4  # the move, the kept row's G4 and G1, the last move
+    assert "E0.00200" in text.splitlines()[2]
+    assert sum(e) == pytest.approx(1.0, abs=1e-9)
