@@ -117,6 +117,35 @@ def test_fixed_lever_window_is_the_stacked_least_squares_solve(parts):
     assert np.allclose(got[nup:], ref[nc:nc + nup], atol=1e-7 * scale)
 
 
+@pytest.mark.parametrize("lever", [0.0, 50.0, 400.0])
+def test_recursion_below_agrees_with_the_eigenvalues(parts, lever):
+    """The Gelfand bound's verdict (``recursion_below``) is the eigenvalues' (``recursion_radius() < limit``) on
+    both sides of the radius; the matrix powers it takes are the recursion's: ``T^k`` by ``k`` windows."""
+    x_solver, y_solver, theta_ba, _ = parts
+    st = x_solver.settings
+    ti = truncate_impulse(theta_ba, st.impulse_tolerance)
+    radius = FixedLeverXSolver(x_solver.impulse, ti, y_solver.impulse, st, lever).recursion_radius()
+    assert 0.0 < radius
+    for limit in (0.5 * radius, 0.999 * radius, 1.01 * radius, 1.5 * radius, 0.9, 2.0):
+        fresh = FixedLeverXSolver(x_solver.impulse, ti, y_solver.impulse, st, lever)  # no radius cached
+        assert fresh.recursion_below(limit) == (radius < limit), limit
+    sol = FixedLeverXSolver(x_solver.impulse, ti, y_solver.impulse, st, lever)
+    t, new, size = sol._transition()
+    x = np.eye(2 * size)
+    keep = np.setdiff1d(np.arange(2 * size), new)
+    assert np.array_equal(t[keep].sum(axis=1), np.ones(keep.size))  # every other row: a shift
+    for _ in range(3):
+        x = t @ x
+    # the bound's third power: the same matrix, the rows of T that are not shifts applied to the state
+    y = np.eye(2 * size)
+    for _ in range(3):
+        nxt = np.empty_like(y)
+        nxt[keep] = y[keep + st.update]
+        nxt[new] = t[new] @ y
+        y = nxt
+    assert np.allclose(x, y, rtol=0, atol=1e-12 * np.abs(x).max())
+
+
 def test_fixed_lever_stream_does_not_depend_on_chunking(parts, high_speed):
     x_solver, y_solver, theta_ba, d = parts
     traj, _ = high_speed

@@ -115,6 +115,38 @@ def test_floor_and_full_check_agree_on_a_sweep():
             assert with_floor.violation(c, i0, lambda p=plan: p) == without.violation(c, i0, plan)
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_floor_sub_range_finds_the_first_excess(seed):
+    """A command inside the floor but for a few spikes: the check forms the limits over the spikes' span only
+    (``floor_per_sample``) and finds the same first excess as the full check (or none), for the belt bound and
+    for the held belt bound, whose floor does not hold sample by sample (always checked in full)."""
+    from gcode_fbs.fbs.hframe.weighted import HeldBeltBound  # noqa: PLC0415
+
+    rng = np.random.default_rng(100 + seed)
+    other = SampleLog()
+    other.append(np.cumsum(np.cumsum(rng.standard_normal(5000) * 1e-3)))
+    belt = BeltBound((1.2e4, 1.0e4), (600.0, 500.0), other, DT, reserve=(500.0, 20.0), axis_cap=(1.5e4, 800.0))
+    for bound in (belt, HeldBeltBound(belt, 2), AxisBound(5e3, 300.0)):
+
+        class NoFloor:
+            def __call__(self, i0, i1, b=bound):
+                return b(i0, i1)
+
+        fast, full = EffortLimiter([None], bound, DT), EffortLimiter([None], NoFloor(), DT)
+        found = 0
+        for _ in range(12):
+            i0, n = int(rng.integers(0, 2000)), int(rng.integers(50, 2500))
+            a = rng.uniform(-1, 1, n + 1) * 1e3  # well inside every floor above (mm/s^2)
+            for k in rng.integers(0, n + 1, int(rng.integers(1, 4))):
+                a[k] = rng.choice([-1, 1]) * rng.uniform(0.5, 3.0) * 1.5e4  # spikes around the bounds
+            c = np.concatenate([[0.0], np.cumsum(np.cumsum(a * DT) * DT)])
+            plan = np.cumsum(np.cumsum(rng.uniform(-1, 1, n + 6) * 2e-3))  # samples i0 - 3 .. i0 + n + 2
+            got = fast.violation(c, i0, lambda p=plan: p)
+            assert got == full.violation(c, i0, plan)
+            found += got is not None
+        assert found > 0  # the sweep reaches the sub-range's answer, not only "no excess"
+
+
 def test_axis_floor_is_the_limit():
     assert AxisBound(5e3, 300.0).floor(0, 10) == (5e3, 300.0)
 

@@ -155,6 +155,8 @@ class AxisBound:
     accel_mm_s2: float
     velocity_mm_s: float
 
+    floor_per_sample = True  #: see :meth:`EffortLimiter.violation` (the limits are constants)
+
     def __call__(self, i0: int, i1: int) -> tuple[float, float, float, float]:
         a, v = self.accel_mm_s2, self.velocity_mm_s
         return -a, a, -v, v
@@ -225,7 +227,9 @@ class EffortLimiter:
         velocity at samples ``i0 .. i0 + n - 1`` (``plan``: see :meth:`limits`, or a callable giving it,
         called only if needed).  A bound with ``floor(i0, i1) -> (A, V)`` (scalars: ``|a| <= A`` and
         ``|v| <= V`` lie within its limits at every sample) lets a command inside the floor pass
-        without the limits being formed.
+        without the limits being formed; one whose ``floor_per_sample`` is true (the floor holds at each
+        sample of the range by that sample's own limits) has them formed only from the first to the
+        last sample outside the floor (the same answer: no other sample can break the bound).
         """
         n = c.size - 2
         if n <= 0:
@@ -237,10 +241,28 @@ class EffortLimiter:
             # cheap and exact: a command within the bound's floor everywhere breaks no bound (the widened,
             # slackened limits below are never tighter than it); NaN fails the test and is checked in full
             fa, fv = floor(i0, i0 + n)
-            if np.abs(acc).max() <= fa and np.abs(vel).max() <= fv:
-                return None
+            aa, av = np.abs(acc), np.abs(vel)
+            over = (aa > fa) | (av > fv)  # NaN is never over (nor, below, ever bad)
+            if not over.any():
+                if aa.max() <= fa and av.max() <= fv:
+                    return None
+            elif getattr(self.bound, "floor_per_sample", False):
+                # only a sample outside the floor can break the bound, and the limits are formed sample
+                # by sample: those of the first to the last sample outside it, from that sub-range alone
+                k0 = int(np.argmax(over))
+                k1 = n - int(np.argmax(over[::-1]))
+                if callable(plan):
+                    plan = plan()
+                sub = None if plan is None else plan[k0:k1 + 2 + 2 * PLAN_WINDOW]
+                return self._first_bad(acc[k0:k1], vel[k0:k1], i0 + k0, sub)
         if callable(plan):
             plan = plan()
+        return self._first_bad(acc, vel, i0, plan)
+
+    def _first_bad(self, acc: np.ndarray, vel: np.ndarray, i0: int, plan: np.ndarray | None
+                   ) -> tuple[int, float, float, str] | None:
+        """:meth:`violation`'s check of the rates ``acc``, ``vel`` at samples ``i0 ..`` against :meth:`limits`."""
+        n = acc.size
         a_lo, a_hi, v_lo, v_hi = self.limits(i0, n, plan)
         bad_a = (acc > a_hi + SLACK * np.abs(a_hi) + 1e-6) | (acc < a_lo - SLACK * np.abs(a_lo) - 1e-6)
         bad_v = (vel > v_hi + SLACK * np.abs(v_hi) + 1e-9) | (vel < v_lo - SLACK * np.abs(v_lo) - 1e-9)
@@ -335,6 +357,9 @@ class BeltBound:
     dt_s: float
     reserve: tuple[float, float] = (0.0, 0.0)  #: (accel, velocity) kept back for the other axis
     axis_cap: tuple[float, float] = (np.inf, np.inf)  #: (accel, velocity) bound of the axis itself too
+
+    #: see :meth:`EffortLimiter.violation`: sample i's limits read the other axis at sample i only
+    floor_per_sample = True
 
     def __call__(self, i0: int, i1: int):
         oa, ov = self.other.rates(i0, i1, self.dt_s)

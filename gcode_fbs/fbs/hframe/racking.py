@@ -35,7 +35,6 @@ import time
 
 import numpy as np
 import scipy.linalg
-from scipy.signal import lfilter
 
 from ...errors import CompensationError
 from ..core.bspline import normalized_basis_matrix, uniform_kernel
@@ -45,6 +44,13 @@ from ..core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, past_count,
 from ..core.settings import WindowSettings
 from ..core.stream import WindowStream
 from .xsolve import FixedLeverXSolver, FixedLeverXStream
+
+
+def _lfilter():
+    """``scipy.signal.lfilter``, imported when first filtering (``scipy.signal`` costs ~1 s of import)."""
+    from scipy.signal import lfilter  # noqa: PLC0415
+
+    return lfilter
 
 
 def default_design_lever_mm(pivot_x_mm: float) -> float:
@@ -166,7 +172,7 @@ class DecoupledRackingStream:
                                  weights=weights))
         except CompensationError:  # the window gain check refused it: keep the checked Eq. B.3 solver
             return LtiFbsStream(x_solver, effort=self._limiter(x_solver, self.effort, "x"))
-        if sol.recursion_radius() >= STABLE_RADIUS:
+        if not sol.recursion_below(STABLE_RADIUS):
             return LtiFbsStream(x_solver, effort=self._limiter(x_solver, self.effort, "x"))
         self.x_solve = "C.3 at the design lever"
 
@@ -186,6 +192,7 @@ class DecoupledRackingStream:
 
     def _theta(self, cx: np.ndarray, keep: bool = True) -> np.ndarray:
         """The racking angle ``Gxθ x_dm`` the x command ``cx`` causes (the model set's weighted mean if robust)."""
+        lfilter = _lfilter()
         if self._theta_models is None:
             theta, zi = lfilter(self._b, self._a, cx, zi=self._zi)
             if keep:
@@ -194,7 +201,8 @@ class DecoupledRackingStream:
         theta = np.zeros(cx.size)
         for i, (b, a, w) in enumerate(self._theta_models):
             t, zi = lfilter(b, a, cx, zi=self._zis[i])
-            theta += w * t
+            t *= w  # theta += w t, in place (the same operations: no temporaries over the chunk)
+            theta += t
             if keep:
                 self._zis[i] = zi
         return theta
@@ -215,7 +223,7 @@ class DecoupledRackingStream:
             if self._cx_ba is not None:
                 # y follows the x error the committed x command leaves (nominal Gxx): the contour form's
                 # best y error given x's (Eq. 2.23's target moved by c e_x)
-                x_out, self._cx_zi = lfilter(self._cx_ba[0], self._cx_ba[1], cx, zi=self._cx_zi)
+                x_out, self._cx_zi = _lfilter()(self._cx_ba[0], self._cx_ba[1], cx, zi=self._cx_zi)
                 c, self._c_pending = self._c_pending[:k], self._c_pending[k:]
                 xd, self._xd_pending = self._xd_pending[:k], self._xd_pending[k:]
                 target = target + c * (x_out - xd)
@@ -355,7 +363,7 @@ class CoupledRackingStream(WindowStream):
 
 def _filter_columns(ba, n_mat: np.ndarray) -> np.ndarray:
     b, a = ba
-    return lfilter(np.atleast_1d(b), np.atleast_1d(a), n_mat, axis=0)  # G N (lifted product, App. A)
+    return _lfilter()(np.atleast_1d(b), np.atleast_1d(a), n_mat, axis=0)  # G N (lifted product, App. A)
 
 
 def racking_full(gxx_ba, gxtheta_ba, gyy_ba, x_dev: np.ndarray, y_dev: np.ndarray, lever_mm: np.ndarray,

@@ -520,6 +520,9 @@ class HeldBeltBound:
     step lands within a sample); an x command bounded against the planned y of its own sample only can then
     leave y no room where y's plan steps (a corner where x stops as y starts: a belt at 1.1x its limit)."""
 
+    #: the inner bound's floor reads the other axis over the range, these limits past it (the shifts)
+    floor_per_sample = False
+
     def __init__(self, bound, width: int):
         self._bound, self._width = bound, int(width)
 

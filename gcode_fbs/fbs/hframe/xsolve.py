@@ -134,12 +134,11 @@ class FixedLeverXSolver:
             cached = self._radius = self._recursion_radius()
         return cached
 
-    def _recursion_radius(self) -> float:
+    def _transition(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """The window-to-window map ``T`` of the state (the last ``size`` x coefficients then the last ``size``
+        y coefficients, oldest first), the rows of ``T`` that are not a shift, and ``size``."""
         nup, n_p = self.settings.update, self.n_past
-        if n_p == 0:
-            return 0.0
         size = max(n_p, nup)
-        # state: the last `size` x coefficients then the last `size` y coefficients, oldest first
         t = np.zeros((2 * size, 2 * size))
         for ax in (0, 1):
             o = ax * size
@@ -148,7 +147,37 @@ class FixedLeverXSolver:
             g = slice(ax * nup, (ax + 1) * nup)
             t[rows, size - n_p:size] = -self.past_gain_x[g]
             t[rows, 2 * size - n_p:2 * size] = -self.past_gain_y[g]
-        return float(np.abs(np.linalg.eigvals(t)).max())
+        new = np.r_[size - nup:size, 2 * size - nup:2 * size]
+        return t, new, size
+
+    def _recursion_radius(self) -> float:
+        if self.n_past == 0:
+            return 0.0
+        return float(np.abs(np.linalg.eigvals(self._transition()[0])).max())
+
+    def recursion_below(self, limit: float, max_windows: int = 64) -> bool:
+        """Whether :meth:`recursion_radius` is below ``limit``, the eigenvalues of ``T`` only if needed.
+
+        ``rho(T) <= ||T^k||^(1/k)`` for every ``k`` (Gelfand's formula; the Frobenius norm bounds the
+        spectral one): ``T^k`` by ``k`` windows of the recursion (``T`` is a shift but for its ``2 n_up``
+        new rows), tested every 8 windows, usually settles it (``hframe_ender5``: radius 0.30, the bound
+        0.74 at ``k = 16``, in ~0.1 s where the eigenvalues of the 840 x 840 ``T`` take ~0.8 s)."""
+        cached = getattr(self, "_radius", None)
+        if cached is not None or self.n_past == 0:
+            return self.recursion_radius() < limit
+        t, new, size = self._transition()
+        nup = self.settings.update
+        keep = np.r_[0:size - nup, size:2 * size - nup]  # the shifted rows, from rows nup later
+        dense = t[new]
+        x = np.eye(2 * size)
+        for k in range(1, max_windows + 1):
+            nxt = np.empty_like(x)
+            nxt[keep] = x[keep + nup]
+            nxt[new] = dense @ x
+            x = nxt
+            if k % 8 == 0 and np.linalg.norm(x) < limit ** k:
+                return True
+        return self.recursion_radius() < limit
 
 
 class _WindowStack:
