@@ -62,6 +62,8 @@ class GridWindows:
                                                       writeable=False)
         self._hank = np.empty((n, 3 * (LC + 1)))  # the correlation's rows, contiguous (a copy of _xhank per window)
         self._hank3 = self._hank.reshape(n, 3, LC + 1)
+        self._nt2 = np.empty((n, 3))  # the correlation's product, then N^T q: (c, i)
+        self._nt = self._nt2.reshape(-1)
         self._switching = self.mode in ("lpv-switch", "lpv")
         adv = self.geom.advance
         if self._nf:  # zeta += sum_k lam_e^(adv-1-k) v[K + k]: (Re, Im) rows per carriage, columns (k, i)
@@ -168,7 +170,9 @@ class GridWindows:
                 prep.pop(key, None)
             prep["Fw"], prep["K"] = Fw[w], K
             prep["groups"] = self._state_tables(models, w, stacked)
-            out.append((self._nominal_tables(models, w), prep))
+            tab = self._nominal_tables(models, w)
+            self._grid_buffers(prep, tab)
+            out.append((tab, prep))
         return out
 
     def _tail_responses(self, d: dict, out: np.ndarray | None = None) -> np.ndarray:
@@ -250,52 +254,73 @@ class GridWindows:
         return {"B6": B6, "bfix": np.ascontiguousarray(b[:nf]), "cm": cm, "lam_adv": padv[:, adv].copy(), "R": R}
 
     # ---- one window --------------------------------------------------------------------------
+    def _grid_buffers(self, prep: dict, tab: dict) -> None:
+        """A grid point's window buffers (one grid point's windows run one after another): ``v`` (``K``'s
+        columns, module doc) with each group's modal-state views into it and the tail's, the switching
+        compensation's ``u`` (this window's boundary state) and ``up`` (the previous window's, carried)."""
+        K = prep["K"]
+        v = prep["v"] = np.empty(K.shape[1])
+        nf, m = self._nf, self._m
+        col, groups = 0, []
+        for M, R, bfix, wgtT, pwf, bg in prep["groups"]:
+            z = v[col:col + 2 * M * R].view(complex).reshape(M, R)
+            groups.append((M, R, bfix, wgtT, pwf, bg, z[:, :nf], z[:, nf:]))
+            col += 2 * M * R
+        prep["groups"] = groups
+        prep["v_tail"] = v[col:col + 3 * m].reshape(m, 3)
+        prep["v_r"] = v[col + 3 * m:]
+        R0 = tab["R"]
+        tab["u"], tab["up"] = np.empty(2 * R0 + 3), np.empty(2 * R0 + 3)
+
     def _solve_grid_window(self, tab: dict, prep: dict) -> None:
         """One window on its grid point's operators (module doc).  The committed samples are computed into
         the command history's free rows (``_cmd[hi:]``, beyond ``K``: scratch until :meth:`_advance`), so the
-        effort check reads them with the two samples before as one view."""
+        effort check reads them with the two samples before as one view.  The vectors of the window live
+        in the grid point's buffers (:meth:`_grid_buffers`): the same operations as on fresh arrays."""
         LC, L, J, m, nf, nup = self._LC, self._L, self._J, self._m, self._nf, self._nup
         k0 = J * L + self.row0
         i0 = k0 - self._x0
         self._xpad[:, 1:LC + 1] = self._x[i0:i0 + LC, :3].T
         np.copyto(self._hank3, self._xhank)
-        nt = (self._hank @ prep["Fw"]).ravel()  # (sum_k w_k^2 N_k)^T x_d, (c, i)
+        np.matmul(self._hank, prep["Fw"], out=self._nt2)
+        nt = self._nt  # (sum_k w_k^2 N_k)^T x_d, (c, i): _nt2 flat
         K = prep["K"]
-        v = np.empty(K.shape[1])
+        v = prep["v"]
         # modal states at the window start (_modal_past's history sums), as (Re, Im) pairs in v
         cmd = self._cmd
         hi = self._K - self._c0
         H = cmd[hi - self._n_taps:hi].reshape(self._nblk, self._blk * 3)
         last = cmd[hi - 1]
         zeta = self._zeta
-        col = 0
-        for M, R, bfix, wgtT, pwf, bg in prep["groups"]:
-            z = v[col:col + 2 * M * R].view(complex).reshape(M, R)
+        for M, R, bfix, wgtT, pwf, bg, zf, zm in prep["groups"]:
             if nf:
-                z[:, :nf] = bfix @ zeta
+                np.matmul(bfix, zeta, out=zf)
             U = (H @ wgtT).view(complex)  # (nb, M R_m): sum_q H[a, q] lam_r^(B-1-b) b[r, i], q = (b, i)
-            z[:, nf:] = (_ADD(U * pwf, axis=0) + bg @ last).reshape(M, R - nf)
-            col += 2 * M * R
+            np.multiply(U, pwf, out=U)
+            s = _ADD(U, axis=0)
+            s += bg @ last
+            zm[...] = s.reshape(M, R - nf)
         c = self._c  # the coefficient buffer: coefficient j at row j + o - J (WindowStream._coef)
         o = J + self._pad - self._coff
         cp = c[o - m:o]
-        v[col:col + 3 * m] = cp.ravel()
-        col += 3 * m
+        prep["v_tail"][...] = cp
         tail = self._tail_mat @ cp
         R0 = tab["R"]
-        if col < v.size:  # the switching compensation's boundary mismatch r (Eq. 4.10)
+        r = prep["v_r"]
+        if r.size:  # the switching compensation's boundary mismatch r (Eq. 4.10)
             prev = self._prev
             if prev is None:
-                v[col:] = 0.0
+                r[...] = 0.0
             else:
                 t0 = tail[0]
-                u = np.concatenate((v[:2 * R0], t0))
+                u = tab["u"]
+                u[:2 * R0] = v[:2 * R0]
+                u[2 * R0:] = t0
+                up = prev["up"]  # (the previous model's state, carried over its window's samples)
+                R1 = prev["R"]
                 if nf:
-                    zp = np.concatenate((prev["bfix"] @ zeta, prev["zm"]))
-                else:
-                    zp = prev["zm"]
-                up = np.concatenate((zp.view(float), t0))
-                r = v[col:]
+                    np.matmul(prev["bfix"], zeta, out=up[:2 * nf].view(complex))
+                up[2 * R1:] = t0
                 np.subtract(prev["B6"] @ up, tab["B6"] @ u, out=r)
                 r0, r1, r2 = r[:3].tolist()
                 self.switch_mismatch_mm.append(max(abs(r0), abs(r1), abs(r2)))
@@ -312,11 +337,14 @@ class GridWindows:
             # outside the floors: the full check and the effort ladder (BoundedWindows._bounded)
             p, new[...] = self._bounded(p, prep, nt, tail, k0)
         # carry the states over the committed samples: zeta exactly; the nominal's mechanical state for the
-        # next window's switching compensation (z <- lam^n z + sum_k lam^(n-1-k) b v[K + k], as _commit)
+        # next window's switching compensation (z <- lam^n z + sum_k lam^(n-1-k) b v[K + k], as _commit),
+        # into this grid point's ``up``
         dz = (tab["cm"] @ new.ravel()).view(complex)
         if nf:
             self._zeta = self._lam_e_adv * zeta + dz[:3]
         if self._switching:
-            zm = v[2 * nf:2 * R0].view(complex)  # the nominal's mechanical modes (the first group's first model)
-            self._prev = dict(tab, zm=tab["lam_adv"] * zm + dz[3 if nf else 0:])
+            zc = tab["up"][2 * nf:2 * R0].view(complex)
+            np.multiply(tab["lam_adv"], v[2 * nf:2 * R0].view(complex), out=zc)  # the nominal's mechanical modes
+            np.add(zc, dz[3 if nf else 0:], out=zc)
+            self._prev = tab
         self._advance(n)
