@@ -166,34 +166,56 @@ class DeltaKinematics:
         """
         qq, single = as_points(q, "q")
         t = self.towers_xy_mm
+        n = qq.shape[0]
         w = [qq[:, i] - self.effector_height_mm for i in range(3)]  # sphere centres (i_x, i_y, w_i), by column
         # Differences of the sphere equations are linear: (t_i - t_A) . (x, y) = (k_i - k_A)/2 - (w_i - w_A) z
         # with k_i = |t_i|^2 + w_i^2 (i = B, C); solve for (x, y) = e + f z, then sphere A is a quadratic in z.
+        # (Evaluated in place, in the order of operations of the expressions in the comments.)
         dt = t[1:] - t[0]
         minv = np.linalg.inv(dt)  # constant 2x2 (the columns are not collinear)
         t2 = np.einsum("ij,ij->i", t, t)
-        ww = [wi * wi for wi in w]
+        w0 = w[0]
+        ww0 = w0 * w0
         dt2 = t2[1:] - t2[0]
-        g = np.empty((qq.shape[0], 2))  # (N, 2), filled by column (the same operations as on the array)
-        dw = np.empty((qq.shape[0], 2))
-        for j in range(2):
-            g[:, j] = 0.5 * (dt2[j] + (ww[j + 1] - ww[0]))
-            dw[:, j] = w[j + 1] - w[0]
+        g = np.empty((n, 2))  # (N, 2), filled by column (the same operations as on the array)
+        dw = np.empty((n, 2))
+        tmp = np.empty(n)
+        for j in range(2):  # g = 0.5 (dt2 + (w_j^2 - w_A^2)), dw = w_j - w_A
+            np.multiply(w[j + 1], w[j + 1], out=tmp)
+            np.subtract(tmp, ww0, out=tmp)
+            np.add(dt2[j], tmp, out=tmp)
+            np.multiply(0.5, tmp, out=g[:, j])
+            np.subtract(w[j + 1], w0, out=dw[:, j])
         e = g @ minv.T
-        f = -(dw @ minv.T)
+        f = dw @ minv.T
+        np.negative(f, out=f)  # f = -(dw minv^T)
         ux, uy = e[:, 0] - t[0, 0], e[:, 1] - t[0, 1]
         fx, fy = f[:, 0], f[:, 1]
-        w0 = w[0]
-        a = fx * fx + fy * fy + 1.0
-        b = 2.0 * (ux * fx + uy * fy - w0)
-        c = ux * ux + uy * uy + w0 * w0 - self.arm_length_mm ** 2
+        a = np.multiply(fx, fx)  # a = fx fx + fy fy + 1
+        np.add(a, np.multiply(fy, fy, out=tmp), out=a)
+        np.add(a, 1.0, out=a)
+        b = np.multiply(ux, fx)  # b = 2 (ux fx + uy fy - w0)
+        np.add(b, np.multiply(uy, fy, out=tmp), out=b)
+        np.subtract(b, w0, out=b)
+        np.multiply(2.0, b, out=b)
+        c = np.multiply(ux, ux, out=ux)  # c = ux ux + uy uy + w0 w0 - L^2
+        np.add(c, np.multiply(uy, uy, out=uy), out=c)
+        np.add(c, ww0, out=c)
+        np.subtract(c, self.arm_length_mm ** 2, out=c)
         with np.errstate(invalid="ignore", divide="ignore"):
-            sq = np.sqrt(b * b - 4.0 * a * c)  # NaN where the spheres do not meet
-            h = -0.5 * (b + np.copysign(sq, b))  # the stable pair of roots: h / a and c / h
-            z = np.minimum(h / a, c / h)  # the nozzle hangs below the carriages: the lower intersection
-        out = np.empty((qq.shape[0], 3))
-        out[:, 0] = e[:, 0] + fx * z
-        out[:, 1] = e[:, 1] + fy * z
+            sq = np.multiply(b, b, out=ww0)  # sqrt(b b - 4 a c): NaN where the spheres do not meet
+            np.multiply(4.0, a, out=tmp)
+            np.multiply(tmp, c, out=tmp)
+            np.subtract(sq, tmp, out=sq)
+            np.sqrt(sq, out=sq)
+            h = np.copysign(sq, b, out=sq)  # h = -0.5 (b + copysign(sq, b)): the stable pair of roots h / a, c / h
+            np.add(b, h, out=h)
+            np.multiply(-0.5, h, out=h)
+            z = np.divide(h, a, out=a)
+            np.minimum(z, np.divide(c, h, out=c), out=z)  # the nozzle hangs below the carriages: the lower intersection
+        out = np.empty((n, 3))
+        np.add(e[:, 0], np.multiply(fx, z, out=tmp), out=out[:, 0])
+        np.add(e[:, 1], np.multiply(fy, z, out=tmp), out=out[:, 1])
         out[:, 2] = z
         return out[0] if single else out
 
