@@ -163,20 +163,18 @@ class BoundedWindows:
         per sample; ``_thr_one``: the pair of floats when every carriage has the same).  The second difference in the order of operations of the limiter's
         (``c[2:] - 2 c[1:-1] + c[:-2]``); NaN fails.  With one floor for all carriages (the usual case)
         the test is on the extremes of the whole array (a comparison broadcast over 3 columns is slow)."""
-        n = c.shape[0] - 2
-        buf = np.empty((2, n) + c.shape[1:])
-        d2, d = buf[0], buf[1]
-        np.multiply(c[1:-1], 2.0, out=d2)
+        d2 = c[1:-1] * 2.0
         np.subtract(c[2:], d2, out=d2)
         np.add(d2, c[:-2], out=d2)
-        np.subtract(c[2:], c[1:-1], out=d)
-        np.abs(buf, out=buf)  # max |x| <= a: max x <= a and -min x <= a (NaN fails either way)
         one = self._thr_one
         if one is not None:
             a, v = one
-            mx = _MAX(buf, axis=(1, 2)).tolist()
-            return mx[0] <= a and mx[1] <= v
-        return bool((d2 <= self._thr_a).all() and (d <= self._thr_v).all())
+            if not (_MAX(d2, axis=None) <= a and -_MIN(d2, axis=None) <= a):
+                return False
+            d = c[2:] - c[1:-1]
+            return bool(_MAX(d, axis=None) <= v and -_MIN(d, axis=None) <= v)
+        d = c[2:] - c[1:-1]
+        return bool((np.abs(d2) <= self._thr_a).all() and (np.abs(d) <= self._thr_v).all())
 
     def _excess(self, new: np.ndarray) -> float:
         """The largest |rate| / bound of the samples ``new`` would commit (0 within the bound)."""
