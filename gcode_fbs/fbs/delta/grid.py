@@ -64,6 +64,8 @@ class GridWindows:
         self._hank3 = self._hank.reshape(n, 3, LC + 1)
         self._nt2 = np.empty((n, 3))  # the correlation's product, then N^T q: (c, i)
         self._nt = self._nt2.reshape(-1)
+        self._tail_buf = np.empty(self._tail_mat.shape[:1] + (3,))  # the committed coefficients' tail
+        self._tail0 = self._tail_buf[0]
         self._switching = self.mode in ("lpv-switch", "lpv")
         adv = self.geom.advance
         if self._nf:  # zeta += sum_k lam_e^(adv-1-k) v[K + k]: (Re, Im) rows per carriage, columns (k, i)
@@ -270,7 +272,12 @@ class GridWindows:
         prep["v_tail"] = v[col:col + 3 * m].reshape(m, 3)
         prep["v_r"] = v[col + 3 * m:]
         R0 = tab["R"]
-        tab["u"], tab["up"] = np.empty(2 * R0 + 3), np.empty(2 * R0 + 3)
+        prep["v_nom"], prep["v_zm"] = v[:2 * R0], v[2 * nf:2 * R0].view(complex)  # the nominal's state
+        u, up = np.empty(2 * R0 + 3), np.empty(2 * R0 + 3)
+        tab["u"], tab["u_z"], tab["u_t"] = u, u[:2 * R0], u[2 * R0:]
+        tab["up"], tab["up_zf"], tab["up_zm"], tab["up_t"] = up, up[:2 * nf].view(complex), up[2 * nf:2 * R0].view(complex), up[2 * R0:]
+        dz = tab["dz"] = np.empty(tab["cm"].shape[0])  # the carry: zeta's (3 complex, if nf), then the nominal's
+        tab["dz_e"], tab["dz_m"] = dz.view(complex)[:3 if nf else 0], dz.view(complex)[3 if nf else 0:]
 
     def _solve_grid_window(self, tab: dict, prep: dict) -> None:
         """One window on its grid point's operators (module doc).  The committed samples are computed into
@@ -304,24 +311,21 @@ class GridWindows:
         o = J + self._pad - self._coff
         cp = c[o - m:o]
         prep["v_tail"][...] = cp
-        tail = self._tail_mat @ cp
-        R0 = tab["R"]
+        tail = np.matmul(self._tail_mat, cp, out=self._tail_buf)
         r = prep["v_r"]
         if r.size:  # the switching compensation's boundary mismatch r (Eq. 4.10)
             prev = self._prev
             if prev is None:
                 r[...] = 0.0
             else:
-                t0 = tail[0]
-                u = tab["u"]
-                u[:2 * R0] = v[:2 * R0]
-                u[2 * R0:] = t0
-                up = prev["up"]  # (the previous model's state, carried over its window's samples)
-                R1 = prev["R"]
+                t0 = self._tail0
+                tab["u_z"][...] = prep["v_nom"]
+                tab["u_t"][...] = t0
+                # the previous model's state: its mechanical part carried over its window's samples
                 if nf:
-                    np.matmul(prev["bfix"], zeta, out=up[:2 * nf].view(complex))
-                up[2 * R1:] = t0
-                np.subtract(prev["B6"] @ up, tab["B6"] @ u, out=r)
+                    np.matmul(prev["bfix"], zeta, out=prev["up_zf"])
+                prev["up_t"][...] = t0
+                np.subtract(prev["B6"] @ prev["up"], tab["B6"] @ tab["u"], out=r)
                 r0, r1, r2 = r[:3].tolist()
                 self.switch_mismatch_mm.append(max(abs(r0), abs(r1), abs(r2)))
         nt += K @ v
@@ -339,12 +343,13 @@ class GridWindows:
         # carry the states over the committed samples: zeta exactly; the nominal's mechanical state for the
         # next window's switching compensation (z <- lam^n z + sum_k lam^(n-1-k) b v[K + k], as _commit),
         # into this grid point's ``up``
-        dz = (tab["cm"] @ new.ravel()).view(complex)
+        np.matmul(tab["cm"], new.ravel(), out=tab["dz"])
         if nf:
-            self._zeta = self._lam_e_adv * zeta + dz[:3]
+            np.multiply(self._lam_e_adv, zeta, out=zeta)
+            np.add(zeta, tab["dz_e"], out=zeta)
         if self._switching:
-            zc = tab["up"][2 * nf:2 * R0].view(complex)
-            np.multiply(tab["lam_adv"], v[2 * nf:2 * R0].view(complex), out=zc)  # the nominal's mechanical modes
-            np.add(zc, dz[3 if nf else 0:], out=zc)
+            zc = tab["up_zm"]
+            np.multiply(tab["lam_adv"], prep["v_zm"], out=zc)  # the nominal's mechanical modes
+            np.add(zc, tab["dz_m"], out=zc)
             self._prev = tab
         self._advance(n)
