@@ -197,16 +197,20 @@ class GridWindows:
             psi = out.reshape(W, LC, 3, m, 3)
             psi[:, 0] = -0.0  # np.negative of the zeros of row 0
         # one model at a time, in a buffer that stays in cache (the batch's (W, R, L_C, m) products were
-        # tens of MB of fresh memory per batch); per model the same products and the same matrix product
-        A = np.empty((R, LC - 1, m), dtype=complex)
+        # tens of MB of fresh memory per batch); per model the same products and the same matrix product.
+        # The buffer is laid out (R, j, rho) (rho - 1 the contiguous axis: the broadcast of C's last row runs
+        # along it); the matrix product's columns are then (j, rho), each the same sum over the modes
+        A = np.empty((R, m, LC - 1), dtype=complex)
         Aw = A.reshape(R, -1)
+        prows = d["prow_r"][:, :, :LC - 1] + 1j * d["prow_i"][:, :, :LC - 1]  # lam^(rho-1), rho = 1 .. L_C - 1
+        Ct = C.transpose(0, 1, 3, 2)  # (W, R, j, s)
         for w in range(W):
-            prow = d["prow_r"][w, :, :LC - 1] + 1j * d["prow_i"][w, :, :LC - 1]  # lam^(rho-1), rho = 1 .. L_C - 1
-            # (R, rho - 1, j): C's index min(rho, ns) - 1 is rho - 1 up to ns, then ns - 1 (no gathered copy of C)
-            np.multiply(prow[:, :ns, None], C[w], out=A[:, :ns])
-            np.multiply(prow[:, ns:, None], C[w, :, ns - 1:ns], out=A[:, ns:])
+            prow = prows[w]
+            # (R, j, rho - 1): C's index min(rho, ns) - 1 is rho - 1 up to ns, then ns - 1 (no gathered copy of C)
+            np.multiply(prow[:, None, :ns], Ct[w], out=A[:, :, :ns])
+            np.multiply(prow[:, None, ns:], C[w, :, ns - 1, :, None], out=A[:, :, ns:])
             x = ct[w].real @ Aw.real - ct[w].imag @ Aw.imag
-            xt = x.reshape(3, 3, LC - 1, m).transpose(2, 0, 3, 1)
+            xt = x.reshape(3, 3, m, LC - 1).transpose(3, 0, 2, 1)
             if out is None:
                 psi[w, 1:] = xt
             else:
