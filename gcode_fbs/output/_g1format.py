@@ -95,68 +95,38 @@ def _fracs_u64(decimals: int, suffix: bytes) -> np.ndarray:
     return tbl
 
 
-#: (decimals, head table sizes) -> the ten tables of :func:`_packed` one after another, and each one's offset
-_packed_joined: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
-def _joined_tables(decimals: tuple, tops: list[int]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """The head and fraction tables of X, Y, Z, E, F (uint64) in one array, so that one gather fills all ten
-    fields of a record: ``(table, head offsets (5,), fraction offsets (5,), minus offsets (5,))`` (a minus
-    sign's head is ``size`` rows after its plus; a skipped field is not looked up: it is zeroed after)."""
-    heads = [_heads_u64(" " + _AXES[c] if c < 4 else " F", tops[c]) for c in range(5)]
-    key = (decimals, tuple(h.shape[0] for h in heads))
-    hit = _packed_joined.get(key)
-    if hit is not None:
-        return hit
-    parts, h_off, f_off, at = [], [], [], 0
-    for c in range(5):
-        fr = _fracs_u64(decimals[c], b"\n" if c == 4 else b"")
-        h_off.append(at)
-        f_off.append(at + heads[c].shape[0])
-        at += heads[c].shape[0] + fr.shape[0]
-        parts += [heads[c], fr]
-    half = np.array([(h.shape[0] - 1) // 2 for h in heads], dtype=np.intp)
-    if len(_packed_joined) > 16:  # the head tables grow with the largest integer part: a few keys per run
-        _packed_joined.clear()
-    hit = (np.concatenate(parts), np.array(h_off, dtype=np.intp), np.array(f_off, dtype=np.intp), half)
-    _packed_joined[key] = hit
-    return hit
-
-
 def _packed(vals: np.ndarray, changed: np.ndarray, decimals: tuple, live: np.ndarray) -> np.ndarray | None:
     """The (n, 11) uint64 records of the lines (NUL-padded fields: G1, then head and fraction of
-    X, Y, Z, E, F), or None when an integer part is 2**16 or more (or a field would not fit).
-
-    All five columns at once: the same elementwise arithmetic per value as column by column (scale,
-    round, split), the ten fields gathered from one joined table (:func:`_joined_tables`) in one
-    ``take``, the fields of the axes not written zeroed by a multiply."""
+    X, Y, Z, E, F), or None when an integer part is 2**16 or more (or a field would not fit)."""
     n = vals.shape[0]
-    scale = np.array([10.0 ** d for d in decimals])
-    if any(1 + decimals[c] + (c == 4) > 8 for c in range(5)):
-        return None
-    k = np.multiply(vals, scale)
-    np.rint(k, out=k)  # the count of the last decimal, as :func:`_indices` rounds it
-    a = np.abs(k)
-    top = a.max(axis=0, initial=0.0)
-    if not (top < _PACKED_MAX * scale).all():
-        return None
-    ip = np.divide(a, scale)
-    np.floor(ip, out=ip)  # exact: a < 2**16 * scale, so a / scale is far from the next integer
-    fp = np.multiply(ip, scale)
-    np.subtract(a, fp, out=fp)
-    table, h_off, f_off, half = _joined_tables(decimals, [int(x) + 1 for x in np.floor(top / scale).tolist()])
-    idx = np.empty((n, 5, 2), dtype=np.intp)
-    np.add(ip, h_off, out=idx[:, :, 0], casting="unsafe")  # ip, fp are whole numbers: the cast is exact
-    neg = k < 0
-    if neg.any():
-        idx[:, :, 0] += neg * half
-    np.add(fp, f_off, out=idx[:, :, 1], casting="unsafe")
+    counts = []
+    for c in range(5):
+        scale = 10.0 ** decimals[c]
+        k = np.rint(vals[:, c] * scale)  # the count of the last decimal, as :func:`_indices` rounds it
+        a = np.abs(k)
+        top = float(a.max(initial=0.0))
+        if not top < _PACKED_MAX * scale or 1 + decimals[c] + (c == 4) > 8:
+            return None
+        counts.append((k, a, scale, top))
     rec = np.empty((n, 11), np.uint64)
     rec[:, 0] = _G1_WORD
-    np.take(table, idx.reshape(n, 10), out=rec[:, 1:], mode="clip")
-    if not changed.all():
-        fields = rec[:, 1:9].reshape(n, 4, 2)
-        np.multiply(fields, changed[:, :, None], out=fields)  # an axis not written: both its fields empty
+    for c, (k, a, scale, top) in enumerate(counts):
+        ip = np.floor(a / scale)  # exact: a < 2**16 * scale, so a / scale is far from the next integer
+        fp = a - ip * scale
+        last = c == 4
+        heads = _heads_u64(" " + _AXES[c] if not last else " F", int(np.floor(top / scale)) + 1)  # = ip.max() + 1
+        fracs = _fracs_u64(decimals[c], b"\n" if last else b"")
+        hi = ip.astype(np.intp)
+        neg = k < 0
+        if neg.any():
+            hi[neg] += (heads.shape[0] - 1) // 2
+        fi = fp.astype(np.intp)
+        if not last:
+            skip = ~changed[:, c]
+            hi[skip] = heads.shape[0] - 1
+            fi[skip] = fracs.shape[0] - 1
+        np.take(heads, hi, out=rec[:, 1 + 2 * c], mode="clip")
+        np.take(fracs, fi, out=rec[:, 2 + 2 * c], mode="clip")
     if not live.all():
         rec[~live] = 0
     return rec

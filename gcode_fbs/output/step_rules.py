@@ -142,8 +142,11 @@ def hold_xyz_during_e_at_rest(pos: np.ndarray, planned_xyz: np.ndarray, rules: S
     n = pos.shape[0]
     if n < 2:
         return 0
-    dp = np.diff(planned_xyz, axis=0)
-    still = (dp[:, 0] == 0.0) & (dp[:, 1] == 0.0) & (dp[:, 2] == 0.0) & (np.diff(pos[:, 3]) != 0.0)
+    p0, p1 = planned_xyz[:-1], planned_xyz[1:]  # equal neighbours (finite samples): a zero difference
+    still = p1[:, 0] == p0[:, 0]
+    still &= p1[:, 1] == p0[:, 1]
+    still &= p1[:, 2] == p0[:, 2]
+    still &= pos[1:, 3] != pos[:-1, 3]
     if not still.any():
         return 0
     # runs of intervals k (samples k -> k+1) where only E is planned to move
@@ -547,8 +550,8 @@ def lengthen_short_segments(xyz_mm: np.ndarray, e_mm: np.ndarray, keep: np.ndarr
     direct[K[:-1]] = ok
     ctx.nxt, ctx.direct = nxt, direct
     V, N, absorb, info_h, info_c = _reach_all(ctx, K, hard_idx, direct, ok, m, last)
-    comp, A, B, levels = _double(V, N, absorb, m, last)
-    seeds, edits = _walk(ctx, K, V, N, comp, A, B, info_h, info_c, last)
+    comp, A, levels = _double(V, N, absorb, m, last)
+    seeds, edits = _walk(ctx, K, V, N, comp, A, levels, info_h, info_c, last)
     return _kept(V, comp, A.size, seeds, levels, edits, m)
 
 
@@ -588,8 +591,8 @@ def _reach_all(ctx: _Walk, K: np.ndarray, hard_idx: np.ndarray, direct: np.ndarr
 
 
 def _double(V: np.ndarray, N: np.ndarray, absorb: np.ndarray, m: int, last: int) -> tuple:
-    """Pointer doubling over the plain successors: ``(comp, A, B, levels)``, where ``A`` is where
-    each reachable sample's plain stretch ends and ``B`` the point before that (-1: itself)."""
+    """Pointer doubling over the plain successors: ``(comp, A, levels)``, where ``A`` is where each
+    reachable sample's plain stretch ends and ``levels[l]`` the point ``2**l`` plain steps on (or that end)."""
     comp = np.full(m, -1, dtype=np.int64)
     comp[V] = np.arange(V.size)
     nv = V.size
@@ -597,21 +600,28 @@ def _double(V: np.ndarray, N: np.ndarray, absorb: np.ndarray, m: int, last: int)
     A = np.arange(nv)
     sel = ~term & ~absorb[V]
     A[sel] = comp[N[V[sel]]]
-    B = np.where(sel, np.arange(nv), -1)  # the point before A's (-1: A is the start itself)
     levels = [A]
     while True:
         A2 = A[A]
-        moved = A2 != A
-        if not moved.any():
+        if np.array_equal(A2, A):
             break
-        B = np.where(moved, B[A], B)
         A = A2
         levels.append(A)
-    return comp, A, B, levels
+    return comp, A, levels
+
+
+def _before_end(levels: list, c: int, end: int) -> int:
+    """The point before ``end`` on the plain stretch from ``c`` (``c != end``): binary lifting over the
+    doubling's levels (a jump is taken while it stays short of the end, which every level maps to itself)."""
+    for L in reversed(levels):
+        nx = int(L[c])
+        if nx != end:
+            c = nx
+    return c
 
 
 def _walk(ctx: _Walk, K: np.ndarray, V: np.ndarray, N: np.ndarray, comp: np.ndarray, A: np.ndarray,
-          B: np.ndarray, info_h: np.ndarray, info_c: np.ndarray, last: int) -> tuple[list, list]:
+          levels: list, info_h: np.ndarray, info_c: np.ndarray, last: int) -> tuple[list, list]:
     """The walk: plain stretches by the doubling, the starts that depend on the segment before in
     Python.  Returns the seeds (in the doubling's numbering) and the edits ``(sample dropped,
     samples kept instead)``, in order."""
@@ -628,7 +638,7 @@ def _walk(ctx: _Walk, K: np.ndarray, V: np.ndarray, N: np.ndarray, comp: np.ndar
         x = int(V[xc])
         if x >= last:
             break
-        p = int(V[B[c]]) if xc != c else prev
+        p = int(V[_before_end(levels, c, xc)]) if xc != c else prev
         if p < 0 or not (q0[p] != q0[x] or q1[p] != q1[x] or q2[p] != q2[x] or qe[p] != qe[x]):
             seed, prev = int(N[x]), x  # the segment before is a rest (or there is none): the plain successor
             continue

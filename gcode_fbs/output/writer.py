@@ -295,13 +295,14 @@ class TimedGcodeWriter:
         first = self._last is None
         o = 0 if first else 1  # the previous chunk's last sample goes first (no stacked copies)
         pos = np.empty((n + o, 4))
-        pos[o:, :3] = chunk.xyz_mm
+        xyz = np.asarray(chunk.xyz_mm, dtype=float)
+        pos[o:, :3] = xyz
         pos[o:, 3] = chunk.e_mm
         planned = chunk.planned_xyz_mm
         resid = None
         if planned is not None:
             resid = np.empty((n + o, 3))
-            np.subtract(np.asarray(planned, dtype=float), pos[o:, :3], out=resid[o:])
+            np.subtract(np.asarray(planned, dtype=float), xyz, out=resid[o:])  # contiguous operands: faster
         if not first:
             pos[0] = self._last
             if resid is not None:
@@ -311,7 +312,10 @@ class TimedGcodeWriter:
         else:
             kind = chunk.kind
         if self.rules is not None and resid is not None:
-            plan_xyz = pos[:, :3] + resid
+            plan_xyz = np.empty((n + o, 3))
+            np.add(xyz, resid[o:], out=plan_xyz[o:])  # pos[:, :3] + resid, from the contiguous copy
+            if o:
+                np.add(pos[0, :3], resid[0], out=plan_xyz[0])
             held = hold_xyz_during_e_at_rest(pos, plan_xyz, self.rules)
             if held:
                 self.e_only_holds += held
@@ -334,10 +338,13 @@ class TimedGcodeWriter:
         curv = second_difference(pos)
         keep = decimate_rate_capped(pos, self.tol, min_mean_samples=self.min_mean, window=self.window, forced=forced, curvature=curv)
         if rules is not None:
-            d = np.diff(pos, axis=0)
-            xyz_still = (d[:, 0] == 0.0) & (d[:, 1] == 0.0) & (d[:, 2] == 0.0)
-            e_only = xyz_still & (d[:, 3] != 0.0)
-            rest = xyz_still & (d[:, 3] == 0.0)
+            p0, p1 = pos[:-1], pos[1:]  # equal neighbours (finite samples): a zero difference, without np.diff
+            xyz_still = p1[:, 0] == p0[:, 0]
+            xyz_still &= p1[:, 1] == p0[:, 1]
+            xyz_still &= p1[:, 2] == p0[:, 2]
+            e_still = p1[:, 3] == p0[:, 3]
+            e_only = xyz_still & ~e_still
+            rest = xyz_still & e_still
             hard[1:-1] |= (e_only[1:] != e_only[:-1]) | (rest[1:] != rest[:-1])  # E-only stretches, rests keep their ends
             Q = rules.motor_columns(pos[:, :3])  # the motors once per chunk, for both rules
             hard |= settle_edges(pos[:, :3], pos[:, 3], rules, int(round(SETTLE_WINDOW_S / ts)), Q=Q)  # a settle too
