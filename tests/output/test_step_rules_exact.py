@@ -1,7 +1,8 @@
 """The step rules' faster forms give the same numbers as the direct ones they replaced (seeded sweeps).
 
 The references here are the previous implementations, kept as plain loops: the settle check over every
-window of the whole chunk, and the first reach one offset at a time over every start still looking.
+window of the whole chunk, and the first reach one offset at a time over every start still looking;
+the point before a plain stretch's end, found by binary lifting, against walking the stretch.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from gcode_fbs.machines.cartesian import CartesianKinematics
 from gcode_fbs.output.step_rules import (
     SETTLE_STEPS,
     StepRules,
+    _before_end,
+    _double,
     _first_reach,
     _meets,
     _window_spread,
@@ -132,3 +135,27 @@ def test_lengthen_takes_the_callers_motor_columns():
         b = lengthen_short_segments(xyz, e, keep, hard, rules, max_samples=25, Q=rules.motor_columns(xyz))
         assert np.array_equal(a, b)
         assert a[0] == 0 and a[-1] == m - 1 and (np.diff(a) > 0).all()
+
+
+def test_point_before_a_stretchs_end_is_the_one_walking_the_stretch_reaches():
+    """:func:`_before_end` (binary lifting over :func:`_double`'s levels) against following the plain
+    successors one at a time, on seeded random successor forests (short and long stretches)."""
+    rng = np.random.default_rng(11)
+    lengths = set()
+    for trial in range(30):
+        m = int(rng.integers(2, 3000))
+        V = np.arange(m)
+        hop = rng.choice([1, 2, 5, 40], size=m)
+        N = np.minimum(V + rng.integers(1, hop + 1), m - 1)  # the next segment end, after the start
+        absorb = rng.random(m) < rng.choice([0.0, 0.01, 0.2])
+        comp, A, levels = _double(V, N, absorb, m, m - 1)
+        assert np.array_equal(comp, V)
+        for c in rng.choice(m, size=min(m, 200), replace=False).tolist():
+            prev, x, steps = -1, c, 0
+            while x < m - 1 and not absorb[x]:  # the plain stretch, one successor at a time
+                prev, x, steps = x, int(N[x]), steps + 1
+            assert int(A[c]) == x, trial
+            if steps:
+                lengths.add(min(steps, 64))
+                assert _before_end(levels, c, x) == prev, (trial, c)
+    assert len(lengths) > 20  # stretches of many lengths, 1 step up to long ones
