@@ -273,3 +273,21 @@ def test_contour_stream_past_rows_are_the_dense_product(hframe, high_speed, monk
     assert len(worst) > 50 and max(worst) < 1e-12
     assert any(back)
     assert any(by_fft for by_fft, _ in proj) and max(e for _, e in proj) < 1e-12
+
+
+def test_held_belt_bound_floor_lies_within_its_limits_at_every_sample():
+    """The floor lets a command inside it pass without the limits being formed (EffortLimiter.violation), so it
+    must lie within the held limits, which read the other axis up to ``width`` samples past the range: a y
+    acceleration spike just after the range tightens x's last samples (the floor once read the range alone)."""
+    from gcode_fbs.fbs.core.effort import BeltBound, SampleLog
+
+    dt = 1e-3
+    for spike_at in (138, 140, 141, 99, 97):
+        y = SampleLog()
+        c = np.zeros(300)
+        c[spike_at:] = 0.5 * 1e4 * dt * dt  # a 10,000 mm/s^2 step of y at one sample
+        y.append(np.cumsum(np.cumsum(c)) - np.cumsum(np.cumsum(c))[0])
+        held = HeldBeltBound(BeltBound((21000.0, 21000.0), (300.0, 300.0), y, dt), 2)
+        fa, fv = held.floor(100, 140)
+        a_lo, a_hi, v_lo, v_hi = held(100, 140)
+        assert np.all(a_hi >= fa) and np.all(a_lo <= -fa) and np.all(v_hi >= fv) and np.all(v_lo <= -fv), spike_at

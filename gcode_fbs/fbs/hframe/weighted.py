@@ -520,14 +520,24 @@ class HeldBeltBound:
     step lands within a sample); an x command bounded against the planned y of its own sample only can then
     leave y no room where y's plan steps (a corner where x stops as y starts: a belt at 1.1x its limit)."""
 
-    #: the inner bound's floor reads the other axis over the range, these limits past it (the shifts)
+    #: sample i's limits read the other axis at i - width .. i + width (the shifts), not at i alone
     floor_per_sample = False
 
     def __init__(self, bound, width: int):
         self._bound, self._width = bound, int(width)
 
     def __getattr__(self, name):
-        return getattr(self._bound, name)
+        inner = getattr(self._bound, name)
+        if name != "floor":
+            return inner
+        w = self._width
+
+        def floor(i0: int, i1: int) -> tuple[float, float]:
+            # the inner floor over the range widened by the shifts: within the inner limits at every shift, so
+            # within their intersection (over the range alone it missed the other axis's samples past it)
+            return inner(i0 - w, i1 + w)
+
+        return floor
 
     def __call__(self, i0: int, i1: int):
         w = self._width
