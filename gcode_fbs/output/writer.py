@@ -730,13 +730,9 @@ class TimedGcodeWriter:
                     written[k] = False
                     d[k] = 0.0
                     dropped.append(k)
-                elif QEl[r] == pe:  # a line must run at its point: the G1 stays (Marlin drops it), a G4 its time;
-                    # its sub-step E with it (relative E: the next row moves from its point)
-                    d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
-                    wref = list(p)
-                    dropped.append(k)
-                else:  # with E steps under the minimum: the G1 stays (its E point), Marlin drops it too and joins
-                    # it to the next block, so its time goes into a G4 as a kept row's does
+                else:  # the G1 stays, its sub-step E with it: a line must run at its point, or it has E steps
+                    # under the minimum (its E point); Marlin drops it and joins it to the next block, so a G4 gets
+                    # its time (relative E: the next row moves from its point)
                     d[k] = (p[0] - wref[0], p[1] - wref[1], p[2] - wref[2], p[3] - wref[3])
                     wref = list(p)
                     dropped.append(k)
