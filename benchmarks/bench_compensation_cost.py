@@ -29,9 +29,10 @@ from gcode_fbs.paths import thesis_rectangle  # noqa: E402
 from gcode_fbs.profiles import load_profile  # noqa: E402
 
 MODES = ("fbs", "fbs-racking", "fbs-robust", "fbs-racking-robust")
-#: option variants timed beside them: label -> (mode, options) (the H-frame's contour-weighted rows, an option:
-#: gcode_fbs/fbs/hframe/weighted.py)
-VARIANTS = {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"})}
+#: option variants timed beside them: label -> (mode, options) (the H-frame's row weights, gcode_fbs/fbs/hframe/weighted.py:
+#: the default adaptive, the contour rows everywhere, the uniform rows everywhere)
+VARIANTS = {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"}),
+            "fbs-racking-robust[uniform]": ("fbs-racking-robust", {"robust_rows": "uniform"})}
 
 
 def cpu(f, *args):

@@ -32,13 +32,13 @@ from .core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver
 from .core.settings import SETTING_NAMES, WindowSettings, derive_settings
 
 _EXTRA_OPTIONS = ("rcond", "lever", "design_lever_mm", "effort", "robust", "robust_weight", "robust_tilt", "y_reserve", "effort_axes",
-                  "robust_corners", "robust_rows", "robust_tangent", "robust_path", "tangent_weight", "path_effort", "path_slow_mm_s")
+                  "robust_corners", "robust_rows", "robust_tangent", "contour_above_um", "robust_path", "tangent_weight", "path_effort", "path_slow_mm_s")
 
 
 #: the options of fbs-robust's path solve (:func:`build_fbs_robust`)
 _PATH_OPTIONS = ("robust_path", "tangent_weight", "path_effort", "path_slow_mm_s")
 #: the options of fbs-racking-robust's weighted rows (:func:`build_fbs_racking`)
-_ROW_OPTIONS = ("robust_rows", "robust_tangent")
+_ROW_OPTIONS = ("robust_rows", "robust_tangent", "contour_above_um")
 
 
 def _refuse(options: dict, names: tuple[str, ...], mode: str) -> None:
@@ -252,13 +252,19 @@ ROBUST_TILT: dict[str, float] = {"hframe": 6.0}
 #: 16 asks for <= 10 / <= 50: neither meets both, so the default stays the set with the lower nominal error.
 HFRAME_ROBUST_CORNERS = "modes"
 #: the H-frame's robust row weights (option ``robust_rows``): ``uniform`` (every row 1), ``motion`` or ``contour``
-#: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, solved window by window).  Measured on
-#: the high-speed rectangle sample (max contour error um, nominal / worst over f x0.9..1.1 all modes and each
-#: alone x damping x0.5..2, effort bound on): uniform 21.8 / 73.6, motion 17.3 / 62.6 (w_t 0.01), contour
-#: 10.0 / 47.0 (w_t 0.002; the thesis rectangle 9.1 / 39.6).  contour meets issue 16's targets but solves every
-#: window on its own: streaming the high-speed rectangle x30, 1.66 -> 7.9 s CPU (4.8x; 15.6 s before its running
-#: past and FFT projection), a cut PrusaSlicer cube's whole process 6.8 -> 48 s CPU (94.7 s before): not the default.
-HFRAME_ROBUST_ROWS = "uniform"
+#: (:mod:`.hframe.weighted`: along-path error weighted ``robust_tangent``, solved window by window), or ``adaptive``:
+#: the contour rows in the windows near a sample where the plan, run uncompensated on the nominal plant, is off by
+#: more than ``contour_above_um`` (a window's length either side), the uniform rows' batched solve elsewhere.
+#: Measured on the high-speed rectangle sample (max contour error um, nominal / worst over f x0.9..1.1 all modes
+#: and each alone x damping x0.5..2, effort bound on): uniform 21.8 / 73.6, motion 17.3 / 62.6 (w_t 0.01), contour
+#: 10.0 / 47.0 (w_t 0.002; the thesis rectangle 9.1 / 39.6), adaptive 9.99 / 47.0.  contour solves every window on
+#: its own: streaming the high-speed rectangle x30, 1.66 -> 7.9 s CPU (4.8x), a cut PrusaSlicer cube's whole process
+#: 6.8 -> 48 s CPU.  adaptive leaves a print whose plan stays under the threshold to the uniform rows, bit for bit
+#: (the cube's corners reach 157 um; the high-speed rectangle's 320, the thesis print rectangle's 277).
+HFRAME_ROBUST_ROWS = "adaptive"
+#: ``robust_rows=adaptive``'s threshold (um; option ``contour_above_um``): on the high-speed rectangle 100-160 keep
+#: 9.99 um nominal, 180 and 200 leave corners to the uniform rows (15.8 um), 300 16.6 um
+CONTOUR_ABOVE_UM = 160.0
 #: share of the margin (limit - planned) of a belt the H-frame's x solve leaves to y's correction
 Y_RESERVE = 0.5
 
@@ -559,11 +565,14 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     weight = _positive(extra, "robust_weight", ROBUST_WEIGHT)
     tilt = _positive(extra, "robust_tilt", ROBUST_TILT.get(profile.kind, 0.0))
     unc = getattr(profile, "uncertainty", {}) or {}
-    x_models = theta_models = tangent = None
+    x_models = theta_models = tangent = above_mm = None
+    rows = "uniform"
     if robust:
         rows = str(extra.get("robust_rows", HFRAME_ROBUST_ROWS))
-        if rows not in ("uniform", "motion", "contour"):
-            raise CompensationError(f"robust_rows must be 'uniform', 'motion' or 'contour', got {rows!r}")
+        if rows not in ("uniform", "motion", "contour", "adaptive"):
+            raise CompensationError(f"robust_rows must be 'uniform', 'motion', 'contour' or 'adaptive', got {rows!r}")
+        if rows == "adaptive":
+            above_mm = _positive(extra, "contour_above_um", CONTOUR_ABOVE_UM) * 1e-3
         if rows != "uniform":
             from .hframe.weighted import TANGENT_WEIGHT  # noqa: PLC0415
 
@@ -585,7 +594,8 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
         from .core.effort import LADDER, AxisBound  # noqa: PLC0415
 
         xb, yb, y_log, x_log = _belt_bounds(profile, _positive(extra, "y_reserve", Y_RESERVE), _flag(extra, "effort_axes", False))
-        if tangent is not None:  # x within its belt bound wherever y's widened bound may take y's plan
+        if tangent is not None and rows != "adaptive":  # x within its belt bound wherever y's widened bound may take y's plan
+            # (adaptive: in the windows of its contour rows, AdaptiveXStream)
             from .core.effort import PLAN_WINDOW  # noqa: PLC0415
             from .hframe.weighted import HeldBeltBound  # noqa: PLC0415
 
@@ -596,7 +606,9 @@ def build_fbs_racking(profile: Any, options: dict, mode: str = "fbs-racking", ro
     stream = DecoupledRackingStream(solvers["x"], solvers["y"], (d.gxtheta.b, d.gxtheta.a), d.pivot_x_mm, lever=lever,
                                     design_lever_mm=_design_lever(extra), rcond=rcond, x_models=x_models, effort=eff,
                                     theta_models=theta_models, tangent_weight=tangent,
-                                    contour_x_ba=(d.gxx.b, d.gxx.a) if tangent is not None and rows == "contour" else None)
+                                    contour_x_ba=(d.gxx.b, d.gxx.a) if tangent is not None and rows in ("contour", "adaptive") else None,
+                                    contour_above_mm=above_mm if tangent is not None else None,
+                                    contour_y_ba=(d.gyy.b, d.gyy.a))
     axes = (0, 1, 2) if z_stream is not None else (0, 1)
     return _wrap(_RackingCore(stream, z_stream), axes, settings, mode, profile)
 

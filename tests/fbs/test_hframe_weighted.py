@@ -222,11 +222,13 @@ NOMINAL_MAX_UM = 10.0
 BAND_MAX_UM = 50.0
 
 
-def test_contour_rows_within_the_stated_error_over_the_band(hframe, high_speed):
+@pytest.mark.parametrize("rows", [CONTOUR, {}], ids=["contour", "default"])
+def test_contour_rows_within_the_stated_error_over_the_band(hframe, high_speed, rows):
     """The band's corners (every mode together) and seeded random plants inside the band, each mode off
-    on its own; and the actuator bounds hold (belts within 1.5x the path acceleration times sqrt 2)."""
+    on its own; and the actuator bounds hold (belts within 1.5x the path acceleration times sqrt 2).
+    The default (adaptive) rows as the contour rows everywhere."""
     traj, verts = high_speed
-    cmd = run(hframe, "fbs-racking-robust", traj, CONTOUR)
+    cmd = run(hframe, "fbs-racking-robust", traj, rows)
     assert max_contour_um(hframe, cmd, traj, verts) <= NOMINAL_MAX_UM
     _, q = actuator_positions(hframe, cmd)
     belt = np.abs(np.diff(q[:, :2], 2, axis=0)).max() / hframe.sample_period_s ** 2
@@ -291,3 +293,79 @@ def test_held_belt_bound_floor_lies_within_its_limits_at_every_sample():
         fa, fv = held.floor(100, 140)
         a_lo, a_hi, v_lo, v_hi = held(100, 140)
         assert np.all(a_hi >= fa) and np.all(a_lo <= -fa) and np.all(v_hi >= fv) and np.all(v_lo <= -fv), spike_at
+
+
+# --- adaptive rows (robust_rows=adaptive, the default) ------------------------------------------------
+
+ADAPTIVE = {"robust_rows": "adaptive"}
+
+
+def test_adaptive_rows_without_a_mark_are_the_uniform_solve(hframe, high_speed):
+    """No sample off by more than the threshold: every window takes the uniform rows' unrolled solve, bit for bit."""
+    traj, _ = high_speed
+    for effort in ("on", "off"):
+        assert np.array_equal(run(hframe, "fbs-racking-robust", traj, {**ADAPTIVE, "contour_above_um": 1e9, "effort": effort}),
+                              run(hframe, "fbs-racking-robust", traj, {"robust_rows": "uniform", "effort": effort}))
+
+
+@pytest.mark.parametrize("effort", ["on", "off"])
+def test_adaptive_rows_marking_every_moving_sample_are_the_contour_rows(hframe, high_speed, effort):
+    """Threshold 0 marks every sample the plan leaves off (all but the rests, where the contour rows weigh 1
+    on both axes, the uniform rows' solve): the contour rows' command to the solves' rounding, the bound's
+    rungs and step backs taken alike."""
+    traj, _ = high_speed
+    a = run(hframe, "fbs-racking-robust", traj, {**ADAPTIVE, "contour_above_um": 0, "effort": effort})
+    b = run(hframe, "fbs-racking-robust", traj, {**CONTOUR, "effort": effort})
+    np.testing.assert_allclose(a, b, atol=1e-7)
+
+
+def test_adaptive_rows_do_not_depend_on_how_the_input_is_cut(hframe, high_speed):
+    traj, _ = high_speed
+    a = run(hframe, "fbs-racking-robust", traj, ADAPTIVE, chunk=2500)
+    b = run(hframe, "fbs-racking-robust", traj, ADAPTIVE, chunk=313)
+    np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_adaptive_marks_are_the_flags_widened_by_a_window(seed):
+    """The rows' marks over random flags pushed and fed in random pieces, against a direct loop over the
+    samples: y's within a window's length of a flag either side; x's the same where its rows were still
+    buffered when the flag came (a fake x buffer keeping its last ``keep`` rows)."""
+    from types import SimpleNamespace  # noqa: PLC0415
+
+    from gcode_fbs.fbs.hframe.racking import DecoupledRackingStream  # noqa: PLC0415
+
+    rng = np.random.default_rng(seed)
+    span, n, keep = 20, 400, 12
+    flags = rng.uniform(size=n) < 0.01
+    flags[150:160] = True
+    s = DecoupledRackingStream.__new__(DecoupledRackingStream)  # the mark state alone
+    s._mask_span, s._since, s._since_fed, s._flag_pending = span, span + 1, span + 1, np.zeros(0, bool)
+    xs = s._xs = SimpleNamespace(_x=np.zeros((0, 5)), _x0=0, _n_in=0)
+    rows = np.zeros(n)  # every x row's mark as the buffer leaves it
+    fed, i, k = [], 0, 0
+    while i < n:
+        m = int(min(rng.integers(1, 60), n - i))
+        s._flag_pending = np.concatenate([s._flag_pending, flags[i:i + m]])
+        mark = s._mark_x(flags[i:i + m])
+        rows[xs._x0:xs._n_in] = xs._x[:, -1]  # the buffered rows as marked back
+        new = np.zeros((m, 5))
+        new[:, -1] = mark
+        rows[i:i + m] = mark
+        xs._x = np.concatenate([xs._x, new])[-keep:]
+        xs._n_in += m
+        xs._x0 = xs._n_in - xs._x.shape[0]
+        i += m
+        while k < i - span or (i == n and k < n):  # y is fed behind x (its latency), the rest at the end
+            q = int(min(rng.integers(1, 40), (i - k) if i == n else i - span - k))
+            fed.append(s._fed_marks(q))
+            k += q
+    idx = np.flatnonzero(flags)
+    want_y = np.array([np.any(np.abs(idx - t) <= span) for t in range(n)])
+    np.testing.assert_array_equal(np.concatenate(fed) != 0.0, want_y)
+    # x: after a flag always; before it only within the rows buffered when it came (or pushed with it)
+    assert np.all(rows[want_y] <= 1.0) and np.all(rows[~want_y] == 0.0)
+    after = np.array([np.any((idx <= t) & (idx >= t - span)) for t in range(n)])
+    assert np.all(rows[after] == 1.0)
+    for f in idx:  # the rows within `keep` before a flag, and those of its own push, are marked
+        assert np.all(rows[max(f - min(span, keep), 0):f] == 1.0)

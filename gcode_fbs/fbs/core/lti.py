@@ -538,7 +538,6 @@ class LtiFbsStream(WindowStream):
     def _solve_bounded(self, n_win: int) -> None:
         L, nup = self._L, self._nup
         fir = self.solver.recursion_fir
-        top = self._top
         done = 0
         batch = n_win
         prev = self._prev  # (j, u_hist before it, rung) of the window solved just before, for one step back
@@ -582,36 +581,44 @@ class LtiFbsStream(WindowStream):
             elif keep >= 1:
                 prev = (j0 + (keep - 1) * nup, self._u_hist, 0)  # the loop path keeps no u history
             j = j0 + keep * nup
-            hist_j = self._u_hist
-            step = prev is not None and prev[0] == j - nup
-            if step and prev[2] == 0:
-                # the first window of a stretch that needs the bound: the window before (free) may have
-                # left it a state it cannot recover from within the bound (a command ahead of the plan
-                # that must stop at a corner); that window's bounded solve sees this one's samples
-                ok = False
-            else:
-                u_eff, ok, rung = self._bounded_window(j, record=False)
-            if not ok and step and prev[2] < top:
-                # one step back: the window before one rung higher (not at once the last: each rung
-                # costs compensation), then this one again, until this one meets the bound
-                r = prev[2] + 1
-                while True:
-                    self._u_hist = prev[1]
-                    u_prev, _, r = self._bounded_window(j - nup, first=r, record=False)
-                    self._push_u(u_prev)
-                    hist_j = self._u_hist
-                    u_eff, ok, rung = self._bounded_window(j, record=r >= top)
-                    if ok or r >= top:
-                        break
-                    r += 1
-            elif not ok:
-                self._u_hist = hist_j
-                u_eff, ok, rung = self._bounded_window(j, first=top)
+            u_eff, hist_j, rung = self._window_over_bound(j, prev)
             self._push_u(u_eff)
             prev = (j, hist_j, rung)
             self._J = j + nup
             done += keep + 1
         self._prev = prev
+
+    def _window_over_bound(self, j: int, prev) -> tuple[np.ndarray, np.ndarray, int]:
+        """Window ``j``, whose free solve breaks the bound, along the rungs (``prev``: the window before,
+        ``(j, u history before it, rung)``, or None).  Returns its ``u`` for the nominal recursion, the u
+        history before it and its rung."""
+        nup, top = self._nup, self._top
+        hist_j = self._u_hist
+        step = prev is not None and prev[0] == j - nup
+        if step and prev[2] == 0:
+            # the first window of a stretch that needs the bound: the window before (free) may have
+            # left it a state it cannot recover from within the bound (a command ahead of the plan
+            # that must stop at a corner); that window's bounded solve sees this one's samples
+            ok = False
+        else:
+            u_eff, ok, rung = self._bounded_window(j, record=False)
+        if not ok and step and prev[2] < top:
+            # one step back: the window before one rung higher (not at once the last: each rung
+            # costs compensation), then this one again, until this one meets the bound
+            r = prev[2] + 1
+            while True:
+                self._u_hist = prev[1]
+                u_prev, _, r = self._bounded_window(j - nup, first=r, record=False)
+                self._push_u(u_prev)
+                hist_j = self._u_hist
+                u_eff, ok, rung = self._bounded_window(j, record=r >= top)
+                if ok or r >= top:
+                    break
+                r += 1
+        elif not ok:
+            self._u_hist = hist_j
+            u_eff, ok, rung = self._bounded_window(j, first=top)
+        return u_eff, hist_j, rung
 
 
 def fbs_full(impulse: TruncatedImpulse | np.ndarray, target: np.ndarray, degree: int, knot_spacing: int,

@@ -89,7 +89,7 @@ class DecoupledRackingStream:
     def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, theta_ba, pivot_x_mm: float,
                  lever: str = "command", design_lever_mm: float | None = None, rcond: float = 1e-10,
                  x_models=None, effort=None, theta_models=None, tangent_weight: float | None = None,
-                 contour_x_ba=None):
+                 contour_x_ba=None, contour_above_mm: float | None = None, contour_y_ba=None):
         if lever not in ("command", "desired"):
             raise ValueError(f"lever must be 'command' or 'desired', got {lever!r}")
         self.lever = lever
@@ -104,6 +104,16 @@ class DecoupledRackingStream:
             self._cx_zi = np.zeros(max(v.size for v in self._cx_ba) - 1)
             self._c_pending = np.zeros(0)
             self._xd_pending = np.zeros(0)
+        # adaptive contour rows (robust_rows=adaptive): the rows weighted only within a window's length after a
+        # sample where the plan left on the nominal plant (Gxx, Gyy, uncompensated) is off by more than this
+        self.contour_above_mm = None
+        if contour_above_mm is not None and self._cx_ba is not None and contour_y_ba is not None:
+            self.contour_above_mm = float(contour_above_mm)
+            self._mask_ba = [self._cx_ba, tuple(np.atleast_1d(np.asarray(v, float)) for v in contour_y_ba)]
+            self._mask_zi = [np.zeros(max(v.size for v in ba) - 1) for ba in self._mask_ba]
+            self._mask_span = int(x_solver.settings.window_points)
+            self._since = self._since_fed = self._mask_span + 1  # samples since the last one off by more (none yet)
+            self._flag_pending = np.zeros(0, bool)  # per sample not yet fed to y: off by more
         self.x_solver, self.y_solver, self.theta_ba = x_solver, y_solver, theta_ba
         self._b = np.atleast_1d(np.asarray(theta_ba[0], float))
         self._a = np.atleast_1d(np.asarray(theta_ba[1], float))
@@ -118,6 +128,10 @@ class DecoupledRackingStream:
         # acceleration near the planned y's, not near the racking-corrected target's
         if self.tangent_weight is None:
             self._ys = LtiFbsStream(y_solver, columns=1 if effort is None else 2, effort=self._limiter(y_solver, effort, "y"))
+        elif self.contour_above_mm is not None:
+            from .weighted import AdaptiveAxisStream  # noqa: PLC0415
+
+            self._ys = AdaptiveAxisStream(y_solver, effort=self._limiter(y_solver, effort, "y"))
         else:
             from .weighted import WeightedAxisStream, loop_solver  # noqa: PLC0415
 
@@ -179,6 +193,13 @@ class DecoupledRackingStream:
         def make(lam):
             return cached_solver(FixedLeverXSolver, *trios, x_solver.settings, self.design_lever_mm, rcond,
                                  weights=weights, effort_weight=lam)
+        if self.contour_above_mm is not None:
+            from ..core.effort import PLAN_WINDOW  # noqa: PLC0415
+            from .weighted import AdaptiveXStream, HeldBeltBound  # noqa: PLC0415
+
+            # x within its belt bound wherever y's widened bound may take y's plan, in the contour windows
+            held = None if self.effort is None else HeldBeltBound(self.effort[1], PLAN_WINDOW)
+            return AdaptiveXStream(sol, effort=self._limiter(sol, self.effort, "x", make), held_bound=held)
         if self.tangent_weight is not None:
             from .weighted import WeightedXStream, loop_solver  # noqa: PLC0415
 
@@ -220,20 +241,25 @@ class DecoupledRackingStream:
             wy = None
             if self.tangent_weight is not None:
                 wy, self._wy_pending = self._wy_pending[:k], self._wy_pending[k:]
+            mark = None
             if self._cx_ba is not None:
                 # y follows the x error the committed x command leaves (nominal Gxx): the contour form's
                 # best y error given x's (Eq. 2.23's target moved by c e_x)
                 x_out, self._cx_zi = _lfilter()(self._cx_ba[0], self._cx_ba[1], cx, zi=self._cx_zi)
                 c, self._c_pending = self._c_pending[:k], self._c_pending[k:]
                 xd, self._xd_pending = self._xd_pending[:k], self._xd_pending[k:]
+                if self.contour_above_mm is not None:  # the contour shift where the rows are marked
+                    mark = self._fed_marks(k)
+                    c = np.where(mark != 0.0, c, 0.0)
                 target = target + c * (x_out - xd)
             self._lever_pending = self._lever_pending[k:]
             self._x_out = np.concatenate([self._x_out, cx])
             self._x_last = cx[-1]
+            extra = [] if mark is None else [mark]
             if self.effort is None:
-                return self._ys.push(target if wy is None else np.column_stack([target, wy]))
+                return self._ys.push(target if wy is None else np.column_stack([target, wy, *extra]))
             self.effort[4].append(cx)  # the x command, for y's belt bound
-            cols = [target, planned_y] + ([] if wy is None else [wy])
+            cols = [target, planned_y] + ([] if wy is None else [wy]) + extra
             return self._ys.push(np.column_stack(cols))
         return np.zeros(0)
 
@@ -241,6 +267,65 @@ class DecoupledRackingStream:
         k = cy.size
         cx, self._x_out = self._x_out[:k], self._x_out[k:]
         return cx, cy
+
+    def _excited(self, x_dev: np.ndarray, y_dev: np.ndarray) -> np.ndarray:
+        """Per sample: the plan run uncompensated on the nominal ``Gxx``, ``Gyy`` is off by more than
+        ``contour_above_mm`` there (a corner the uniform rows leave an error at; the error is linear in the
+        plan, so a slow print has none)."""
+        lfilter = _lfilter()
+        err2 = np.zeros(x_dev.size)
+        for k, v in enumerate((x_dev, y_dev)):
+            out, self._mask_zi[k] = lfilter(*self._mask_ba[k], v, zi=self._mask_zi[k])
+            err2 += (out - v) ** 2
+        return err2 > self.contour_above_mm ** 2
+
+    def _after(self, flags: np.ndarray) -> np.ndarray:
+        """Per sample of the pushed ``flags``: within a window's length after a flagged one."""
+        idx = np.arange(flags.size)
+        last = np.maximum.accumulate(np.where(flags, idx, -1 - self._since))
+        if flags.size:
+            self._since = int(flags.size - 1 - last[-1])
+        return idx - last <= self._mask_span
+
+    def _mark_x(self, flags: np.ndarray) -> np.ndarray:
+        """The x rows' mark of the pushed samples: within a window's length of a flagged sample, after it or
+        before it; the rows before the push that are still buffered are marked back (a window with a marked
+        row is solved by its contour rows: the solved ones are final)."""
+        span = self._mask_span
+        if self._since > span and not flags.any():  # nothing flagged within a window's length: no mark
+            self._since += flags.size
+            return np.zeros(flags.size, bool)
+        f = flags.astype(np.int64)
+        cs = np.concatenate([[0], np.cumsum(f)])
+        i = np.arange(flags.size)
+        before = cs[np.minimum(i + span + 1, flags.size)] > cs[i]
+        mark = self._after(flags) | before
+        hits = np.flatnonzero(flags)
+        if hits.size:
+            xs = self._xs
+            lo = max(xs._n_in - (span - int(hits[0])), xs._x0)
+            if lo < xs._n_in:
+                xs._x[lo - xs._x0:, -1] = 1.0
+        return mark
+
+    def _fed_marks(self, k: int) -> np.ndarray:
+        """The y rows' mark of the next ``k`` samples fed (and where the y target takes the contour shift):
+        within a window's length of a flagged sample, before or after (the samples after them are known:
+        y is fed behind x)."""
+        span = self._mask_span
+        f = self._flag_pending[:k + span]
+        if self._since_fed > span and not f.any():  # nothing flagged within a window's length: no mark
+            self._since_fed += k
+            self._flag_pending = self._flag_pending[k:]
+            return np.zeros(k)
+        cs = np.concatenate([[0], np.cumsum(f)])
+        i = np.arange(k)
+        ahead = cs[np.minimum(i + span + 1, f.size)] > cs[i]
+        behind = (cs[i + 1] > cs[np.maximum(i - span, 0)]) | (i + 1 + self._since_fed <= span)
+        hits = np.flatnonzero(f[:k])
+        self._since_fed = int(k - 1 - hits[-1]) if hits.size else self._since_fed + k
+        self._flag_pending = self._flag_pending[k:]
+        return (ahead | behind).astype(float)
 
     def push(self, x_dev: np.ndarray, y_dev: np.ndarray, x_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x_dev = np.asarray(x_dev, float)
@@ -262,11 +347,18 @@ class DecoupledRackingStream:
                 wx, wy = weighted.motion_weights(dx, dy, self.tangent_weight, weighted.SLOW_MM)
             else:
                 wx, wy, c = weighted.contour_rows(dx, dy, self.tangent_weight, weighted.SLOW_MM)
+                if self.contour_above_mm is not None:
+                    flags = self._excited(x_dev, y_dev)
+                    self._flag_pending = np.concatenate([self._flag_pending, flags])
+                    mark_x = self._mark_x(flags).astype(float)
                 self._c_pending = np.concatenate([self._c_pending, c])
                 self._xd_pending = np.concatenate([self._xd_pending, x_dev])
             self._wy_pending = np.concatenate([self._wy_pending, wy])
             if self._xs.columns == 4:
                 cx = self._xs.push(np.column_stack([x_dev, y_dev, wx, wy]))
+                return self._pop(self._feed_y(cx))
+            if self._xs.columns == 5:  # the adaptive rows' mark last
+                cx = self._xs.push(np.column_stack([x_dev, y_dev, wx, wy, mark_x]))
                 return self._pop(self._feed_y(cx))
         # the x stream reads x (Eq. B.3) or x and y (Eq. C.3 at the design lever): its first `columns`
         cx = self._xs.push(np.column_stack([x_dev, y_dev])[:, :self._xs.columns])
@@ -284,6 +376,8 @@ class DecoupledRackingStream:
             tail = np.column_stack([tail, np.full(n_tail, y_final)])
         if self.tangent_weight is not None:  # past the end: at rest
             tail = np.column_stack([tail, np.ones(n_tail)])
+        if self.contour_above_mm is not None:  # unmarked
+            tail = np.column_stack([tail, np.zeros(n_tail)])
         cy.append(self._ys.finish(tail=tail))
         return self._pop(np.concatenate(cy))
 

@@ -353,6 +353,14 @@ class RunningPast:
             self._room(u + n)
             self._buf[:, u:u + n] += y[:, :n]
 
+    def restart(self, k: int) -> None:
+        """Hold no coefficient before ``k``: for a window ``j >= k + n_P`` after windows that did not read the
+        buffer (the adaptive rows' uniform windows), whose rows no coefficient before ``j - n_P`` reaches."""
+        self._buf = np.zeros_like(self._buf)
+        self._added = np.zeros((0, self.k.seqs))
+        self._k0 = self._front = int(k)
+        self._u0 = (int(k) + 1) * self.k.L
+
     def _room(self, end: int) -> None:
         if end > self._buf.shape[1]:
             grow = max(end - self._buf.shape[1], self._buf.shape[1])
@@ -413,13 +421,32 @@ def loop_solver(solver) -> _NoFir:
 class _WeightedMixin:
     """Window-by-window weighted solves over an :class:`~..core.lti.LtiFbsStream`'s buffers.
 
-    A subclass sets ``_wls`` (:class:`WeightedWindowLS`) and ``_past`` (:class:`RunningPast`) and implements
+    A subclass builds ``_wls`` (:class:`WeightedWindowLS`) and ``_past`` (:class:`RunningPast`) in
+    ``_weighted_parts()`` and implements
     :meth:`_window_rows` (targets and row weights of window ``j``) and :meth:`_past_vector` (the past
     coefficients in the past columns' order: the dense form the running past equals, for checks).  Rung 0
     and the bounded solve (rung 1) are the weighted ones; higher rungs are the ladder's fixed solvers."""
 
+    _parts = None
+
+    @property
+    def _wls(self) -> WeightedWindowLS:
+        """The weighted window least squares (built when first needed: the adaptive rows may need none)."""
+        if self._parts is None:
+            self._parts = self._weighted_parts()
+        return self._parts[0]
+
+    @property
+    def _past(self) -> RunningPast:
+        """The running free response of the past coefficients (built with :attr:`_wls`)."""
+        if self._parts is None:
+            self._parts = self._weighted_parts()
+        return self._parts[1]
+
     def _weighted(self, j: int, whiten: bool = False):
         target, weights = self._window_rows(j)
+        if j - self._past.k.n_p > self._past._front:  # windows solved without the buffer since: start it again
+            self._past.restart(j - self._past.k.n_p)
         return self._wls.solve_rows(weights, target, self._past.rows(j, self._coef), whiten=whiten)
 
     def _commit_free(self, j: int) -> None:
@@ -461,26 +488,29 @@ class _WeightedMixin:
 class WeightedAxisStream(_WeightedMixin, LtiFbsStream):
     """One axis's robust window solve (Eq. B.3 over the model set) with per-row weights.
 
-    Input rows: ``(target, w)`` or, with an effort ladder, ``(target, planned, w)``."""
+    Input rows: ``(target, w)`` or, with an effort ladder, ``(target, planned, w)`` (and ``extra`` columns after)."""
 
-    def __init__(self, solver, effort=None):
-        solver = loop_solver(solver)
-        super().__init__(solver, columns=2 if effort is None else 3, effort=effort)
-        mats, w = solver._all_mats, solver.weights
+    def __init__(self, solver, effort=None, unrolled: bool = False, extra: int = 0):
+        solver = solver if unrolled else loop_solver(solver)
+        super().__init__(solver, columns=(2 if effort is None else 3) + extra, effort=effort)
+        self._w_col = self.columns - 1 - extra  # the row weights
+        self._committed = np.arange(self._nup)
+
+    def _weighted_parts(self):
+        mats, w = self.solver._all_mats, self.solver.weights
         a = np.vstack([wi * m.current for wi, m in zip(w, mats)])
         pm = np.vstack([wi * m.past for wi, m in zip(w, mats)])
-        self._wls = WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS, knot_spacing=self._L)
-        self._past = RunningPast(PastKernels(pm, len(w), 1, 1, self._L, self._nup))
-        self._committed = np.arange(self._nup)
+        return (WeightedWindowLS(a, pm, w, parts=1, chunk=CHUNK_ROWS, knot_spacing=self._L),
+                RunningPast(PastKernels(pm, len(w), 1, 1, self._L, self._nup)))
 
     @property
     def _plan_column(self) -> int:
-        return 1 if self.columns == 3 else 0
+        return 0 if self._w_col == 1 else 1
 
     def _window_rows(self, j: int):
         i = j * self._L + self.row0 - self._x0
         rows = self._x[i:i + self._LC]
-        return rows[:, 0], rows[:, -1]
+        return rows[:, 0], rows[:, self._w_col]
 
     def _past_vector(self, j: int) -> np.ndarray:
         n_p = self.solver.n_past
@@ -490,17 +520,20 @@ class WeightedAxisStream(_WeightedMixin, LtiFbsStream):
 class WeightedXStream(_WeightedMixin, FixedLeverXStream):
     """The racking x solve (Eq. C.3 at the design lever over the model set) with per-row weights.
 
-    Input rows ``(x, y, w_x, w_y)``: the x rows weighted by ``w_x``, the shadow y rows by ``w_y``."""
+    Input rows ``(x, y, w_x, w_y)`` (and ``extra`` columns after): the x rows weighted by ``w_x``, the shadow y
+    rows by ``w_y``."""
 
-    def __init__(self, solver, effort=None):
-        solver = loop_solver(solver)
-        LtiFbsStream.__init__(self, solver, width=2, columns=4, effort=effort)
-        rows, pasts, _ = shared(_WindowStack, *solver._stack_args).stacked()
-        self._wls = WeightedWindowLS(rows, pasts, solver._weights, parts=2, chunk=CHUNK_ROWS, seqs=2,
-                                     knot_spacing=self._L)
-        self._past = RunningPast(PastKernels(pasts, len(solver._weights), 2, 2, self._L, self._nup))
+    def __init__(self, solver, effort=None, unrolled: bool = False, extra: int = 0):
+        solver = solver if unrolled else loop_solver(solver)
+        LtiFbsStream.__init__(self, solver, width=2, columns=4 + extra, effort=effort)
         s = solver.settings
         self._committed = np.r_[0:s.update, s.coefficients:s.coefficients + s.update]
+
+    def _weighted_parts(self):
+        rows, pasts, _ = shared(_WindowStack, *self.solver._stack_args).stacked()
+        w = self.solver._weights
+        return (WeightedWindowLS(rows, pasts, w, parts=2, chunk=CHUNK_ROWS, seqs=2, knot_spacing=self._L),
+                RunningPast(PastKernels(pasts, len(w), 2, 2, self._L, self._nup)))
 
     def _window_rows(self, j: int):
         i = j * self._L + self.row0 - self._x0
@@ -547,3 +580,100 @@ class HeldBeltBound:
         v_lo = np.max([p[2] for p in parts], axis=0)
         v_hi = np.min([p[3] for p in parts], axis=0)
         return (np.minimum(a_lo, 0.0), np.maximum(a_hi, 0.0), np.minimum(v_lo, 0.0), np.maximum(v_hi, 0.0))
+
+
+class _AdaptiveMixin:
+    """The weighted solve only for the windows with a row marked (input rows end with a mark: ``robust_rows=adaptive``).
+
+    The other windows take the stream's own fixed-gain solve, batched and unrolled, so a stretch without
+    weighted rows is solved as the uniform rows solve it.  A weighted window enters the unrolled recursion
+    as a bounded one does (its ``u`` for the nominal recursion, :meth:`~..core.lti.LtiFbsStream._bounded_window`);
+    its rung 0 is the weighted solve, rung 1 the weighted bounded solve, higher rungs the ladder's."""
+
+    def _weighted_rows(self, i0: int, i1: int) -> np.ndarray:
+        """Whether buffer rows ``i0 .. i1 - 1`` (absolute) are marked for the weighted rows (the last input column)."""
+        return self._x[i0 - self._x0:i1 - self._x0, -1] != 0.0
+
+    def _special(self, j: int) -> bool:
+        i = j * self._L + self.row0
+        return bool(self._weighted_rows(i, i + self._LC).any())
+
+    def _first_special(self, j0: int, n: int) -> int:
+        L, nup, LC = self._L, self._nup, self._LC
+        i0 = j0 * L + self.row0
+        flags = self._weighted_rows(i0, i0 + (n - 1) * nup * L + LC)
+        if not flags.any():
+            return n
+        cs = np.concatenate([[0], np.cumsum(flags)])
+        starts = np.arange(n) * nup * L
+        hit = np.flatnonzero(cs[starts + LC] > cs[starts])
+        return int(hit[0]) if hit.size else n
+
+    def _solve(self, n_win: int) -> None:
+        done = 0
+        while done < n_win:
+            j = self._J
+            if not self._special(j):
+                run = self._first_special(j, n_win - done)  # the uniform windows before the next weighted one
+                LtiFbsStream._solve(self, run)
+                done += run
+                continue
+            if self.effort is None:
+                self._commit_free(j)
+                stored = np.concatenate([self._coef_seq(j, j + self._nup, s) for s in range(self.parts)])
+                self._push_u(stored + self._past_effect(self.solver, j))  # its u for the unrolled recursion
+            else:  # its own solve; over the bound, the rungs as the stream takes them (a step back included)
+                hist = self._u_hist
+                inner = self.effort.bound
+                if self._held_bound is not None:
+                    self.effort.bound = self._held_bound
+                try:
+                    self._commit_free(j)
+                    if self._violation(j, j + self._nup) is None:
+                        self.effort.rungs[0] = self.effort.rungs.get(0, 0) + 1
+                        stored = np.concatenate([self._coef_seq(j, j + self._nup, s) for s in range(self.parts)])
+                        u_eff, rung = stored + self._past_effect(self.solver, j), 0
+                    else:
+                        u_eff, hist, rung = self._window_over_bound(j, self._prev)
+                finally:
+                    self.effort.bound = inner
+                self._push_u(u_eff)
+                self._prev = (j, hist, rung)  # a window after it may step back to it
+            self._J = j + self._nup
+            done += 1
+
+    def _loop_step(self, u, j: int) -> None:
+        if self._special(j):
+            self._commit_free(j)
+            return
+        LtiFbsStream._loop_step(self, u, j)
+
+    def _rung(self, j: int, k: int) -> None:
+        if k == 0 and self._special(j):
+            self._commit_free(j)
+            return
+        LtiFbsStream._rung(self, j, k)
+
+    def _constrained(self, j: int) -> None:
+        if self._special(j):
+            _WeightedMixin._constrained(self, j)
+            return
+        LtiFbsStream._constrained(self, j)
+
+
+class AdaptiveAxisStream(_AdaptiveMixin, WeightedAxisStream):
+    """:class:`WeightedAxisStream` solving only its weighted windows by their weights (:class:`_AdaptiveMixin`)."""
+
+    _held_bound = None
+
+    def __init__(self, solver, effort=None):
+        super().__init__(solver, effort=effort, unrolled=True, extra=1)
+
+
+class AdaptiveXStream(_AdaptiveMixin, WeightedXStream):
+    """:class:`WeightedXStream` solving only its weighted windows by their weights (:class:`_AdaptiveMixin`);
+    ``held_bound``: the bound of those windows (:class:`HeldBeltBound`: y's contour rows may lag its plan)."""
+
+    def __init__(self, solver, effort=None, held_bound=None):
+        super().__init__(solver, effort=effort, unrolled=True, extra=1)
+        self._held_bound = held_bound
