@@ -341,7 +341,7 @@ def test_adaptive_marks_are_the_flags_widened_by_a_window(seed):
     flags[150:160] = True
     s = DecoupledRackingStream.__new__(DecoupledRackingStream)  # the mark state alone
     s._mask_span, s._since, s._since_fed, s._flag_pending = span, span + 1, span + 1, np.zeros(0, bool)
-    xs = s._xs = SimpleNamespace(_x=np.zeros((0, 5)), _x0=0, _n_in=0)
+    xs = s._xs = SimpleNamespace(_x=np.zeros((0, 5)), _x0=0, _n_in=0, columns=5)
     rows = np.zeros(n)  # every x row's mark as the buffer leaves it
     fed, i, k = [], 0, 0
     while i < n:
@@ -369,3 +369,13 @@ def test_adaptive_marks_are_the_flags_widened_by_a_window(seed):
     assert np.all(rows[after] == 1.0)
     for f in idx:  # the rows within `keep` before a flag, and those of its own push, are marked
         assert np.all(rows[max(f - min(span, keep), 0):f] == 1.0)
+
+
+def test_adaptive_rows_with_the_eq_b3_x_solve_mark_y_alone(hframe, high_speed):
+    """design_lever_mm=0 solves x by Eq. B.3 (a plain stream, no weighted rows): y alone is adaptive, and with
+    every moving sample marked it is the contour rows' y."""
+    traj, _ = high_speed
+    opts = {"design_lever_mm": 0}
+    a = run(hframe, "fbs-racking-robust", traj, {**opts, **ADAPTIVE, "contour_above_um": 0})
+    b = run(hframe, "fbs-racking-robust", traj, {**opts, **CONTOUR})
+    np.testing.assert_allclose(a, b, atol=1e-7)

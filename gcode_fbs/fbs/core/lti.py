@@ -527,8 +527,12 @@ class LtiFbsStream(WindowStream):
             i0 = j * L - 1
             eff.failures.append(eff.worst(c[i0 - 1 - q0 * L:], i0, self._plan(i0, (j + nup) * L - 1)))
         eff.rungs[k] = eff.rungs.get(k, 0) + 1
-        stored = np.concatenate([self._coef_seq(j, j + nup, s) for s in range(self.parts)])
-        return stored + self._past_effect(self.solver, j), ok, k
+        return self._u_stored(j), ok, k
+
+    def _u_stored(self, j: int) -> np.ndarray:
+        """The ``u`` of window ``j``'s stored coefficients for the nominal recursion (``p + M_0 p_P``)."""
+        stored = np.concatenate([self._coef_seq(j, j + self._nup, s) for s in range(self.parts)])
+        return stored + self._past_effect(self.solver, j)
 
     def _push_u(self, u_eff: np.ndarray) -> None:
         k_len = self.solver.recursion_fir.shape[0] if self.solver.recursion_fir is not None else 0

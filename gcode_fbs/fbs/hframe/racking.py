@@ -104,8 +104,8 @@ class DecoupledRackingStream:
             self._cx_zi = np.zeros(max(v.size for v in self._cx_ba) - 1)
             self._c_pending = np.zeros(0)
             self._xd_pending = np.zeros(0)
-        # adaptive contour rows (robust_rows=adaptive): the rows weighted only within a window's length after a
-        # sample where the plan left on the nominal plant (Gxx, Gyy, uncompensated) is off by more than this
+        # adaptive contour rows (robust_rows=adaptive): the windows within a window's length of a sample where the
+        # plan run on the nominal plant (Gxx, Gyy, uncompensated) is off by more than this take the contour rows
         self.contour_above_mm = None
         if contour_above_mm is not None and self._cx_ba is not None and contour_y_ba is not None:
             self.contour_above_mm = float(contour_above_mm)
@@ -301,7 +301,7 @@ class DecoupledRackingStream:
         before = cs[np.minimum(i + span + 1, flags.size)] > cs[i]
         mark = self._after(flags) | before
         hits = np.flatnonzero(flags)
-        if hits.size:
+        if hits.size and self._xs.columns == 5:  # (an Eq. B.3 x stream has no marks: y alone is adaptive)
             xs = self._xs
             lo = max(xs._n_in - (span - int(hits[0])), xs._x0)
             if lo < xs._n_in:

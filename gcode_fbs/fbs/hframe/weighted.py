@@ -620,8 +620,7 @@ class _AdaptiveMixin:
                 continue
             if self.effort is None:
                 self._commit_free(j)
-                stored = np.concatenate([self._coef_seq(j, j + self._nup, s) for s in range(self.parts)])
-                self._push_u(stored + self._past_effect(self.solver, j))  # its u for the unrolled recursion
+                self._push_u(self._u_stored(j))  # its u for the unrolled recursion
             else:  # its own solve; over the bound, the rungs as the stream takes them (a step back included)
                 hist = self._u_hist
                 inner = self.effort.bound
@@ -631,8 +630,7 @@ class _AdaptiveMixin:
                     self._commit_free(j)
                     if self._violation(j, j + self._nup) is None:
                         self.effort.rungs[0] = self.effort.rungs.get(0, 0) + 1
-                        stored = np.concatenate([self._coef_seq(j, j + self._nup, s) for s in range(self.parts)])
-                        u_eff, rung = stored + self._past_effect(self.solver, j), 0
+                        u_eff, rung = self._u_stored(j), 0
                     else:
                         u_eff, hist, rung = self._window_over_bound(j, self._prev)
                 finally:
