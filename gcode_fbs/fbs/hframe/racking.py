@@ -279,6 +279,21 @@ class DecoupledRackingStream:
             err2 += (out - v) ** 2
         return err2 > self.contour_above_mm ** 2
 
+    def _adaptive_rows(self, dx: np.ndarray, dy: np.ndarray, flags: np.ndarray):
+        """:func:`.weighted.contour_rows` of the pushed samples where a contour window may read them: within a
+        window's length (the marks) and one more (the windows that read a marked row) of a flagged sample,
+        and the push's last ones (a flag in the next push marks them back); 1, 1, 0 elsewhere (unread)."""
+        from . import weighted  # noqa: PLC0415
+
+        reach = 2 * self._mask_span + self._xs._LC
+        if flags.any() or self._since <= reach:
+            return weighted.contour_rows(dx, dy, self.tangent_weight, weighted.SLOW_MM)
+        n = dx.size
+        t = max(0, n - reach)
+        wx, wy, c = np.ones(n), np.ones(n), np.zeros(n)
+        wx[t:], wy[t:], c[t:] = weighted.contour_rows(dx[t:], dy[t:], self.tangent_weight, weighted.SLOW_MM)
+        return wx, wy, c
+
     def _after(self, flags: np.ndarray) -> np.ndarray:
         """Per sample of the pushed ``flags``: within a window's length after a flagged one."""
         idx = np.arange(flags.size)
@@ -345,12 +360,14 @@ class DecoupledRackingStream:
             self._last_xy = (x_dev[-1], y_dev[-1])
             if self._cx_ba is None:
                 wx, wy = weighted.motion_weights(dx, dy, self.tangent_weight, weighted.SLOW_MM)
-            else:
+            elif self.contour_above_mm is None:
                 wx, wy, c = weighted.contour_rows(dx, dy, self.tangent_weight, weighted.SLOW_MM)
-                if self.contour_above_mm is not None:
-                    flags = self._excited(x_dev, y_dev)
-                    self._flag_pending = np.concatenate([self._flag_pending, flags])
-                    mark_x = self._mark_x(flags).astype(float)
+            else:
+                flags = self._excited(x_dev, y_dev)
+                wx, wy, c = self._adaptive_rows(dx, dy, flags)
+                self._flag_pending = np.concatenate([self._flag_pending, flags])
+                mark_x = self._mark_x(flags).astype(float)
+            if self._cx_ba is not None:
                 self._c_pending = np.concatenate([self._c_pending, c])
                 self._xd_pending = np.concatenate([self._xd_pending, x_dev])
             self._wy_pending = np.concatenate([self._wy_pending, wy])
