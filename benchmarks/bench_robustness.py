@@ -33,6 +33,7 @@ import time
 import numpy as np
 
 from gcode_fbs import compensation
+from gcode_fbs.errors import CompensationError
 from gcode_fbs.profiles import load_profile
 from gcode_fbs.shapers import SHAPER_NAMES
 from gcode_fbs.simulation import SLOW_MODES, build_mode, plan_file, run_mode
@@ -47,9 +48,9 @@ CASES = [  # (profile, sample file)
 ]
 DELTA_CASE = ("delta_mp_pro", "delta_square_A.gcode")
 #: option variants shown beside a profile's modes: label -> (mode, options) (the H-frame's contour-weighted rows,
-#: issue 16's targets met at ~5x the streaming cost on the tiled rectangle, ~7x a slicer cube's whole process:
-#: an option, see gcode_fbs/fbs/hframe/weighted.py)
-VARIANTS = {"hframe_ender5": {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"})},
+#: everywhere; auto's adaptive rows use them near the fast corners only, see gcode_fbs/fbs/hframe/weighted.py)
+VARIANTS = {"hframe_ender5": {"fbs-racking-robust[contour]": ("fbs-racking-robust", {"robust_rows": "contour"}),
+                              "fbs-racking-robust[uniform]": ("fbs-racking-robust", {"robust_rows": "uniform"})},
             "cartesian_generic": {"fbs-robust[path]": ("fbs-robust", {"robust_path": "on"})}}
 #: the shapers shown beside the FBS modes (the others with --all-shapers)
 SHAPERS = ("zv", "mzv", "ei", "2hump_ei")
@@ -57,8 +58,15 @@ SHAPERS = ("zv", "mzv", "ei", "2hump_ei")
 
 def modes_for(kind: str, all_shapers: bool, only: list[str] | None) -> list[str]:
     names = [s.name for s in compensation.TABLE if kind in s.kinds and s.name not in SLOW_MODES]
-    if only:
-        return [":".join([compensation.resolve(m.split(":")[0], kind), *m.split(":")[1:]]) for m in only]
+    if only:  # the named modes that apply to this machine (another kind's are left to its own samples)
+        out = []
+        for m in only:
+            name, *opts = m.split(":")
+            try:
+                out.append(":".join([compensation.resolve(name, kind), *opts]))
+            except CompensationError:
+                continue
+        return out
     return [m for m in names if m not in SHAPER_NAMES or all_shapers or m in SHAPERS]
 
 
