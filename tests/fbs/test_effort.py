@@ -157,13 +157,15 @@ def test_bound_holds_on_random_paths_cartesian(tmp_path, seed):
 
 
 @pytest.mark.parametrize("seed", range(2))
-def test_bound_holds_on_random_paths_hframe(tmp_path, seed):
+@pytest.mark.parametrize("rows", [{}, {"contour_above_um": 0}], ids=["auto", "contour-windows-everywhere"])
+def test_bound_holds_on_random_paths_hframe(tmp_path, seed, rows):
+    """auto's adaptive rows as they fall on random moves, and with every moving window a contour one."""
     prof = load_profile("hframe_ender5")
     rng = np.random.default_rng(100 + seed)
     f = tmp_path / "r.gcode"
     f.write_text(_random_gcode(rng, 12, 40.0, 240.0, (20.0, 150.0)))
     planned = _plan(prof, f)
-    cmd, comp = run(prof, "fbs-racking-robust", planned)
+    cmd, comp = run(prof, "fbs-racking-robust", planned, rows)
     fails = comp.effort_failures()
     excess = hframe_excess(prof, planned, cmd)
     # every sample within the bound, or a window the ladder reported (its best bounded command)
