@@ -58,6 +58,20 @@ def default_design_lever_mm(pivot_x_mm: float) -> float:
     return abs(float(pivot_x_mm)) / np.sqrt(3.0)
 
 
+def _near_flags(f: np.ndarray, k: int, since: int, span: int) -> tuple[np.ndarray, int]:
+    """Per sample ``i < k`` of the flags ``f`` (entries from ``k`` on: the samples after, as far as known):
+    a flag within ``span`` samples before or after it, the last flag before ``f[0]`` lying ``since + 1``
+    samples back.  Returns the marks and the samples since the last flag at ``k``."""
+    if since > span and not f.any():  # nothing flagged within a window's length: no mark
+        return np.zeros(k, bool), since + k
+    cs = np.concatenate([[0], np.cumsum(f)])
+    i = np.arange(k)
+    ahead = cs[np.minimum(i + span + 1, f.size)] > cs[i]
+    behind = (cs[i + 1] > cs[np.maximum(i - span, 0)]) | (i + 1 + since <= span)
+    hits = np.flatnonzero(f[:k])
+    return ahead | behind, (int(k - 1 - hits[-1]) if hits.size else since + k)
+
+
 class DecoupledRackingStream:
     """Streaming decoupled racking FBS (x first, then Eq. C.4 / 2.23 for y).
 
@@ -294,27 +308,12 @@ class DecoupledRackingStream:
         wx[t:], wy[t:], c[t:] = weighted.contour_rows(dx[t:], dy[t:], self.tangent_weight, weighted.SLOW_MM)
         return wx, wy, c
 
-    def _after(self, flags: np.ndarray) -> np.ndarray:
-        """Per sample of the pushed ``flags``: within a window's length after a flagged one."""
-        idx = np.arange(flags.size)
-        last = np.maximum.accumulate(np.where(flags, idx, -1 - self._since))
-        if flags.size:
-            self._since = int(flags.size - 1 - last[-1])
-        return idx - last <= self._mask_span
-
     def _mark_x(self, flags: np.ndarray) -> np.ndarray:
-        """The x rows' mark of the pushed samples: within a window's length of a flagged sample, after it or
-        before it; the rows before the push that are still buffered are marked back (a window with a marked
-        row is solved by its contour rows: the solved ones are final)."""
+        """The x rows' mark of the pushed samples (:func:`_near_flags`, looking ahead within the push); the rows
+        before the push that are still buffered are marked back (a window with a marked row is solved by its
+        contour rows: the solved ones are final)."""
         span = self._mask_span
-        if self._since > span and not flags.any():  # nothing flagged within a window's length: no mark
-            self._since += flags.size
-            return np.zeros(flags.size, bool)
-        f = flags.astype(np.int64)
-        cs = np.concatenate([[0], np.cumsum(f)])
-        i = np.arange(flags.size)
-        before = cs[np.minimum(i + span + 1, flags.size)] > cs[i]
-        mark = self._after(flags) | before
+        mark, self._since = _near_flags(flags, flags.size, self._since, span)
         hits = np.flatnonzero(flags)
         if hits.size and self._xs.columns == 5:  # (an Eq. B.3 x stream has no marks: y alone is adaptive)
             xs = self._xs
@@ -325,22 +324,11 @@ class DecoupledRackingStream:
 
     def _fed_marks(self, k: int) -> np.ndarray:
         """The y rows' mark of the next ``k`` samples fed (and where the y target takes the contour shift):
-        within a window's length of a flagged sample, before or after (the samples after them are known:
-        y is fed behind x)."""
-        span = self._mask_span
-        f = self._flag_pending[:k + span]
-        if self._since_fed > span and not f.any():  # nothing flagged within a window's length: no mark
-            self._since_fed += k
-            self._flag_pending = self._flag_pending[k:]
-            return np.zeros(k)
-        cs = np.concatenate([[0], np.cumsum(f)])
-        i = np.arange(k)
-        ahead = cs[np.minimum(i + span + 1, f.size)] > cs[i]
-        behind = (cs[i + 1] > cs[np.maximum(i - span, 0)]) | (i + 1 + self._since_fed <= span)
-        hits = np.flatnonzero(f[:k])
-        self._since_fed = int(k - 1 - hits[-1]) if hits.size else self._since_fed + k
+        :func:`_near_flags`, looking a window's length ahead (those samples are pushed: y is fed behind x)."""
+        mark, self._since_fed = _near_flags(self._flag_pending[:k + self._mask_span], k, self._since_fed,
+                                            self._mask_span)
         self._flag_pending = self._flag_pending[k:]
-        return (ahead | behind).astype(float)
+        return mark.astype(float)
 
     def push(self, x_dev: np.ndarray, y_dev: np.ndarray, x_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x_dev = np.asarray(x_dev, float)

@@ -39,6 +39,8 @@ weights rarely repeat): the rows are an option, not ``auto``.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import scipy.fft
 import scipy.linalg
@@ -354,8 +356,8 @@ class RunningPast:
             self._buf[:, u:u + n] += y[:, :n]
 
     def restart(self, k: int) -> None:
-        """Hold no coefficient before ``k``: for a window ``j >= k + n_P`` after windows that did not read the
-        buffer (the adaptive rows' uniform windows), whose rows no coefficient before ``j - n_P`` reaches."""
+        """Hold no coefficient before ``k`` (:meth:`rows` of a window ``j = k + n_P`` after windows that did not
+        read the buffer: no coefficient before ``j - n_P`` reaches its rows)."""
         self._buf = np.zeros_like(self._buf)
         self._added = np.zeros((0, self.k.seqs))
         self._k0 = self._front = int(k)
@@ -370,6 +372,8 @@ class RunningPast:
         """``P_m p_P`` of window ``j`` stacked (M R,): ``coef(k0, k1)`` the stored coefficients ``k0 .. k1 - 1``
         ``(k1 - k0, seqs)``."""
         kk = self.k
+        if j - kk.n_p > self._front:  # windows since the last that read it (the adaptive rows' uniform ones)
+            self.restart(j - kk.n_p)
         # the coefficients that reach window j's rows (older ones: none) and those held beyond it (taken
         # out); from the front at most (the buffer then holds every coefficient before lo)
         lo = max(min(j - kk.n_p, self._front), self._k0)
@@ -427,26 +431,23 @@ class _WeightedMixin:
     coefficients in the past columns' order: the dense form the running past equals, for checks).  Rung 0
     and the bounded solve (rung 1) are the weighted ones; higher rungs are the ladder's fixed solvers."""
 
-    _parts = None
+    @functools.cached_property
+    def _parts(self) -> tuple[WeightedWindowLS, RunningPast]:
+        """Built when first needed (the adaptive rows may need none)."""
+        return self._weighted_parts()
 
     @property
     def _wls(self) -> WeightedWindowLS:
-        """The weighted window least squares (built when first needed: the adaptive rows may need none)."""
-        if self._parts is None:
-            self._parts = self._weighted_parts()
+        """The weighted window least squares."""
         return self._parts[0]
 
     @property
     def _past(self) -> RunningPast:
-        """The running free response of the past coefficients (built with :attr:`_wls`)."""
-        if self._parts is None:
-            self._parts = self._weighted_parts()
+        """The running free response of the past coefficients."""
         return self._parts[1]
 
     def _weighted(self, j: int, whiten: bool = False):
         target, weights = self._window_rows(j)
-        if j - self._past.k.n_p > self._past._front:  # windows solved without the buffer since: start it again
-            self._past.restart(j - self._past.k.n_p)
         return self._wls.solve_rows(weights, target, self._past.rows(j, self._coef), whiten=whiten)
 
     def _commit_free(self, j: int) -> None:
