@@ -136,6 +136,77 @@ def impulse_response(b: np.ndarray, a: np.ndarray, n_samples: int) -> np.ndarray
     return np.array(out, dtype=float)
 
 
+#: poles closer than this are one repeated pole to ``scipy.signal.residue`` / ``invres`` (their ``tol``)
+_PF_TOL = 1e-3
+
+
+def _factors(poles: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+    """``prod_{j != i} (s - p_j)`` for each simple pole ``p_i`` (each the product of the monomials before it and
+    the ones after it, multiplied in scipy's order), and ``prod_j (s - p_j)``."""
+    after = [np.array([1])]
+    for pole in poles[-1:0:-1]:
+        after.append(np.polymul(after[-1], np.array([1, -pole])))
+    after.reverse()
+    factors = []
+    before = np.array([1])
+    for pole, suffix in zip(poles, after):
+        factors.append(np.polymul(before, suffix))
+        before = np.polymul(before, np.array([1, -pole]))
+    return factors, before
+
+
+def partial_fractions(num: np.ndarray, den: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``scipy.signal.residue(num, den)``: residues ``r``, poles ``p`` (by increasing ``|p|``) and direct term
+    ``k`` of ``num(s) / den(s) = sum_i r_i / (s - p_i) + k(s)``, bit for bit.
+
+    Simple poles take the same operations in the same order as scipy (``np.roots``, each residue
+    ``num(p_i) / prod_{j != i}(p_i - p_j)`` by ``np.polyval``, divided by ``den[0]``) without importing
+    ``scipy.signal`` (~3 s of CPU with ``scipy.stats``, which building the robust solve would otherwise
+    pay); poles within twice scipy's grouping tolerance of one another (a repeated pole) go to scipy.
+    """
+    b = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
+    a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    poles = np.roots(a) if a.size else a
+    gaps = np.abs(poles[:, None] - poles[None, :])
+    np.fill_diagonal(gaps, np.inf)
+    if a.size == 0 or b.size == 0 or (poles.size > 1 and gaps.min() <= 2 * _PF_TOL):
+        import scipy.signal  # noqa: PLC0415
+
+        return scipy.signal.residue(num, den)
+    if b.size < a.size:
+        k = np.empty(0)
+    else:
+        k, b = np.polydiv(b, a)
+    order = np.argsort(abs(poles))
+    unique = np.take(poles, order, 0)
+    factors, _ = _factors(unique)
+    numer = b.astype(unique.dtype)
+    residues = np.asarray([np.polyval(numer, p) / np.polyval(f, p) for p, f in zip(unique, factors)])
+    poles[:] = unique
+    return residues / a[0], poles, k
+
+
+def from_partial_fractions(r: np.ndarray, p: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``scipy.signal.invres(r, p, k)``: ``num``, ``den`` of ``sum_i r_i / (s - p_i) + k(s)``, bit for bit.
+
+    Simple poles (no two neighbours in ``p`` within twice scipy's tolerance) take scipy's operations in
+    its order (``den = prod (s - p_i)``, ``num = k den + sum_i r_i prod_{j != i}(s - p_j)``); else scipy.
+    """
+    r = np.atleast_1d(r)
+    p = np.atleast_1d(p)
+    k = np.trim_zeros(np.atleast_1d(k), "f")
+    if p.size == 0 or (p.size > 1 and np.abs(np.diff(p)).min() <= 2 * _PF_TOL):
+        import scipy.signal  # noqa: PLC0415
+
+        return scipy.signal.invres(r, p, k)
+    unique = np.asarray([np.mean([pole]) for pole in p])
+    factors, den = _factors(unique)
+    numer = 0 if len(k) == 0 else np.polymul(k, den)
+    for res, factor in zip(r, factors):
+        numer = np.polyadd(numer, res * factor)
+    return numer, den
+
+
 def modes_to_continuous(modes: Sequence[tuple[float, float, float]]) -> tuple[np.ndarray, np.ndarray]:
     """``G(s) = sum_i g_i w_i^2 / (s^2 + 2 z_i w_i s + w_i^2)`` as one ratio of polynomials.
 
@@ -366,7 +437,7 @@ class DiscreteLTI:
             shape = list(u.shape)
             shape[axis] = self.order
             zi = np.zeros(shape)
-        from scipy.signal import lfilter  # noqa: PLC0415  (scipy.signal costs ~1 s to import: only when filtering)
+        from .kernels import lfilter  # noqa: PLC0415  (scipy.signal's loop without its ~3 s import)
 
         y, zf = lfilter(self.b, self.a, u, axis=axis, zi=zi)
         return y, zf

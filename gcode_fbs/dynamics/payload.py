@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-from scipy.signal import lfilter
+
+from .kernels import lfilter
 
 __all__ = ["simulate_payload_axis", "simulate_payload_plant", "PayloadAxisStream", "PayloadPlantStream"]
 

@@ -228,3 +228,89 @@ def test_impulse_response_is_lfilters_bit_for_bit():
                 models += 1
     assert models >= 4
     assert impulse_response([0.5, 0.25], [1.0, -0.5], 3).tolist() == [0.5, 0.5, 0.25]  # by hand: y = x/2 + x'/4 + y'/2
+
+
+def test_partial_fractions_are_scipys_bit_for_bit():
+    """residue / invres without scipy.signal (partial_fractions, from_partial_fractions) equal scipy's to the
+    last bit on seeded random continuous models (sums of modes, real poles, proper and improper numerators,
+    den[0] != 1), on the shipped profiles' continuous models, and through the scaled poles of the robust set;
+    a repeated pole goes to scipy and still agrees; and a hand case: 1 / (s (s + 1)) = 1/s - 1/(s + 1)."""
+    from gcode_fbs.dynamics.lti import from_partial_fractions, partial_fractions
+    from gcode_fbs.profiles import load_profile
+
+    def same(x, y):
+        return np.shape(x) == np.shape(y) and np.asarray(x).tobytes() == np.asarray(y).tobytes()
+
+    rng = np.random.default_rng(20261218)
+    cases = []
+    for t in range(300):
+        k = int(rng.integers(1, 5))
+        if t % 2:
+            num, den = modes_to_continuous([(rng.uniform(5, 300), rng.uniform(0.01, 0.9), rng.uniform(0.1, 2))
+                                            for _ in range(k)])
+        else:
+            den = np.poly(-rng.uniform(1, 2000, k)) * rng.uniform(0.1, 10)
+            num = rng.normal(size=int(rng.integers(1, k + 3)))
+        cases.append((np.asarray(num, float), np.asarray(den, float)))
+    for name in ("cartesian_generic", "hframe_ender5", "delta_mp_pro"):
+        dyn = load_profile(name).dynamics
+        for m in (getattr(dyn, key) for key in dir(dyn) if not key.startswith("_")):
+            if isinstance(m, DiscreteLTI) and m.continuous is not None:
+                cases.append(tuple(np.asarray(v, float) for v in m.continuous))
+    cases.append((np.array([1.0]), np.poly([-3.0, -3.0, -7.0])))  # a double pole: scipy's path
+    for num, den in cases:
+        ours, theirs = partial_fractions(num, den), signal.residue(num, den)
+        assert all(same(x, y) for x, y in zip(ours, theirs)), (num, den)
+        r, p, k = theirs
+        p = p * rng.uniform(0.8, 1.2)  # moved poles, as the robust set scales them
+        assert all(same(x, y) for x, y in zip(from_partial_fractions(r, p, k), signal.invres(r, p, k))), (num, den)
+    r, p, k = partial_fractions([1.0], [1.0, 1.0, 0.0])
+    assert np.allclose(sorted(zip(p.real, r.real)), [(-1.0, -1.0), (0.0, 1.0)]) and k.size == 0
+
+
+def test_kernels_lfilter_is_scipys_bit_for_bit():
+    """lfilter without scipy.signal (dynamics.kernels) equals scipy.signal.lfilter to the last bit: seeded
+    random stable filters, with and without a state, 1-D and along either axis of a 2-D input, a[0] != 1;
+    an FIR filter (len(a) == 1) takes scipy's own path and agrees too."""
+    from gcode_fbs.dynamics import kernels
+
+    rng = np.random.default_rng(7)
+    for trial in range(200):
+        na, nb = int(rng.integers(2, 7)), int(rng.integers(1, 8))
+        r, th = rng.uniform(0.2, 0.999, na - 1), rng.uniform(0.0, math.pi, na - 1)
+        a = np.real(np.poly(r * np.exp(1j * th))) * (rng.uniform(0.5, 2.0) if trial % 3 == 0 else 1.0)
+        b = rng.normal(size=nb)
+        order = max(na, nb) - 1
+        if trial % 2:
+            x, axis, zi = rng.normal(size=int(rng.integers(1, 500))), -1, rng.normal(size=order)
+        else:
+            axis = int(rng.integers(0, 2))
+            x = rng.normal(size=(int(rng.integers(1, 60)), int(rng.integers(1, 5))))
+            zi = rng.normal(size=(order, x.shape[1]) if axis == 0 else (x.shape[0], order))
+        ours, theirs = kernels.lfilter(b, a, x, axis=axis, zi=zi), signal.lfilter(b, a, x, axis=axis, zi=zi)
+        assert all(o.tobytes() == t.tobytes() and o.shape == t.shape for o, t in zip(ours, theirs)), trial
+        assert kernels.lfilter(b, a, x, axis=axis).tobytes() == signal.lfilter(b, a, x, axis=axis).tobytes()
+    assert kernels._kernel is not None  # the compiled loop was found and passed its check
+    x = rng.normal(size=50)
+    assert kernels.lfilter([0.5, 0.5], [2.0], x).tobytes() == signal.lfilter([0.5, 0.5], [2.0], x).tobytes()
+
+
+def test_building_and_running_auto_does_not_import_scipy_signal(tmp_path):
+    """Processing a file with each machine's auto mode never imports scipy.signal (~3 s of CPU of import on
+    this VM, with scipy.stats): a fresh interpreter runs the CLI on a shipped sample and lists the modules."""
+    import pathlib
+    import subprocess
+    import sys
+
+    root = pathlib.Path(__file__).resolve().parents[2]
+    code = ("import sys\nfrom gcode_fbs.cli import main\n"
+            "try:\n    main(sys.argv[1:])\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
+            "print(sorted(m for m in ('scipy.signal', 'scipy.stats', 'scipy.optimize') if m in sys.modules))")
+    for profile, sample in (("hframe_ender5", "hframe_rectangle_baseline.gcode"),
+                            ("cartesian_generic", "hframe_rectangle_baseline.gcode"),
+                            ("delta_mp_pro", "delta_square_A.gcode")):
+        out = tmp_path / f"{profile}.gcode"
+        res = subprocess.run([sys.executable, "-c", code, "process", "-q", str(root / "sample_gcode" / sample),
+                              "--profile", profile, "-o", str(out)], capture_output=True, text=True, check=True)
+        assert out.stat().st_size > 0
+        assert res.stdout.strip().splitlines()[-1] == "[]", (profile, res.stdout, res.stderr)

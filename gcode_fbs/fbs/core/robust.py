@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ...dynamics.lti import DiscreteLTI
+from ...dynamics.lti import DiscreteLTI, from_partial_fractions, partial_fractions
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,10 +67,8 @@ def scale_modes(model: DiscreteLTI, factors: Sequence[tuple[float, float]]) -> D
         return model
     if model.continuous is None:
         raise ValueError("scaling a mode needs the model's continuous form (modes or continuous)")
-    import scipy.signal  # here, not at import: scipy.signal costs ~2 s of import (issue 16)
-
     num, den = (np.asarray(v, float) for v in model.continuous)
-    r, p, k = scipy.signal.residue(num, den)
+    r, p, k = partial_fractions(num, den)
     pairs = _pairs(p)
     if len(factors) > len(pairs):
         raise ValueError(f"{len(factors)} mode factors for a model with {len(pairs)} modes")
@@ -89,7 +87,7 @@ def scale_modes(model: DiscreteLTI, factors: Sequence[tuple[float, float]]) -> D
         r[i] = (b1 * q + b0) / (q - np.conj(q))
         r[j] = np.conj(r[i])
         p[i], p[j] = q, np.conj(q)
-    n2, d2 = scipy.signal.invres(r, p, k)
+    n2, d2 = from_partial_fractions(r, p, k)
     n2, d2 = np.real_if_close(n2, tol=1e6).real, np.real_if_close(d2, tol=1e6).real
     # the partial fractions' sum leaves rounding residue in the numerator's leading powers: drop it
     lead = np.abs(n2) <= 1e-12 * np.abs(n2).max()

@@ -36,6 +36,7 @@ import time
 import numpy as np
 import scipy.linalg
 
+from ...dynamics.kernels import lfilter
 from ...errors import CompensationError
 from ..core.bspline import normalized_basis_matrix, uniform_kernel
 from ..core.cache import solver as cached_solver
@@ -44,13 +45,6 @@ from ..core.lti import STABLE_RADIUS, LtiFbsStream, LtiWindowSolver, past_count,
 from ..core.settings import WindowSettings
 from ..core.stream import WindowStream
 from .xsolve import FixedLeverXSolver, FixedLeverXStream
-
-
-def _lfilter():
-    """``scipy.signal.lfilter``, imported when first filtering (``scipy.signal`` costs ~1 s of import)."""
-    from scipy.signal import lfilter  # noqa: PLC0415
-
-    return lfilter
 
 
 def default_design_lever_mm(pivot_x_mm: float) -> float:
@@ -227,7 +221,6 @@ class DecoupledRackingStream:
 
     def _theta(self, cx: np.ndarray, keep: bool = True) -> np.ndarray:
         """The racking angle ``Gxθ x_dm`` the x command ``cx`` causes (the model set's weighted mean if robust)."""
-        lfilter = _lfilter()
         if self._theta_models is None:
             theta, zi = lfilter(self._b, self._a, cx, zi=self._zi)
             if keep:
@@ -259,7 +252,7 @@ class DecoupledRackingStream:
             if self._cx_ba is not None:
                 # y follows the x error the committed x command leaves (nominal Gxx): the contour form's
                 # best y error given x's (Eq. 2.23's target moved by c e_x)
-                x_out, self._cx_zi = _lfilter()(self._cx_ba[0], self._cx_ba[1], cx, zi=self._cx_zi)
+                x_out, self._cx_zi = lfilter(self._cx_ba[0], self._cx_ba[1], cx, zi=self._cx_zi)
                 c, self._c_pending = self._c_pending[:k], self._c_pending[k:]
                 xd, self._xd_pending = self._xd_pending[:k], self._xd_pending[k:]
                 if self.contour_above_mm is not None:  # the contour shift where the rows are marked
@@ -286,7 +279,6 @@ class DecoupledRackingStream:
         """Per sample: the plan run uncompensated on the nominal ``Gxx``, ``Gyy`` is off by more than
         ``contour_above_mm`` there (a corner the uniform rows leave an error at; the error is linear in the
         plan, so a slow print has none)."""
-        lfilter = _lfilter()
         err2 = np.zeros(x_dev.size)
         for k, v in enumerate((x_dev, y_dev)):
             out, self._mask_zi[k] = lfilter(*self._mask_ba[k], v, zi=self._mask_zi[k])
@@ -462,7 +454,7 @@ class CoupledRackingStream(WindowStream):
 
 def _filter_columns(ba, n_mat: np.ndarray) -> np.ndarray:
     b, a = ba
-    return _lfilter()(np.atleast_1d(b), np.atleast_1d(a), n_mat, axis=0)  # G N (lifted product, App. A)
+    return lfilter(np.atleast_1d(b), np.atleast_1d(a), n_mat, axis=0)  # G N (lifted product, App. A)
 
 
 def racking_full(gxx_ba, gxtheta_ba, gyy_ba, x_dev: np.ndarray, y_dev: np.ndarray, lever_mm: np.ndarray,
