@@ -1,4 +1,4 @@
-"""``scipy.signal.lfilter`` without importing ``scipy.signal``.
+"""``scipy.signal.lfilter`` without importing ``scipy.signal``: its compiled loop, and a pure-Python pulse response.
 
 Importing ``scipy.signal`` runs its whole package (``scipy.stats`` and the docstring parsing
 of its array-API decorators with it): about 3 s of CPU on a 2-core VM, longer than the
@@ -23,6 +23,43 @@ import numpy as np
 _MODULE = "scipy.signal._sigtools"
 _kernel: Callable | None = None
 _checked = False
+
+
+def impulse_response(b: np.ndarray, a: np.ndarray, n_samples: int) -> np.ndarray:
+    """``scipy.signal.lfilter(b, a, u)`` for the unit pulse ``u`` of ``n_samples`` (``len(a) > 1``), bit for bit,
+    without importing ``scipy.signal`` (which building an FBS compensator would otherwise pay).
+
+    The same operations in the same order as ``lfilter``'s direct form II transposed (scipy's
+    ``_linear_filter``: ``b`` and ``a`` zero-padded to one length and divided by ``a[0]``; each sample
+    ``y = z[0] + b[0] x``, ``z[i] = z[i + 1] + x b[i + 1] - y a[i + 1]``, the last ``z = x b[-1] - y a[-1]``),
+    in Python floats (IEEE doubles, no fused multiply-add, as the compiled loop).  A loop over the
+    samples: meant for the few thousand samples of an impulse response, not for filtering a path.
+    """
+    b = np.atleast_1d(np.asarray(b, dtype=float))
+    a = np.atleast_1d(np.asarray(a, dtype=float))
+    if a.size < 2:
+        raise ValueError("impulse_response needs a recursive filter (len(a) > 1)")
+    order = max(b.size, a.size)
+    bb = np.zeros(order)
+    aa = np.zeros(order)
+    bb[: b.size] = b
+    aa[: a.size] = a
+    a0 = aa[0]
+    bl = (bb / a0).tolist()
+    al = (aa / a0).tolist()
+    n = int(n_samples)
+    out = [0.0] * n
+    z = [0.0] * (order - 1)
+    b0 = bl[0]
+    mid = range(order - 2)
+    for k in range(n):
+        x = 1.0 if k == 0 else 0.0
+        y = z[0] + b0 * x
+        for i in mid:
+            z[i] = z[i + 1] + x * bl[i + 1] - y * al[i + 1]
+        z[-1] = x * bl[-1] - y * al[-1]
+        out[k] = y
+    return np.array(out, dtype=float)
 
 
 def _load_kernel() -> Callable | None:
@@ -53,8 +90,6 @@ def _kernel_or_none() -> Callable | None:
         try:
             kernel = _load_kernel()
             if kernel is not None:
-                from .lti import impulse_response  # noqa: PLC0415
-
                 b, a = np.array([0.0, 0.02, 0.013]), np.array([1.0, -1.71, 0.74])
                 pulse = np.zeros(64)
                 pulse[0] = 1.0

@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ProfileError
+from .kernels import impulse_response, lfilter
 
 __all__ = ["DiscreteLTI", "CartesianDynamics", "modes_to_continuous", "impulse_response", "STABILITY_MARGIN"]
 
@@ -97,43 +98,6 @@ def _zoh_tf(num: np.ndarray, den: np.ndarray, dt_s: float) -> tuple[np.ndarray, 
     for k in range(D.shape[0]):
         num_z[k] = np.poly(A - np.dot(B, np.atleast_2d(C[k, :]))) + (D[k] - 1) * den_z
     return num_z, den_z
-
-
-def impulse_response(b: np.ndarray, a: np.ndarray, n_samples: int) -> np.ndarray:
-    """``scipy.signal.lfilter(b, a, u)`` for the unit pulse ``u`` of ``n_samples`` (``len(a) > 1``), bit for bit,
-    without importing ``scipy.signal`` (~0.2-0.3 s, which building an FBS compensator would otherwise pay).
-
-    The same operations in the same order as ``lfilter``'s direct form II transposed (scipy's
-    ``_linear_filter``: ``b`` and ``a`` zero-padded to one length and divided by ``a[0]``; each sample
-    ``y = z[0] + b[0] x``, ``z[i] = z[i + 1] + x b[i + 1] - y a[i + 1]``, the last ``z = x b[-1] - y a[-1]``),
-    in Python floats (IEEE doubles, no fused multiply-add, as the compiled loop).  A loop over the
-    samples: meant for the few thousand samples of an impulse response, not for filtering a path.
-    """
-    b = np.atleast_1d(np.asarray(b, dtype=float))
-    a = np.atleast_1d(np.asarray(a, dtype=float))
-    if a.size < 2:
-        raise ValueError("impulse_response needs a recursive filter (len(a) > 1)")
-    order = max(b.size, a.size)
-    bb = np.zeros(order)
-    aa = np.zeros(order)
-    bb[: b.size] = b
-    aa[: a.size] = a
-    a0 = aa[0]
-    bl = (bb / a0).tolist()
-    al = (aa / a0).tolist()
-    n = int(n_samples)
-    out = [0.0] * n
-    z = [0.0] * (order - 1)
-    b0 = bl[0]
-    mid = range(order - 2)
-    for k in range(n):
-        x = 1.0 if k == 0 else 0.0
-        y = z[0] + b0 * x
-        for i in mid:
-            z[i] = z[i + 1] + x * bl[i + 1] - y * al[i + 1]
-        z[-1] = x * bl[-1] - y * al[-1]
-        out[k] = y
-    return np.array(out, dtype=float)
 
 
 #: poles closer than this are one repeated pole to ``scipy.signal.residue`` / ``invres`` (their ``tol``)
@@ -437,8 +401,6 @@ class DiscreteLTI:
             shape = list(u.shape)
             shape[axis] = self.order
             zi = np.zeros(shape)
-        from .kernels import lfilter  # noqa: PLC0415  (scipy.signal's loop without its ~3 s import)
-
         y, zf = lfilter(self.b, self.a, u, axis=axis, zi=zi)
         return y, zf
 
