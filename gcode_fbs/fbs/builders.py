@@ -11,7 +11,8 @@ Cartesian / H-frame: ``rcond``, ``lever`` (``command`` or ``desired``: ``D_xd`` 
 the x command or from ``x_d``), ``design_lever_mm`` (``fbs-racking``: the fixed lever
 of its x solve, Eq. C.3; 0 solves x by Eq. B.3 alone, the thesis's decoupled controller);
 ``fbs-racking-robust``: ``robust_rows`` (``uniform``, ``motion`` or ``contour``: :mod:`.hframe.weighted`)
-and ``robust_tangent`` (the along-path weight of the weighted rows).
+and ``robust_tangent`` (the along-path weight of the weighted rows); ``fbs-robust`` on a Cartesian
+machine: ``robust_rows`` ``uniform`` (the per-axis solve) or ``contour`` (:mod:`.contour`).
 Delta: see :mod:`.delta.settings` (``switch_coefficients``, ``tail_tol``, ``qr_method``,
 ``baseline_at``).
 """
@@ -431,6 +432,56 @@ def _path_solver(solvers: dict, settings: WindowSettings, weight: float, tangent
     return PathWindowSolver(mats[0], mats[1], w, settings, row0, tangent_weight, effort_weight, slow_mm)
 
 
+#: ``fbs-robust --option robust_rows=contour`` on a Cartesian machine (:mod:`.contour`): its band corners' weight,
+#: their tilt toward the lower frequency edge, the along-path weight and the knot spacing, unless given (options
+#: ``robust_weight``, ``robust_tilt``, ``robust_tangent``, ``knot_spacing``).  Measured on cartesian_generic's
+#: empty-bed plant, max printing contour error um, nominal and against MZV over f x0.8..1.2 by damping x0.5 / 1 / 2
+#: (15 points): the cut PrusaSlicer cube 6.4 (MZV 23.0) and within MZV at all 15 (nearest: f x0.9 damping x0.5
+#: 18.8 vs 19.3, f x1.2 damping x0.5 29.5 vs 30.2); the cut Cura prism 4.1 (MZV 18.2), all 15 within (13.0 vs
+#: 13.7 at f x0.8 damping x0.5); the cut Slic3r cylinder 12.5 (MZV 67.3), over MZV at f x0.8 damping x0.5 (65.3 vs
+#: 51.4: after a 0.5 mm travel between two printed moves; the default auto there 64.4).  Knot spacing 4 with
+#: weight 0.2, tilt 4: 9.5 nominal on the cube; weight 0.15, tilt 4, spacing 2: 7.2, but 31.6 at f x1.2 damping
+#: x0.5.  About 10x real time (a weighted least squares per window at twice the knots): an option, not auto.
+CONTOUR_ROBUST_WEIGHT = 0.15
+CONTOUR_ROBUST_TILT = 3.0
+CONTOUR_TANGENT = 0.02
+CONTOUR_KNOT_SPACING = 2
+
+
+def _build_cartesian_contour(profile: Any, options: dict) -> FbsCompensator:
+    """``fbs-robust`` with ``robust_rows=contour`` (or ``uniform``: the per-axis solve) on a Cartesian machine."""
+    from .contour import ContourXYStream  # noqa: PLC0415
+
+    rows = str(options.get("robust_rows"))
+    rest = {k: v for k, v in options.items() if k not in _ROW_OPTIONS}
+    if rows == "uniform":
+        return build_fbs(profile, rest, "fbs-robust", robust=True)
+    if rows != "contour":
+        raise CompensationError(f"robust_rows on a Cartesian machine must be 'uniform' or 'contour', got {rows!r}")
+    _refuse(options, _PATH_OPTIONS + ("contour_above_um",), "fbs-robust robust_rows=contour")
+    tangent = _positive(options, "robust_tangent", CONTOUR_TANGENT)
+    if not 0.0 < tangent <= 1.0:
+        raise CompensationError(f"robust_tangent must be within 0..1, got {tangent!r}")
+    base = {"robust_weight": CONTOUR_ROBUST_WEIGHT, "robust_tilt": CONTOUR_ROBUST_TILT,
+            "knot_spacing": CONTOUR_KNOT_SPACING, **{k: v for k, v in rest.items() if k != "robust_tangent"}}
+    _, plants, settings, _, solvers, effort, _, _ = _axis_solves(profile, base, True, True)
+    if 0 not in plants or 1 not in plants:
+        raise CompensationError(f"profile {profile.name!r}: robust_rows=contour needs x and y modelled")
+    dt = profile.sample_period_s
+    eff = None
+    z = None
+    if effort:
+        from .core.effort import LADDER, AxisBound  # noqa: PLC0415
+
+        act = _bounds(profile)
+        eff = (LADDER, AxisBound(*act.of("x")), AxisBound(*act.of("y")), None, None, dt)
+    if 2 in plants:
+        z = LtiFbsStream(solvers["z"], effort=_limiter(solvers["z"], AxisBound(*act.of("z")), dt) if effort else None)
+    gxx = plants[0]
+    stream = ContourXYStream(solvers["x"], solvers["y"], (gxx.b, gxx.a), eff, tangent)
+    return _wrap(_RackingCore(stream, z), tuple(sorted(plants)), settings, "fbs-robust", profile)
+
+
 def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
     """``fbs-robust``: :func:`build_fbs` over the profile's uncertainty set (multi-model LS).
 
@@ -440,6 +491,8 @@ def build_fbs_robust(profile: Any, options: dict) -> FbsCompensator:
     ``robust_weight``: each band corner's squared-error weight, default :data:`PATH_ROBUST_WEIGHT`); with
     ``effort`` on (the default) a window over the actuator bound is solved again along the effort ladder."""
     opts, extra = _split_options(dict(options))
+    if profile.kind == "cartesian" and "robust_rows" in extra:
+        return _build_cartesian_contour(profile, options)
     if profile.kind != "cartesian" or not _flag(extra, "robust_path", ROBUST_PATH) or not _flag(extra, "robust", True):
         return build_fbs(profile, {k: v for k, v in options.items() if k not in _PATH_OPTIONS},
                          "fbs-robust", robust=True)
