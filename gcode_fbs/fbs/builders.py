@@ -364,7 +364,7 @@ def build_fbs(profile: Any, options: dict, mode: str = "fbs", robust: bool = Fal
     multi-model solve over the profile's uncertainty set).  Options ``effort`` (on: the actuator
     bounds by construction, :mod:`.core.effort`), ``robust`` and ``robust_weight``."""
     _refuse(options, _PATH_OPTIONS, "fbs-robust")  # build_fbs_robust takes them (and calls this without them)
-    _refuse(options, _ROW_OPTIONS, "fbs-racking-robust")
+    _refuse(options, _ROW_OPTIONS, "fbs-racking-robust" if profile.kind == "hframe" else "fbs-robust")
     extra, plants, settings, rcond, solvers, effort, robust, weight = _axis_solves(profile, options, robust, True)
     axes = tuple(sorted(plants))
     if not effort:

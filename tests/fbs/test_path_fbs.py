@@ -132,8 +132,10 @@ def test_path_and_row_options_are_refused_outside_their_mode():
     prof = load_profile("cartesian_generic")
     with pytest.raises(CompensationError, match="fbs-robust only"):
         compensation.build("fbs", prof, {"tangent_weight": 0.1})
+    with pytest.raises(CompensationError, match="fbs-robust only"):  # a Cartesian machine's contour rows
+        compensation.build("fbs", prof, {"robust_rows": "contour"})
     with pytest.raises(CompensationError, match="fbs-racking-robust only"):
-        compensation.build("fbs-robust", prof, {"robust_rows": "contour"})
+        compensation.build("fbs", load_profile("hframe_ender5"), {"robust_rows": "contour"})
     hframe = load_profile("hframe_ender5")
     for mode in ("fbs-racking", "fbs-racking-robust"):
         with pytest.raises(CompensationError, match="fbs-robust only"):
