@@ -151,7 +151,7 @@ def errors(profile, path, fraction=0.1, modes=MODES) -> None:
             near = (np.minimum(sa[:, 2], sb[:, 2]) <= z1) & (np.maximum(sa[:, 2], sb[:, 2]) >= z0)
             ce = contour_error_mm(pts, sa[near], sb[near]) * 1e3
             cells += [ce.max(), float(np.sqrt(np.mean(ce ** 2)))]
-        label = mode + "".join(f" {k}={v:g}" for k, v in opts.items())
+        label = mode + "".join(f" {k}={v:g}" if isinstance(v, (int, float)) else f" {k}={v}" for k, v in opts.items())
         fails = len(comp.effort_failures()) if hasattr(comp, "effort_failures") else 0
         lv = f"; {comp.levels.built} levels" if takes else ""
         print(f"  {label:<44} {cells[0]:9.2f} {cells[1]:9.2f} {cells[2]:9.2f} {cells[3]:9.2f} "
