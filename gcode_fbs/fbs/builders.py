@@ -467,18 +467,16 @@ def _build_cartesian_contour(profile: Any, options: dict) -> FbsCompensator:
     _, plants, settings, _, solvers, effort, _, _ = _axis_solves(profile, base, True, True)
     if 0 not in plants or 1 not in plants:
         raise CompensationError(f"profile {profile.name!r}: robust_rows=contour needs x and y modelled")
-    dt = profile.sample_period_s
-    eff = None
-    z = None
-    if effort:
-        from .core.effort import LADDER, AxisBound  # noqa: PLC0415
+    from .core.effort import AxisBound  # noqa: PLC0415
 
-        act = _bounds(profile)
-        eff = (LADDER, AxisBound(*act.of("x")), AxisBound(*act.of("y")), None, None, dt)
+    dt = profile.sample_period_s
+    act = _bounds(profile)
+    bound = {a: AxisBound(*act.of(a)) for a in "xyz"} if effort else None
+    z = None
     if 2 in plants:
-        z = LtiFbsStream(solvers["z"], effort=_limiter(solvers["z"], AxisBound(*act.of("z")), dt) if effort else None)
+        z = LtiFbsStream(solvers["z"], effort=_limiter(solvers["z"], bound["z"], dt) if effort else None)
     gxx = plants[0]
-    stream = ContourXYStream(solvers["x"], solvers["y"], (gxx.b, gxx.a), eff, tangent)
+    stream = ContourXYStream(solvers["x"], solvers["y"], (gxx.b, gxx.a), bound and (bound["x"], bound["y"]), dt, tangent)
     return _wrap(_RackingCore(stream, z), tuple(sorted(plants)), settings, "fbs-robust", profile)
 
 

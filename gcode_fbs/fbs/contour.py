@@ -34,18 +34,23 @@ class ContourXYStream:
         The axes' window solvers (nominal or multi-model).
     gxx_ba : tuple (b, a)
         The nominal x model, predicting the x error y's target follows.
-    effort : tuple or None
-        ``(ladder, x bound, y bound, _, _, dt_s)`` as the H-frame streams take it; None: unbounded.
+    bounds : tuple (x bound, y bound) or None
+        The axes' :class:`~.core.effort.AxisBound` (each window solved under it, then the effort
+        ladder); None: unbounded.
+    dt_s : float
+        Sample period (the bounds' rates).
     tangent_weight : float
-        ``w_t``, the along-path error's weight.
-    slow_mm : float
-        Speed (mm per sample) below which the along-path weight rises back to 1 (0: never).
+        ``w_t``, the along-path error's weight (no slow-speed ramp: measured better without one).
     """
 
-    def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, gxx_ba, effort=None,
-                 tangent_weight: float = 0.02, slow_mm: float = 0.0):
+    def __init__(self, x_solver: LtiWindowSolver, y_solver: LtiWindowSolver, gxx_ba, bounds=None,
+                 dt_s: float = 1e-3, tangent_weight: float = 0.02):
+        from .core.effort import LADDER  # noqa: PLC0415
+
+        # the H-frame streams' effort tuple (their belt logs unused: each axis has its own bound)
+        effort = None if bounds is None else (LADDER, bounds[0], bounds[1], None, None, float(dt_s))
         self.effort = effort
-        self.tangent_weight, self.slow_mm = float(tangent_weight), float(slow_mm)
+        self.tangent_weight = float(tangent_weight)
         limiter = DecoupledRackingStream._limiter
         xs, ys = loop_solver(x_solver), loop_solver(y_solver)
         self._xs = WeightedAxisStream(xs, effort=limiter(xs, effort, "x"))
@@ -88,7 +93,7 @@ class ContourXYStream:
         dx = np.diff(np.concatenate([[prev[0]], x_dev]))
         dy = np.diff(np.concatenate([[prev[1]], y_dev]))
         self._last_xy = (float(x_dev[-1]), float(y_dev[-1]))
-        wx, wy, c = contour_rows(dx, dy, self.tangent_weight, self.slow_mm)
+        wx, wy, c = contour_rows(dx, dy, self.tangent_weight, 0.0)
         self._pending = np.concatenate([self._pending, np.column_stack([y_dev, x_dev, wy, c])])
         cols = [x_dev, wx] if self.effort is None else [x_dev, x_dev, wx]
         return self._pop(self._feed_y(self._xs.push(np.column_stack(cols))))
